@@ -1,0 +1,317 @@
+"""Scenario configuration: the validated structure of a scenario file (DESIGN 3.1).
+
+Every struct forbids unknown fields, so a misspelt key is an error rather than a silently ignored setting.
+Field-level ranges are declared with ``msgspec.Meta`` and checked while decoding; relations between fields
+(T0 < T, whole numbers of ticks, the slave mass inside the design range) are checked by
+:func:`semantic_errors` after decoding, so that each error can name the key it is about.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta, field
+
+Positive = Annotated[float, Meta(gt=0.0)]
+NonNegative = Annotated[float, Meta(ge=0.0)]
+Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
+
+#: Relative tolerance when checking that a duration is a whole number of ticks: generous enough for
+#: decimal literals such as 0.005 s at 1 kHz, far tighter than any real misconfiguration.
+TICK_MULTIPLE_TOLERANCE = 1e-9
+
+#: The most walls one environment may hold: each wall doubles the number of precomputed contact modes.
+MAX_WALLS = 4
+
+
+class _Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    """Base of every configuration table: unknown keys are errors, values are immutable."""
+
+
+class Timing(_Section):
+    """Tick rate of both stations."""
+
+    rate_hz: Positive = 1000.0
+
+
+class Plant(_Section):
+    """The two 1-DOF rigid robots."""
+
+    master_mass_kg: Positive = 1.0
+    slave_mass_kg: Positive = 1.0
+    slave_force_limit_N: Positive | None = None
+
+
+class Controller(_Section):
+    """The switching controller of the paper (Sec. 3): period T, estimation phase T0, gains."""
+
+    period_s: Positive = 0.01
+    estimation_s: Positive = 0.005
+    K0: Positive = 1e5
+    K1: Positive = 200.0
+    K2: NonNegative = 1.0
+    feedback: Literal["held", "continuous"] = "held"
+    mass_range_kg: tuple[Positive, Positive] = (0.1, 10.0)
+
+    def __post_init__(self) -> None:
+        if self.mass_range_kg[0] > self.mass_range_kg[1]:
+            raise ValueError("mass_range_kg must be [low, high] with low <= high")
+
+
+class StepReference(_Section, tag_field="kind", tag="step"):
+    """x_ref jumps from ``initial_m`` to ``final_m`` at ``at_s``."""
+
+    initial_m: float = 0.0
+    final_m: float = 0.25
+    at_s: NonNegative = 0.0
+
+
+class RampReference(_Section, tag_field="kind", tag="ramp"):
+    """x_ref moves linearly from ``initial_m`` to ``final_m`` during [start_s, start_s + duration_s]."""
+
+    initial_m: float = 0.0
+    final_m: float = 0.25
+    start_s: NonNegative = 0.0
+    duration_s: Positive = 1.0
+
+
+class SineReference(_Section, tag_field="kind", tag="sine"):
+    """x_ref = offset_m + amplitude_m sin(2 pi frequency_hz t + phase_rad)."""
+
+    amplitude_m: float = 0.1
+    frequency_hz: Positive = 0.5
+    offset_m: float = 0.0
+    phase_rad: float = 0.0
+
+
+class WaypointsReference(_Section, tag_field="kind", tag="waypoints"):
+    """x_ref passes through ``points`` = [[time_s, position_m], ...], joined by minimum-jerk segments.
+
+    Before the first point x_ref is the first position; after the last, the last position.
+    """
+
+    points: list[tuple[NonNegative, float]]
+
+    def __post_init__(self) -> None:
+        if not self.points:
+            raise ValueError("points must hold at least one [time_s, position_m] pair")
+        times = [p[0] for p in self.points]
+        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            raise ValueError("waypoint times must be strictly increasing")
+
+
+Reference = StepReference | RampReference | SineReference | WaypointsReference
+
+
+class Operator(_Section):
+    """The emulated human: F_H = sat(H(s) (x_ref - x_M)), H(s) = Kd (Td s + 1) / (T_PL s + 1)."""
+
+    gain_N_per_m: Positive = 500.0
+    lead_s: NonNegative = 1.0
+    lag_s: Positive = 0.1
+    force_limit_N: Positive = 100.0
+    reference: Reference = field(default_factory=StepReference)
+
+
+class NoForce(_Section, tag_field="kind", tag="none"):
+    """No environmental force."""
+
+
+class ConstantForce(_Section, tag_field="kind", tag="constant"):
+    """F_E = force_N at all times."""
+
+    force_N: float = 1.0
+
+
+class StepForce(_Section, tag_field="kind", tag="step"):
+    """F_E jumps from ``initial_N`` to ``force_N`` at ``at_s``."""
+
+    force_N: float = 1.0
+    at_s: NonNegative = 0.0
+    initial_N: float = 0.0
+
+
+class SineForce(_Section, tag_field="kind", tag="sine"):
+    """F_E = offset_N + amplitude_N sin(2 pi frequency_hz t + phase_rad)."""
+
+    amplitude_N: float = 0.5
+    frequency_hz: Positive = 1.0
+    offset_N: float = 0.0
+    phase_rad: float = 0.0
+
+
+class Wall(_Section, tag_field="kind", tag="wall"):
+    """A one-sided spring-damper occupying x >= position_m (side "above") or x <= position_m ("below").
+
+    In contact the wall pushes with -k (x - position_m) - c v, and never pulls: when that force would
+    point into the wall (fast retraction) the contact is released.
+    """
+
+    position_m: float = 0.2
+    stiffness_N_per_m: Positive = 1000.0
+    damping_Ns_per_m: NonNegative = 0.0
+    side: Literal["above", "below"] = "above"
+
+
+EnvironmentTerm = NoForce | ConstantForce | StepForce | SineForce | Wall
+
+
+class SumForce(_Section, tag_field="kind", tag="sum"):
+    """F_E is the sum of ``terms`` (any kinds except ``sum``)."""
+
+    terms: list[EnvironmentTerm]
+
+
+Environment = EnvironmentTerm | SumForce
+
+
+class LinkDirection(_Section):
+    """Impairment of one direction of the link."""
+
+    delay_ms: NonNegative = 0.0
+    jitter_ms: NonNegative = 0.0
+    loss: Probability = 0.0
+
+
+class Link(_Section):
+    """Both directions of the link between the stations."""
+
+    master_to_slave: LinkDirection = field(default_factory=LinkDirection)
+    slave_to_master: LinkDirection = field(default_factory=LinkDirection)
+
+
+class Limits(_Section):
+    """Bounds beyond which a run is declared unstable."""
+
+    position_bound_m: Positive = 1000.0
+
+
+class Scenario(_Section):
+    """A whole scenario file."""
+
+    duration_s: Positive
+    name: str = ""
+    seed: int = 0
+    timing: Timing = field(default_factory=Timing)
+    plant: Plant = field(default_factory=Plant)
+    controller: Controller = field(default_factory=Controller)
+    operator: Operator = field(default_factory=Operator)
+    environment: Environment = field(default_factory=NoForce)
+    link: Link = field(default_factory=Link)
+    limits: Limits = field(default_factory=Limits)
+
+    @property
+    def tick_s(self) -> float:
+        """Length of one tick in seconds."""
+        return 1.0 / self.timing.rate_hz
+
+    @property
+    def ticks(self) -> int:
+        """Number of ticks in the run, N = duration_s * rate_hz."""
+        return whole_ticks(self.duration_s, self.timing.rate_hz)
+
+    @property
+    def period_ticks(self) -> int:
+        """Ticks per switching period T."""
+        return whole_ticks(self.controller.period_s, self.timing.rate_hz)
+
+    @property
+    def estimation_ticks(self) -> int:
+        """Ticks in the estimation phase T0."""
+        return whole_ticks(self.controller.estimation_s, self.timing.rate_hz)
+
+
+def whole_ticks(duration_s: float, rate_hz: float) -> int:
+    """Number of ticks in ``duration_s``, rounded to the nearest whole number.
+
+    Parameters
+    ----------
+    duration_s : float
+        A duration that :func:`semantic_errors` has checked to be a whole number of ticks.
+    rate_hz : float
+        The tick rate.
+
+    Returns
+    -------
+    int
+        ``round(duration_s * rate_hz)``.
+    """
+    return round(duration_s * rate_hz)
+
+
+def _is_whole_ticks(duration_s: float, rate_hz: float) -> bool:
+    ticks = duration_s * rate_hz
+    return round(ticks) >= 1 and math.isclose(ticks, round(ticks), rel_tol=TICK_MULTIPLE_TOLERANCE)
+
+
+def environment_terms(environment: Environment) -> list[EnvironmentTerm]:
+    """Flatten an environment into its terms.
+
+    Parameters
+    ----------
+    environment : Environment
+        A single term or a ``sum``.
+
+    Returns
+    -------
+    list of EnvironmentTerm
+        The terms whose forces add up to F_E.
+    """
+    if isinstance(environment, SumForce):
+        return list(environment.terms)
+    return [environment]
+
+
+def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
+    """Check the relations between fields that the field types cannot express.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario that decoded successfully.
+
+    Returns
+    -------
+    list of (str, str)
+        ``(dotted key, reason)`` for every violated rule; empty when the scenario is valid.
+    """
+    errors: list[tuple[str, str]] = []
+    rate = scenario.timing.rate_hz
+    ctrl = scenario.controller
+    for key, value in (
+        ("duration_s", scenario.duration_s),
+        ("controller.period_s", ctrl.period_s),
+        ("controller.estimation_s", ctrl.estimation_s),
+    ):
+        if not _is_whole_ticks(value, rate):
+            errors.append(
+                (key, f"{value!r} s is not a whole number of ticks at timing.rate_hz = {rate!r} "
+                      f"({value * rate:.6g} ticks)")
+            )
+    if ctrl.estimation_s >= ctrl.period_s:
+        errors.append(
+            ("controller.estimation_s",
+             f"T0 = {ctrl.estimation_s!r} s must be shorter than the period T = {ctrl.period_s!r} s")
+        )
+    low, high = ctrl.mass_range_kg
+    mass = scenario.plant.slave_mass_kg
+    if not low <= mass <= high:
+        errors.append(
+            ("plant.slave_mass_kg",
+             f"{mass!r} kg is outside controller.mass_range_kg = [{low!r}, {high!r}], "
+             "the uncertainty the controller is designed for")
+        )
+    walls = [t for t in environment_terms(scenario.environment) if isinstance(t, Wall)]
+    if len(walls) > MAX_WALLS:
+        errors.append(("environment.terms", f"{len(walls)} walls; at most {MAX_WALLS} are supported"))
+    for direction in ("master_to_slave", "slave_to_master"):
+        link: LinkDirection = getattr(scenario.link, direction)
+        for name in ("jitter_ms", "loss"):
+            if getattr(link, name) != 0.0:
+                errors.append(
+                    (f"link.{direction}.{name}",
+                     "jitter and loss are not implemented yet: this version models a fixed delay only")
+                )
+    return errors

@@ -1,0 +1,208 @@
+"""Reading a scenario file: TOML, command-line overrides, and errors that name file, key and reason."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from common.config import Scenario, semantic_errors
+
+
+class ConfigError(Exception):
+    """A scenario that cannot be used, with the file, the key and the reason.
+
+    Parameters
+    ----------
+    source : str
+        The file (and the overrides, when they are involved) the error is about.
+    key : str
+        The dotted key, or ``""`` when the error concerns the whole file.
+    reason : str
+        What is wrong, in words a user can act on.
+    """
+
+    def __init__(self, source: str, key: str, reason: str) -> None:
+        self.source = source
+        self.key = key
+        self.reason = reason
+        where = f"{source}: {key}" if key else source
+        super().__init__(f"{where}: {reason}")
+
+
+_MSGSPEC_PATH = re.compile(r"^(?P<reason>.*) - at `\$(?P<path>[^`]*)`$", re.DOTALL)
+_UNKNOWN_FIELD = re.compile(r"^Object contains unknown field `(?P<name>[^`]+)`$")
+
+
+def _dotted(path: str) -> str:
+    """Turn msgspec's ``.a.b[0].c`` into ``a.b[0].c``."""
+    return path[1:] if path.startswith(".") else path
+
+
+def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
+    """Split a msgspec validation error into (dotted key, reason)."""
+    text = str(error)
+    match = _MSGSPEC_PATH.match(text)
+    if not match:
+        return "", text
+    reason, key = match["reason"], _dotted(match["path"])
+    unknown = _UNKNOWN_FIELD.match(reason)
+    if unknown:
+        key = f"{key}.{unknown['name']}" if key else unknown["name"]
+        reason = "unknown key"
+    return key, reason
+
+
+def parse_override(text: str) -> tuple[list[str | int], Any]:
+    """Parse one ``--set KEY=VALUE`` argument.
+
+    Parameters
+    ----------
+    text : str
+        ``dotted.key=value``; the value is read as a TOML value (``5``, ``1e5``, ``true``, ``[0.1, 10]``,
+        ``{kind = "ramp"}``, ``"text"``), and taken as a bare string when it is not valid TOML, so that
+        ``controller.feedback=continuous`` works without quotes. A numeric key segment indexes a list.
+
+    Returns
+    -------
+    tuple
+        The key path and the value.
+
+    Raises
+    ------
+    ValueError
+        When the argument has no ``=`` or an empty key segment.
+    """
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ValueError(f"--set {text!r}: expected KEY=VALUE, for example controller.K2=5")
+    segments = key.split(".")
+    if any(not s for s in segments):
+        raise ValueError(f"--set {text!r}: empty segment in key {key!r}")
+    try:
+        value = tomllib.loads(f"value = {raw.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    path: list[str | int] = [int(s) if s.isdigit() else s for s in segments]
+    return path, value
+
+
+def apply_override(document: dict[str, Any], path: list[str | int], value: Any) -> None:
+    """Set ``value`` at ``path`` inside a decoded TOML document, creating tables as needed.
+
+    Parameters
+    ----------
+    document : dict
+        The raw TOML document, modified in place.
+    path : list of str or int
+        Key path; integers index lists.
+    value : Any
+        The new value.
+
+    Raises
+    ------
+    ValueError
+        When the path runs through a value that is neither a table nor a list, or past a list's end.
+    """
+    node: Any = document
+    for depth, segment in enumerate(path[:-1]):
+        shown = ".".join(map(str, path[: depth + 1]))
+        if isinstance(segment, int):
+            if not isinstance(node, list) or segment >= len(node):
+                raise ValueError(f"{shown}: no list element {segment} to override")
+            node = node[segment]
+        else:
+            if not isinstance(node, dict):
+                raise ValueError(f"{shown}: cannot set a key inside a value that is not a table")
+            node = node.setdefault(segment, {})
+    last = path[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise ValueError(f"{'.'.join(map(str, path))}: no list element {last} to override")
+        node[last] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ValueError(f"{'.'.join(map(str, path))}: cannot set a key inside a value that is not a table")
+
+
+def scenario_from_document(document: dict[str, Any], source: str, default_name: str = "") -> Scenario:
+    """Validate a decoded document into a :class:`Scenario`.
+
+    Parameters
+    ----------
+    document : dict
+        The TOML document with any overrides applied.
+    source : str
+        How to name the origin of the document in errors.
+    default_name : str
+        Scenario name to use when the document has none.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ConfigError
+        On the first decoding error, or listing every semantic error.
+    """
+    if default_name and "name" not in document:
+        document = {**document, "name": default_name}
+    try:
+        scenario = msgspec.convert(document, Scenario)
+    except msgspec.ValidationError as error:
+        key, reason = _explain(error)
+        raise ConfigError(source, key, reason) from None
+    problems = semantic_errors(scenario)
+    if problems:
+        key, reason = problems[0]
+        extra = "".join(f"\n  {k}: {r}" for k, r in problems[1:])
+        raise ConfigError(source, key, reason + extra)
+    return scenario
+
+
+def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Read, override and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML scenario file.
+    overrides : sequence of str
+        ``KEY=VALUE`` strings, applied in order (see :func:`parse_override`).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ConfigError
+        When the file cannot be read or parsed, an override is malformed, or validation fails.
+    """
+    path = Path(path)
+    source = str(path)
+    try:
+        document = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(source, "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(source, "", f"cannot read the file: {error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(source, "", f"invalid TOML: {error}") from None
+    if overrides:
+        source = f"{path} (with --set {' --set '.join(overrides)})"
+        for text in overrides:
+            try:
+                key_path, value = parse_override(text)
+                apply_override(document, key_path, value)
+            except ValueError as error:
+                raise ConfigError(source, "", str(error)) from None
+    return scenario_from_document(document, source, default_name=path.stem)

@@ -1,0 +1,97 @@
+"""The master station's core: the emulated operator and the master robot, one tick at a time.
+
+Pure and deterministic: no clocks, no I/O. A runtime calls :meth:`MasterCore.step` once per tick with the
+feedback force to display over that tick (held between arrivals), and publishes the state at each tick
+boundary. The operator's saturation is located inside the tick (:mod:`common.exact_flow`), so the
+integration is exact for the piecewise-linear model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from common.config import Scenario
+from common.exact_flow import CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, TickPieces
+from common.models import (
+    MASTER_LINEAR,
+    MASTER_SATURATED_HIGH,
+    MASTER_SATURATED_LOW,
+    OperatorModel,
+    master_systems,
+)
+from common.signals import reference_signal
+
+
+class MasterCore:
+    """Operator F_H = sat(H(s)(x_ref - x_M)) and master plant m_M x_M'' = F_H + F_fb.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    levels : int
+        Binary subdivisions of a tick for locating saturation changes.
+    """
+
+    def __init__(self, scenario: Scenario, levels: int = DEFAULT_LEVELS) -> None:
+        self._tick_s = scenario.tick_s
+        self._operator = OperatorModel.from_config(scenario.operator)
+        self._reference = reference_signal(scenario.operator.reference)
+        self._flow = ModalFlow(
+            master_systems(scenario.plant.master_mass_kg, self._operator),
+            (CUBIC, CONSTANT, CONSTANT),
+            self._tick_s,
+            levels,
+        )
+        self._pieces = TickPieces(self._reference.breakpoints, self._tick_s, self._flow.units)
+        self._state: tuple[float, ...] = (0.0, 0.0, 0.0)
+        self.tick = 0
+
+    def _mode_of(self, state: Sequence[float], inputs: Sequence[float]) -> int:
+        force = self._operator.linear_force_N(inputs[0] - state[0], state[2])
+        limit = self._operator.force_limit_N
+        if force > limit:
+            return MASTER_SATURATED_HIGH
+        if force < -limit:
+            return MASTER_SATURATED_LOW
+        return MASTER_LINEAR
+
+    def step(self, feedback_force_N: float) -> None:
+        """Advance one tick with the given feedback force applied to the master.
+
+        Parameters
+        ----------
+        feedback_force_N : float
+            The force displayed to the operator over this tick.
+        """
+        reference = self._reference
+        segments = []
+        for units, t_a, t_b in self._pieces.pieces(self.tick):
+            span = t_b - t_a
+            segments.append((units, (
+                reference.value(t_a),
+                reference.value(t_a + NODES[1] * span),
+                reference.value(t_a + NODES[2] * span),
+                reference.left_value(t_b),
+                feedback_force_N,
+                1.0,
+            )))
+        self._state = self._flow.advance(self._state, segments, self._mode_of)
+        self.tick += 1
+
+    @property
+    def state(self) -> tuple[float, float, float]:
+        """(x_M, v_M, z) at the current tick boundary; z is the operator's lag-filter state."""
+        x, v, z = self._state
+        return x, v, z
+
+    @property
+    def reference_m(self) -> float:
+        """x_ref at the current tick boundary."""
+        return self._reference.value(self.tick * self._tick_s)
+
+    @property
+    def operator_force_N(self) -> float:
+        """F_H at the current tick boundary."""
+        x, _, z = self.state
+        return self._operator.force_N(self.reference_m - x, z)

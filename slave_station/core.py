@@ -1,0 +1,178 @@
+"""The slave station's core: switching controller, slave robot and environment, one tick at a time.
+
+Pure and deterministic: no clocks, no I/O. A runtime calls :meth:`SlaveCore.step` once per tick with the
+newest master sample it has, and reads the outputs (the held estimate, the force to display, the true
+F_E for the recording) at each tick boundary. The slave's continuous-time loop, including the stiff
+phase-1 observer, is integrated exactly (:mod:`common.exact_flow`).
+
+Within a tick the master sample (x_M, v_M) is extrapolated as x_M + v_M (t - t_k), v_M held: the PD law
+then sees a position that moves with the master instead of a staircase.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from common.config import Scenario
+from common.controller import ESTIMATION, TRACKING, SwitchingSchedule, control_law, displayed_force_N
+from common.exact_flow import AFFINE, CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, ModeFunction, TickPieces
+from common.models import WallModel
+from common.signals import environment_time_signal, environment_walls
+
+_PHASES = (ESTIMATION, TRACKING)
+
+
+class SlaveCore:
+    """Controller C, slave plant m_S x_S'' = F_E + u, and environment F_E.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    levels : int
+        Binary subdivisions of a tick for locating contact and saturation changes.
+    """
+
+    def __init__(self, scenario: Scenario, levels: int = DEFAULT_LEVELS) -> None:
+        controller = scenario.controller
+        self._schedule = SwitchingSchedule(scenario.period_ticks, scenario.estimation_ticks)
+        self._feedback = controller.feedback
+        self._k0 = controller.K0
+        self._tick_s = scenario.tick_s
+        self._force = environment_time_signal(scenario.environment)
+        self._walls = [WallModel.from_config(w) for w in environment_walls(scenario.environment)]
+        self._limit = scenario.plant.slave_force_limit_N
+        self._wall_sets = 1 << len(self._walls)
+        self._saturation_modes = 1 if self._limit is None else 3
+        mass = scenario.plant.slave_mass_kg
+        systems = []
+        for phase in _PHASES:
+            kx, kw = control_law(phase, controller)
+            for contacts in range(self._wall_sets):
+                for saturation in range(self._saturation_modes):
+                    systems.append(self._system(mass, kx, kw, contacts, saturation))
+        self._flow = ModalFlow(systems, (AFFINE, CONSTANT, CUBIC, CONSTANT), self._tick_s, levels)
+        self._pieces = TickPieces(self._force.breakpoints, self._tick_s, self._flow.units)
+        self._mode_functions = {
+            phase: self._mode_function(index, *control_law(phase, controller))
+            for index, phase in enumerate(_PHASES)
+        }
+        self._state_dependent = bool(self._walls) or self._limit is not None
+        self._state: tuple[float, ...] = (0.0, 0.0)
+        self._phase_one_tick_mean_N: float | None = None
+        self.tick = 0
+        self.held_estimate_N = 0.0
+
+    def _system(
+        self, mass_kg: float, kx: np.ndarray, kw: np.ndarray, contacts: int, saturation: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        a = np.array([[0.0, 1.0], [0.0, 0.0]])
+        b = np.zeros((2, 4))
+        b[1, 2] = 1.0
+        for i, wall in enumerate(self._walls):
+            if contacts >> i & 1:
+                a[1, 0] -= wall.stiffness_N_per_m
+                a[1, 1] -= wall.damping_Ns_per_m
+                b[1, 3] += wall.stiffness_N_per_m * wall.position_m
+        if saturation == 0:
+            a[1] += kx
+            b[1] += kw
+        else:
+            b[1, 3] += (1.0 if saturation == 1 else -1.0) * float(self._limit or 0.0)
+        a[1] /= mass_kg
+        b[1] /= mass_kg
+        return a, b
+
+    def _mode_function(self, phase_index: int, kx: np.ndarray, kw: np.ndarray) -> ModeFunction:
+        walls, limit = self._walls, self._limit
+        base, saturation_modes = phase_index * self._wall_sets, self._saturation_modes
+        kx0, kx1 = float(kx[0]), float(kx[1])
+        kw_list = [float(k) for k in kw]
+
+        def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
+            x, v = state
+            contacts = 0
+            for i, wall in enumerate(walls):
+                if wall.in_contact(x, v):
+                    contacts |= 1 << i
+            saturation = 0
+            if limit is not None:
+                u = kx0 * x + kx1 * v + sum(k * w for k, w in zip(kw_list, inputs, strict=True))
+                saturation = 1 if u > limit else 2 if u < -limit else 0
+            return (base + contacts) * saturation_modes + saturation
+
+        return mode_of
+
+    def step(self, master_position_m: float, master_velocity_m_per_s: float) -> None:
+        """Advance one tick, tracking the given master sample.
+
+        Parameters
+        ----------
+        master_position_m, master_velocity_m_per_s : float
+            The newest master state the station has (held between arrivals).
+        """
+        tick = self.tick
+        phase = self._schedule.phase(tick)
+        t_start = tick * self._tick_s
+        force = self._force
+        segments = []
+        for units, t_a, t_b in self._pieces.pieces(tick):
+            span = t_b - t_a
+            segments.append((units, (
+                master_position_m + master_velocity_m_per_s * (t_a - t_start),
+                master_velocity_m_per_s * span,
+                master_velocity_m_per_s,
+                force.value(t_a),
+                force.value(t_a + NODES[1] * span),
+                force.value(t_a + NODES[2] * span),
+                force.left_value(t_b),
+                1.0,
+            )))
+        position_before = self._state[0]
+        mode_of = self._mode_functions[phase]
+        if self._state_dependent or len(segments) > 1:
+            self._state = self._flow.advance(self._state, segments, mode_of)
+        else:
+            features = segments[0][1]
+            self._state = self._flow.step(mode_of(self._state, features), self._state, features)
+        if phase == ESTIMATION:
+            self._phase_one_tick_mean_N = self._k0 * (self._state[0] - position_before) / self._tick_s
+        else:
+            self._phase_one_tick_mean_N = None
+        if self._schedule.ends_estimation(tick):
+            self.held_estimate_N = self.instantaneous_estimate_N
+        self.tick = tick + 1
+
+    @property
+    def state(self) -> tuple[float, float]:
+        """(x_S, v_S) at the current tick boundary."""
+        return self._state[0], self._state[1]
+
+    @property
+    def phase(self) -> int:
+        """The phase of the tick about to run."""
+        return self._schedule.phase(self.tick)
+
+    @property
+    def cycle(self) -> int:
+        """The period index of the tick about to run."""
+        return self._schedule.cycle(self.tick)
+
+    @property
+    def instantaneous_estimate_N(self) -> float:
+        """The observer's live estimate K0 v_S (meaningful in phase 1)."""
+        return self._k0 * self._state[1]
+
+    @property
+    def display_force_N(self) -> float:
+        """The force the master should display over the coming tick, for the feedback variant."""
+        return displayed_force_N(self._feedback, self.held_estimate_N, self._phase_one_tick_mean_N)
+
+    @property
+    def environment_force_N(self) -> float:
+        """The true F_E at the current tick boundary (ground truth, for recording and metrics)."""
+        x, v = self.state
+        t = self.tick * self._tick_s
+        return self._force.value(t) + sum(w.force_N(x, v) for w in self._walls)
