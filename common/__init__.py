@@ -1,0 +1,1 @@
+"""Shared by both stations: configuration, messages, models, the controller, metrics."""

@@ -3,11 +3,13 @@
 Every struct forbids unknown fields, so a misspelt key is an error rather than a silently ignored setting.
 Field-level ranges are declared with ``msgspec.Meta`` and checked while decoding; relations between fields
 (T0 < T, whole numbers of ticks, the slave mass inside the design range) are checked by
-:func:`semantic_errors` after decoding, so that each error can name the key it is about.
+:func:`semantic_errors` after decoding, so that each error can name the key it is about. Checks inside
+one table are made in ``__post_init__``, whose messages start with ``field:`` for the same reason.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -57,7 +59,7 @@ class Controller(_Section):
 
     def __post_init__(self) -> None:
         if self.mass_range_kg[0] > self.mass_range_kg[1]:
-            raise ValueError("mass_range_kg must be [low, high] with low <= high")
+            raise ValueError("mass_range_kg: must be [low, high] with low <= high")
 
 
 class StepReference(_Section, tag_field="kind", tag="step"):
@@ -96,10 +98,10 @@ class WaypointsReference(_Section, tag_field="kind", tag="waypoints"):
 
     def __post_init__(self) -> None:
         if not self.points:
-            raise ValueError("points must hold at least one [time_s, position_m] pair")
+            raise ValueError("points: must hold at least one [time_s, position_m] pair")
         times = [p[0] for p in self.points]
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
-            raise ValueError("waypoint times must be strictly increasing")
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError("points: waypoint times must be strictly increasing")
 
 
 Reference = StepReference | RampReference | SineReference | WaypointsReference

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from math import comb, factorial
+from operator import itemgetter
 
 import numpy as np
 from scipy.linalg import expm
@@ -40,7 +41,8 @@ ModeFunction = Callable[[Sequence[float], Sequence[float]], int]
 
 #: Input channel kinds. A channel's *features* are what the caller supplies for one piece of a tick, in
 #: normalised time s in [0, 1]: CUBIC, its values at :data:`NODES` (4 features); AFFINE, w(0) and
-#: w(1) - w(0) (2 features); CONSTANT, w (1 feature).
+#: w(1) (2 features); CONSTANT, w (1 feature). Every kind has its start and end values among its
+#: features, so a mode check at either end of a piece needs no arithmetic.
 CUBIC, AFFINE, CONSTANT = 4, 2, 1
 
 
@@ -141,6 +143,9 @@ class ModalFlow:
         ]
         self._compact = [self._compact_map(per_level[0]) for per_level in self.maps]
         self._dot = _unrolled_dot(self.state_size, self.state_size + sum(self.channels))
+        offsets = [sum(self.channels[:i]) for i in range(self.input_size)]
+        self._start_inputs = itemgetter(*offsets)
+        self._end_inputs = itemgetter(*[o + kind - 1 for o, kind in zip(offsets, self.channels, strict=True)])
         self._vector = np.zeros(self.state_size + 4 * self.input_size)
 
     def _compact_map(self, full: np.ndarray) -> tuple[tuple[float, ...], ...]:
@@ -151,8 +156,11 @@ class ModalFlow:
             g = full[:, n + channel :: p]  # (n, 4): the columns of c_0..c_3 of this channel
             if kind == CUBIC:
                 columns.append(g @ FIT)
+            elif kind == AFFINE:
+                # w(s) = w0 + (w1 - w0) s: c_0 = w0, c_1 = w1 - w0.
+                columns.append(np.column_stack([g[:, 0] - g[:, 1], g[:, 1]]))
             else:
-                columns.append(g[:, :kind])
+                columns.append(g[:, :1])
         return tuple(tuple(float(x) for x in row) for row in np.hstack(columns))
 
     def coefficients(self, features: Sequence[float]) -> np.ndarray:
@@ -172,11 +180,16 @@ class ModalFlow:
         at = 0
         for channel, kind in enumerate(self.channels):
             values = np.asarray(features[at : at + kind], dtype=float)
-            coeffs[:kind, channel] = FIT @ values if kind == CUBIC else values
+            if kind == CUBIC:
+                coeffs[:, channel] = FIT @ values
+            elif kind == AFFINE:
+                coeffs[:2, channel] = values[0], values[1] - values[0]
+            else:
+                coeffs[0, channel] = values[0]
             at += kind
         return coeffs
 
-    def start_inputs(self, features: Sequence[float]) -> list[float]:
+    def start_inputs(self, features: Sequence[float]) -> tuple[float, ...]:
         """The input values at the start (s = 0) of a piece.
 
         Parameters
@@ -186,16 +199,13 @@ class ModalFlow:
 
         Returns
         -------
-        list of float
+        tuple of float
             One value per channel.
         """
-        inputs, at = [], 0
-        for kind in self.channels:
-            inputs.append(features[at])
-            at += kind
-        return inputs
+        values = self._start_inputs(features)
+        return values if isinstance(values, tuple) else (values,)
 
-    def end_inputs(self, features: Sequence[float]) -> list[float]:
+    def end_inputs(self, features: Sequence[float]) -> tuple[float, ...]:
         """The input values at the end (s = 1) of a piece.
 
         Parameters
@@ -205,14 +215,11 @@ class ModalFlow:
 
         Returns
         -------
-        list of float
+        tuple of float
             One value per channel.
         """
-        inputs, at = [], 0
-        for kind in self.channels:
-            inputs.append(features[at + 3] if kind == CUBIC else sum(features[at : at + kind]))
-            at += kind
-        return inputs
+        values = self._end_inputs(features)
+        return values if isinstance(values, tuple) else (values,)
 
     def propagate(self, mode: int, level: int, state: Sequence[float], coeffs: np.ndarray) -> list[float]:
         """Advance over one chunk of length ``tick / 2**level`` in one mode.

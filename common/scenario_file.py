@@ -35,6 +35,8 @@ class ConfigError(Exception):
 
 _MSGSPEC_PATH = re.compile(r"^(?P<reason>.*) - at `\$(?P<path>[^`]*)`$", re.DOTALL)
 _UNKNOWN_FIELD = re.compile(r"^Object contains unknown field `(?P<name>[^`]+)`$")
+#: ``__post_init__`` checks (common.config) start their message with the field they are about.
+_FIELD_PREFIX = re.compile(r"^(?P<name>[A-Za-z_]\w*): (?P<reason>.*)$", re.DOTALL)
 
 
 def _dotted(path: str) -> str:
@@ -50,10 +52,14 @@ def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
         return "", text
     reason, key = match["reason"], _dotted(match["path"])
     unknown = _UNKNOWN_FIELD.match(reason)
+    prefixed = _FIELD_PREFIX.match(reason)
     if unknown:
-        key = f"{key}.{unknown['name']}" if key else unknown["name"]
-        reason = "unknown key"
-    return key, reason
+        name, reason = unknown["name"], "unknown key"
+    elif prefixed:
+        name, reason = prefixed["name"], prefixed["reason"]
+    else:
+        return key, reason
+    return (f"{key}.{name}" if key else name), reason
 
 
 def parse_override(text: str) -> tuple[list[str | int], Any]:

@@ -85,6 +85,7 @@ class Jump(Signal):
 
     @property
     def breakpoints(self) -> tuple[float, ...]:  # type: ignore[override]
+        """Where the signal may jump or kink."""
         return (self.at_s,)
 
     def value(self, t_s: float) -> float:  # noqa: D102
@@ -105,6 +106,7 @@ class Ramp(Signal):
 
     @property
     def breakpoints(self) -> tuple[float, ...]:  # type: ignore[override]
+        """Where the signal may jump or kink."""
         return (self.start_s, self.start_s + self.duration_s)
 
     def value(self, t_s: float) -> float:  # noqa: D102
@@ -122,7 +124,8 @@ class Sine(Signal):
     phase_rad: float = 0.0
 
     def value(self, t_s: float) -> float:  # noqa: D102
-        return self.offset + self.amplitude * math.sin(2.0 * math.pi * self.frequency_hz * t_s + self.phase_rad)
+        angle = 2.0 * math.pi * self.frequency_hz * t_s + self.phase_rad
+        return self.offset + self.amplitude * math.sin(angle)
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,7 @@ class MinimumJerkPath(Signal):
 
     @property
     def breakpoints(self) -> tuple[float, ...]:  # type: ignore[override]
+        """Where the signal may jump or kink."""
         return tuple(t for t, _ in self.points)
 
     def value(self, t_s: float) -> float:  # noqa: D102
@@ -155,6 +159,7 @@ class Total(Signal):
 
     @property
     def breakpoints(self) -> tuple[float, ...]:  # type: ignore[override]
+        """Where the signal may jump or kink."""
         return tuple(sorted({b for p in self.parts for b in p.breakpoints}))
 
     def value(self, t_s: float) -> float:  # noqa: D102

@@ -1,0 +1,1 @@
+"""The master station: the operator and the master robot."""

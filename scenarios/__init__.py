@@ -1,0 +1,1 @@
+"""The scenario runner, the link model, reports, and the bundled scenario files."""

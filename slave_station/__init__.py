@@ -1,0 +1,1 @@
+"""The slave station: the slave robot, its environment and the switching controller."""

@@ -17,7 +17,16 @@ import numpy as np
 
 from common.config import Scenario
 from common.controller import ESTIMATION, TRACKING, SwitchingSchedule, control_law, displayed_force_N
-from common.exact_flow import AFFINE, CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, ModeFunction, TickPieces
+from common.exact_flow import (
+    AFFINE,
+    CONSTANT,
+    CUBIC,
+    DEFAULT_LEVELS,
+    NODES,
+    ModalFlow,
+    ModeFunction,
+    TickPieces,
+)
 from common.models import WallModel
 from common.signals import environment_time_signal, environment_walls
 
@@ -122,7 +131,7 @@ class SlaveCore:
             span = t_b - t_a
             segments.append((units, (
                 master_position_m + master_velocity_m_per_s * (t_a - t_start),
-                master_velocity_m_per_s * span,
+                master_position_m + master_velocity_m_per_s * (t_b - t_start),
                 master_velocity_m_per_s,
                 force.value(t_a),
                 force.value(t_a + NODES[1] * span),

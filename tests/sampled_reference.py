@@ -42,10 +42,7 @@ def paper_reference_run(
         xm, vm, z, xs, vs = y
         e = x_ref - xm
         f_h = min(max(kd * td / tpl * e + kd * (1 - td / tpl) * z, -f_max), f_max)
-        if phase == 1:
-            u = -K0 * vs
-        else:
-            u = K1 * (xm0 + vm0 * (t - t_k) - xs) + K2 * (vm0 - vs)
+        u = -K0 * vs if phase == 1 else K1 * (xm0 + vm0 * (t - t_k) - xs) + K2 * (vm0 - vs)
         return [vm, (f_h + f_fb) / mass_kg, (e - z) / tpl, vs, (environment(t) + u) / mass_kg]
 
     def jac(t, y, phase, t_k, xm0, vm0, f_fb):

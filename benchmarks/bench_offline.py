@@ -1,0 +1,75 @@
+"""Speed of the core logic and of the offline runtime (issue: core library).
+
+Prints, for this machine and this run:
+- the cost of one slave-core tick and one master-core tick, in microseconds (median of repeats);
+- the wall time of the paper example offline (10 s at 1 kHz) and its ratio to real time;
+- as a baseline measured in the same run, the cost of one bare 2x18 numpy matrix-vector product, so
+  that figures from different machines can be compared.
+
+Run: ``.venv/bin/python benchmarks/bench_offline.py [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.scenario_file import load_scenario
+from master_station.core import MasterCore
+from scenarios.offline import run_offline
+from slave_station.core import SlaveCore
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
+
+
+def per_tick_us(step: callable, ticks: int) -> float:
+    start = time.perf_counter()
+    for _ in range(ticks):
+        step()
+    return (time.perf_counter() - start) / ticks * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=5, help="repeats of each measurement (default 5)")
+    parser.add_argument("--ticks", type=int, default=20000, help="ticks per core measurement (default 20000)")
+    args = parser.parse_args()
+    scenario = load_scenario(PAPER)
+
+    matrix, vector = np.random.default_rng(0).random((2, 18)), np.random.default_rng(1).random(18)
+    baseline = statistics.median(
+        per_tick_us(lambda: matrix @ vector, args.ticks) for _ in range(args.repeats)
+    )
+
+    slave_us, master_us = [], []
+    for _ in range(args.repeats):
+        slave = SlaveCore(scenario)
+        slave_us.append(per_tick_us(lambda s=slave: s.step(0.1, 0.05), args.ticks))
+        master = MasterCore(scenario)
+        master_us.append(per_tick_us(lambda m=master: m.step(0.3), args.ticks))
+
+    walls = []
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        run_offline(scenario)
+        walls.append(time.perf_counter() - start)
+    wall = statistics.median(walls)
+
+    print(f"baseline: numpy 2x18 matrix @ vector        {baseline:8.2f} us")
+    print(f"slave core, one tick (paper example)        {statistics.median(slave_us):8.2f} us"
+          f"   ({statistics.median(slave_us) / baseline:.1f}x baseline)")
+    print(f"master core, one tick (paper example)       {statistics.median(master_us):8.2f} us"
+          f"   ({statistics.median(master_us) / baseline:.1f}x baseline)")
+    print(f"offline paper example, {scenario.duration_s:g} s at {scenario.timing.rate_hz:g} Hz: "
+          f"{wall:.3f} s wall, {scenario.duration_s / wall:.0f}x real time "
+          f"({wall / scenario.ticks * 1e6:.1f} us per tick, both stations and messages)")
+
+
+if __name__ == "__main__":
+    main()

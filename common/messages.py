@@ -1,0 +1,91 @@
+"""Wire messages between the stations, and the keys they travel on (DESIGN 3.4).
+
+Every message is a msgspec Struct encoded as MessagePack, with a schema version, the sender's epoch and
+sequence number, and its monotonic and wall-clock timestamps in nanoseconds. The offline runtime
+exchanges the same structs, so recordings of both runtimes have the same channels and schemas.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+
+class Message(msgspec.Struct, kw_only=True):
+    """Fields common to every message."""
+
+    schema_version: int = SCHEMA_VERSION
+    epoch: int = 0
+    seq: int
+    mono_ns: int
+    wall_ns: int
+
+
+class MasterState(Message, kw_only=True):
+    """The master's state at a tick boundary, and the feedback force it applies over that tick."""
+
+    position_m: float
+    velocity_m_per_s: float
+    operator_force_N: float
+    feedback_force_N: float
+    reference_m: float
+
+
+class SlaveFeedback(Message, kw_only=True):
+    """What the slave streams back: the held estimate and the force the master should display."""
+
+    held_estimate_N: float
+    display_force_N: float
+    phase: int
+    cycle: int
+    slave_position_m: float
+    master_seq: int
+    master_mono_ns: int
+    valid: bool = True
+
+
+class SlaveTruth(Message, kw_only=True):
+    """Ground truth at the slave, for the recording only: no station may use it."""
+
+    environment_force_N: float
+    slave_position_m: float
+    slave_velocity_m_per_s: float
+    instantaneous_estimate_N: float
+    held_estimate_N: float
+    phase: int
+
+
+class LinkDecision(Message, kw_only=True):
+    """What the link did with one message: delivered at ``delivered_ns``, or dropped."""
+
+    direction: str
+    message_seq: int
+    sent_ns: int
+    delivered_ns: int
+    dropped: bool
+
+
+def key(pair: str, name: str) -> str:
+    """The Zenoh key of one stream of a master-slave pair.
+
+    Parameters
+    ----------
+    pair : str
+        The pair's id.
+    name : str
+        The stream, e.g. ``"master/state"``.
+
+    Returns
+    -------
+    str
+        ``teleop/<pair>/<name>``.
+    """
+    return f"teleop/{pair}/{name}"
+
+
+MASTER_STATE = "master/state"
+SLAVE_FEEDBACK = "slave/feedback"
+SLAVE_TRUTH = "slave/truth"
+LINK_MASTER_TO_SLAVE = "link/master_to_slave"
+LINK_SLAVE_TO_MASTER = "link/slave_to_master"

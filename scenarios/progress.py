@@ -1,0 +1,62 @@
+"""Progress display for long runs: silent for short ones, one updating line on a terminal."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+#: Wall time after which a run starts to show progress: short runs stay quiet.
+SHOW_AFTER_S = 2.0
+#: Least wall time between two updates.
+UPDATE_EVERY_S = 0.5
+
+
+class Progress:
+    """Prints ``label: 42% done, 1.3 s elapsed, about 1.8 s left`` while a long run goes on.
+
+    Parameters
+    ----------
+    label : str
+        What is running.
+    enabled : bool
+        False for ``--quiet``.
+    stream : TextIO
+        Where to print (standard error by default, so that standard output stays clean for scripts).
+    """
+
+    def __init__(self, label: str, enabled: bool = True, stream: TextIO | None = None) -> None:
+        self._label = label
+        self._enabled = enabled
+        self._stream = stream or sys.stderr
+        self._start = time.monotonic()
+        self._last = 0.0
+        self._shown = False
+
+    def __call__(self, fraction: float) -> None:
+        """Report that ``fraction`` (0 to 1) of the work is done.
+
+        Parameters
+        ----------
+        fraction : float
+            Share of the work done.
+        """
+        now = time.monotonic()
+        elapsed = now - self._start
+        if not self._enabled or elapsed < SHOW_AFTER_S or now - self._last < UPDATE_EVERY_S:
+            return
+        self._last = now
+        left = elapsed * (1.0 - fraction) / fraction if fraction > 0 else float("nan")
+        line = f"{self._label}: {fraction:4.0%} done, {elapsed:.1f} s elapsed, about {left:.1f} s left"
+        if self._stream.isatty():
+            self._stream.write("\r" + line)
+        else:
+            self._stream.write(line + "\n")
+        self._stream.flush()
+        self._shown = True
+
+    def finish(self) -> None:
+        """End the progress line, if one was shown."""
+        if self._shown and self._stream.isatty():
+            self._stream.write("\n")
+            self._stream.flush()

@@ -1,0 +1,101 @@
+"""summary.json (DESIGN 3.3): the figures of a run, computed from its trace alone."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from common.config import Scenario
+from common.metrics import error_statistics, first_unstable_index, latency_quantiles_ms
+from scenarios.trace import DIRECTIONS, Trace
+
+
+def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
+    """Compute the summary of a run.
+
+    Errors are sampled on the tick grid t_k, k = 0 ... N - 1 (N = duration_s * rate_hz), from the states at
+    t_k and the memory after any update at t_k; the final positions are those at t_N = duration_s.
+
+    Parameters
+    ----------
+    trace : Trace
+        The run's signals; it holds N + 1 samples when the run completed.
+    scenario : Scenario
+        The scenario that was run.
+    mode : str
+        ``"offline"`` or ``"realtime"``.
+
+    Returns
+    -------
+    dict
+        The summary, flat numbers in SI units plus the ``link`` table.
+    """
+    n = scenario.ticks
+    grid = slice(0, min(n, len(trace)))
+    unstable = first_unstable_index(
+        scenario.limits.position_bound_m,
+        [trace.master_position_m, trace.slave_position_m],
+        [trace.master_velocity_m_per_s, trace.slave_velocity_m_per_s, trace.held_estimate_N,
+         trace.displayed_force_N],
+    )
+    tracking = error_statistics(trace.master_position_m[grid] - trace.slave_position_m[grid])
+    estimate = error_statistics(trace.held_estimate_N[grid] - trace.environment_force_N[grid])
+    displayed = error_statistics(trace.displayed_force_N[grid] - trace.environment_force_N[grid])
+    final = min(n, len(trace) - 1)
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "mode": mode,
+        "duration_s": scenario.duration_s,
+        "rate_hz": scenario.timing.rate_hz,
+        "seed": scenario.seed,
+        "stable": unstable is None,
+        "completed": len(trace) == n + 1,
+        "diverged_at_s": None if unstable is None else float(trace.time_s[unstable]),
+        "ticks": n,
+        "feedback": scenario.controller.feedback,
+        "master_mass_kg": scenario.plant.master_mass_kg,
+        "slave_mass_kg": scenario.plant.slave_mass_kg,
+        "tracking_rmse_m": tracking[0],
+        "tracking_max_abs_m": tracking[1],
+        "final_master_position_m": float(trace.master_position_m[final]) if len(trace) else math.nan,
+        "final_slave_position_m": float(trace.slave_position_m[final]) if len(trace) else math.nan,
+        "estimate_rmse_N": estimate[0],
+        "estimate_max_abs_N": estimate[1],
+        "displayed_rmse_N": displayed[0],
+        "displayed_max_abs_N": displayed[1],
+        "link": {},
+    }
+    for direction in DIRECTIONS:
+        record = trace.links[direction]
+        summary["link"][direction] = {
+            "sent": record.sent,
+            "delivered": record.delivered,
+            "dropped": record.dropped,
+            "in_flight_at_end": record.in_flight,
+            "latency_ms": latency_quantiles_ms(record.latency_ns),
+        }
+    return summary
+
+
+def _finite_or_none(value: Any) -> Any:
+    """JSON has no NaN or infinity: write them as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    return value
+
+
+def write_summary(summary: dict[str, Any], path: Path) -> None:
+    """Write the summary as JSON, with non-finite numbers as null.
+
+    Parameters
+    ----------
+    summary : dict
+        From :func:`summarize`.
+    path : Path
+        The file to write.
+    """
+    path.write_text(json.dumps(_finite_or_none(summary), indent=2) + "\n", encoding="utf-8")

@@ -1,0 +1,57 @@
+"""``teleop-scenario run``: the files it writes, its exit codes, its determinism."""
+
+from __future__ import annotations
+
+import json
+
+from scenarios.cli import main
+from tests.conftest import PAPER, SCENARIOS
+
+REQUIRED_KEYS = {
+    "scenario", "mode", "duration_s", "rate_hz", "seed", "stable", "tracking_rmse_m", "tracking_max_abs_m",
+    "final_master_position_m", "final_slave_position_m", "estimate_rmse_N", "estimate_max_abs_N",
+    "displayed_rmse_N", "displayed_max_abs_N", "link",
+}
+
+
+def test_run_writes_summary_and_report(tmp_path, capsys) -> None:
+    assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary.keys() >= REQUIRED_KEYS
+    assert summary["stable"] is True and summary["mode"] == "offline"
+    for direction in ("master_to_slave", "slave_to_master"):
+        link = summary["link"][direction]
+        assert {"sent", "delivered", "dropped"} <= link.keys()
+        assert set(link["latency_ms"]) == {"p50", "p99", "max"}
+        # N = 10,000 ticks plus the final sample at t = duration_s.
+        assert link["sent"] == link["delivered"] == 10_001 and link["dropped"] == 0
+    png = (tmp_path / "report.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000
+    assert "stable" in capsys.readouterr().out
+
+
+def test_same_file_twice_gives_identical_summary(tmp_path) -> None:
+    for name in ("a", "b"):
+        assert main(["run", str(PAPER), "--out", str(tmp_path / name), "--quiet", "--no-report"]) == 0
+    assert (tmp_path / "a" / "summary.json").read_bytes() == (tmp_path / "b" / "summary.json").read_bytes()
+
+
+def test_unstable_run_exits_1_and_still_writes(tmp_path) -> None:
+    code = main(["run", str(SCENARIOS / "paper_continuous.toml"), "--out", str(tmp_path), "--quiet",
+                 "--set", "plant.master_mass_kg=0.1", "--set", "plant.slave_mass_kg=0.1",
+                 "--set", "controller.K2=10"])
+    assert code == 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["stable"] is False
+    assert (tmp_path / "report.png").exists()
+
+
+def test_every_bundled_scenario_runs_stable(tmp_path) -> None:
+    files = sorted(SCENARIOS.glob("*.toml"))
+    assert {"paper_example", "paper_light", "paper_heavy", "constant_force", "wall_contact",
+            "paper_continuous"} <= {f.stem for f in files}
+    for path in files:
+        code = main(["run", str(path), "--out", str(tmp_path / path.stem), "--quiet", "--no-report"])
+        assert code == 0, path
+        first_line = path.read_text().splitlines()[0]
+        assert first_line.startswith("# "), f"{path.name} must start with a comment saying what it shows"
