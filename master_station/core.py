@@ -80,6 +80,11 @@ class MasterCore:
         self.tick += 1
 
     @property
+    def flow(self) -> ModalFlow:
+        """The exact integrator; its inputs are :data:`common.models.MASTER_INPUTS`."""
+        return self._flow
+
+    @property
     def state(self) -> tuple[float, float, float]:
         """(x_M, v_M, z) at the current tick boundary; z is the operator's lag-filter state."""
         x, v, z = self._state

@@ -155,6 +155,30 @@ class SlaveCore:
         self.tick = tick + 1
 
     @property
+    def flow(self) -> ModalFlow:
+        """The exact integrator; its inputs are :data:`common.controller.SLAVE_INPUTS`."""
+        return self._flow
+
+    def mode(self, phase: int, contacts: int = 0, saturation: int = 0) -> int:
+        """The flow's mode index for a phase, a set of walls in contact (bit i: wall i) and a saturation.
+
+        Parameters
+        ----------
+        phase : int
+            ``ESTIMATION`` or ``TRACKING``.
+        contacts : int
+            Bit mask of the walls in contact.
+        saturation : int
+            0 linear, 1 at +limit, 2 at -limit (only with ``plant.slave_force_limit_N``).
+
+        Returns
+        -------
+        int
+            Index into ``flow.maps``.
+        """
+        return (_PHASES.index(phase) * self._wall_sets + contacts) * self._saturation_modes + saturation
+
+    @property
     def state(self) -> tuple[float, float]:
         """(x_S, v_S) at the current tick boundary."""
         return self._state[0], self._state[1]
