@@ -190,6 +190,36 @@ class Limits(_Section):
     position_bound_m: Positive = 1000.0
 
 
+class Safety(_Section):
+    """The stations' watchdogs and safe state (real-time runtime)."""
+
+    watchdog_ms: Positive = 50.0
+    fade_ms: NonNegative = 100.0
+    stale_ms: Positive = 200.0
+    hold_force_limit_N: Positive = 20.0
+    hold_damping_Ns_per_m: Positive | None = None
+
+    def hold_damping(self, stiffness_N_per_m: float, heaviest_kg: float) -> float:
+        """The damping of the position hold in the safe state.
+
+        Parameters
+        ----------
+        stiffness_N_per_m : float
+            The hold's stiffness (the PD gain K1).
+        heaviest_kg : float
+            The heaviest slave of the design range.
+
+        Returns
+        -------
+        float
+            ``hold_damping_Ns_per_m`` when set; else critical damping for the heaviest slave,
+            2 sqrt(K1 m_max), so that no load in range rings while it is held.
+        """
+        if self.hold_damping_Ns_per_m is not None:
+            return self.hold_damping_Ns_per_m
+        return 2.0 * math.sqrt(stiffness_N_per_m * heaviest_kg)
+
+
 class Scenario(_Section):
     """A whole scenario file."""
 
@@ -203,6 +233,7 @@ class Scenario(_Section):
     environment: Environment = field(default_factory=NoForce)
     link: Link = field(default_factory=Link)
     limits: Limits = field(default_factory=Limits)
+    safety: Safety = field(default_factory=Safety)
 
     @property
     def tick_s(self) -> float:

@@ -27,6 +27,8 @@ import numpy as np
 from common.config import Controller
 
 ESTIMATION, TRACKING = 1, 2
+#: Not a phase of the paper: the slave's safe state (watchdog, emergency stop), a bounded PD hold.
+SAFE_HOLD = 0
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,25 @@ def control_law(phase: int, controller: Controller) -> tuple[np.ndarray, np.ndar
     if phase == ESTIMATION:
         return np.array([0.0, -controller.K0]), np.zeros(4)
     return (np.array([-controller.K1, -controller.K2]), np.array([controller.K1, controller.K2, 0.0, 0.0]))
+
+
+def hold_law(stiffness_N_per_m: float, damping_Ns_per_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The safe state's position hold, u = K (x_hold - x_S) - D v_S, in the form of :func:`control_law`.
+
+    The hold position is passed as the master sample (x_hold, 0).
+
+    Parameters
+    ----------
+    stiffness_N_per_m, damping_Ns_per_m : float
+        The hold's gains.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        The state gains (2,) and the input gains (4,).
+    """
+    return (np.array([-stiffness_N_per_m, -damping_Ns_per_m]),
+            np.array([stiffness_N_per_m, damping_Ns_per_m, 0.0, 0.0]))
 
 
 #: Input channels of the slave's flow: the master sample (extrapolated over the tick), the time part

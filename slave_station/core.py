@@ -7,6 +7,10 @@ phase-1 observer, is integrated exactly (:mod:`common.exact_flow`).
 
 Within a tick the master sample (x_M, v_M) is extrapolated as x_M + v_M (t - t_k), v_M held: the PD law
 then sees a position that moves with the master instead of a staircase.
+
+The safe state (``step(..., safe=True)``, used by the real-time station's watchdog and emergency stop)
+replaces the switching controller by a PD hold at the given position, saturated at
+``safety.hold_force_limit_N``; the memory and the tick mean are left alone while it lasts.
 """
 
 from __future__ import annotations
@@ -16,7 +20,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from common.config import Scenario
-from common.controller import ESTIMATION, TRACKING, SwitchingSchedule, control_law, displayed_force_N
+from common.controller import (
+    ESTIMATION,
+    SAFE_HOLD,
+    TRACKING,
+    SwitchingSchedule,
+    control_law,
+    displayed_force_N,
+    hold_law,
+)
 from common.exact_flow import (
     AFFINE,
     CONSTANT,
@@ -30,7 +42,7 @@ from common.exact_flow import (
 from common.models import WallModel
 from common.signals import environment_time_signal, environment_walls
 
-_PHASES = (ESTIMATION, TRACKING)
+_NO_SATURATION, _HIGH, _LOW = 0, 1, 2
 
 
 class SlaveCore:
@@ -52,30 +64,38 @@ class SlaveCore:
         self._tick_s = scenario.tick_s
         self._force = environment_time_signal(scenario.environment)
         self._walls = [WallModel.from_config(w) for w in environment_walls(scenario.environment)]
-        self._limit = scenario.plant.slave_force_limit_N
-        self._wall_sets = 1 << len(self._walls)
-        self._saturation_modes = 1 if self._limit is None else 3
+        actuator = scenario.plant.slave_force_limit_N
+        hold_limit = scenario.safety.hold_force_limit_N
+        hold_damping = scenario.safety.hold_damping(controller.K1, controller.mass_range_kg[1])
+        # law per phase: (state gains, input gains, force limit or None)
+        laws = {
+            ESTIMATION: (*control_law(ESTIMATION, controller), actuator),
+            TRACKING: (*control_law(TRACKING, controller), actuator),
+            SAFE_HOLD: (*hold_law(controller.K1, hold_damping), min(hold_limit, actuator or hold_limit)),
+        }
         mass = scenario.plant.slave_mass_kg
         systems = []
-        for phase in _PHASES:
-            kx, kw = control_law(phase, controller)
-            for contacts in range(self._wall_sets):
-                for saturation in range(self._saturation_modes):
-                    systems.append(self._system(mass, kx, kw, contacts, saturation))
+        self._modes: dict[tuple[int, int, int], int] = {}
+        for phase, (kx, kw, limit) in laws.items():
+            saturations = (_NO_SATURATION,) if limit is None else (_NO_SATURATION, _HIGH, _LOW)
+            for contacts in range(1 << len(self._walls)):
+                for saturation in saturations:
+                    self._modes[phase, contacts, saturation] = len(systems)
+                    systems.append(self._system(mass, kx, kw, limit, contacts, saturation))
         self._flow = ModalFlow(systems, (AFFINE, CONSTANT, CUBIC, CONSTANT), self._tick_s, levels)
         self._pieces = TickPieces(self._force.breakpoints, self._tick_s, self._flow.units)
-        self._mode_functions = {
-            phase: self._mode_function(index, *control_law(phase, controller))
-            for index, phase in enumerate(_PHASES)
+        self._mode_functions = {phase: self._mode_function(phase, *law) for phase, law in laws.items()}
+        self._state_dependent = {
+            phase: bool(self._walls) or law[2] is not None for phase, law in laws.items()
         }
-        self._state_dependent = bool(self._walls) or self._limit is not None
         self._state: tuple[float, ...] = (0.0, 0.0)
         self._phase_one_tick_mean_N: float | None = None
         self.tick = 0
         self.held_estimate_N = 0.0
 
     def _system(
-        self, mass_kg: float, kx: np.ndarray, kw: np.ndarray, contacts: int, saturation: int
+        self, mass_kg: float, kx: np.ndarray, kw: np.ndarray, limit: float | None, contacts: int,
+        saturation: int,
     ) -> tuple[np.ndarray, np.ndarray]:
         a = np.array([[0.0, 1.0], [0.0, 0.0]])
         b = np.zeros((2, 4))
@@ -85,18 +105,17 @@ class SlaveCore:
                 a[1, 0] -= wall.stiffness_N_per_m
                 a[1, 1] -= wall.damping_Ns_per_m
                 b[1, 3] += wall.stiffness_N_per_m * wall.position_m
-        if saturation == 0:
+        if saturation == _NO_SATURATION:
             a[1] += kx
             b[1] += kw
         else:
-            b[1, 3] += (1.0 if saturation == 1 else -1.0) * float(self._limit or 0.0)
+            b[1, 3] += (1.0 if saturation == _HIGH else -1.0) * float(limit or 0.0)
         a[1] /= mass_kg
         b[1] /= mass_kg
         return a, b
 
-    def _mode_function(self, phase_index: int, kx: np.ndarray, kw: np.ndarray) -> ModeFunction:
-        walls, limit = self._walls, self._limit
-        base, saturation_modes = phase_index * self._wall_sets, self._saturation_modes
+    def _mode_function(self, phase: int, kx: np.ndarray, kw: np.ndarray, limit: float | None) -> ModeFunction:
+        walls, modes = self._walls, self._modes
         kx0, kx1 = float(kx[0]), float(kx[1])
         kw_list = [float(k) for k in kw]
 
@@ -106,24 +125,27 @@ class SlaveCore:
             for i, wall in enumerate(walls):
                 if wall.in_contact(x, v):
                     contacts |= 1 << i
-            saturation = 0
+            saturation = _NO_SATURATION
             if limit is not None:
                 u = kx0 * x + kx1 * v + sum(k * w for k, w in zip(kw_list, inputs, strict=True))
-                saturation = 1 if u > limit else 2 if u < -limit else 0
-            return (base + contacts) * saturation_modes + saturation
+                saturation = _HIGH if u > limit else _LOW if u < -limit else _NO_SATURATION
+            return modes[phase, contacts, saturation]
 
         return mode_of
 
-    def step(self, master_position_m: float, master_velocity_m_per_s: float) -> None:
+    def step(self, master_position_m: float, master_velocity_m_per_s: float, safe: bool = False) -> None:
         """Advance one tick, tracking the given master sample.
 
         Parameters
         ----------
         master_position_m, master_velocity_m_per_s : float
-            The newest master state the station has (held between arrivals).
+            The newest master state the station has (held between arrivals); in the safe state, the
+            position to hold and zero.
+        safe : bool
+            Run the safe state's bounded hold instead of the switching controller for this tick.
         """
         tick = self.tick
-        phase = self._schedule.phase(tick)
+        phase = SAFE_HOLD if safe else self._schedule.phase(tick)
         t_start = tick * self._tick_s
         force = self._force
         segments = []
@@ -141,16 +163,17 @@ class SlaveCore:
             )))
         position_before = self._state[0]
         mode_of = self._mode_functions[phase]
-        if self._state_dependent or len(segments) > 1:
+        if self._state_dependent[phase] or len(segments) > 1:
             self._state = self._flow.advance(self._state, segments, mode_of)
         else:
             features = segments[0][1]
             self._state = self._flow.step(mode_of(self._state, features), self._state, features)
+        # The safe hold says nothing about F_E: it leaves the tick mean and the memory as they were.
         if phase == ESTIMATION:
             self._phase_one_tick_mean_N = self._k0 * (self._state[0] - position_before) / self._tick_s
-        else:
+        elif phase == TRACKING:
             self._phase_one_tick_mean_N = None
-        if self._schedule.ends_estimation(tick):
+        if self._schedule.ends_estimation(tick) and not safe:
             self.held_estimate_N = self.instantaneous_estimate_N
         self.tick = tick + 1
 
@@ -159,24 +182,24 @@ class SlaveCore:
         """The exact integrator; its inputs are :data:`common.controller.SLAVE_INPUTS`."""
         return self._flow
 
-    def mode(self, phase: int, contacts: int = 0, saturation: int = 0) -> int:
+    def mode(self, phase: int, contacts: int = 0, saturation: int = _NO_SATURATION) -> int:
         """The flow's mode index for a phase, a set of walls in contact (bit i: wall i) and a saturation.
 
         Parameters
         ----------
         phase : int
-            ``ESTIMATION`` or ``TRACKING``.
+            ``ESTIMATION``, ``TRACKING`` or ``SAFE_HOLD``.
         contacts : int
             Bit mask of the walls in contact.
         saturation : int
-            0 linear, 1 at +limit, 2 at -limit (only with ``plant.slave_force_limit_N``).
+            0 linear, 1 at +limit, 2 at -limit (only for laws with a force limit).
 
         Returns
         -------
         int
             Index into ``flow.maps``.
         """
-        return (_PHASES.index(phase) * self._wall_sets + contacts) * self._saturation_modes + saturation
+        return self._modes[phase, contacts, saturation]
 
     @property
     def state(self) -> tuple[float, float]:
