@@ -57,13 +57,64 @@ class SlaveTruth(Message, kw_only=True):
 
 
 class LinkDecision(Message, kw_only=True):
-    """What the link did with one message: delivered at ``delivered_ns``, or dropped."""
+    """What the link did with one copy of a message: delivered at ``delivered_ns``, or dropped.
+
+    ``reason`` says why a copy was dropped (``"loss"``, ``"gilbert_elliott"``, ``"outage"``) or that it was
+    sent ahead of the delayed ones (``"reordered"``); it is empty for a copy delivered normally.
+    ``delivered_ns`` is -1 for a dropped copy. A duplicated message has a second decision with
+    ``duplicate`` true.
+    """
 
     direction: str
     message_seq: int
     sent_ns: int
     delivered_ns: int
     dropped: bool
+    reason: str = ""
+    duplicate: bool = False
+
+
+class Status(Message, kw_only=True):
+    """A station's health, published at 10 Hz: loop timing, inputs, link and safety state."""
+
+    station: str
+    state: str
+    sched_fifo: bool
+    ticks: int
+    deadline_misses: int
+    lateness_p50_us: float
+    lateness_p99_us: float
+    lateness_max_us: float
+    lateness_histogram: list[int]
+    accepted: int
+    rejected: dict[str, int]
+    latency_p50_ms: float
+    latency_p99_ms: float
+    clock_offset_ns: int
+    round_trip_ns: int
+    peer_epoch: int
+    transitions: list[str]
+
+
+class EmergencyStop(Message, kw_only=True):
+    """Engage (or re-arm) the emergency stop of a pair: both stations hold their safe state meanwhile."""
+
+    engaged: bool
+    reason: str = ""
+
+
+class ClockPing(Message, kw_only=True):
+    """The first half of an NTP-style exchange: sent at the sender's ``mono_ns`` (t1)."""
+
+    origin: str
+
+
+class ClockPong(Message, kw_only=True):
+    """The answer to a ping: t1 echoed, t2 when it arrived, and t3 (this message's ``mono_ns``)."""
+
+    origin: str
+    ping_mono_ns: int
+    received_mono_ns: int
 
 
 def key(pair: str, name: str) -> str:
@@ -87,5 +138,26 @@ def key(pair: str, name: str) -> str:
 MASTER_STATE = "master/state"
 SLAVE_FEEDBACK = "slave/feedback"
 SLAVE_TRUTH = "slave/truth"
+MASTER_STATUS = "master/status"
+SLAVE_STATUS = "slave/status"
+EMERGENCY_STOP = "estop"
 LINK_MASTER_TO_SLAVE = "link/master_to_slave"
 LINK_SLAVE_TO_MASTER = "link/slave_to_master"
+
+
+def clock_key(station: str, half: str) -> str:
+    """The stream name of a station's clock pings or pongs.
+
+    Parameters
+    ----------
+    station : str
+        ``"master"`` or ``"slave"``: the sender.
+    half : str
+        ``"ping"`` or ``"pong"``.
+
+    Returns
+    -------
+    str
+        ``<station>/clock/<half>``.
+    """
+    return f"{station}/clock/{half}"

@@ -1,0 +1,67 @@
+"""Clock offset between two stations from NTP-style ping/pong exchanges.
+
+A ping leaves at t1 (sender's clock), arrives at t2 (peer's clock), the pong leaves at t3 (peer) and
+arrives at t4 (sender). Then the peer's clock is ahead by ``((t2 - t1) + (t3 - t4)) / 2`` and the round
+trip is ``(t4 - t1) - (t3 - t2)``. The estimate keeps the exchange with the shortest round trip among
+the last :data:`WINDOW` ones: queueing only ever adds delay, so the fastest exchange is the most
+symmetric one.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+#: Exchanges the estimate is chosen from (at 10 Hz, the last 3.2 s).
+WINDOW = 32
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """The peer's clock minus ours, and the round trip it was measured with."""
+
+    peer_ahead_ns: int
+    round_trip_ns: int
+
+
+class ClockSync:
+    """Keeps the best recent offset estimate."""
+
+    def __init__(self) -> None:
+        self._samples: deque[ClockEstimate] = deque(maxlen=WINDOW)
+        self.estimate: ClockEstimate | None = None
+
+    def add_exchange(self, t1_ns: int, t2_ns: int, t3_ns: int, t4_ns: int) -> ClockEstimate:
+        """Take one completed exchange.
+
+        Parameters
+        ----------
+        t1_ns, t4_ns : int
+            Ping sent and pong received, on our clock.
+        t2_ns, t3_ns : int
+            Ping received and pong sent, on the peer's clock.
+
+        Returns
+        -------
+        ClockEstimate
+            The current best estimate.
+        """
+        sample = ClockEstimate(((t2_ns - t1_ns) + (t3_ns - t4_ns)) // 2, (t4_ns - t1_ns) - (t3_ns - t2_ns))
+        self._samples.append(sample)
+        self.estimate = min(self._samples, key=lambda s: s.round_trip_ns)
+        return self.estimate
+
+    def to_local_ns(self, peer_ns: int) -> int | None:
+        """Convert a time on the peer's clock to ours.
+
+        Parameters
+        ----------
+        peer_ns : int
+            A timestamp taken by the peer.
+
+        Returns
+        -------
+        int or None
+            The same instant on our clock, or None before the first exchange.
+        """
+        return None if self.estimate is None else peer_ns - self.estimate.peer_ahead_ns

@@ -1,0 +1,103 @@
+"""Encoding messages for the wire, and decoding what arrives with a reason for every rejection.
+
+Everything a station receives comes from the network and may be garbage, truncated, from another
+version, or carry NaN. :func:`decode` never raises: it returns the message or the reason it was refused,
+and the station counts the reasons (see :data:`REJECTIONS`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Generic, TypeVar
+
+import msgspec
+
+from common.messages import SCHEMA_VERSION, Message
+
+M = TypeVar("M", bound=Message)
+
+MALFORMED = "malformed"
+WRONG_VERSION = "wrong_version"
+NON_FINITE = "non_finite"
+DUPLICATE = "duplicate"
+OUT_OF_ORDER = "out_of_order"
+STALE = "stale"
+FROM_FUTURE = "from_future"
+FOREIGN_EPOCH = "foreign_epoch"
+
+#: Every reason a received message can be refused for, in the order they are checked.
+REJECTIONS = (
+    MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE,
+)
+
+_ENCODER = msgspec.msgpack.Encoder()
+
+
+class _Header(msgspec.Struct):
+    """Just enough of any message to tell a wrong version from garbage."""
+
+    schema_version: int
+
+
+_HEADER = msgspec.msgpack.Decoder(_Header)
+
+
+def encode(message: Message) -> bytes:
+    """MessagePack bytes of a message.
+
+    Parameters
+    ----------
+    message : Message
+        Any wire message.
+
+    Returns
+    -------
+    bytes
+        The encoded message.
+    """
+    return _ENCODER.encode(message)
+
+
+class WireDecoder(Generic[M]):
+    """Decodes and sanity-checks one message type.
+
+    Parameters
+    ----------
+    kind : type
+        The message struct expected on the key.
+    """
+
+    def __init__(self, kind: type[M]) -> None:
+        self.kind = kind
+        self._decoder = msgspec.msgpack.Decoder(kind)
+        self._floats = [
+            f.name for f in msgspec.structs.fields(kind) if f.type is float  # type: ignore[arg-type]
+        ]
+
+    def decode(self, payload: bytes) -> M | str:
+        """Decode one payload.
+
+        Parameters
+        ----------
+        payload : bytes
+            What arrived.
+
+        Returns
+        -------
+        Message or str
+            The message, or one of :data:`REJECTIONS` (``malformed``, ``wrong_version``, ``non_finite``).
+        """
+        try:
+            message = self._decoder.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            try:
+                header = _HEADER.decode(payload)
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                return MALFORMED
+            return WRONG_VERSION if header.schema_version != SCHEMA_VERSION else MALFORMED
+        if message.schema_version != SCHEMA_VERSION:
+            return WRONG_VERSION
+        for name in self._floats:
+            if not math.isfinite(getattr(message, name)):
+                return NON_FINITE
+        return message

@@ -1,0 +1,58 @@
+"""``teleop-router``: a zenoh router for multi-host setups, as a Python process.
+
+Stations in client mode (``--mode client -e tcp/ROUTER:7447``) exchange data through it; peers that
+also listen find each other through it with gossip. Runs until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from types import FrameType
+
+from common.scenario_file import ConfigError
+from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``teleop-router``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments.
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 for bad input or a session that cannot be opened.
+    """
+    parser = argparse.ArgumentParser(prog="teleop-router", description=__doc__.splitlines()[0])
+    add_zenoh_arguments(parser, default_mode="router")
+    args = parser.parse_args(argv)
+    if not args.listen and not args.zenoh_config:
+        args.listen = ["tcp/0.0.0.0:7447"]
+    try:
+        config = zenoh_config(args)
+        session = open_session(config)
+    except (ConfigError, ConnectionError) as error:
+        print(f"teleop-router: error: {error}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    with session:
+        print(f"teleop-router: routing on {', '.join(args.listen) or 'the configured endpoints'}",
+              file=sys.stderr, flush=True)
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,388 @@
+"""What both station processes share: flags, session, clock sync, emergency stop, status, the loop.
+
+A station subclass provides :meth:`Station.tick` (one tick of its core and its messages) and the names
+of its states; this class runs the deadline loop around it, answers and sends clock pings, listens to
+the emergency stop, publishes Status at 10 Hz, logs every state change, and stops cleanly on SIGINT or
+SIGTERM with a final statistics line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+import time
+from collections import deque
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from common.clock_sync import ClockSync
+from common.config import Scenario
+from common.latest_input import LatestInput
+from common.messages import (
+    EMERGENCY_STOP,
+    ClockPing,
+    ClockPong,
+    EmergencyStop,
+    Message,
+    Status,
+    clock_key,
+    key,
+)
+from common.scenario_file import ConfigError, load_scenario
+from common.wire import REJECTIONS, WireDecoder, encode
+from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
+from runtime.transport import StreamClass, add_zenoh_arguments, declare_publisher, open_session, zenoh_config
+
+#: Status messages (and clock pings) per second.
+STATUS_RATE_HZ = 10.0
+#: How long a thread may hold the GIL while another waits for it.
+GIL_SWITCH_INTERVAL_S = 1e-4
+#: State changes kept in Status.
+TRANSITIONS_KEPT = 8
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def station_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The command line common to both stations.
+
+    Parameters
+    ----------
+    name : str
+        The command's name.
+    description : str
+        What it does.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
+    parser = argparse.ArgumentParser(prog=name, description=description)
+    parser.add_argument("--config", required=True, metavar="FILE", help="the scenario file (TOML)")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                        help="override a key of the scenario, as for teleop-scenario run (repeatable)")
+    parser.add_argument("--pair", default="default", metavar="ID",
+                        help="the master-slave pair: keys live under teleop/<ID>/ (default: default)")
+    parser.add_argument("--duration-s", type=float, default=0.0, metavar="S",
+                        help="stop after S seconds of operation with the peer (default 0: run until stopped)")
+    parser.add_argument("--no-sched-fifo", action="store_true",
+                        help="do not ask for SCHED_FIFO (by default it is tried, with a warning on failure)")
+    parser.add_argument("--spin-us", type=float, default=150.0, metavar="US",
+                        help="spin this long before each deadline instead of sleeping (default 150)")
+    parser.add_argument("--clock-offset-ms", type=float, default=0.0, metavar="MS",
+                        help="add MS to this station's clock (to test unsynchronised hosts)")
+    parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+class Station:
+    """The scaffold of a station process (see the module docstring).
+
+    Parameters
+    ----------
+    name : str
+        ``"master"`` or ``"slave"``.
+    peer : str
+        The other station's name.
+    args : argparse.Namespace
+        Parsed command line.
+    scenario : Scenario
+        The validated scenario.
+    session : zenoh.Session
+        The open session.
+    """
+
+    def __init__(
+        self, name: str, peer: str, args: argparse.Namespace, scenario: Scenario, session: zenoh.Session
+    ) -> None:
+        self.name, self.peer = name, peer
+        self.args, self.scenario, self.session = args, scenario, session
+        self.pair = args.pair
+        self.epoch = int.from_bytes(os.urandom(8), "big") >> 1
+        self._offset_ns = round(args.clock_offset_ms * 1e6)
+        self.clock = ClockSync()
+        self.estop_engaged = False
+        self.state = "waiting"
+        self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
+        self.stopping = False
+        self.inputs: list[LatestInput[Any]] = []
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._seq: dict[str, int] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        safety = scenario.safety
+        self.watchdog_ns = round(safety.watchdog_ms * 1e6)
+        self._stale_ns = round(safety.stale_ms * 1e6)
+        self._pong_decoder = WireDecoder(ClockPong)
+        self._ping_decoder = WireDecoder(ClockPing)
+        self._estop_decoder = WireDecoder(EmergencyStop)
+        self.subscribe(EMERGENCY_STOP, self._on_estop)
+        self.subscribe(clock_key(peer, "ping"), self._on_ping)
+        self.subscribe(clock_key(peer, "pong"), self._on_pong)
+
+    # -- time and messages -------------------------------------------------------------------------
+
+    def now_ns(self) -> int:
+        """Read the station's monotonic clock (with the configured test offset)."""
+        return time.monotonic_ns() + self._offset_ns
+
+    def wall_ns(self) -> int:
+        """Read the station's wall clock (with the configured test offset)."""
+        return time.time_ns() + self._offset_ns
+
+    def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
+        """Stamp a message with this station's epoch, the stream's next sequence number and the clocks.
+
+        Parameters
+        ----------
+        name : str
+            The stream, e.g. ``"master/state"`` (under ``teleop/<pair>/``).
+        kind : type
+            The message struct.
+        stream : StreamClass
+            Its QoS class (used when the publisher is first declared).
+        **fields
+            The payload.
+
+        Returns
+        -------
+        Message
+            What was sent.
+        """
+        publisher = self._publishers.get(name)
+        if publisher is None:
+            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream)
+        seq = self._seq.get(name, 0)
+        self._seq[name] = seq + 1
+        message = kind(epoch=self.epoch, seq=seq, mono_ns=self.now_ns(), wall_ns=self.wall_ns(), **fields)
+        publisher.put(encode(message))
+        return message
+
+    def subscribe(self, name: str, handle: Callable[[bytes, int], None]) -> None:
+        """Call ``handle(payload, arrival_ns)`` on zenoh's thread for every sample of a stream.
+
+        Parameters
+        ----------
+        name : str
+            The stream, under ``teleop/<pair>/``.
+        handle : callable
+            Must not block: it decodes and hands over, the tick reads.
+        """
+        def callback(sample: zenoh.Sample) -> None:
+            # Callbacks may still fire while the session closes; a reply then has nowhere to go.
+            if self.stopping:
+                return
+            try:
+                handle(sample.payload.to_bytes(), self.now_ns())
+            except zenoh.ZError:
+                if not self.stopping:
+                    raise
+
+        self._subscribers.append(self.session.declare_subscriber(
+            key(self.pair, name), zenoh.handlers.Callback(callback, indirect=False)))
+
+    def input_stream(self, name: str, kind: type[Message]) -> LatestInput[Any]:
+        """Subscribe to a peer's control stream through a :class:`LatestInput`.
+
+        Parameters
+        ----------
+        name : str
+            The stream.
+        kind : type
+            Its message struct.
+
+        Returns
+        -------
+        LatestInput
+            Holds the newest valid message; counts every rejection by reason.
+        """
+        latest: LatestInput[Any] = LatestInput(self._stale_ns, self.watchdog_ns, self.clock)
+        decoder = WireDecoder(kind)
+
+        def handle(payload: bytes, arrival_ns: int) -> None:
+            decoded = decoder.decode(payload)
+            if isinstance(decoded, str):
+                latest.reject(decoded)
+            else:
+                latest.offer(decoded, arrival_ns)
+
+        self.subscribe(name, handle)
+        self.inputs.append(latest)
+        return latest
+
+    def _on_ping(self, payload: bytes, arrival_ns: int) -> None:
+        ping = self._ping_decoder.decode(payload)
+        if not isinstance(ping, str):
+            self.publish(clock_key(self.name, "pong"), ClockPong, StreamClass.CLOCK, origin=ping.origin,
+                         ping_mono_ns=ping.mono_ns, received_mono_ns=arrival_ns)
+
+    def _on_pong(self, payload: bytes, arrival_ns: int) -> None:
+        pong = self._pong_decoder.decode(payload)
+        if not isinstance(pong, str) and pong.origin == self.name:
+            self.clock.add_exchange(pong.ping_mono_ns, pong.received_mono_ns, pong.mono_ns, arrival_ns)
+
+    def _on_estop(self, payload: bytes, arrival_ns: int) -> None:
+        command = self._estop_decoder.decode(payload)
+        if not isinstance(command, str) and command.engaged != self.estop_engaged:
+            self.estop_engaged = command.engaged
+            self.log(f"emergency stop {'ENGAGED' if command.engaged else 're-armed'}"
+                     + (f": {command.reason}" if command.reason else ""))
+
+    # -- states and logging ------------------------------------------------------------------------
+
+    def log(self, text: str, warning: bool = False) -> None:
+        """Print a line on standard error (unless --quiet, for non-warnings).
+
+        Parameters
+        ----------
+        text : str
+            The line.
+        warning : bool
+            Print even with --quiet.
+        """
+        if warning or not self.args.quiet:
+            print(f"teleop-{self.name}[{self.pair}]: {text}", file=sys.stderr, flush=True)
+
+    def set_state(self, state: str, why: str) -> None:
+        """Change state, logging and remembering the change for Status.
+
+        Parameters
+        ----------
+        state : str
+            The new state.
+        why : str
+            The reason, in words.
+        """
+        if state == self.state:
+            return
+        entry = f"{self.state} -> {state}: {why}"
+        self.transitions.append(f"{self.now_ns()} {entry}")
+        self.log(entry, warning=state not in ("running",))
+        self.state = state
+
+    # -- the loop ----------------------------------------------------------------------------------
+
+    def tick(self, lateness_ns: int) -> None:
+        """One tick of the station: read inputs, publish, advance the core."""
+        raise NotImplementedError
+
+    @property
+    def operating(self) -> bool:
+        """Whether the station is operating with its peer (for --duration-s)."""
+        return self.state == "running"
+
+    def _status(self, ticker: DeadlineTicker, fifo: bool) -> None:
+        p50, p99, worst = ticker.window_quantiles_us()
+        rejected = {reason: 0 for reason in REJECTIONS}
+        latencies: list[int] = []
+        accepted = 0
+        for stream in self.inputs:
+            accepted += stream.accepted
+            for reason, count in stream.rejected.items():
+                rejected[reason] += count
+            latencies.extend(stream.take_latencies())
+        lat_p50, lat_p99, _ = quantiles(latencies) if latencies else (math.nan, math.nan, math.nan)
+        estimate = self.clock.estimate
+        peer_epoch = next((s.latest.epoch for s in self.inputs if s.latest is not None), 0)
+        self.publish(f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
+                     sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses,
+                     lateness_p50_us=p50, lateness_p99_us=p99, lateness_max_us=worst,
+                     lateness_histogram=list(ticker.histogram), accepted=accepted, rejected=rejected,
+                     latency_p50_ms=lat_p50 / 1e6, latency_p99_ms=lat_p99 / 1e6,
+                     clock_offset_ns=estimate.peer_ahead_ns if estimate else 0,
+                     round_trip_ns=estimate.round_trip_ns if estimate else 0,
+                     peer_epoch=peer_epoch, transitions=list(self.transitions))
+        self.publish(clock_key(self.name, "ping"), ClockPing, StreamClass.CLOCK, origin=self.name)
+
+    def run(self) -> int:
+        """Run the deadline loop until a signal, or --duration-s of operation.
+
+        Returns
+        -------
+        int
+            The exit code.
+        """
+        def stop(signum: int, frame: FrameType | None) -> None:
+            self.stopping = True
+
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+        fifo = False
+        if not self.args.no_sched_fifo:
+            problem = enable_sched_fifo()
+            fifo = problem is None
+            if problem:
+                self.log(f"warning: SCHED_FIFO {problem}; running with the normal scheduler "
+                         "(expect ~100 us of wake-up lateness)", warning=True)
+        # Zenoh's callbacks need the GIL too; with the default 5 ms switch interval a callback that
+        # holds it when a deadline comes makes the tick that late.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        rate = self.scenario.timing.rate_hz
+        ticker = DeadlineTicker(rate, self.args.spin_us)
+        status_every = max(1, round(rate / STATUS_RATE_HZ))
+        operating_ticks, limit_ticks = 0, round(self.args.duration_s * rate)
+        self.log(f"started: epoch {self.epoch:x}, {rate:g} Hz, waiting for the {self.peer} "
+                 f"on teleop/{self.pair}/")
+        while not self.stopping:
+            lateness = ticker.wait()
+            self.tick(lateness)
+            if ticker.tick % status_every == 0:
+                self._status(ticker, fifo)
+            ticker.done()
+            if self.operating:
+                operating_ticks += 1
+                if limit_ticks and operating_ticks >= limit_ticks:
+                    break
+        self._status(ticker, fifo)
+        self.stopping = True
+        p50, p99, worst = ticker.quantiles_us()
+        accepted = sum(s.accepted for s in self.inputs)
+        rejected = sum(sum(s.rejected.values()) for s in self.inputs)
+        print(f"teleop-{self.name}[{self.pair}]: stopped after {ticker.tick} ticks "
+              f"({operating_ticks} operating); lateness p50 {p50:.0f} us, p99 {p99:.0f} us, "
+              f"max {worst:.0f} us; {ticker.misses} deadline misses; {accepted} messages accepted, "
+              f"{rejected} rejected",
+              file=sys.stderr, flush=True)
+        return EXIT_OK
+
+
+def main_for(station_class: type[Station], name: str, description: str, argv: list[str] | None) -> int:
+    """Parse the command line, open the session, run a station, and map failures to exit codes.
+
+    Parameters
+    ----------
+    station_class : type
+        The station to run.
+    name : str
+        The command's name.
+    description : str
+        Its description.
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 for bad input or a session that cannot be opened.
+    """
+    args = station_parser(name, description).parse_args(argv)
+    try:
+        scenario = load_scenario(args.config, args.set)
+        config = zenoh_config(args)
+    except ConfigError as error:
+        print(f"{name}: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        session = open_session(config)
+    except ConnectionError as error:
+        print(f"{name}: error: cannot open the zenoh session: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    with session:
+        return station_class(args, scenario, session).run()

@@ -1,0 +1,149 @@
+"""An absolute-deadline loop clock, with lateness statistics.
+
+Deadlines are ``start + k * period``, never "now + period", so lateness does not accumulate into drift.
+Each wait sleeps until ``spin_us`` before the deadline and spins the rest: a sleeping thread wakes
+~90 us late on these machines, a spinning one within a few us, and spinning only the last part keeps the
+cost to a fraction of a core. A tick that overruns (its work ends after the next deadline) is a
+deadline miss; the loop then runs the ticks it owes back to back, so the simulated plant keeps pace with
+the wall clock through stalls.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+
+#: Upper edges (us) of the lateness histogram published in Status; a last bucket holds the rest.
+HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
+#: Lateness samples kept for the quantiles (60 s at 1 kHz).
+QUANTILE_WINDOW = 60_000
+
+
+def enable_sched_fifo(priority: int = 50) -> str | None:
+    """Put the calling thread under SCHED_FIFO.
+
+    Parameters
+    ----------
+    priority : int
+        The real-time priority (1-99).
+
+    Returns
+    -------
+    str or None
+        None on success, else why it could not be done (the caller warns and carries on).
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "this platform has no sched_setscheduler"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return "not permitted (needs root or CAP_SYS_NICE, or an rtprio limit)"
+    except OSError as error:
+        return str(error)
+    return None
+
+
+class DeadlineTicker:
+    """Waits for tick deadlines and keeps lateness statistics.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Ticks per second.
+    spin_us : float
+        How long before each deadline to stop sleeping and spin.
+    """
+
+    def __init__(self, rate_hz: float, spin_us: float = 150.0) -> None:
+        self.period_ns = round(1e9 / rate_hz)
+        self._spin_ns = round(spin_us * 1e3)
+        self._start_ns = time.monotonic_ns()
+        self.tick = 0
+        self.misses = 0
+        self.max_lateness_ns = 0
+        self.histogram = [0] * (len(HISTOGRAM_EDGES_US) + 1)
+        self._recent: deque[int] = deque(maxlen=QUANTILE_WINDOW)
+        self._window: list[int] = []
+
+    def wait(self) -> int:
+        """Wait for the current tick's deadline.
+
+        Returns
+        -------
+        int
+            How late (ns) the tick starts; 0 or more.
+        """
+        deadline = self._start_ns + self.tick * self.period_ns
+        remaining = deadline - time.monotonic_ns()
+        if remaining > self._spin_ns:
+            time.sleep((remaining - self._spin_ns) / 1e9)
+        while time.monotonic_ns() < deadline:
+            pass
+        lateness = time.monotonic_ns() - deadline
+        self._recent.append(lateness)
+        self._window.append(lateness)
+        self.max_lateness_ns = max(self.max_lateness_ns, lateness)
+        bucket = 0
+        lateness_us = lateness / 1e3
+        while bucket < len(HISTOGRAM_EDGES_US) and lateness_us > HISTOGRAM_EDGES_US[bucket]:
+            bucket += 1
+        self.histogram[bucket] += 1
+        return lateness
+
+    def done(self) -> None:
+        """Mark the current tick's work as finished and move to the next tick."""
+        next_deadline = self._start_ns + (self.tick + 1) * self.period_ns
+        if time.monotonic_ns() > next_deadline:
+            self.misses += 1
+        self.tick += 1
+
+    def quantiles_us(self) -> tuple[float, float, float]:
+        """Lateness p50, p99 and max over the last :data:`QUANTILE_WINDOW` ticks.
+
+        Costs milliseconds: for the end of a run, not for the tick path.
+
+        Returns
+        -------
+        (float, float, float)
+            Microseconds; zeros before the first tick.
+        """
+        return _quantiles_us(self._recent)
+
+    def window_quantiles_us(self) -> tuple[float, float, float]:
+        """Lateness p50, p99 and max since the last call (cheap: one status period's ticks).
+
+        Returns
+        -------
+        (float, float, float)
+            Microseconds; zeros when no tick ran since the last call.
+        """
+        window, self._window = self._window, []
+        return _quantiles_us(window)
+
+
+def _quantiles_us(samples_ns: deque[int] | list[int]) -> tuple[float, float, float]:
+    p50, p99, worst = quantiles(samples_ns)
+    return p50 / 1e3, p99 / 1e3, worst / 1e3
+
+
+def quantiles(samples: deque[int] | list[int]) -> tuple[float, float, float]:
+    """The p50, p99 and max of some samples (nearest rank; zeros for none).
+
+    Sorting in Python beats numpy's call overhead for the hundred samples of a status period.
+
+    Parameters
+    ----------
+    samples : sequence of int
+        The samples.
+
+    Returns
+    -------
+    (float, float, float)
+        p50, p99 and max, in the samples' unit.
+    """
+    if not samples:
+        return 0.0, 0.0, 0.0
+    ordered = sorted(samples)
+    last = len(ordered) - 1
+    return float(ordered[round(0.5 * last)]), float(ordered[round(0.99 * last)]), float(ordered[last])

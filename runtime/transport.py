@@ -1,0 +1,176 @@
+"""Zenoh sessions for the stations: command-line flags, configuration, and the QoS of each stream.
+
+Flags follow zenoh's own examples: ``--mode``, ``-e/--connect``, ``-l/--listen``, ``-c/--zenoh-config``
+(a JSON5 file, applied first, so that the flags override it). Multicast scouting and gossip are off
+unless asked for: on a shared network they make unrelated pairs find each other.
+
+QoS, chosen per stream:
+
+- control streams (``master/state``, ``slave/feedback``): priority ``REAL_TIME``, congestion control
+  ``DROP``, ``express``. They are latest-value streams: a sample that cannot be sent now is worth less
+  than the next one, a tick must never block on a full queue, and batching would add latency.
+- the emergency stop: ``REAL_TIME``, ``BLOCK``, ``express``: it must not be dropped.
+- clock pings and pongs: ``REAL_TIME``, ``DROP``, ``express``: queueing would bias the offset estimate.
+- status and ground truth: ``DATA``, ``DROP``, batched: they must never delay the control streams.
+
+Priorities need zenoh's QoS transport, which is on by default. ``--lowlatency`` switches to zenoh's
+low-latency transport (15-25 % less latency on these machines) at the price of the priorities; both
+ends of a link must then use it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from enum import Enum
+
+import zenoh
+
+from common.scenario_file import ConfigError
+
+
+class StreamClass(Enum):
+    """The QoS classes of the streams (see the module docstring)."""
+
+    CONTROL = "control"
+    SAFETY = "safety"
+    CLOCK = "clock"
+    BULK = "bulk"
+
+
+@dataclass(frozen=True)
+class _Qos:
+    priority: zenoh.Priority
+    congestion_control: zenoh.CongestionControl
+    express: bool
+
+
+_QOS = {
+    StreamClass.CONTROL: _Qos(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
+    StreamClass.SAFETY: _Qos(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
+    StreamClass.CLOCK: _Qos(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
+    StreamClass.BULK: _Qos(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),
+}
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    """Add zenoh's usual flags to a command's parser.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The command's parser.
+    default_mode : str
+        ``peer``, ``client`` or ``router``.
+    """
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--mode", choices=("peer", "client", "router"), default=default_mode,
+                       help=f"zenoh session mode (default {default_mode})")
+    group.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("-c", "--zenoh-config", metavar="FILE",
+                       help="a zenoh JSON5 configuration file, applied before the flags")
+    scouting = group.add_mutually_exclusive_group()
+    scouting.add_argument("--no-multicast-scouting", dest="multicast_scouting", action="store_false",
+                          help="disable multicast scouting (the default; accepted as in zenoh's examples)")
+    scouting.add_argument("--multicast-scouting", dest="multicast_scouting", action="store_true",
+                          help="enable multicast scouting and gossip (off by default)")
+    group.add_argument("--lowlatency", action="store_true",
+                       help="use zenoh's low-latency transport (no priorities; both ends must use it)")
+    parser.set_defaults(multicast_scouting=False)
+
+
+def _insert(config: zenoh.Config, key: str, value: object, source: str) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as error:
+        raise ConfigError(source, key, str(error).split(" at /")[0]) from None
+
+
+def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """Build the session configuration from the parsed flags.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed flags from :func:`add_zenoh_arguments`.
+
+    Returns
+    -------
+    zenoh.Config
+        The configuration.
+
+    Raises
+    ------
+    ConfigError
+        When the configuration file cannot be read or a value is refused (naming the file and key).
+    """
+    if args.zenoh_config:
+        try:
+            config = zenoh.Config.from_file(args.zenoh_config)
+        except zenoh.ZError as error:
+            raise ConfigError(args.zenoh_config, "", str(error).split(" at /")[0]) from None
+    else:
+        config = zenoh.Config()
+    _insert(config, "mode", args.mode, "--mode")
+    if args.connect:
+        _insert(config, "connect/endpoints", args.connect, "--connect")
+    if args.listen:
+        _insert(config, "listen/endpoints", args.listen, "--listen")
+    _insert(config, "scouting/multicast/enabled", bool(args.multicast_scouting), "--multicast-scouting")
+    _insert(config, "scouting/gossip/enabled", bool(args.multicast_scouting), "--multicast-scouting")
+    if args.lowlatency:
+        _insert(config, "transport/unicast/lowlatency", True, "--lowlatency")
+        _insert(config, "transport/unicast/qos/enabled", False, "--lowlatency")
+    return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """Open a session, turning zenoh's errors into a readable reason.
+
+    Parameters
+    ----------
+    config : zenoh.Config
+        The configuration.
+
+    Returns
+    -------
+    zenoh.Session
+        The open session; use it as a context manager so that it is closed (an unclosed session keeps
+        the process from exiting).
+
+    Raises
+    ------
+    ConnectionError
+        When zenoh cannot open the session (a busy port, no router for a client, a bad endpoint).
+    """
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        raise ConnectionError(str(error).split(" at /")[0]) from None
+
+
+def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass) -> zenoh.Publisher:
+    """A publisher with the QoS of its stream class.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The session.
+    key : str
+        The key expression.
+    stream : StreamClass
+        The stream's class.
+
+    Returns
+    -------
+    zenoh.Publisher
+        The publisher.
+    """
+    qos = _QOS[stream]
+    return session.declare_publisher(
+        key, priority=qos.priority, congestion_control=qos.congestion_control, express=qos.express
+    )

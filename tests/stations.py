@@ -1,0 +1,131 @@
+"""Helpers for tests that run the station processes: ports, processes that are always stopped, and a
+collector that listens to every key of a pair.
+
+Loopback only, unique ports, multicast scouting off; every process started is killed by pid at the end
+of the test, whatever happens.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import zenoh
+
+from common.messages import (
+    MASTER_STATE,
+    MASTER_STATUS,
+    SLAVE_FEEDBACK,
+    SLAVE_STATUS,
+    SLAVE_TRUTH,
+    MasterState,
+    SlaveFeedback,
+    SlaveTruth,
+    Status,
+)
+from common.wire import WireDecoder
+
+DECODERS = {
+    MASTER_STATE: WireDecoder(MasterState),
+    SLAVE_FEEDBACK: WireDecoder(SlaveFeedback),
+    SLAVE_TRUTH: WireDecoder(SlaveTruth),
+    MASTER_STATUS: WireDecoder(Status),
+    SLAVE_STATUS: WireDecoder(Status),
+}
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+class Processes:
+    """Starts station processes and kills every one of them at the end."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, module: str, *args: str) -> subprocess.Popen:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        self.procs[name] = proc
+        return proc
+
+    def stop_all(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=30)
+
+    def output(self, name: str, timeout_s: float = 30.0) -> tuple[int, str]:
+        """Wait for a process to end; its exit code and standard error."""
+        _, err = self.procs[name].communicate(timeout=timeout_s)
+        return self.procs[name].returncode, err
+
+
+def station_args(config: Path, pair: str, listen: int | None, connect: list[int], *extra: str) -> list[str]:
+    args = ["--config", str(config), "--pair", pair, "--quiet", *extra]
+    if listen is not None:
+        args += ["-l", f"tcp/127.0.0.1:{listen}"]
+    for port in connect:
+        args += ["-e", f"tcp/127.0.0.1:{port}"]
+    return args
+
+
+class Collector:
+    """Every decoded message of a pair, with its arrival time (the collector's monotonic clock)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.messages: dict[str, list[tuple[int, object]]] = defaultdict(list)
+
+    def on_sample(self, pair: str, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr)[len(f"teleop/{pair}/"):]
+        decoder = DECODERS.get(name)
+        if decoder is None:
+            return
+        message = decoder.decode(sample.payload.to_bytes())
+        if not isinstance(message, str):
+            with self.lock:
+                self.messages[name].append((time.monotonic_ns(), message))
+
+    def get(self, name: str) -> list:
+        with self.lock:
+            return [m for _, m in self.messages[name]]
+
+    def wait_for(self, predicate, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate(self):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+    def latest_status(self, station: str) -> Status | None:
+        statuses = self.get(MASTER_STATUS if station == "master" else SLAVE_STATUS)
+        return statuses[-1] if statuses else None
+
+
+@contextmanager
+def collector(pair: str, port: int) -> Iterator[Collector]:
+    """Listen on ``port`` (the stations connect to it, so it sees them from their first message)."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    sink = Collector()
+    with zenoh.open(config) as session:
+        session.declare_subscriber(f"teleop/{pair}/**", lambda sample: sink.on_sample(pair, sample))
+        yield sink

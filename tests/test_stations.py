@@ -1,0 +1,175 @@
+"""The station processes over Zenoh on loopback: operation, start order, watchdog, hostile input."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+import uuid
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH, MasterState, key
+from common.wire import encode
+from tests.conftest import SCENARIOS
+from tests.stations import Processes, collector, free_port, station_args
+
+PAPER = SCENARIOS / "paper_example.toml"
+LIGHT = SCENARIOS / "paper_light.toml"
+
+
+@pytest.fixture
+def processes():
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+def _pair() -> str:
+    return f"test-{uuid.uuid4().hex[:8]}"
+
+
+def _start(procs: Processes, role: str, config, pair: str, listen: int, connect: list[int], *extra: str):
+    """Start a station that also connects to the test's collector (the last port in ``connect``)."""
+    module = "master_station.station" if role == "master" else "slave_station.station"
+    return procs.start(role, module, *station_args(config, pair, listen, connect, *extra))
+
+
+def _both_running(sink) -> bool:
+    master, slave = sink.latest_status("master"), sink.latest_status("slave")
+    return bool(master and slave and master.state == "running" and slave.state == "running")
+
+
+def test_stations_track_and_display_the_estimate(processes) -> None:
+    pair, slave_port, master_port, sink_port = _pair(), free_port(), free_port(), free_port()
+    with collector(pair, sink_port) as sink:
+        _start(processes, "slave", LIGHT, pair, slave_port, [sink_port], "--duration-s", "3")
+        _start(processes, "master", LIGHT, pair, master_port, [slave_port, sink_port], "--duration-s", "3")
+        for role in ("master", "slave"):
+            code, err = processes.output(role, timeout_s=60)
+            assert code == 0, err
+            assert "stopped after" in err
+        time.sleep(0.2)
+        states = [m for m in sink.get(MASTER_STATE)]
+        truth = [m for m in sink.get(SLAVE_TRUTH)]
+    running = [s for s in states if s.feedback_force_N != 0.0 or s.position_m != 0.0]
+    assert len(running) > 2500, "the master published fewer than 2.5 s of operation"
+    # Same host, same monotonic clock: the true F_E at each master tick by interpolation.
+    truth_t = np.array([m.mono_ns for m in truth], dtype=float)
+    truth_f = np.array([m.environment_force_N for m in truth])
+    master_t = np.array([m.mono_ns for m in running], dtype=float)
+    displayed = np.array([m.feedback_force_N for m in running])
+    inside = (master_t > truth_t[0]) & (master_t < truth_t[-1])
+    error = displayed[inside] - np.interp(master_t[inside], truth_t, truth_f)
+    # The held value lags F_E by up to a period T, plus the link's latency: |dF_E/dt| <= 0.5 * 2 pi N/s.
+    slope = 0.5 * 2 * math.pi
+    period, latency_allowance = 0.01, 0.005
+    skip = 20  # the first ticks, before the first memory update has reached the master
+    assert np.max(np.abs(error[skip:])) <= slope * (period + latency_allowance)
+    # Tracking: after 3 s a 0.1 kg slave is within a few millimetres of the master (offline: < 1 mm).
+    final_master = running[-1].position_m
+    final_slave = truth[-1].slave_position_m
+    assert abs(final_master - 0.25) < 0.01
+    assert abs(final_master - final_slave) < 0.005
+
+
+@pytest.mark.parametrize("first", ["slave", "master"])
+def test_start_order_does_not_matter(processes, first: str) -> None:
+    pair, slave_port, master_port, sink_port = _pair(), free_port(), free_port(), free_port()
+    with collector(pair, sink_port) as sink:
+        if first == "slave":
+            _start(processes, "slave", PAPER, pair, slave_port, [sink_port])
+            time.sleep(1.5)
+            _start(processes, "master", PAPER, pair, master_port, [slave_port, sink_port])
+        else:
+            _start(processes, "master", PAPER, pair, master_port, [slave_port, sink_port])
+            time.sleep(1.5)
+            _start(processes, "slave", PAPER, pair, slave_port, [sink_port])
+        sink.wait_for(_both_running, 30, "both stations running")
+
+
+def test_slave_holds_safely_when_master_dies_and_resumes_with_a_new_master(processes) -> None:
+    pair, slave_port, master_port, sink_port = _pair(), free_port(), free_port(), free_port()
+    watchdog_ms = 50.0
+    with collector(pair, sink_port) as sink:
+        _start(processes, "slave", PAPER, pair, slave_port, [sink_port])
+        master = _start(processes, "master", PAPER, pair, master_port, [slave_port, sink_port])
+        sink.wait_for(_both_running, 30, "both stations running")
+        time.sleep(1.0)
+        first_epoch = sink.get(MASTER_STATE)[-1].epoch
+        master.send_signal(signal.SIGKILL)
+        master.wait(timeout=10)
+        sink.wait_for(lambda s: s.latest_status("slave").state == "safe", 5, "the slave's safe state")
+        time.sleep(0.5)
+        states = sink.get(MASTER_STATE)
+        feedback = sink.get(SLAVE_FEEDBACK)
+        last_master_ns = max(m.mono_ns for m in states)
+        invalid = [f for f in feedback if not f.valid and f.mono_ns > last_master_ns]
+        assert invalid, "no invalid feedback after the master died"
+        # The slave flags its feedback invalid within watchdog_ms plus a tick (1 ms) of the last
+        # master state it could have received, plus the loopback latency (well under 5 ms).
+        assert (invalid[0].mono_ns - last_master_ns) / 1e6 <= watchdog_ms + 1.0 + 5.0
+        # The hold is a spring K1 = 200 N/m with critical damping for the heaviest load,
+        # D = 2 sqrt(K1 * 10 kg): F_E (|F_E| <= 0.5 N) deflects it by at most 0.5 / K1, and the velocity
+        # it had when the master died carries it at most m v0 / D further.
+        truth = [t for t in sink.get(SLAVE_TRUTH) if t.mono_ns >= invalid[0].mono_ns]
+        v0 = abs(truth[0].slave_velocity_m_per_s)
+        bound = 0.5 / 200.0 + 1.0 * v0 / (2 * math.sqrt(200.0 * 10.0)) + 2e-4
+        held = [t.slave_position_m for t in truth]
+        assert max(abs(x - held[0]) for x in held) <= bound, "the slave did not hold its position"
+        # A new master: operation resumes under the new epoch.
+        _start(processes, "master", PAPER, pair, master_port, [slave_port, sink_port])
+        sink.wait_for(_both_running, 30, "both stations running again")
+        new_epoch = sink.get(MASTER_STATE)[-1].epoch
+        assert new_epoch != first_epoch
+        sink.wait_for(lambda s: s.latest_status("slave").peer_epoch == new_epoch, 5,
+                      "the new epoch at the slave")
+
+
+def test_hostile_messages_are_counted_and_ignored(processes) -> None:
+    pair, slave_port, master_port, sink_port = _pair(), free_port(), free_port(), free_port()
+    with collector(pair, sink_port) as sink:
+        _start(processes, "slave", PAPER, pair, slave_port, [sink_port])
+        _start(processes, "master", PAPER, pair, master_port, [slave_port, sink_port])
+        sink.wait_for(_both_running, 30, "both stations running")
+        time.sleep(0.5)
+        genuine = sink.get(MASTER_STATE)[-1]
+        good = encode(genuine)
+        hostile = {
+            "malformed": [b"\x00garbage", good[: len(good) // 2], b""],
+            "wrong_version": [encode(_replace(genuine, schema_version=99))],
+            "non_finite": [encode(_replace(genuine, position_m=math.nan, seq=genuine.seq + 10**9)),
+                           encode(_replace(genuine, velocity_m_per_s=math.inf, seq=genuine.seq + 10**9))],
+            # A replay of an old message of the live epoch: behind the stream.
+            "out_of_order": [good],
+        }
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{slave_port}"]')
+        before = sink.latest_status("slave").rejected
+        with zenoh.open(config) as attacker:
+            publisher = attacker.declare_publisher(key(pair, MASTER_STATE))
+            time.sleep(0.5)
+            for payloads in hostile.values():
+                for payload in payloads:
+                    publisher.put(payload)
+                    time.sleep(0.01)
+            time.sleep(0.5)
+
+        def counted(s) -> bool:
+            after = s.latest_status("slave").rejected
+            return all(after[r] - before[r] >= len(p) for r, p in hostile.items())
+
+        sink.wait_for(counted, 5, "every hostile message counted under its reason")
+        assert sink.latest_status("slave").state == "running"
+
+
+def _replace(message: MasterState, **changes) -> MasterState:
+    import msgspec
+
+    return msgspec.structs.replace(message, **changes)
