@@ -54,9 +54,10 @@ class Processes:
     def __init__(self) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, module: str, *args: str) -> subprocess.Popen:
+    def start(self, name: str, module: str, *args: str, prefix: tuple[str, ...] = ()) -> subprocess.Popen:
+        """Run ``python -m module args`` (after ``prefix``, e.g. ``ip netns exec NS``)."""
         proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args],
+            [*prefix, sys.executable, "-m", module, *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         self.procs[name] = proc

@@ -1,0 +1,129 @@
+"""The stations across a real network link (two namespaces), with skewed clocks, and the e-stop."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+
+import pytest
+
+from common.messages import SLAVE_STATUS
+from tests.conftest import SCENARIOS
+from tests.stations import Processes, collector, free_port, station_args
+
+PAPER = SCENARIOS / "paper_example.toml"
+
+
+@pytest.fixture
+def processes():
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+def _netns_unavailable() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root to create network namespaces"
+    if shutil.which("ip") is None:
+        return "iproute2's ip command is not installed"
+    probe = subprocess.run(["ip", "netns", "list"], capture_output=True, check=False)
+    if probe.returncode != 0:
+        return f"ip netns is unavailable: {probe.stderr.decode().strip()}"
+    return None
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+def test_two_hosts_in_network_namespaces(processes) -> None:
+    reason = _netns_unavailable()
+    if reason:
+        pytest.skip(reason)
+    tag = uuid.uuid4().hex[:6]
+    host_a, host_b = f"tsa{tag}", f"tsb{tag}"
+    # A /30 of the private range inside namespaces this test creates itself: no other host can see it.
+    subnet = int(tag[:2], 16)
+    addr_a, addr_b = f"10.213.{subnet}.1", f"10.213.{subnet}.2"
+    try:
+        _ip("netns", "add", host_a)
+        _ip("netns", "add", host_b)
+        _ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        _ip("link", "set", f"va{tag}", "netns", host_a)
+        _ip("link", "set", f"vb{tag}", "netns", host_b)
+        for host, dev, addr in ((host_a, f"va{tag}", addr_a), (host_b, f"vb{tag}", addr_b)):
+            _ip("-n", host, "addr", "add", f"{addr}/30", "dev", dev)
+            _ip("-n", host, "link", "set", dev, "up")
+            _ip("-n", host, "link", "set", "lo", "up")
+        common = ["--config", str(PAPER), "--pair", "netns", "--quiet", "--duration-s", "2"]
+        processes.start("slave", "slave_station.station", *common, "-l", f"tcp/{addr_a}:7447",
+                        prefix=("ip", "netns", "exec", host_a))
+        processes.start("master", "master_station.station", *common, "-e", f"tcp/{addr_a}:7447",
+                        prefix=("ip", "netns", "exec", host_b))
+        for role in ("slave", "master"):
+            code, err = processes.output(role, timeout_s=60)
+            assert code == 0, err
+            assert "(2000 operating)" in err, err
+    finally:
+        processes.stop_all()
+        for host in (host_a, host_b):
+            subprocess.run(["ip", "netns", "del", host], check=False, capture_output=True)
+
+
+def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
+    pair = f"skew-{uuid.uuid4().hex[:6]}"
+    slave_port, master_port, sink_port = free_port(), free_port(), free_port()
+    skew_ms = 3_600_000.0  # the slave's clock runs an hour ahead
+    with collector(pair, sink_port) as sink:
+        processes.start("slave", "slave_station.station",
+                        *station_args(PAPER, pair, slave_port, [sink_port], "--clock-offset-ms",
+                                      str(skew_ms)))
+        processes.start("master", "master_station.station",
+                        *station_args(PAPER, pair, master_port, [slave_port, sink_port]))
+
+        def synced(s) -> bool:
+            status = s.latest_status("slave")
+            return bool(status and status.state == "running" and status.round_trip_ns > 0
+                        and status.latency_p50_ms == status.latency_p50_ms)  # not NaN
+
+        sink.wait_for(synced, 30, "a synchronised, running slave")
+        time.sleep(1.0)
+        status = sink.latest_status("slave")
+    # The master's clock is an hour behind the slave's: the estimate must say so, to well under a
+    # millisecond (the loopback round trip), and the one-way latency must be loopback-sized.
+    assert status.clock_offset_ns / 1e6 == pytest.approx(-skew_ms, abs=1.0)
+    assert 0.0 <= status.latency_p50_ms < 5.0
+    assert status.rejected["stale"] == 0 and status.rejected["from_future"] == 0
+
+
+def test_emergency_stop_holds_both_until_rearmed(processes) -> None:
+    pair = f"estop-{uuid.uuid4().hex[:6]}"
+    slave_port, master_port, sink_port = free_port(), free_port(), free_port()
+    with collector(pair, sink_port) as sink:
+        processes.start("slave", "slave_station.station", *station_args(PAPER, pair, slave_port, [sink_port]))
+        processes.start("master", "master_station.station",
+                        *station_args(PAPER, pair, master_port, [slave_port, sink_port]))
+
+        def both(state: str):
+            def check(s) -> bool:
+                m, sl = s.latest_status("master"), s.latest_status("slave")
+                return bool(m and sl and m.state == state and sl.state == state)
+            return check
+
+        sink.wait_for(both("running"), 30, "both running")
+        estop = ["-e", f"tcp/127.0.0.1:{slave_port}", "-e", f"tcp/127.0.0.1:{master_port}", "--pair", pair]
+        assert subprocess.run([sys.executable, "-m", "runtime.estop", "engage", *estop],
+                              capture_output=True, timeout=60, check=False).returncode == 0
+        sink.wait_for(both("estop"), 10, "both in the emergency stop")
+        time.sleep(0.5)
+        assert sink.latest_status("slave").state == "estop", "the stop must hold until re-armed"
+        assert subprocess.run([sys.executable, "-m", "runtime.estop", "rearm", *estop],
+                              capture_output=True, timeout=60, check=False).returncode == 0
+        sink.wait_for(both("running"), 10, "both running again")
+    assert sink.get(SLAVE_STATUS)
