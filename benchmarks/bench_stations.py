@@ -1,0 +1,140 @@
+"""Real-time figures of the two stations (issue: stations over Zenoh).
+
+1. Loop lateness (p50, p99, max) and deadline misses of both stations over ``--seconds`` (default 60)
+   while both run on loopback, once with SCHED_FIFO and once without.
+2. One-way latency from master to slave: from the master's publish to the slave's arrival callback
+   (the slave's own clock-synchronised measure) and to the tick that uses the sample (the feedback's
+   echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
+   measured in the same run with the same QoS (half the round trip).
+
+Run: ``.venv/bin/python -m benchmarks.bench_stations [--seconds 60]`` (as root for SCHED_FIFO). The
+figures vary with the machine's load; compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common.messages import SLAVE_FEEDBACK, SLAVE_STATUS
+from runtime.transport import StreamClass, declare_publisher
+from tests.stations import Processes, collector, free_port, station_args
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
+FINAL = re.compile(
+    r"stopped after (\d+) ticks .*?p50 (\d+) us, p99 (\d+) us, max (\d+) us; (\d+) deadline misses"
+)
+
+PONG = """
+import sys, time, zenoh
+from runtime.transport import StreamClass, declare_publisher
+c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]')
+with zenoh.open(c) as s:
+    pub = declare_publisher(s, "bench/pong", StreamClass.CONTROL)
+    s.declare_subscriber("bench/ping", zenoh.handlers.Callback(lambda smp: pub.put(smp.payload.to_bytes()),
+                                                               indirect=False))
+    print("ready", flush=True)
+    sys.stdin.read()
+"""
+
+
+def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
+    port = free_port()
+    pong = subprocess.Popen([sys.executable, "-c", PONG % port], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert pong.stdout is not None and pong.stdout.readline().strip() == "ready"
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+        rtts: list[int] = []
+        sent: dict[bytes, int] = {}
+        with zenoh.open(config) as session:
+            def on_pong(sample: zenoh.Sample) -> None:
+                payload = sample.payload.to_bytes()
+                if payload in sent:
+                    rtts.append(time.monotonic_ns() - sent.pop(payload))
+
+            session.declare_subscriber("bench/pong", zenoh.handlers.Callback(on_pong, indirect=False))
+            publisher = declare_publisher(session, "bench/ping", StreamClass.CONTROL)
+            time.sleep(1.0)
+            for i in range(count):
+                payload = i.to_bytes(8, "big") * 8  # 64 bytes, like a control message
+                sent[payload] = time.monotonic_ns()
+                publisher.put(payload)
+                time.sleep(1.0 / rate_hz)
+            time.sleep(0.5)
+        return np.array(rtts) / 2e3
+    finally:
+        pong.kill()
+        pong.wait()
+
+
+def run_pair(seconds: float, fifo: bool) -> dict:
+    pair = f"bench-{int(time.time())}-{fifo}"
+    slave_port, master_port, sink_port = free_port(), free_port(), free_port()
+    extra = ["--duration-s", str(seconds)] + ([] if fifo else ["--no-sched-fifo"])
+    procs = Processes()
+    try:
+        with collector(pair, sink_port) as sink:
+            procs.start("slave", "slave_station.station",
+                        *station_args(PAPER, pair, slave_port, [sink_port], *extra))
+            procs.start("master", "master_station.station",
+                        *station_args(PAPER, pair, master_port, [slave_port, sink_port], *extra))
+            result = {}
+            for role in ("master", "slave"):
+                code, err = procs.output(role, timeout_s=seconds + 120)
+                match = FINAL.search(err)
+                if code != 0 or not match:
+                    raise RuntimeError(f"{role} failed ({code}): {err}")
+                ticks, p50, p99, worst, misses = map(int, match.groups())
+                result[role] = (ticks, p50, p99, worst, misses)
+            time.sleep(0.3)
+            feedback = sink.get(SLAVE_FEEDBACK)
+            statuses = sink.get(SLAVE_STATUS)
+    finally:
+        procs.stop_all()
+    first_use: dict[int, int] = {}
+    for f in feedback:
+        if f.valid and f.master_seq >= 0 and f.master_seq not in first_use:
+            first_use[f.master_seq] = f.mono_ns - f.master_mono_ns
+    result["use_us"] = np.array(list(first_use.values())) / 1e3
+    arrival = [s.latency_p50_ms for s in statuses if s.latency_p50_ms == s.latency_p50_ms]
+    result["arrival_p50_us"] = float(np.median(arrival)) * 1e3 if arrival else float("nan")
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--seconds", type=float, default=60.0, help="operating time per run (default 60)")
+    args = parser.parse_args()
+    raw = raw_ping_pong_us()
+    print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
+          f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
+    for fifo in (True, False):
+        result = run_pair(args.seconds, fifo)
+        label = "SCHED_FIFO" if fifo else "normal scheduler"
+        for role in ("master", "slave"):
+            ticks, p50, p99, worst, misses = result[role]
+            print(f"{label:16s} {role:6s}: {ticks} ticks, lateness p50 {p50} us, p99 {p99} us, "
+                  f"max {worst} us, {misses} deadline misses ({misses / ticks * 1e4:.1f} per 10,000)")
+        use = result["use_us"]
+        print(f"{label:16s} master->slave one-way: arrival p50 {result['arrival_p50_us']:.0f} us "
+              f"({result['arrival_p50_us'] / np.percentile(raw, 50):.2f}x raw); publish-to-use p50 "
+              f"{np.percentile(use, 50):.0f} us, p99 {np.percentile(use, 99):.0f} us "
+              f"({np.percentile(use, 50) / np.percentile(raw, 50):.2f}x raw)")
+
+
+if __name__ == "__main__":
+    main()
