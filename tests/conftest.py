@@ -24,5 +24,12 @@ def identical_masses(mass_kg: float) -> tuple[str, str]:
 
 
 @pytest.fixture
-def paper_file() -> Path:
-    return PAPER
+def processes():
+    """Station processes started by a test; every one is killed by pid when the test ends."""
+    from tests.stations import Processes
+
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.stop_all()

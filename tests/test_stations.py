@@ -20,15 +20,6 @@ PAPER = SCENARIOS / "paper_example.toml"
 LIGHT = SCENARIOS / "paper_light.toml"
 
 
-@pytest.fixture
-def processes():
-    procs = Processes()
-    try:
-        yield procs
-    finally:
-        procs.stop_all()
-
-
 def _pair() -> str:
     return f"test-{uuid.uuid4().hex[:8]}"
 

@@ -13,18 +13,9 @@ import pytest
 
 from common.messages import SLAVE_STATUS
 from tests.conftest import SCENARIOS
-from tests.stations import Processes, collector, free_port, station_args
+from tests.stations import collector, free_port, station_args
 
 PAPER = SCENARIOS / "paper_example.toml"
-
-
-@pytest.fixture
-def processes():
-    procs = Processes()
-    try:
-        yield procs
-    finally:
-        procs.stop_all()
 
 
 def _netns_unavailable() -> str | None:
