@@ -25,7 +25,8 @@ import zenoh
 
 from common.messages import SLAVE_FEEDBACK, SLAVE_STATUS
 from runtime.transport import StreamClass, declare_publisher
-from tests.stations import Processes, collector, free_port, station_args
+from runtime.transport import free_loopback_port as free_port
+from tests.stations import Processes, collector, station_args
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
 FINAL = re.compile(

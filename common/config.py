@@ -169,12 +169,118 @@ class SumForce(_Section, tag_field="kind", tag="sum"):
 Environment = EnvironmentTerm | SumForce
 
 
+JitterDistribution = Literal["uniform", "normal", "pareto"]
+ReorderGap = Annotated[int, Meta(ge=1)]
+
+
+class GilbertElliott(_Section):
+    """Gilbert-Elliott burst loss, netem's ``loss gemodel p r 1-h 1-k``, stepped once per message.
+
+    A two-state Markov chain that starts in the good state. A message is lost with probability ``1 - k``
+    when the chain is in the good state and ``1 - h`` when it is in the bad state; after each message the
+    chain moves good -> bad with probability ``p`` and bad -> good with probability ``r``. With the
+    defaults h = 0 and k = 1 the bad state loses everything and the good state nothing: losses come in
+    bursts of mean length 1 / r, at a long-run rate p / (p + r). ``r`` defaults to 1 - p, which (as in
+    netem) makes the losses independent with probability p. p = 0 turns the model off.
+    """
+
+    p: Probability
+    r: Probability | None = None
+    h: Probability = 0.0
+    k: Probability = 1.0
+
+    @property
+    def recovery(self) -> float:
+        """P(bad -> good): ``r``, or 1 - p when it is not given."""
+        return 1.0 - self.p if self.r is None else self.r
+
+
+class LinkChange(_Section):
+    """One ``schedule`` entry: from ``at_s`` on, the keys it names take these values.
+
+    Keys left out keep the value in force just before ``at_s`` (the table's own, or an earlier entry's).
+    """
+
+    at_s: NonNegative
+    delay_ms: NonNegative | None = None
+    jitter_ms: NonNegative | None = None
+    jitter_distribution: JitterDistribution | None = None
+    keep_order: bool | None = None
+    loss: Probability | None = None
+    gilbert_elliott: GilbertElliott | None = None
+    duplicate: Probability | None = None
+    reorder: Probability | None = None
+    reorder_gap: ReorderGap | None = None
+
+
 class LinkDirection(_Section):
-    """Impairment of one direction of the link."""
+    """Impairment of one direction of the link; names and meanings follow Linux netem where they overlap.
+
+    A message's fate is decided when it is sent; times count from the start of the run.
+
+    - ``delay_ms``: fixed one-way delay.
+    - ``jitter_ms`` and ``jitter_distribution``: a term added to the delay, drawn independently for each
+      message. ``uniform`` (netem's default): uniform on [-jitter_ms, jitter_ms). ``normal``: jitter_ms
+      times a standard normal. ``pareto``: netem's table, jitter_ms (4/3) (X - 3/2) with X Pareto of shape
+      3 and minimum 1, so mean 0, standard deviation (2/sqrt 3) jitter_ms, bounded below by -(2/3)
+      jitter_ms and heavy-tailed above. A latency that would be negative is zero. netem's 16-bit tables
+      also cut draws off near 4 jitter_ms; these are not cut off. netem's correlations are not modelled.
+    - ``keep_order``: true (the default) makes the link a FIFO: a message that its jitter would let
+      overtake an earlier one is held until that one is delivered, so latencies can exceed delay + jitter
+      when the jitter is larger than the gap between messages. False lets jitter reorder messages, as
+      netem's own queue does. Messages picked by ``reorder`` overtake either way.
+    - ``loss``: probability that a message is lost, independently of every other (netem ``loss random``).
+    - ``gilbert_elliott``: burst loss (see :class:`GilbertElliott`); a message is lost if either model
+      loses it.
+    - ``duplicate``: probability that a message is sent twice. As netem's clone, the copy goes through
+      loss, burst loss, delay, jitter and reordering on its own.
+    - ``reorder`` and ``reorder_gap``: netem's ``reorder P gap N``. Once N - 1 messages have been delayed
+      normally since the last reordered one, each message is, with probability ``reorder``, delivered at
+      once (no delay, no jitter), ahead of the delayed ones. With the default gap of 1 every message is
+      reordered independently with probability ``reorder``. As in netem this needs delay_ms > 0.
+    - ``outages``: ``[[start_s, duration_s], ...]``: every message sent in [start_s, start_s + duration_s)
+      is dropped; messages already in flight when an outage starts are still delivered.
+    - ``schedule``: ``[{at_s = ..., delay_ms = ..., ...}, ...]`` (:class:`LinkChange`), in increasing at_s:
+      the parameters change during the run. A Gilbert-Elliott chain keeps its state across changes, but
+      is back in the good state once a message has been sent with the model off (no table, or p = 0).
+    """
 
     delay_ms: NonNegative = 0.0
     jitter_ms: NonNegative = 0.0
+    jitter_distribution: JitterDistribution = "uniform"
+    keep_order: bool = True
     loss: Probability = 0.0
+    gilbert_elliott: GilbertElliott | None = None
+    duplicate: Probability = 0.0
+    reorder: Probability = 0.0
+    reorder_gap: ReorderGap = 1
+    outages: list[tuple[NonNegative, Positive]] = field(default_factory=list)
+    schedule: list[LinkChange] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        # Compared in whole ns, as the link model does, so that [0.1, 0.2] and [0.3, ...] only touch.
+        if any(round(b[0] * 1e9) < round((a[0] + a[1]) * 1e9) for a, b in itertools.pairwise(self.outages)):
+            raise ValueError("outages: windows must be in increasing start_s order and must not overlap")
+        if any(b.at_s <= a.at_s for a, b in itertools.pairwise(self.schedule)):
+            raise ValueError("schedule: entries must be in strictly increasing at_s order")
+
+    def in_force(self) -> list[tuple[float, LinkDirection]]:
+        """The parameters in force over the run, one set per schedule entry.
+
+        Returns
+        -------
+        list of (float, LinkDirection)
+            ``(from_s, parameters)`` pairs in time order, the first from 0 s; each ``parameters`` has the
+            same outages and an empty schedule.
+        """
+        current = msgspec.structs.replace(self, schedule=[])
+        phases = [(0.0, current)]
+        for change in self.schedule:
+            changed = {name: value for name in change.__struct_fields__
+                       if name != "at_s" and (value := getattr(change, name)) is not None}
+            current = msgspec.structs.replace(current, **changed)
+            phases.append((change.at_s, current))
+        return phases
 
 
 class Link(_Section):
@@ -341,10 +447,23 @@ def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
         errors.append(("environment.terms", f"{len(walls)} walls; at most {MAX_WALLS} are supported"))
     for direction in ("master_to_slave", "slave_to_master"):
         link: LinkDirection = getattr(scenario.link, direction)
-        for name in ("jitter_ms", "loss"):
-            if getattr(link, name) != 0.0:
-                errors.append(
-                    (f"link.{direction}.{name}",
-                     "jitter and loss are not implemented yet: this version models a fixed delay only")
-                )
+        prefix = f"link.{direction}"
+        for index, (start_s, _) in enumerate(link.outages):
+            if start_s >= scenario.duration_s:
+                errors.append((f"{prefix}.outages[{index}]",
+                               f"starts at {start_s!r} s, not before the end of the run "
+                               f"(duration_s = {scenario.duration_s!r}): it would drop nothing"))
+        reorder_without_delay = False
+        for index, (from_s, phase) in enumerate(link.in_force()):
+            where = f"{prefix}.schedule[{index - 1}]" if index else prefix
+            if index and from_s >= scenario.duration_s:
+                errors.append((f"{where}.at_s", f"{from_s!r} s is not before the end of the run "
+                               f"(duration_s = {scenario.duration_s!r}): it would never apply"))
+            # Reported where it starts, not again for every later entry that leaves it so.
+            was_wrong = reorder_without_delay
+            reorder_without_delay = phase.reorder > 0 and phase.delay_ms == 0
+            if reorder_without_delay and not was_wrong:
+                errors.append((f"{where}.reorder",
+                               "reordering sends a message ahead of the delayed ones, so it needs "
+                               f"delay_ms > 0 (as in netem); delay_ms is 0 from {from_s!r} s"))
     return errors

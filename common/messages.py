@@ -23,13 +23,18 @@ class Message(msgspec.Struct, kw_only=True):
 
 
 class MasterState(Message, kw_only=True):
-    """The master's state at a tick boundary, and the feedback force it applies over that tick."""
+    """The master's state at a tick boundary, and the feedback force it applies over that tick.
+
+    ``tick`` is the master core's tick, k in t_k = k / rate_hz: the operator's time. It stays 0 while the
+    master waits for the slave, so the last state with tick k is the master as it truly was at t_k.
+    """
 
     position_m: float
     velocity_m_per_s: float
     operator_force_N: float
     feedback_force_N: float
     reference_m: float
+    tick: int = 0
 
 
 class SlaveFeedback(Message, kw_only=True):

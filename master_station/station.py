@@ -72,7 +72,7 @@ class MasterStation(Station):
         x, v, _ = self.core.state
         self.publish(MASTER_STATE, MasterState, StreamClass.CONTROL, position_m=x, velocity_m_per_s=v,
                      operator_force_N=self.core.operator_force_N, feedback_force_N=applied,
-                     reference_m=self.core.reference_m)
+                     reference_m=self.core.reference_m, tick=self.core.tick)
         if self.state != "waiting":
             self.core.step(applied)
 

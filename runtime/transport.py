@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from dataclasses import dataclass
 from enum import Enum
 
@@ -52,6 +53,20 @@ _QOS = {
     StreamClass.CLOCK: _Qos(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, True),
     StreamClass.BULK: _Qos(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),
 }
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on at the moment of the call.
+
+    Returns
+    -------
+    int
+        The port; another process could still take it before it is used, which the callers survive by
+        failing with a clear "address in use" error.
+    """
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:

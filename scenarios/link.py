@@ -1,94 +1,37 @@
-"""The link between the stations as the offline runtime sees it.
+"""The link between the stations as a runtime sees it.
 
-A link model decides, for every message sent, when it is delivered (or that it is dropped).
-
-:class:`LinkModel` is the seam: the offline runtime talks to any object of that shape, and every decision
-it makes is recorded as a :class:`common.messages.LinkDecision`. This version has a fixed delay per
-direction; the full impairment model (jitter, loss, bursts, outages) plugs in here.
+A link model decides, for every message sent, when it is delivered, or that it is dropped, or that it is
+duplicated. :class:`LinkModel` is the seam: the offline runtime talks to any object of that shape, and
+records every decision it makes as a :class:`common.messages.LinkDecision`. The model the scenarios use is
+:class:`scenarios.impairment.ImpairedLink`.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Protocol
 
 from common.config import LinkDirection
 from common.messages import LinkDecision, Message
+from scenarios.impairment import ImpairedLink
 
 
 class LinkModel(Protocol):
     """One direction of the link."""
 
-    def send(self, message: Message, sent_ns: int) -> LinkDecision:
-        """Take a message sent at ``sent_ns`` and decide its fate."""
+    def send(self, message: Message, sent_ns: int) -> list[LinkDecision]:
+        """Take a message sent at ``sent_ns`` and decide its fate: one decision per copy."""
         ...
 
     def deliver(self, now_ns: int) -> list[Message]:
         """The messages delivered at or before ``now_ns`` and not yet handed out, in delivery order."""
         ...
 
-
-class FixedDelayLink:
-    """A link that delivers every message after the same delay, in order.
-
-    Parameters
-    ----------
-    direction : str
-        ``"master_to_slave"`` or ``"slave_to_master"``, for the decision records.
-    delay_ms : float
-        The one-way delay.
-    """
-
-    def __init__(self, direction: str, delay_ms: float) -> None:
-        self.direction = direction
-        self._delay_ns = round(delay_ms * 1e6)
-        self._in_flight: deque[tuple[int, Message]] = deque()
-        self._decisions = 0
-
-    def send(self, message: Message, sent_ns: int) -> LinkDecision:
-        """Schedule ``message`` for delivery ``delay_ms`` after ``sent_ns``.
-
-        Parameters
-        ----------
-        message : Message
-            The message.
-        sent_ns : int
-            When it was sent.
-
-        Returns
-        -------
-        LinkDecision
-            The decision, for the recording.
-        """
-        delivered_ns = sent_ns + self._delay_ns
-        self._in_flight.append((delivered_ns, message))
-        decision = LinkDecision(
-            seq=self._decisions, mono_ns=sent_ns, wall_ns=sent_ns, direction=self.direction,
-            message_seq=message.seq, sent_ns=sent_ns, delivered_ns=delivered_ns, dropped=False,
-        )
-        self._decisions += 1
-        return decision
-
-    def deliver(self, now_ns: int) -> list[Message]:
-        """Hand out what has arrived by ``now_ns``.
-
-        Parameters
-        ----------
-        now_ns : int
-            The current time.
-
-        Returns
-        -------
-        list of Message
-            Arrived messages, oldest first.
-        """
-        arrived = []
-        while self._in_flight and self._in_flight[0][0] <= now_ns:
-            arrived.append(self._in_flight.popleft()[1])
-        return arrived
+    def next_due_ns(self) -> int | None:
+        """When the next message in flight is due (None when nothing is), for a real-time emulator."""
+        ...
 
 
-def link_from_config(direction: str, settings: LinkDirection) -> LinkModel:
+def link_from_config(direction: str, settings: LinkDirection, seed: int) -> LinkModel:
     """Build the model of one direction from its scenario settings.
 
     Parameters
@@ -96,11 +39,13 @@ def link_from_config(direction: str, settings: LinkDirection) -> LinkModel:
     direction : str
         ``"master_to_slave"`` or ``"slave_to_master"``.
     settings : LinkDirection
-        The ``[link.<direction>]`` table (validation has rejected what this version cannot model).
+        The validated ``[link.<direction>]`` table.
+    seed : int
+        The scenario seed; with the direction it selects the model's random stream.
 
     Returns
     -------
     LinkModel
         The model.
     """
-    return FixedDelayLink(direction, settings.delay_ms)
+    return ImpairedLink(direction, settings, seed)

@@ -79,8 +79,8 @@ def run_offline(
         The trace and whether the run was interrupted.
     """
     master, slave = MasterCore(scenario), SlaveCore(scenario)
-    to_slave = link_from_config("master_to_slave", scenario.link.master_to_slave)
-    to_master = link_from_config("slave_to_master", scenario.link.slave_to_master)
+    to_slave = link_from_config("master_to_slave", scenario.link.master_to_slave, scenario.seed)
+    to_master = link_from_config("slave_to_master", scenario.link.slave_to_master, scenario.seed)
     builder = TraceBuilder()
     outputs: list[MessageSink] = [builder, *sinks]
     keys = {name: key(pair, name) for name in
@@ -114,7 +114,8 @@ def run_offline(
                 instantaneous_estimate_N=slave.instantaneous_estimate_N, held_estimate_N=held,
                 phase=slave.phase,
             ), now_ns)
-            publish(LINK_SLAVE_TO_MASTER, to_master.send(feedback, now_ns), now_ns)
+            for decision in to_master.send(feedback, now_ns):
+                publish(LINK_SLAVE_TO_MASTER, decision, now_ns)
             for arrived in to_master.deliver(now_ns):
                 if latest_feedback is None or arrived.seq > latest_feedback.seq:
                     latest_feedback = arrived  # type: ignore[assignment]
@@ -123,10 +124,11 @@ def run_offline(
             state = MasterState(
                 seq=tick, mono_ns=now_ns, wall_ns=now_ns, position_m=x_m, velocity_m_per_s=v_m,
                 operator_force_N=master.operator_force_N, feedback_force_N=applied,
-                reference_m=master.reference_m,
+                reference_m=master.reference_m, tick=master.tick,
             )
             publish(MASTER_STATE, state, now_ns)
-            publish(LINK_MASTER_TO_SLAVE, to_slave.send(state, now_ns), now_ns)
+            for decision in to_slave.send(state, now_ns):
+                publish(LINK_MASTER_TO_SLAVE, decision, now_ns)
             for arrived in to_slave.deliver(now_ns):
                 if latest_master is None or arrived.seq > latest_master.seq:
                     latest_master = arrived  # type: ignore[assignment]

@@ -3,6 +3,12 @@
 The summary and the report are computed from a :class:`Trace` only, and a trace is built only from the
 messages a run published (:class:`TraceBuilder` is a :class:`scenarios.sink.MessageSink`). A report made
 later from a recording of the same messages is therefore the same as the one the run wrote.
+
+The grid is the master's: for each master tick k, the last state the master published with that tick
+(the master as it truly was at t_k). The slave's signals are taken at the same instant on the common
+monotonic clock: positions, velocities and F_E interpolated linearly between the slave's samples, the
+held estimate and the phase as they last were (they are piecewise constant). In the offline runtime both
+stations sample the same instants, so this is exact; in real time on one host both use the same clock.
 """
 
 from __future__ import annotations
@@ -59,8 +65,9 @@ class Trace:
 
 
 _MASTER_FIELDS = ("position_m", "velocity_m_per_s", "operator_force_N", "feedback_force_N", "reference_m")
-_TRUTH_FIELDS = ("slave_position_m", "slave_velocity_m_per_s", "environment_force_N", "held_estimate_N",
-                 "instantaneous_estimate_N", "phase")
+_INTERPOLATED = ("slave_position_m", "slave_velocity_m_per_s", "environment_force_N",
+                 "instantaneous_estimate_N")
+_HELD = ("held_estimate_N", "phase")
 
 
 @dataclass
@@ -68,7 +75,7 @@ class TraceBuilder:
     """Collects master states, slave truth and link decisions, joined on the tick (sequence) number."""
 
     _master: dict[int, MasterState] = field(default_factory=dict)
-    _truth: dict[int, SlaveTruth] = field(default_factory=dict)
+    _truth: list[SlaveTruth] = field(default_factory=list)
     _decisions: dict[str, list[LinkDecision]] = field(default_factory=lambda: {d: [] for d in DIRECTIONS})
 
     def write(self, key: str, message: Message, log_time_ns: int) -> None:
@@ -77,17 +84,18 @@ class TraceBuilder:
         Parameters
         ----------
         key : str
-            The key it was seen on (unused: the message's type says what it is).
+            The key it was seen on: link decisions count only on ``link/<direction>`` (the control
+            streams), not on ``link/<direction>/<stream>``.
         message : Message
             The message.
         log_time_ns : int
             When it was seen.
         """
         if isinstance(message, MasterState):
-            self._master[message.seq] = message
+            self._master[message.tick] = message
         elif isinstance(message, SlaveTruth):
-            self._truth[message.seq] = message
-        elif isinstance(message, LinkDecision):
+            self._truth.append(message)
+        elif isinstance(message, LinkDecision) and key.endswith(f"link/{message.direction}"):
             self._decisions.setdefault(message.direction, []).append(message)
 
     def close(self) -> None:
@@ -101,12 +109,22 @@ class TraceBuilder:
         Trace
             The joined signals, in tick order.
         """
-        ticks = sorted(self._master.keys() & self._truth.keys())
-        master = [self._master[k] for k in ticks]
-        truth = [self._truth[k] for k in ticks]
+        truth = sorted(self._truth, key=lambda m: m.mono_ns)
+        truth_ns = np.array([m.mono_ns for m in truth], dtype=np.int64)
+        master = [self._master[k] for k in sorted(self._master)]
+        master = [m for m in master if truth and truth_ns[0] <= m.mono_ns <= truth_ns[-1]]
+        master_ns = np.array([m.mono_ns for m in master], dtype=np.int64)
+        before, after, weight = _bracket(truth_ns, master_ns)
 
         def column(rows: list, name: str) -> np.ndarray:
             return np.array([getattr(r, name) for r in rows], dtype=float)
+
+        def held(name: str) -> np.ndarray:
+            return column(truth, name)[before]
+
+        def interpolated(name: str) -> np.ndarray:
+            values = column(truth, name)
+            return values[before] + weight * (values[after] - values[before])
 
         end_ns = master[-1].mono_ns if master else 0
         links = {}
@@ -120,9 +138,10 @@ class TraceBuilder:
                 in_flight=len(kept) - len(delivered),
             )
         m = {name: column(master, name) for name in _MASTER_FIELDS}
-        s = {name: column(truth, name) for name in _TRUTH_FIELDS}
+        s = {name: interpolated(name) for name in _INTERPOLATED}
+        s.update({name: held(name) for name in _HELD})
         return Trace(
-            time_s=np.array([r.mono_ns for r in master], dtype=float) / 1e9,
+            time_s=(master_ns - (master_ns[0] if master else 0)).astype(float) / 1e9,
             master_position_m=m["position_m"],
             master_velocity_m_per_s=m["velocity_m_per_s"],
             operator_force_N=m["operator_force_N"],
@@ -136,3 +155,17 @@ class TraceBuilder:
             phase=s["phase"],
             links=links,
         )
+
+
+def _bracket(samples_ns: np.ndarray, at_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each instant, the sample at or before it, the one after, and the fraction of the way between."""
+    if samples_ns.size == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    last = samples_ns.size - 1
+    before = np.clip(np.searchsorted(samples_ns, at_ns, side="right") - 1, 0, last)
+    after = np.minimum(before + 1, last)
+    span = (samples_ns[after] - samples_ns[before]).astype(float)
+    offset = (at_ns - samples_ns[before]).astype(float)
+    weight = np.divide(offset, span, out=np.zeros_like(span), where=span > 0)
+    return before, after, weight

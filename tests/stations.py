@@ -7,7 +7,6 @@ of the test, whatever happens.
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
@@ -39,13 +38,6 @@ DECODERS = {
     MASTER_STATUS: WireDecoder(Status),
     SLAVE_STATUS: WireDecoder(Status),
 }
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 class Processes:

@@ -1,0 +1,264 @@
+"""The link emulator: a process between the two stations that delays, drops, duplicates and reorders.
+
+It holds two zenoh sessions, one the master connects to and one the slave connects to. The stations are
+not connected to each other, and zenoh peers do not route for one another, so everything between them
+passes through here: what the master publishes arrives on the master-side session and is republished,
+with its impairment (:mod:`scenarios.impairment`, the same seeded code as the offline runtime), on the
+slave-side session, and back. Neither station knows the emulator is there: the keys are the same.
+
+Each forwarded stream has its own model, seeded from the scenario seed, so the control streams
+(``master/state``, ``slave/feedback``) meet exactly the decisions the offline runtime would make for the
+same send times. Times count from the first master state the emulator sees (the master publishes from
+its start), which is where the scenario's outage windows and schedule are anchored. Every decision is
+published on ``link/<direction>`` (control streams) or
+``link/<direction>/<stream>`` (status and clock pings) on a third session, for the recorder. A payload
+that does not decode is forwarded unchanged (the emulator is a network, not a firewall) with sequence -1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from types import FrameType
+
+import msgspec
+import zenoh
+
+from common.config import Scenario
+from common.messages import (
+    MASTER_STATE,
+    MASTER_STATUS,
+    SLAVE_FEEDBACK,
+    SLAVE_STATUS,
+    ClockPing,
+    ClockPong,
+    LinkDecision,
+    MasterState,
+    Message,
+    SlaveFeedback,
+    Status,
+    clock_key,
+    key,
+)
+from common.scenario_file import ConfigError, load_scenario
+from common.wire import WireDecoder, encode
+from runtime.transport import StreamClass, declare_publisher, open_session
+from scenarios.link import LinkModel, link_from_config
+
+#: The streams each direction carries, with their message type and QoS class; the first is the control
+#: stream whose decisions go on ``link/<direction>``.
+STREAMS = {
+    "master_to_slave": (
+        (MASTER_STATE, MasterState, StreamClass.CONTROL),
+        (MASTER_STATUS, Status, StreamClass.BULK),
+        (clock_key("master", "ping"), ClockPing, StreamClass.CLOCK),
+        (clock_key("master", "pong"), ClockPong, StreamClass.CLOCK),
+    ),
+    "slave_to_master": (
+        (SLAVE_FEEDBACK, SlaveFeedback, StreamClass.CONTROL),
+        (SLAVE_STATUS, Status, StreamClass.BULK),
+        (clock_key("slave", "ping"), ClockPing, StreamClass.CLOCK),
+        (clock_key("slave", "pong"), ClockPong, StreamClass.CLOCK),
+    ),
+}
+
+#: Seeds of the non-control streams are offset so that they never share a random stream.
+_STREAM_SEED_STRIDE = 1_000_003
+
+
+@dataclass(frozen=True, slots=True)
+class Carried:
+    """A payload in flight; the link models only look at ``seq``."""
+
+    seq: int
+    payload: bytes
+
+
+class _Origin:
+    """The emulator's time origin: the first master state it sees."""
+
+    def __init__(self) -> None:
+        self.ns: int | None = None
+
+    def since(self, now_ns: int) -> int:
+        return 0 if self.ns is None else max(0, now_ns - self.ns)
+
+
+class _Stream:
+    """One stream of one direction: decode, decide, hold, republish."""
+
+    def __init__(self, name: str, kind: type[Message], model: LinkModel, out: zenoh.Publisher,
+                 decisions: zenoh.Publisher | None, origin: _Origin) -> None:
+        self.name = name
+        self._decoder = WireDecoder(kind)
+        self._model = model
+        self._out = out
+        self._decisions = decisions
+        self._origin = origin
+        self._lock = threading.Lock()
+        self.forwarded = 0
+
+    def arrive(self, payload: bytes, now_ns: int) -> None:
+        decoded = self._decoder.decode(payload)
+        seq = -1 if isinstance(decoded, str) else decoded.seq
+        if self.name == MASTER_STATE and self._origin.ns is None:
+            self._origin.ns = now_ns
+        with self._lock:
+            sent_ns = self._origin.since(now_ns)
+            decisions = self._model.send(Carried(seq, payload), sent_ns)  # type: ignore[arg-type]
+        if self._decisions is not None:
+            for decision in decisions:
+                self._decisions.put(encode(self._absolute(decision)))
+        self.release(now_ns)
+
+    def _absolute(self, decision: LinkDecision) -> LinkDecision:
+        """The decision with its times on the monotonic clock the stations stamp their messages with."""
+        origin = self._origin.ns or 0
+        delivered = decision.delivered_ns if decision.dropped else decision.delivered_ns + origin
+        return msgspec.structs.replace(decision, mono_ns=decision.mono_ns + origin, wall_ns=time.time_ns(),
+                                       sent_ns=decision.sent_ns + origin, delivered_ns=delivered)
+
+    def release(self, now_ns: int) -> None:
+        with self._lock:
+            due = self._model.deliver(self._origin.since(now_ns))
+        for carried in due:
+            self._out.put(carried.payload)  # type: ignore[attr-defined]
+            self.forwarded += 1
+
+    def next_due_ns(self) -> int | None:
+        with self._lock:
+            due = self._model.next_due_ns()
+        if due is None or self._origin.ns is None:
+            return due
+        return due + self._origin.ns
+
+
+def _session(endpoint: str, listen: bool) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("listen/endpoints" if listen else "connect/endpoints", f'["{endpoint}"]')
+    return open_session(config)
+
+
+def run(scenario: Scenario, pair: str, master_side: str, slave_side: str, record: str | None,
+        stop: threading.Event) -> dict[str, int]:
+    """Forward between the two sides until ``stop`` is set.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``[link]`` tables and ``seed`` define the impairment.
+    pair : str
+        The pair id.
+    master_side, slave_side : str
+        Endpoints to listen on for the master and for the slave.
+    record : str or None
+        Endpoint of the recorder to connect to for the decisions.
+    stop : threading.Event
+        Set to finish.
+
+    Returns
+    -------
+    dict
+        Messages forwarded per stream.
+    """
+    log = _session(record, listen=False) if record else None
+    try:
+        return _forward(scenario, pair, master_side, slave_side, log, stop)
+    finally:
+        if log is not None:
+            log.close()
+
+
+def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, log: zenoh.Session | None,
+             stop: threading.Event) -> dict[str, int]:
+    with _session(master_side, listen=True) as to_master, _session(slave_side, listen=True) as to_slave:
+        sides = {"master_to_slave": (to_master, to_slave), "slave_to_master": (to_slave, to_master)}
+        origin = _Origin()
+        streams: list[_Stream] = []
+        wake = threading.Event()
+        subscribers = []
+        for direction, entries in STREAMS.items():
+            source, sink = sides[direction]
+            settings = getattr(scenario.link, direction)
+            for index, (name, kind, stream_class) in enumerate(entries):
+                decision_key = f"link/{direction}" if index == 0 else f"link/{direction}/{name}"
+                model = link_from_config(direction, settings, scenario.seed + index * _STREAM_SEED_STRIDE)
+                decisions = (None if log is None
+                             else declare_publisher(log, key(pair, decision_key), StreamClass.BULK))
+                stream = _Stream(name, kind, model, declare_publisher(sink, key(pair, name), stream_class),
+                                 decisions, origin)
+                streams.append(stream)
+
+                def on_sample(sample: zenoh.Sample, stream: _Stream = stream) -> None:
+                    if not stop.is_set():
+                        stream.arrive(sample.payload.to_bytes(), time.monotonic_ns())
+                        wake.set()
+
+                subscribers.append(source.declare_subscriber(
+                    key(pair, name), zenoh.handlers.Callback(on_sample, indirect=False)))
+        print("ready", flush=True)
+        while not stop.is_set():
+            now = time.monotonic_ns()
+            for stream in streams:
+                stream.release(now)
+            dues = [d for d in (s.next_due_ns() for s in streams) if d is not None]
+            timeout_s = 0.05 if not dues else max(0.0, (min(dues) - time.monotonic_ns()) / 1e9)
+            wake.wait(timeout_s)
+            wake.clear()
+        return {s.name: s.forwarded for s in streams}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the link emulator (``python -m scenarios.link_emulator``).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments.
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 for bad input or a session that cannot be opened.
+    """
+    parser = argparse.ArgumentParser(prog="teleop-link-emulator", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True, metavar="FILE", help="the scenario: [link] and seed")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
+    parser.add_argument("--pair", default="default", metavar="ID", help="the pair (default: default)")
+    parser.add_argument("--master-side", required=True, metavar="ENDPOINT",
+                        help="endpoint to listen on for the master, e.g. tcp/127.0.0.1:7450")
+    parser.add_argument("--slave-side", required=True, metavar="ENDPOINT",
+                        help="endpoint to listen on for the slave")
+    parser.add_argument("--record", metavar="ENDPOINT", help="the recorder's endpoint, for the decisions")
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.config, args.set)
+    except ConfigError as error:
+        print(f"teleop-link-emulator: error: {error}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        forwarded = run(scenario, args.pair, args.master_side, args.slave_side, args.record, stop)
+    except ConnectionError as error:
+        print(f"teleop-link-emulator: error: cannot open a zenoh session: {error}", file=sys.stderr)
+        return 2
+    print("teleop-link-emulator: forwarded " + ", ".join(f"{n} {k}" for k, n in forwarded.items()),
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
