@@ -38,6 +38,7 @@ class MasterStation(Station):
         self.core = MasterCore(scenario)
         self.feedback = self.input_stream(SLAVE_FEEDBACK, SlaveFeedback)
         self._fader = FeedbackFader(round(scenario.safety.fade_ms * 1e6))
+        self._applied_N = 0.0
 
     @property
     def operating(self) -> bool:
@@ -69,12 +70,20 @@ class MasterStation(Station):
                 f"no feedback for {self.scenario.safety.watchdog_ms:g} ms")
             self.set_state("fading", why)
             applied = self._fader.lost(now)
-        x, v, _ = self.core.state
-        self.publish(MASTER_STATE, MasterState, StreamClass.CONTROL, position_m=x, velocity_m_per_s=v,
-                     operator_force_N=self.core.operator_force_N, feedback_force_N=applied,
-                     reference_m=self.core.reference_m, tick=self.core.tick)
+        self._publish_state(applied)
         if self.state != "waiting":
             self.core.step(applied)
+
+    def finish(self) -> None:
+        """Publish the state at t_N = duration_s, the last sample of the run."""
+        self._publish_state(self._applied_N)
+
+    def _publish_state(self, applied_N: float) -> None:
+        self._applied_N = applied_N
+        x, v, _ = self.core.state
+        self.publish(MASTER_STATE, MasterState, StreamClass.CONTROL, position_m=x, velocity_m_per_s=v,
+                     operator_force_N=self.core.operator_force_N, feedback_force_N=applied_N,
+                     reference_m=self.core.reference_m, tick=self.core.tick)
 
 
 def main(argv: list[str] | None = None) -> int:

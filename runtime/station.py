@@ -273,6 +273,9 @@ class Station:
         """One tick of the station: read inputs, publish, advance the core."""
         raise NotImplementedError
 
+    def finish(self) -> None:
+        """Publish what belongs at the end of the run, after --duration-s (nothing by default)."""
+
     @property
     def operating(self) -> bool:
         """Whether the station is operating with its peer (for --duration-s)."""
@@ -339,6 +342,7 @@ class Station:
             if self.operating:
                 operating_ticks += 1
                 if limit_ticks and operating_ticks >= limit_ticks:
+                    self.finish()
                     break
         self._status(ticker, fifo)
         self.stopping = True

@@ -35,6 +35,8 @@ GRACE_S = 30.0
 #: How long a process may take to stop after SIGTERM before it is killed.
 STOP_TIMEOUT_S = 10.0
 POLL_S = 0.05
+#: How long the slave and the recorder keep going after the master's last message.
+SETTLE_S = 0.2
 
 
 @dataclass
@@ -150,7 +152,9 @@ def run_realtime(
     result = RealtimeRun(recording=recording)
     record_port, master_port, slave_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
     common = [*runner._scenario_args(), "--pair", runner.pair]
-    stations = ["--duration-s", str(scenario.duration_s), "--quiet"]
+    # The master runs duration_s of operation; the slave runs until the master is done, so that its
+    # samples cover every master tick, and is then stopped.
+    master_args = ["--duration-s", str(scenario.duration_s), "--quiet"]
     try:
         runner.start("recorder", "scenarios.recorder",
                      [*common, "--mode", "realtime", "--out", str(recording), "-l", _endpoint(record_port)],
@@ -159,28 +163,26 @@ def run_realtime(
                      [*common, "--master-side", _endpoint(master_port), "--slave-side", _endpoint(slave_port),
                       "--record", _endpoint(record_port)], wait_ready=True)
         runner.start("slave", "slave_station.station",
-                     [*common, *stations, "-e", _endpoint(slave_port), "-e", _endpoint(record_port)],
+                     [*common, "--quiet", "-e", _endpoint(slave_port), "-e", _endpoint(record_port)],
                      wait_ready=False)
-        runner.start("master", "master_station.station",
-                     [*common, *stations, "-e", _endpoint(master_port), "-e", _endpoint(record_port)],
-                     wait_ready=False)
+        master = runner.start(
+            "master", "master_station.station",
+            [*common, *master_args, "-e", _endpoint(master_port), "-e", _endpoint(record_port)],
+            wait_ready=False,
+        )
         started = time.monotonic()
         deadline = started + scenario.duration_s + GRACE_S
-        stations_done: set[str] = set()
-        while len(stations_done) < 2:
+        while master.proc.poll() != 0:
             for child in runner.children:
                 code = child.proc.poll()
-                if code is None:
-                    continue
-                if child.name in ("master", "slave") and code == 0:
-                    stations_done.add(child.name)
-                elif child.name not in stations_done:
+                if code is not None and not (child is master and code == 0):
                     raise RuntimeError(f"the {child.name} died (exit code {code}):\n{child.tail()}")
             if time.monotonic() > deadline:
-                raise RuntimeError(f"the stations did not finish within duration_s + {GRACE_S:g} s")
+                raise RuntimeError(f"the master did not finish within duration_s + {GRACE_S:g} s")
             if progress is not None:
                 progress(min(1.0, (time.monotonic() - started) / scenario.duration_s))
             time.sleep(POLL_S)
+        time.sleep(SETTLE_S)
     except RuntimeError as failure:
         result.failure = str(failure)
     except KeyboardInterrupt:

@@ -33,7 +33,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         The summary, flat numbers in SI units plus the ``link`` table.
     """
     n = scenario.ticks
-    grid = slice(0, min(n, len(trace)))
+    grid = trace.tick < n
     unstable = first_unstable_index(
         scenario.limits.position_bound_m,
         [trace.master_position_m, trace.slave_position_m],
@@ -43,7 +43,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
     tracking = error_statistics(trace.master_position_m[grid] - trace.slave_position_m[grid])
     estimate = error_statistics(trace.held_estimate_N[grid] - trace.environment_force_N[grid])
     displayed = error_statistics(trace.displayed_force_N[grid] - trace.environment_force_N[grid])
-    final = min(n, len(trace) - 1)
+    final = len(trace) - 1  # the sample at t_N when the run completed
     summary: dict[str, Any] = {
         "scenario": scenario.name,
         "mode": mode,
@@ -51,7 +51,8 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         "rate_hz": scenario.timing.rate_hz,
         "seed": scenario.seed,
         "stable": unstable is None,
-        "completed": len(trace) == n + 1,
+        "completed": bool(len(trace) and trace.tick[-1] == n),
+        "samples": int(len(trace)),
         "diverged_at_s": None if unstable is None else float(trace.time_s[unstable]),
         "ticks": n,
         "feedback": scenario.controller.feedback,

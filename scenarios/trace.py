@@ -44,8 +44,13 @@ class LinkRecord:
 
 @dataclass(frozen=True)
 class Trace:
-    """Signals sampled at the tick boundaries t_k = k / rate_hz, k = 0 ... len - 1."""
+    """Signals sampled at the master's tick boundaries t_k = k / rate_hz, for the ticks ``tick``.
 
+    Offline every tick k = 0 ... N is present; a real-time recording may miss some (messages the
+    recorder did not receive).
+    """
+
+    tick: np.ndarray
     time_s: np.ndarray
     master_position_m: np.ndarray
     master_velocity_m_per_s: np.ndarray
@@ -141,6 +146,7 @@ class TraceBuilder:
         s = {name: interpolated(name) for name in _INTERPOLATED}
         s.update({name: held(name) for name in _HELD})
         return Trace(
+            tick=np.array([m.tick for m in master], dtype=np.int64),
             time_s=(master_ns - (master_ns[0] if master else 0)).astype(float) / 1e9,
             master_position_m=m["position_m"],
             master_velocity_m_per_s=m["velocity_m_per_s"],

@@ -5,7 +5,9 @@ in real time, tracking the newest master state, and streams the held estimate ba
 (``slave/feedback``) with the ground truth for the recording (``slave/truth``). States:
 
 ``waiting``
-    no master state yet: the slave holds its position (bounded force) and flags its feedback invalid.
+    no master state yet: the slave's scenario has not started (its core does not advance, as the
+    master's does not before it meets the slave, so that both start the scenario's clock together); it
+    publishes its rest state with its feedback flagged invalid.
 ``running``
     fresh master states: the switching controller tracks them.
 ``safe``
@@ -71,7 +73,7 @@ class SlaveStation(Station):
                      phase=core.phase)
         if self.state == "running" and latest is not None:
             core.step(latest.position_m, latest.velocity_m_per_s)
-        else:
+        elif self.state != "waiting":
             core.step(self._hold_m, 0.0, safe=True)
 
     def _enter_hold(self, state: str, why: str, position_m: float) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from scenarios.cli import main
 from tests.conftest import PAPER, SCENARIOS
 
@@ -32,13 +34,14 @@ def test_run_writes_summary_and_report(tmp_path, capsys) -> None:
 
 def test_same_file_twice_gives_identical_summary(tmp_path) -> None:
     for name in ("a", "b"):
-        assert main(["run", str(PAPER), "--out", str(tmp_path / name), "--quiet", "--no-report"]) == 0
+        assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path / name), "--quiet",
+                     "--no-report"]) == 0
     assert (tmp_path / "a" / "summary.json").read_bytes() == (tmp_path / "b" / "summary.json").read_bytes()
 
 
 def test_unstable_run_exits_1_and_still_writes(tmp_path) -> None:
-    code = main(["run", str(SCENARIOS / "paper_continuous.toml"), "--out", str(tmp_path), "--quiet",
-                 "--set", "plant.master_mass_kg=0.1", "--set", "plant.slave_mass_kg=0.1",
+    code = main(["run", str(SCENARIOS / "paper_continuous.toml"), "--mode", "offline", "--out", str(tmp_path),
+                 "--quiet", "--set", "plant.master_mass_kg=0.1", "--set", "plant.slave_mass_kg=0.1",
                  "--set", "controller.K2=10"])
     assert code == 1
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -46,12 +49,18 @@ def test_unstable_run_exits_1_and_still_writes(tmp_path) -> None:
     assert (tmp_path / "report.png").exists()
 
 
-def test_every_bundled_scenario_runs_stable(tmp_path) -> None:
-    files = sorted(SCENARIOS.glob("*.toml"))
+BUNDLED = sorted(SCENARIOS.glob("*.toml"))
+
+
+def test_the_bundled_scenarios_are_all_there() -> None:
     assert {"paper_example", "paper_light", "paper_heavy", "constant_force", "wall_contact",
-            "paper_continuous"} <= {f.stem for f in files}
-    for path in files:
-        code = main(["run", str(path), "--out", str(tmp_path / path.stem), "--quiet", "--no-report"])
-        assert code == 0, path
-        first_line = path.read_text().splitlines()[0]
-        assert first_line.startswith("# "), f"{path.name} must start with a comment saying what it shows"
+            "paper_continuous", "delay_20ms", "delay_100ms", "jitter", "loss_10pct", "burst_loss",
+            "outage_500ms", "wall_contact_with_delay"} <= {f.stem for f in BUNDLED}
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=[p.stem for p in BUNDLED])
+def test_every_bundled_scenario_runs_stable(tmp_path, path) -> None:
+    code = main(["run", str(path), "--mode", "offline", "--out", str(tmp_path), "--quiet", "--no-report"])
+    assert code == 0, path
+    first_line = path.read_text().splitlines()[0]
+    assert first_line.startswith("# "), f"{path.name} must start with a comment saying what it shows"
