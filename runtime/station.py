@@ -43,6 +43,8 @@ from runtime.transport import StreamClass, add_zenoh_arguments, declare_publishe
 STATUS_RATE_HZ = 10.0
 #: How long a thread may hold the GIL while another waits for it.
 GIL_SWITCH_INTERVAL_S = 1e-4
+#: How long a stopping station waits for its last messages to leave.
+LINGER_S = 0.1
 #: State changes kept in Status.
 TRANSITIONS_KEPT = 8
 
@@ -345,6 +347,8 @@ class Station:
                     self.finish()
                     break
         self._status(ticker, fifo)
+        # Give zenoh a moment to send what was just published before the session closes.
+        time.sleep(LINGER_S)
         self.stopping = True
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
@@ -377,6 +381,7 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
         0 after a clean stop, 2 for bad input or a session that cannot be opened.
     """
     args = station_parser(name, description).parse_args(argv)
+    zenoh.try_init_log_from_env()  # RUST_LOG=... then shows zenoh's own view (refused links, ...)
     try:
         scenario = load_scenario(args.config, args.set)
         config = zenoh_config(args)

@@ -8,13 +8,14 @@ report are computed from the recording alone (:mod:`scenarios.recording`).
 If a process dies or fails to start, the others are stopped, the recording is kept, and the runner says
 which process it was and why (its exit code and the end of its log); the run then counts as failed.
 Ctrl-C stops everything in the same order and keeps the recording. Each process's standard error is
-kept in ``DIR/logs/<process>.log``.
+kept in ``DIR/logs/<process>.log``, and their process ids in ``DIR/logs/processes.json``.
 
 The runner itself opens no zenoh session, so it can start its children with ``subprocess`` safely.
 """
 
 from __future__ import annotations
 
+import json
 import select
 import signal
 import subprocess
@@ -88,6 +89,9 @@ class _Runner:
                                 stdin=subprocess.DEVNULL, text=True)
         child = _Child(name, proc, log_path, log)
         self.children.append(child)
+        # Who is who, for a user (or a test) who wants to look at or signal one of them.
+        pids = {c.name: c.proc.pid for c in self.children}
+        (self.out / "logs" / "processes.json").write_text(json.dumps(pids, indent=2) + "\n")
         if wait_ready:
             assert proc.stdout is not None
             readable, _, _ = select.select([proc.stdout], [], [], READY_TIMEOUT_S)

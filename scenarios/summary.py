@@ -41,7 +41,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
          trace.displayed_force_N],
     )
     tracking = error_statistics(trace.master_position_m[grid] - trace.slave_position_m[grid])
-    estimate = error_statistics(trace.held_estimate_N[grid] - trace.environment_force_N[grid])
+    estimate = error_statistics(trace.estimate_error_N[grid])
     displayed = error_statistics(trace.displayed_force_N[grid] - trace.environment_force_N[grid])
     final = len(trace) - 1  # the sample at t_N when the run completed
     summary: dict[str, Any] = {
@@ -52,7 +52,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         "seed": scenario.seed,
         "stable": unstable is None,
         "completed": bool(len(trace) and trace.tick[-1] == n),
-        "samples": int(len(trace)),
+        "samples": len(trace),
         "diverged_at_s": None if unstable is None else float(trace.time_s[unstable]),
         "ticks": n,
         "feedback": scenario.controller.feedback,

@@ -7,7 +7,8 @@ later from a recording of the same messages is therefore the same as the one the
 The grid is the master's: for each master tick k, the last state the master published with that tick
 (the master as it truly was at t_k). The slave's signals are taken at the same instant on the common
 monotonic clock: positions, velocities and F_E interpolated linearly between the slave's samples, the
-held estimate and the phase as they last were (they are piecewise constant). In the offline runtime both
+held estimate and the phase as they last were (they are piecewise constant). The estimate error is
+taken from one slave sample, as the slave had it at its own tick. In the offline runtime both
 stations sample the same instants, so this is exact; in real time on one host both use the same clock.
 """
 
@@ -61,6 +62,8 @@ class Trace:
     slave_velocity_m_per_s: np.ndarray
     environment_force_N: np.ndarray
     held_estimate_N: np.ndarray
+    #: F̄ - F_E of one and the same slave sample: the estimate error at the slave's own tick.
+    estimate_error_N: np.ndarray
     instantaneous_estimate_N: np.ndarray
     phase: np.ndarray
     links: dict[str, LinkRecord]
@@ -127,6 +130,9 @@ class TraceBuilder:
         def held(name: str) -> np.ndarray:
             return column(truth, name)[before]
 
+        def own_estimate_error() -> np.ndarray:
+            return (column(truth, "held_estimate_N") - column(truth, "environment_force_N"))[before]
+
         def interpolated(name: str) -> np.ndarray:
             values = column(truth, name)
             return values[before] + weight * (values[after] - values[before])
@@ -157,6 +163,7 @@ class TraceBuilder:
             slave_velocity_m_per_s=s["slave_velocity_m_per_s"],
             environment_force_N=s["environment_force_N"],
             held_estimate_N=s["held_estimate_N"],
+            estimate_error_N=own_estimate_error(),
             instantaneous_estimate_N=s["instantaneous_estimate_N"],
             phase=s["phase"],
             links=links,

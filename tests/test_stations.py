@@ -15,10 +15,10 @@ from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH, MasterSta
 from common.wire import encode
 from runtime.transport import free_loopback_port as free_port
 from tests.conftest import SCENARIOS
+from tests.stations import Processes, collector, station_args
 
 #: Real-time processes: these tests run after the parallel part of the suite, on an idle machine.
 pytestmark = pytest.mark.realtime
-from tests.stations import Processes, collector, station_args
 
 PAPER = SCENARIOS / "paper_example.toml"
 LIGHT = SCENARIOS / "paper_light.toml"

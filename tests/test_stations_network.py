@@ -14,10 +14,10 @@ import pytest
 from common.messages import SLAVE_STATUS
 from runtime.transport import free_loopback_port as free_port
 from tests.conftest import SCENARIOS
+from tests.stations import collector, station_args
 
 #: Real-time processes: these tests run after the parallel part of the suite, on an idle machine.
 pytestmark = pytest.mark.realtime
-from tests.stations import collector, station_args
 
 PAPER = SCENARIOS / "paper_example.toml"
 
