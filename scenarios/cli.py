@@ -8,19 +8,26 @@ until then is still written).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
+from scenarios.certify import add_certify_parser
 from scenarios.offline import run_offline
 from scenarios.progress import Progress
+from scenarios.realtime import run_realtime
+from scenarios.recording import McapSink, RecordingError, read_recording
+from scenarios.recording_commands import add_recording_parsers, recording_summary
 from scenarios.report_plot import write_report
 from scenarios.summary import summarize, write_summary
+from scenarios.sweep import add_sweep_parser
 
-EXIT_STABLE, EXIT_UNSTABLE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_STABLE, EXIT_UNSTABLE, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 0, 1, 2, 130, 141
 
 
 def _error(message: str) -> int:
@@ -61,17 +68,23 @@ def command_run(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.file, args.set)
     except ConfigError as error:
         return _error(str(error))
-    if args.mode == "realtime":
-        return _error("--mode realtime is not available yet in this version (the station processes are "
-                      "still to come); use --mode offline")
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         return _error(f"--out {out}: cannot create the directory: {error.strerror}")
+    if args.mode == "realtime":
+        return _command_run_realtime(args, scenario, out)
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
-    run = run_offline(scenario, progress=progress)
+    try:
+        recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair="offline")
+    except OSError as error:
+        return _error(f"--out {out}: cannot create recording.mcap: {error.strerror}")
+    try:
+        run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
+    finally:
+        recorder.close()  # also after an error: what was recorded stays readable
     wall_s = time.perf_counter() - start
     progress.finish()
     summary = summarize(run.trace, scenario, "offline")
@@ -81,12 +94,47 @@ def command_run(args: argparse.Namespace) -> int:
         write_report(run.trace, summary, scenario.controller.period_s, out / "report.png")
     if not args.quiet:
         print(_describe(summary, wall_s))
-        written = [out / "summary.json"] + ([] if args.no_report else [out / "report.png"])
+        written = [out / "summary.json", out / "recording.mcap"]
+        written += [] if args.no_report else [out / "report.png"]
         print(f"  wrote {', '.join(map(str, written))}")
     if run.interrupted:
         print("teleop-scenario: interrupted; the results so far were written", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_STABLE if summary["stable"] else EXIT_UNSTABLE
+
+
+def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Path) -> int:
+    """``run --mode realtime``: the processes, then the summary and report from the recording."""
+    progress = Progress(f"{scenario.name} (realtime)", enabled=not args.quiet)
+    start = time.perf_counter()
+    run = run_realtime(Path(args.file), args.set, scenario, out, progress)
+    wall_s = time.perf_counter() - start
+    progress.finish()
+    if run.failure:
+        print(f"teleop-scenario: run failed: {run.failure}", file=sys.stderr)
+    try:
+        recording = read_recording(run.recording)
+    except RecordingError as error:
+        print(f"teleop-scenario: no usable recording: {error}", file=sys.stderr)
+        return EXIT_UNSTABLE
+    if recording.truncated:
+        print(f"teleop-scenario: the recording was cut off ({recording.problem}); "
+              "the summary covers its complete chunks", file=sys.stderr)
+    summary = recording_summary(recording)
+    summary["interrupted"] = run.interrupted
+    summary["failure"] = run.failure
+    write_summary(summary, out / "summary.json")
+    if not args.no_report:
+        write_report(recording.trace, summary, scenario.controller.period_s, out / "report.png")
+    if not args.quiet:
+        print(_describe(summary, wall_s))
+        written = [out / "summary.json", run.recording] + ([] if args.no_report else [out / "report.png"])
+        print(f"  wrote {', '.join(map(str, written))}; process logs in {out / 'logs'}")
+    if run.interrupted:
+        print("teleop-scenario: interrupted; the recording and the results so far were written",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_STABLE if summary["stable"] and not run.failure else EXIT_UNSTABLE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,8 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one scenario and write DIR/summary.json and DIR/report.png.",
     )
     run.add_argument("file", metavar="FILE", help="the scenario (TOML), e.g. scenarios/paper_example.toml")
-    run.add_argument("--mode", choices=("offline", "realtime"), default="offline",
-                     help="offline: both stations in one process, virtual time, deterministic (default)")
+    run.add_argument("--mode", choices=("offline", "realtime"), default="realtime",
+                     help="realtime (default): the stations, the link emulator and the recorder as "
+                          "processes on loopback; offline: both stations in one process, virtual time, "
+                          "deterministic")
     run.add_argument("--out", metavar="DIR", help="output directory (default: runs/<scenario name>)")
     run.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                      help="override a key of the file, e.g. --set controller.K2=5 (repeatable; the value is "
@@ -118,6 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.add_argument("--no-report", action="store_true", help="skip report.png (faster for scripted runs)")
     run.set_defaults(handler=command_run)
+    add_certify_parser(verbs)
+    add_recording_parsers(verbs)
+    add_sweep_parser(verbs)
     return parser
 
 
@@ -135,7 +188,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         The exit code.
     """
     args = build_parser().parse_args(argv)
-    return args.handler(args)
+    try:
+        return args.handler(args)
+    except BrokenPipeError:
+        # The reader of our output went away (``| head``); the files are written by then. Exit as a
+        # process killed by SIGPIPE would, without a traceback, and keep Python from failing at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

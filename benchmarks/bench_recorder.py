@@ -1,0 +1,171 @@
+"""The recorder's speed: the rate it sustains with zero loss, and its CPU share, with both stations at 1 kHz.
+
+1. A bare :class:`scenarios.recording.McapSink` write loop in this process (the messages of an offline
+   run of the paper example: master states, feedback, truth and link decisions): messages per second
+   and microseconds per message, the ceiling of what the recorder can write.
+2. The recorder process (``python -m scenarios.recorder``) with the two station processes at 1 kHz on
+   loopback (three 1 kHz streams plus status and clock pings, about 3 kHz): over ``--seconds`` of
+   steady operation, the messages it recorded per second, the gaps in the sequence numbers of the
+   three 1 kHz streams (the loss), and its CPU time (user + system, from ``/proc/<pid>/stat``) as a
+   share of one core. Target: below 20 % of one core.
+3. In the same window, a bare zenoh subscriber process connected to the same stations, whose callback
+   only reads the key, the payload and the clock: the CPU share that receiving the same samples costs
+   in Python before any decoding or writing, the floor under the recorder's figure.
+
+The stations publish their control streams with congestion control DROP, by design; on a loaded 2-vCPU
+machine their zenoh threads are sometimes starved long enough for zenoh to drop a sample before it
+leaves the station, which no recorder can see. By default the stations here block instead (a
+``qos/publication`` override), so that a gap would be the recorder's; ``--drop`` keeps their QoS.
+
+Run: ``.venv/bin/python -m benchmarks.bench_recorder [--seconds 10] [--drop]``. Figures vary with the
+machine's load; compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH
+from common.scenario_file import load_scenario
+from runtime.transport import free_loopback_port
+from scenarios.offline import run_offline
+from scenarios.recording import McapSink, RecordingScan
+from tests.stations import Processes, station_args
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
+BLOCKING_QOS = '{qos: {publication: [{key_exprs: ["teleop/**"], config: {congestion_control: "block"}}]}}'
+BARE_SUBSCRIBER = """
+import signal, sys, threading, time, zenoh
+c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("scouting/gossip/enabled", "false"); c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]')
+stop = threading.Event(); signal.signal(signal.SIGTERM, lambda *a: stop.set())
+count = [0]
+def on_sample(sample):
+    time.monotonic_ns(); str(sample.key_expr); sample.payload.to_bytes(); count[0] += 1
+with zenoh.open(c) as session:
+    session.declare_subscriber("teleop/%s/**", zenoh.handlers.Callback(on_sample, indirect=False))
+    print("ready", flush=True)
+    while not stop.wait(0.01):
+        pass
+print(count[0], flush=True)
+"""
+#: How long the stations run before the measured window opens.
+WARM_UP_S = 1.0
+
+
+class _Collect:
+    def __init__(self) -> None:
+        self.written: list = []
+
+    def write(self, key: str, message: object, log_time_ns: int) -> None:
+        self.written.append((key, message, log_time_ns))
+
+    def close(self) -> None:
+        pass
+
+
+def bare_sink_rate(folder: Path) -> tuple[float, int]:
+    """Messages per second of a bare McapSink write loop, and how many were written."""
+    scenario = load_scenario(PAPER, ["duration_s=5"])
+    collected = _Collect()
+    run_offline(scenario, sinks=[collected])
+    sink = McapSink(folder / "bare.mcap", scenario, mode="offline")
+    start = time.perf_counter()
+    for key, message, log_time_ns in collected.written:
+        sink.write(key, message, log_time_ns)
+    sink.close()
+    return len(collected.written) / (time.perf_counter() - start), len(collected.written)
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    # After the command name: state is field 3 of stat(5), utime 14 and stime 15.
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
+    """Run the recorder with both stations; its rate, loss and CPU share over the steady window."""
+    pair = f"bench-{os.getpid()}"
+    record_port, bare_port, slave_port, master_port = (free_loopback_port() for _ in range(4))
+    recording = folder / "recording.mcap"
+    zenoh_file = folder / "stations.json5"
+    zenoh_file.write_text(BLOCKING_QOS)
+    extra = () if drop else ("-c", str(zenoh_file))
+    processes = Processes()
+    try:
+        recorder = processes.start("recorder", "scenarios.recorder", "--pair", pair, "--out", str(recording),
+                                   "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{record_port}")
+        bare = processes.procs["bare"] = subprocess.Popen(
+            [sys.executable, "-c", BARE_SUBSCRIBER % (bare_port, pair)], stdout=subprocess.PIPE, text=True)
+        for name, proc in (("recorder", recorder), ("bare subscriber", bare)):
+            readable, _, _ = select.select([proc.stdout], [], [], 30)
+            if not readable or proc.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"the {name} did not start")
+        processes.start("slave", "slave_station.station",
+                        *station_args(PAPER, pair, slave_port, [record_port, bare_port], *extra))
+        processes.start("master", "master_station.station",
+                        *station_args(PAPER, pair, master_port, [slave_port, record_port, bare_port], *extra))
+        deadline = time.monotonic() + 30
+        while recording.stat().st_size < 50_000:  # the stations take a second or two to start
+            if time.monotonic() > deadline:
+                raise RuntimeError("no messages reached the recorder")
+            time.sleep(0.05)
+        time.sleep(WARM_UP_S)
+        start_ns = time.monotonic_ns()
+        cpu_start, bare_start = cpu_seconds(recorder.pid), cpu_seconds(bare.pid)
+        time.sleep(seconds)
+        end_ns, cpu_end, bare_end = time.monotonic_ns(), cpu_seconds(recorder.pid), cpu_seconds(bare.pid)
+        for proc in (recorder, bare):
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=30)
+    finally:
+        processes.stop_all()
+    seqs: dict[str, list[int]] = defaultdict(list)
+    in_window = 0
+    for recorded in RecordingScan(recording):
+        seqs[recorded.key.split("/", 2)[2]].append(recorded.message.seq)
+        in_window += start_ns <= recorded.log_time_ns < end_ns
+    gaps = {name: sum(b - a - 1 for a, b in itertools.pairwise(seqs[name]) if b > a)
+            for name in (MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH)}
+    window_s = (end_ns - start_ns) / 1e9
+    return {"rate": in_window / window_s, "cpu": (cpu_end - cpu_start) / window_s, "window_s": window_s,
+            "bare_cpu": (bare_end - bare_start) / window_s,
+            **{f"lost {name}": float(count) for name, count in gaps.items()}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0, help="measured window (default 10)")
+    parser.add_argument("--drop", action="store_true", help="keep the stations' DROP congestion control")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        rate, count = bare_sink_rate(Path(folder))
+        print(f"bare McapSink write loop: {rate:,.0f} messages/s ({1e6 / rate:.1f} us/message, "
+              f"{count} messages of an offline run)")
+        figures = recorder_run(Path(folder), args.seconds, args.drop)
+    lost = {k.removeprefix("lost "): int(v) for k, v in figures.items() if k.startswith("lost ")}
+    verdict = "zero loss" if not any(lost.values()) else f"LOSS: {lost}"
+    print(f"recorder with both stations at 1 kHz ({figures['window_s']:.1f} s window"
+          f"{', stations with DROP QoS' if args.drop else ''}): {figures['rate']:,.0f} messages/s, "
+          f"{verdict}; CPU {100 * figures['cpu']:.1f} % of one core (target < 20 %), "
+          f"i.e. {1e6 * figures['cpu'] / figures['rate']:.0f} us of CPU per message; "
+          f"that rate is {100 * figures['rate'] / rate:.1f} % of the bare write loop's")
+    print(f"bare zenoh subscriber on the same stations, same window: CPU {100 * figures['bare_cpu']:.1f} % "
+          f"of one core (receiving alone); the recorder's own work: "
+          f"{100 * (figures['cpu'] - figures['bare_cpu']):.1f} % "
+          f"({1e6 * (figures['cpu'] - figures['bare_cpu']) / figures['rate']:.0f} us per message)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,573 @@
+"""``teleop-scenario certify FILE``: the paper's stability certificate, a sharper one, delay margins, gains.
+
+Four analyses of the scenario's gains over its mass range (``controller.mass_range_kg``), reported as text
+and, with ``--json FILE``, as a JSON document:
+
+1. the paper's Sec. 3.2 as stated: Theorem 1 (truncation bound) and Theorem 2 (LMIs 36 on the eight vertex
+   matrices), from :mod:`common.paper_certificate`;
+2. the spectral radius of the exact period map of the loop the cores simulate, for both feedback
+   variants, over the whole slave-mass interval (grid plus a rigorous cell argument), with a quadratic
+   Lyapunov certificate (:func:`common.loop_analysis.analyse_interval`);
+3. the delay margin per direction at each variant's worst mass, compared with offline runs;
+4. a gain suggestion (never applied).
+
+Exit codes: 0, the configured variant is certified linearly stable on the whole mass interval (with the
+scenario's constant link delays); 1, it is not (unstable at some mass, or not proven); 2, bad command line
+or scenario (the message names the file, the key and the reason).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from common.config import LinkDirection, Scenario
+from common.loop_analysis import (
+    DEFAULT_GRID,
+    DEFAULT_MAX_DELAY_TICKS,
+    DEFAULT_MAX_POINTS,
+    DelayMargin,
+    GainSuggestion,
+    IntervalAnalysis,
+    analyse_interval,
+    delay_margins,
+    delay_ticks,
+    suggest_gains,
+    with_changes,
+)
+from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, theorem2
+from common.scenario_file import ConfigError, load_scenario
+from scenarios.offline import run_offline
+from scenarios.summary import summarize
+
+EXIT_CERTIFIED, EXIT_NOT_CERTIFIED, EXIT_BAD_INPUT = 0, 1, 2
+
+VARIANTS = ("held", "continuous")
+DIRECTIONS = ("master_to_slave", "slave_to_master")
+
+#: A gain change is suggested only if it widens the worst-case margin 1 - rho by at least this fraction.
+SUGGESTION_MIN_GAIN = 0.01
+
+
+def _error(message: str) -> int:
+    print(f"teleop-scenario certify: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no NaN or infinity, nor numpy types: convert, recursively."""
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _finite(value.tolist())
+    if isinstance(value, np.bool_ | bool):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value
+
+
+def _link_extras(scenario: Scenario) -> list[str]:
+    """Link settings other than a fixed delay, which the analysis does not cover."""
+    defaults = LinkDirection()
+    extras = []
+    for direction in DIRECTIONS:
+        link = getattr(scenario.link, direction)
+        for name in link.__struct_fields__:
+            if name != "delay_ms" and getattr(link, name) != getattr(defaults, name):
+                extras.append(f"link.{direction}.{name}")
+    return extras
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The analyses, as plain data
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _theorem1_doc(result: Theorem1Result) -> dict[str, Any]:
+    return {
+        "lambda_max": result.lambda_max, "worst_mass_kg": result.worst_mass_kg, "theta": result.theta,
+        "mu": result.mu, "terms_N": result.terms, "bound": result.bound,
+        "true_tail_norm": result.true_tail_norm,
+    }
+
+
+def _theorem2_doc(result: Theorem2Result) -> dict[str, Any]:
+    return {
+        "feasible": result.feasible, "terms_N": result.terms, "alpha_range": list(result.alpha_range),
+        "beta_range": list(result.beta_range), "gamma_range_per_kg": list(result.gamma_range),
+        "vertex_spectral_radii": list(result.vertex_spectral_radii),
+        "vertices": [v.tolist() for v in result.vertices],
+        "omega": None if result.omega is None else result.omega.tolist(), "varsigma": result.varsigma,
+        "reason": result.reason, "solver": result.solver,
+    }
+
+
+def _interval_doc(result: IntervalAnalysis) -> dict[str, Any]:
+    lyap = result.lyapunov
+    return {
+        "verdict": result.verdict, "certified": result.certified, "mass_range_kg": list(result.mass_range_kg),
+        "master_mass_kg": result.master_mass_kg, "delays_ticks": list(result.delays_ticks),
+        "worst_mass_kg": result.worst_mass_kg, "max_spectral_radius": result.max_spectral_radius,
+        "spectral_radius_bound": result.spectral_radius_bound, "masses_evaluated": len(result.masses_kg),
+        "initial_grid": result.initial_grid, "cells": result.cells, "uncovered_kg": result.uncovered_kg,
+        "model_mismatch": result.model_mismatch, "elapsed_s": result.elapsed_s,
+        "masses_kg": result.masses_kg, "spectral_radii": result.spectral_radii,
+        "lyapunov": {
+            "kind": lyap.kind, "covers_interval": lyap.covers_interval,
+            "verified_masses": lyap.verified_masses,
+            "failed_masses_kg": lyap.failed_masses_kg, "vertex_masses_kg": lyap.vertex_masses_kg,
+            "worst_contraction": lyap.worst_contraction, "solver": lyap.solver, "reason": lyap.reason,
+            "P": None if lyap.matrix is None else lyap.matrix,
+            "state_scaling": None if lyap.scaling is None else lyap.scaling,
+        },
+    }
+
+
+def _margin_doc(result: DelayMargin) -> dict[str, Any]:
+    return {
+        "slave_mass_kg": result.slave_mass_kg, "margin_ticks": result.margin_ticks,
+        "margin_s": result.margin_s, "checked_ticks": result.checked_ticks, "tick_s": result.tick_s,
+        "spectral_radius_at_zero": result.spectral_radii[0],
+        "spectral_radius_at_margin": (
+            None if result.margin_ticks is None or result.margin_ticks < 0
+            else result.spectral_radii[result.margin_ticks]),
+        "spectral_radius_above_margin": (
+            None if result.margin_ticks is None else result.spectral_radii[result.margin_ticks + 1]),
+        "derived_from": result.derived_from, "spot_checks": list(result.spot_checks),
+    }
+
+
+def _suggestion_doc(result: GainSuggestion, scenario: Scenario) -> dict[str, Any]:
+    current_margin = 1.0 - result.current_worst_spectral_radius
+    if current_margin > 0:
+        change = result.margin > current_margin * (1.0 + SUGGESTION_MIN_GAIN)
+    else:
+        change = result.margin > 0
+    return {
+        "feedback": result.feedback, "K1": result.K1, "K2": result.K2,
+        "worst_spectral_radius": result.worst_spectral_radius, "margin": result.margin,
+        "worst_mass_kg": result.worst_mass_kg, "current": {
+            "K1": scenario.controller.K1, "K2": scenario.controller.K2,
+            "worst_spectral_radius": result.current_worst_spectral_radius, "margin": current_margin,
+        },
+        "worth_changing": bool(change), "actuator_limit_N": result.actuator_limit_N, "K1_max": result.k1_max,
+        "K2_max": result.k2_max, "evaluations": result.evaluations, "note": result.note,
+        "applied": False,
+    }
+
+
+def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: int) -> dict[str, Any]:
+    """Run the scenario as given (saturation, F_E, reference and all) with one delay set, at one mass."""
+    delay_ms = ticks * scenario.tick_s * 1e3
+    link = scenario.link
+    other = "slave_to_master" if direction == "master_to_slave" else "master_to_slave"
+    new_link = msgspec.structs.replace(
+        link, **{direction: msgspec.structs.replace(getattr(link, direction), delay_ms=delay_ms),
+                 other: msgspec.structs.replace(getattr(link, other), delay_ms=0.0)})
+    run_scenario = msgspec.structs.replace(with_changes(scenario, slave_mass_kg=mass_kg), link=new_link)
+    start = time.perf_counter()
+    run = run_offline(run_scenario)
+    summary = summarize(run.trace, run_scenario, "offline")
+    return {
+        "direction": direction, "delay_ticks": ticks, "delay_ms": delay_ms, "slave_mass_kg": mass_kg,
+        "stable": summary["stable"], "diverged_at_s": summary["diverged_at_s"],
+        "tracking_max_abs_m": summary["tracking_max_abs_m"], "wall_s": time.perf_counter() - start,
+    }
+
+
+def certify(
+    scenario: Scenario,
+    *,
+    source: str = "",
+    grid: int = DEFAULT_GRID,
+    mu: float | None = None,
+    theta: float | None = None,
+    simulate: bool = True,
+    suggest_k1: bool = False,
+    max_delay_ticks: int = DEFAULT_MAX_DELAY_TICKS,
+    max_points: int = DEFAULT_MAX_POINTS,
+) -> dict[str, Any]:
+    """Run every analysis and return the JSON document of the report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    source : str
+        Where it came from, for the report.
+    grid : int
+        Initial log-spaced masses of the sharper analysis.
+    mu, theta : float, optional
+        Theorem 1's rate or vartheta (default mu = 1/2).
+    simulate : bool
+        Compare the configured variant's delay margin with offline runs.
+    suggest_k1 : bool
+        Let the gain suggestion vary K1 as well as K2.
+    max_delay_ticks : int
+        Longest delay scanned.
+    max_points : int
+        Budget of masses for the sharper analysis.
+
+    Returns
+    -------
+    dict
+        The document (plain data; numpy arrays as lists).
+
+    Raises
+    ------
+    ValueError
+        When the paper's theorems reject the inputs (e.g. a mu outside (0, 1)).
+    """
+    started = time.perf_counter()
+    ctrl = scenario.controller
+    timing: dict[str, float] = {}
+    clock = time.perf_counter()
+    args = (ctrl.mass_range_kg, ctrl.K1, ctrl.K2, ctrl.period_s, ctrl.estimation_s)
+    t1 = theorem1(*args, mu=mu, theta=theta)
+    t2 = theorem2(*args, terms=t1.terms)
+    timing["paper_s"] = time.perf_counter() - clock
+    delays = (delay_ticks(scenario.link.master_to_slave.delay_ms, scenario.timing.rate_hz),
+              delay_ticks(scenario.link.slave_to_master.delay_ms, scenario.timing.rate_hz))
+    loop: dict[str, IntervalAnalysis] = {}
+    for variant in VARIANTS:
+        clock = time.perf_counter()
+        loop[variant] = analyse_interval(
+            scenario, variant, grid=grid, max_points=max_points, delays_ticks=delays)
+        timing[f"loop_{variant}_s"] = time.perf_counter() - clock
+    margins: dict[str, dict[str, DelayMargin]] = {}
+    clock = time.perf_counter()
+    for variant in VARIANTS:
+        margins[variant] = delay_margins(
+            scenario, feedback=variant, slave_mass_kg=loop[variant].worst_mass_kg, max_ticks=max_delay_ticks)
+    timing["delay_margin_s"] = time.perf_counter() - clock
+    offline: list[dict[str, Any]] = []
+    if simulate:
+        clock = time.perf_counter()
+        configured = margins[ctrl.feedback]
+        for direction in DIRECTIONS:
+            margin = configured[direction]
+            if margin.margin_ticks is None:
+                plan = [margin.checked_ticks]
+            else:
+                plan = [t for t in (margin.margin_ticks, margin.margin_ticks + 1) if t >= 0]
+            for ticks in plan:
+                record = _offline_check(scenario, margin.slave_mass_kg, direction, ticks)
+                record["linear_prediction"] = "stable" if margin.spectral_radii[ticks] < 1.0 else "unstable"
+                offline.append(record)
+        timing["offline_s"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    suggestion = suggest_gains(scenario, ctrl.feedback, vary_k1=suggest_k1)
+    timing["suggestion_s"] = time.perf_counter() - clock
+    configured_result = loop[ctrl.feedback]
+    timing["total_s"] = time.perf_counter() - started
+    return _finite({
+        "scenario": scenario.name, "source": source,
+        "configuration": {
+            "name": scenario.name,
+            "feedback": ctrl.feedback, "K0_Ns_per_m": ctrl.K0, "K1_N_per_m": ctrl.K1, "K2_Ns_per_m": ctrl.K2,
+            "period_s": ctrl.period_s, "estimation_s": ctrl.estimation_s, "tick_s": scenario.tick_s,
+            "mass_range_kg": list(ctrl.mass_range_kg), "master_mass_kg": scenario.plant.master_mass_kg,
+            "slave_mass_kg": scenario.plant.slave_mass_kg, "delays_ticks": list(delays),
+            "operator": {"gain_N_per_m": scenario.operator.gain_N_per_m, "lead_s": scenario.operator.lead_s,
+                         "lag_s": scenario.operator.lag_s},
+            "not_covered": _link_extras(scenario),
+        },
+        "paper": {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)},
+        "loop": {variant: _interval_doc(result) for variant, result in loop.items()},
+        "delay_margin": {
+            variant: {d: _margin_doc(m) for d, m in per.items()} for variant, per in margins.items()},
+        "offline_delay_runs": offline,
+        "gain_suggestion": _suggestion_doc(suggestion, scenario),
+        "verdict": {
+            "variant": ctrl.feedback, "certified": configured_result.certified,
+            "verdict": configured_result.verdict,
+            "exit_code": EXIT_CERTIFIED if configured_result.certified else EXIT_NOT_CERTIFIED,
+        },
+        "timing_s": timing,
+    })
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The text report
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _g(value: float | None, digits: int = 4) -> str:
+    return "n/a" if value is None else f"{value:.{digits}g}"
+
+
+def _decay_time(rho: float, period_s: float) -> str:
+    """How fast the slowest mode decays (or grows), in words."""
+    if rho <= 0:
+        return "decays at once"
+    if rho == 1:
+        return "neither decays nor grows"
+    rate = period_s / abs(math.log(rho))
+    return f"{'decays' if rho < 1 else 'GROWS'} e-fold in {rate:.3g} s"
+
+
+def format_report(doc: dict[str, Any]) -> str:
+    """The readable report of a :func:`certify` document.
+
+    Parameters
+    ----------
+    doc : dict
+        From :func:`certify`.
+
+    Returns
+    -------
+    str
+        Several lines of text.
+    """
+    cfg = doc["configuration"]
+    lines = _header_lines(cfg)
+    lines += _paper_lines(doc["paper"])
+    lines += _loop_lines(doc["loop"], cfg)
+    lines += _delay_lines(doc["delay_margin"], doc["offline_delay_runs"], cfg)
+    lines += _suggestion_lines(doc["gain_suggestion"])
+    verdict = doc["verdict"]
+    word = "CERTIFIED" if verdict["certified"] else "NOT CERTIFIED"
+    lines += [
+        "",
+        f"Verdict: {word} ({verdict['variant']}, the configured variant: {verdict['verdict']}); "
+        f"exit {verdict['exit_code']}.",
+        "What this claims and what it does not: docs/stability.md. "
+        f"({doc['timing_s']['total_s']:.1f} s)",
+    ]
+    return "\n".join(_wrap(line) for line in lines)
+
+
+#: Width of the text report.
+REPORT_WIDTH = 110
+
+
+def _wrap(line: str) -> str:
+    """Wrap a long line, continuing under its own indentation plus two spaces."""
+    if len(line) <= REPORT_WIDTH:
+        return line
+    indent = " " * (len(line) - len(line.lstrip()) + 2)
+    return textwrap.fill(line, REPORT_WIDTH, subsequent_indent=indent, break_on_hyphens=False)
+
+
+def _header_lines(cfg: dict[str, Any]) -> list[str]:
+    lo, hi = cfg["mass_range_kg"]
+    lines = [
+        f"{cfg['name']}: stability for slave masses {lo:g} ... {hi:g} kg, "
+        f"master {cfg['master_mass_kg']:g} kg",
+        f"  K0 = {cfg['K0_Ns_per_m']:g} N s/m, K1 = {cfg['K1_N_per_m']:g} N/m, "
+        f"K2 = {cfg['K2_Ns_per_m']:g} N s/m, T = {cfg['period_s'] * 1e3:g} ms, "
+        f"T0 = {cfg['estimation_s'] * 1e3:g} ms, tick {cfg['tick_s'] * 1e3:g} ms",
+        f"  configured feedback \"{cfg['feedback']}\"; constant link delays {cfg['delays_ticks'][0]} ticks "
+        f"master->slave, {cfg['delays_ticks'][1]} ticks slave->master",
+    ]
+    if cfg["not_covered"]:
+        lines.append(f"  NOTE: no analysis below covers {', '.join(cfg['not_covered'])}: only a constant "
+                     "delay is modelled")
+    return lines
+
+
+def _paper_lines(paper: dict[str, Any]) -> list[str]:
+    t1, t2 = paper["theorem1"], paper["theorem2"]
+    radii = ", ".join(f"Gamma_{i + 1} {r:.4g}" for i, r in enumerate(t2["vertex_spectral_radii"]))
+    lines = [
+        "",
+        "1. The paper's certificate (Sec. 3.2: the idealised tracking-error model, eqs. 14-36)",
+        f"   Theorem 1: lambda_max = {t1['lambda_max']:.6g} (at m = {t1['worst_mass_kg']:g} kg), "
+        f"theta = {t1['theta']:.6g}, mu = {t1['mu']:.4g}, N = {t1['terms_N']}",
+        f"              bound mu^N / (1 - mu) = {t1['bound']:.3g}; true tail norm {t1['true_tail_norm']:.3g}",
+        f"   Theorem 2: LMIs (36) on the eight vertices (factor 3 included): "
+        f"{'FEASIBLE' if t2['feasible'] else 'INFEASIBLE'}",
+        f"              vertex spectral radii: {radii}",
+    ]
+    if t2["feasible"]:
+        lines.append(f"              certificate: varsigma = {t2['varsigma']:.6g}, Omega = {t2['omega']}")
+    lines.append(f"              {t2['reason']}")
+    return lines
+
+
+_VERDICTS = {
+    "certified": "CERTIFIED stable for every mass of the interval",
+    "unstable": "UNSTABLE at some mass of the interval",
+    "inconclusive": "stable at every grid mass, NOT proven between all of them",
+}
+
+
+def _loop_lines(loop: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        "",
+        "2. The loop as simulated: the cores' exact tick maps, linearised (operator and actuator",
+        "   unsaturated, no wall contact, x_ref = F_E = 0); rho = spectral radius of the map over one period",
+    ]
+    for variant, res in loop.items():
+        mark = " (configured)" if variant == cfg["feedback"] else ""
+        rho = res["max_spectral_radius"]
+        lines += [
+            f"   {variant}{mark}: {_VERDICTS[res['verdict']]}",
+            f"      worst mass {res['worst_mass_kg']:.4g} kg: rho = {rho:.6f} "
+            f"(slowest mode {_decay_time(rho, cfg['period_s'])})",
+        ]
+        if res["verdict"] == "certified":
+            lines.append(f"      proven over the interval: rho <= {res['spectral_radius_bound']:.7f} "
+                         f"({res['masses_evaluated']} masses, started from {res['initial_grid']}; "
+                         f"{res['cells']} cells)")
+        elif res["verdict"] == "inconclusive":
+            gaps = ", ".join(f"[{a:.4g}, {b:.4g}] kg" for a, b in res["uncovered_kg"][:4])
+            more = " ..." if len(res["uncovered_kg"]) > 4 else ""
+            lines.append(f"      not proven on: {gaps}{more}")
+        lyap = res["lyapunov"]
+        lines.append(f"      Lyapunov certificate: {lyap['kind']}: {lyap['reason']}")
+    return lines
+
+
+def _delay_lines(margins: dict[str, Any], runs: list[dict[str, Any]], cfg: dict[str, Any]) -> list[str]:
+    lines = [
+        "",
+        "3. Delay margin: the largest constant one-way delay in whole ticks (the runtimes deliver at tick",
+        "   boundaries), the other direction at zero, at each variant's worst mass",
+    ]
+    for variant, per in margins.items():
+        for direction, m in per.items():
+            arrow = "master->slave" if direction == "master_to_slave" else "slave->master"
+            tick_ms = m["tick_s"] * 1e3
+            if m["margin_ticks"] is None:
+                text = (f"no instability for any delay 0 ... {m['checked_ticks']} ticks "
+                        f"({m['checked_ticks'] * tick_ms:g} ms)")
+            elif m["margin_ticks"] < 0:
+                text = "unstable already without delay"
+            else:
+                text = (f"{m['margin_ticks']} ticks = {m['margin_ticks'] * tick_ms:g} ms "
+                        f"(rho {m['spectral_radius_at_margin']:.5f}; at {m['margin_ticks'] + 1} ticks "
+                        f"rho {m['spectral_radius_above_margin']:.5f})")
+            lines.append(f"   {variant:10s} {arrow} at {m['slave_mass_kg']:.4g} kg: {text}")
+            if m["derived_from"]:
+                checks = ", ".join(map(str, m["spot_checks"]))
+                lines.append(f"   {'':10s} (the spectrum of slave->master: the master is time invariant, "
+                             "so a delay moves between directions by shifting its clock; recomputed at "
+                             f"{checks} ticks and equal)")
+    if runs:
+        lines.append(f"   offline runs of the scenario as given ({cfg['feedback']}; reference, F_E and "
+                     "saturation included):")
+    for run in runs:
+        outcome = "stable" if run["stable"] else f"diverged at {run['diverged_at_s']:g} s"
+        agree = "agrees" if (run["linear_prediction"] == "stable") == run["stable"] else "DISAGREES"
+        lines.append(f"      {run['direction']} {run['delay_ticks']} ticks at {run['slave_mass_kg']:.4g} kg: "
+                     f"{outcome} (linear analysis: {run['linear_prediction']}; {agree})")
+    return lines
+
+
+def _suggestion_lines(s: dict[str, Any]) -> list[str]:
+    cur = s["current"]
+    if s["worth_changing"]:
+        widen = (s["margin"] / cur["margin"] - 1.0) * 100.0 if cur["margin"] > 0 else math.inf
+        advice = f"   worth trying: the worst-case margin widens by {widen:.3g} %"
+    else:
+        advice = (f"   keep the current gains: nothing in the range widens the worst-case margin by "
+                  f"{SUGGESTION_MIN_GAIN * 100:g} % or more")
+    return [
+        "",
+        f"4. Gain suggestion ({s['feedback']}, worst case over the mass range; not applied)",
+        f"   current  K1 = {cur['K1']:g}, K2 = {cur['K2']:g}: worst rho {cur['worst_spectral_radius']:.6f}, "
+        f"margin 1 - rho = {cur['margin']:.3g}",
+        f"   best     K1 = {s['K1']:.4g}, K2 = {s['K2']:.4g}: worst rho {s['worst_spectral_radius']:.6f} at "
+        f"{s['worst_mass_kg']:.4g} kg, margin {s['margin']:.3g}",
+        advice,
+        f"   {s['note']}",
+    ]
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The command
+# ---------------------------------------------------------------------------------------------------------
+
+
+def command_certify(args: argparse.Namespace) -> int:
+    """Run ``certify`` from parsed arguments.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line of ``certify``.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
+    try:
+        scenario = load_scenario(args.file, args.set)
+    except ConfigError as error:
+        return _error(str(error))
+    if args.grid < 2:
+        return _error(f"--grid {args.grid}: need at least 2 masses (both ends of mass_range_kg)")
+    if args.max_delay_ticks < 0:
+        return _error(f"--max-delay-ticks {args.max_delay_ticks}: must be >= 0")
+    if args.mu is not None and args.theta is not None:
+        return _error("give --mu or --theta, not both (they determine each other through lambda_max)")
+    try:
+        doc = certify(
+            scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
+            simulate=not args.no_simulate, suggest_k1=args.suggest_k1, max_delay_ticks=args.max_delay_ticks,
+        )
+    except ValueError as error:
+        return _error(f"{args.file}: {error}")
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        except OSError as error:
+            return _error(f"--json {args.json}: cannot write: {error.strerror}")
+    if not args.quiet:
+        print(format_report(doc))
+    return int(doc["verdict"]["exit_code"])
+
+
+def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
+    """Register the ``certify`` sub-command.
+
+    Parameters
+    ----------
+    verbs : argparse._SubParsersAction
+        The sub-command group of ``teleop-scenario``.
+    """
+    certify_parser = verbs.add_parser(
+        "certify",
+        help="stability analysis of a scenario's gains over its mass range",
+        description=(
+            "The paper's certificate (Theorems 1-2), a sharper analysis of the loop that is simulated (both "
+            "feedback variants, the whole mass interval), delay margins and a gain suggestion. Exit 0 if the "
+            "configured variant is certified linearly stable, 1 if not, 2 on bad input. See "
+            "docs/stability.md."
+        ),
+    )
+    certify_parser.add_argument("file", metavar="FILE", help="the scenario (TOML)")
+    certify_parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                                help="override a key of the file, as for run (repeatable)")
+    certify_parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    certify_parser.add_argument("--grid", type=int, default=DEFAULT_GRID, metavar="N",
+                                help="initial log-spaced masses of the sharper analysis (default "
+                                     f"{DEFAULT_GRID}); cells are split further where the proof needs it")
+    certify_parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    certify_parser.add_argument("--mu", type=float, help="Theorem 1's rate mu in (0, 1) (default 0.5)")
+    certify_parser.add_argument("--theta", type=float,
+                                help="Theorem 1's vartheta (> lambda_max), instead of --mu")
+    certify_parser.add_argument("--max-delay-ticks", type=int, default=DEFAULT_MAX_DELAY_TICKS, metavar="N",
+                                help=f"longest delay scanned (default {DEFAULT_MAX_DELAY_TICKS} ticks)")
+    certify_parser.add_argument("--no-simulate", action="store_true",
+                                help="skip the offline runs that the delay margin is compared with")
+    certify_parser.add_argument("--suggest-k1", action="store_true",
+                                help="let the gain suggestion vary K1 as well as K2")
+    certify_parser.set_defaults(handler=command_certify)

@@ -1,0 +1,262 @@
+"""The recorder process: every message of a pair, into one MCAP file (DESIGN 3.5).
+
+``python -m scenarios.recorder --pair ID --out FILE --config FILE [--set KEY=VALUE]... [zenoh flags]``
+
+It subscribes to ``teleop/<pair>/**``, decodes each sample by its stream name (``master/state``,
+``slave/feedback``, ``slave/truth``, ``<station>/status``, ``estop``, ``<station>/clock/{ping,pong}``, and
+the link emulator's ``link/...`` decisions) and writes it through :class:`scenarios.recording.McapSink`
+with its arrival time on this host's ``CLOCK_MONOTONIC`` as the log time. What does not decode (an
+unknown key, garbage, another schema version) is counted by key and reason, not recorded; a message with
+a non-finite number is recorded (it is data, not an attack: a station's status has NaN latencies before
+its first input).
+
+It prints ``ready`` on standard output once subscribed. Chunks are closed at least every 100 ms, so a
+killed recorder loses at most the last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT
+or SIGTERM, or after ``--duration-s``, it closes the session, finishes the file and prints how many
+messages it wrote per key. It never forks (a child of a process with a zenoh session hangs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+from types import FrameType
+
+import msgspec
+import zenoh
+
+from common.messages import (
+    EMERGENCY_STOP,
+    MASTER_STATE,
+    MASTER_STATUS,
+    SLAVE_FEEDBACK,
+    SLAVE_STATUS,
+    SLAVE_TRUTH,
+    ClockPing,
+    ClockPong,
+    EmergencyStop,
+    LinkDecision,
+    MasterState,
+    Message,
+    SlaveFeedback,
+    SlaveTruth,
+    Status,
+    clock_key,
+)
+from common.scenario_file import ConfigError, load_scenario
+from common.wire import NON_FINITE, WireDecoder
+from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
+from scenarios.recording import FLUSH_POLL_NS, McapSink
+
+EXIT_OK, EXIT_BAD_INPUT = 0, 2
+
+#: The message type of every stream name under ``teleop/<pair>/`` (the link emulator's ``link/...``
+#: keys are matched by prefix).
+STREAM_TYPES: dict[str, type[Message]] = {
+    MASTER_STATE: MasterState,
+    SLAVE_FEEDBACK: SlaveFeedback,
+    SLAVE_TRUTH: SlaveTruth,
+    MASTER_STATUS: Status,
+    SLAVE_STATUS: Status,
+    EMERGENCY_STOP: EmergencyStop,
+    **{clock_key(station, "ping"): ClockPing for station in ("master", "slave")},
+    **{clock_key(station, "pong"): ClockPong for station in ("master", "slave")},
+}
+LINK_PREFIX = "link/"
+UNKNOWN_KEY = "unknown_key"
+
+
+def stream_type(name: str) -> type[Message] | None:
+    """The message type of a stream.
+
+    Parameters
+    ----------
+    name : str
+        The stream name, the key without ``teleop/<pair>/``.
+
+    Returns
+    -------
+    type or None
+        The message Struct, or None for a stream the recorder does not know.
+    """
+    if name.startswith(LINK_PREFIX):
+        return LinkDecision
+    return STREAM_TYPES.get(name)
+
+
+class _KeyDecoder:
+    """The checking decoder of one key, and a plain one for messages that are only non-finite."""
+
+    def __init__(self, kind: type[Message]) -> None:
+        self.checked: WireDecoder[Message] = WireDecoder(kind)
+        self.plain = msgspec.msgpack.Decoder(kind)
+
+    def decode(self, payload: bytes) -> Message | str:
+        decoded = self.checked.decode(payload)
+        if decoded == NON_FINITE:
+            return self.plain.decode(payload)
+        return decoded
+
+
+class Recorder:
+    """Decodes the samples of one pair and writes them to a sink.
+
+    Parameters
+    ----------
+    sink : McapSink
+        Where the messages go.
+    pair : str
+        The pair id.
+    """
+
+    def __init__(self, sink: McapSink, pair: str) -> None:
+        self.sink = sink
+        self.prefix = f"teleop/{pair}/"
+        self.stopping = False
+        self._decoders: dict[str, _KeyDecoder | None] = {}
+        self.skipped: defaultdict[str, Counter[str]] = defaultdict(Counter)
+
+    def _decoder(self, key: str) -> _KeyDecoder | None:
+        kind = stream_type(key[len(self.prefix):]) if key.startswith(self.prefix) else None
+        decoder = self._decoders[key] = None if kind is None else _KeyDecoder(kind)
+        return decoder
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        """Record one sample (zenoh's callback; it must not block for long).
+
+        Parameters
+        ----------
+        sample : zenoh.Sample
+            What arrived.
+        """
+        arrival_ns = time.monotonic_ns()  # first: the log time is the arrival, not the end of decoding
+        if self.stopping:
+            return
+        key = str(sample.key_expr)
+        try:
+            decoder = self._decoders[key]
+        except KeyError:
+            decoder = self._decoder(key)
+        if decoder is None:
+            self.skipped[key][UNKNOWN_KEY] += 1
+            return
+        message = decoder.decode(sample.payload.to_bytes())
+        if isinstance(message, str):
+            self.skipped[key][message] += 1
+            return
+        try:
+            self.sink.write(key, message, arrival_ns)
+        except ValueError:
+            # Callbacks may still fire while the session closes; the sink may be closed by then.
+            if not self.stopping:
+                raise
+
+
+def recorder_parser() -> argparse.ArgumentParser:
+    """The recorder's command line.
+
+    ``--mode`` is the recording's run mode (as in ``teleop-scenario run``); zenoh's session mode, which
+    :func:`runtime.transport.add_zenoh_arguments` would call ``--mode``, is ``--zenoh-mode`` here.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser.
+    """
+    parser = argparse.ArgumentParser(
+        prog="python -m scenarios.recorder", conflict_handler="resolve",
+        description="Record every message of a master-slave pair into one MCAP file.",
+    )
+    parser.add_argument("--pair", default="default", metavar="ID",
+                        help="the pair: records teleop/<ID>/** (default: default)")
+    parser.add_argument("--out", required=True, metavar="FILE", help="the MCAP file to write")
+    parser.add_argument("--config", required=True, metavar="FILE",
+                        help="the scenario file (TOML), stored in the recording's metadata")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                        help="override a key of the scenario, as for teleop-scenario run (repeatable)")
+    parser.add_argument("--duration-s", type=float, default=0.0, metavar="S",
+                        help="stop after S seconds (default 0: until SIGINT or SIGTERM)")
+    add_zenoh_arguments(parser)
+    # Replaces zenoh's --mode (conflict_handler="resolve"), which moves to --zenoh-mode.
+    parser.add_argument("--mode", dest="run_mode", choices=("realtime", "offline"), default="realtime",
+                        help="the run mode stored in the metadata (default realtime)")
+    parser.add_argument("--zenoh-mode", dest="mode", choices=("peer", "client", "router"), default="peer",
+                        help="zenoh session mode (default peer)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the recorder.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 for bad input, a file that cannot be written, or a session that
+        cannot be opened.
+    """
+    args = recorder_parser().parse_args(argv)
+    name = "teleop-recorder"
+    try:
+        scenario = load_scenario(args.config, args.set)
+        config = zenoh_config(args)
+    except ConfigError as error:
+        print(f"{name}: error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = Path(args.out)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        sink = McapSink(out, scenario, mode=args.run_mode, pair=args.pair)
+    except OSError as error:
+        print(f"{name}: error: --out {out}: cannot create the recording: {error.strerror or error}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    recorder = Recorder(sink, args.pair)
+    try:
+        try:
+            session = open_session(config)
+        except ConnectionError as error:
+            print(f"{name}: error: cannot open the zenoh session: {error}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        with session:
+            session.declare_subscriber(f"teleop/{args.pair}/**",
+                                       zenoh.handlers.Callback(recorder.on_sample, indirect=False))
+            print("ready", flush=True)
+            deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
+            # Chunks close on arrivals, and here when nothing arrives for a while.
+            while not stop.wait(FLUSH_POLL_NS / 1e9):
+                sink.flush_if_due()
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+            recorder.stopping = True
+    finally:
+        recorder.stopping = True
+        sink.close()
+    print(f"recorded {sink.messages_written} messages in {sink.chunks_flushed} chunks to {out}")
+    for key, count in sorted(sink.counts.items()):
+        print(f"  {key}: {count}")
+    for key, reasons in sorted(recorder.skipped.items()):
+        detail = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
+        print(f"{name}: not recorded from {key}: {detail}", file=sys.stderr)
+    sys.stdout.flush()
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,156 @@
+"""``teleop-scenario report`` and ``teleop-scenario salvage``: summaries from recordings, and repairs.
+
+``report RECORDING.mcap [--out DIR]`` computes summary.json and report.png from the recording alone
+(exit 0 stable, 1 unstable, 2 bad input); a recording that was cut off is read through its last complete
+chunk, and standard error says so. ``salvage IN.mcap OUT.mcap`` rewrites a cut-off recording as a valid
+MCAP file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from scenarios.recording import Recording, RecordingError, read_recording, salvage
+from scenarios.report_plot import write_report
+from scenarios.summary import summarize, write_summary
+
+EXIT_STABLE, EXIT_UNSTABLE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _error(message: str) -> int:
+    print(f"teleop-scenario: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def recording_summary(recording: Recording) -> dict[str, Any]:
+    """The summary of a recorded run, as ``teleop-scenario run`` computes it.
+
+    ``interrupted`` is not recorded as such: a run that ends before the scenario's duration without
+    having diverged was stopped early (Ctrl-C, or a recording cut off), which is what ``run`` reports
+    as interrupted.
+
+    Parameters
+    ----------
+    recording : Recording
+        From :func:`scenarios.recording.read_recording`.
+
+    Returns
+    -------
+    dict
+        The summary (DESIGN 3.3).
+    """
+    summary = summarize(recording.trace, recording.scenario, recording.mode)
+    summary["interrupted"] = bool(summary["stable"] and not summary["completed"])
+    return summary
+
+
+def command_report(args: argparse.Namespace) -> int:
+    """Write summary.json and report.png from a recording.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line of ``report``.
+
+    Returns
+    -------
+    int
+        0 stable, 1 unstable, 2 bad input.
+    """
+    try:
+        recording = read_recording(args.recording)
+    except RecordingError as error:
+        return _error(str(error))
+    if not len(recording.trace):
+        cut = f" (cut off: {recording.problem})" if recording.truncated else ""
+        return _error(f"{args.recording}: no master states and slave ground truth to report on among its "
+                      f"{recording.messages_read} messages{cut}")
+    out = Path(args.out) if args.out else Path(args.recording).resolve().parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        return _error(f"--out {out}: cannot create the directory: {error.strerror}")
+    if recording.truncated:
+        print(f"teleop-scenario: warning: {args.recording} was cut off ({recording.problem}); read the "
+              f"{recording.messages_read} messages of its complete chunks. 'teleop-scenario salvage' "
+              "rewrites it as a valid file.", file=sys.stderr)
+    elif recording.salvaged:
+        print(f"teleop-scenario: note: {args.recording} was salvaged from a recording that was cut off",
+              file=sys.stderr)
+    if recording.undecodable:
+        print(f"teleop-scenario: warning: {recording.undecodable} messages of {args.recording} could not "
+              "be decoded and were left out", file=sys.stderr)
+    summary = recording_summary(recording)
+    written = [out / "summary.json"]
+    try:
+        write_summary(summary, out / "summary.json")
+        if not args.no_report:
+            write_report(recording.trace, summary, recording.scenario.controller.period_s,
+                         out / "report.png")
+            written.append(out / "report.png")
+    except OSError as error:
+        return _error(f"{error.filename or out}: cannot write: {error.strerror or error}")
+    if not args.quiet:
+        # A lazy import: scenarios.cli imports this module to build its parser.
+        from scenarios.cli import _describe
+
+        print(_describe(summary, 0.0))
+        print(f"  from {recording.messages_read} recorded messages; wrote {', '.join(map(str, written))}")
+    return EXIT_STABLE if summary["stable"] else EXIT_UNSTABLE
+
+
+def command_salvage(args: argparse.Namespace) -> int:
+    """Rewrite a cut-off recording as a valid MCAP file.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line of ``salvage``.
+
+    Returns
+    -------
+    int
+        0 when the output was written, 2 for bad input.
+    """
+    try:
+        messages = salvage(args.recording, args.output)
+    except RecordingError as error:
+        return _error(str(error))
+    if not args.quiet:
+        print(f"salvaged {messages} messages from {args.recording} into {args.output}")
+    return EXIT_STABLE
+
+
+def add_recording_parsers(verbs: argparse._SubParsersAction) -> None:
+    """Add the ``report`` and ``salvage`` sub-commands.
+
+    Parameters
+    ----------
+    verbs : argparse._SubParsersAction
+        The sub-command set of ``teleop-scenario``'s parser.
+    """
+    report = verbs.add_parser(
+        "report",
+        help="summary.json and report.png from a recording",
+        description="Compute DIR/summary.json and DIR/report.png from an MCAP recording alone (one that "
+                    "was cut off is read through its last complete chunk). Exit 0 stable, 1 unstable, "
+                    "2 bad input.",
+    )
+    report.add_argument("recording", metavar="RECORDING.mcap", help="the recording")
+    report.add_argument("--out", metavar="DIR", help="output directory (default: the recording's folder)")
+    report.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    report.add_argument("--no-report", action="store_true", help="skip report.png")
+    report.set_defaults(handler=command_report)
+    repair = verbs.add_parser(
+        "salvage",
+        help="rewrite a cut-off recording as a valid MCAP file",
+        description="Copy every readable message, schema, channel and metadata record of a recording "
+                    "that was cut off (a killed recorder) into a valid MCAP file.",
+    )
+    repair.add_argument("recording", metavar="IN.mcap", help="the cut-off recording")
+    repair.add_argument("output", metavar="OUT.mcap", help="the file to write")
+    repair.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    repair.set_defaults(handler=command_salvage)

@@ -1,0 +1,413 @@
+"""The MCAP recording (issue 4): schemas, completeness, report = run, cut-off files, salvage, the recorder.
+
+A recording must hold every message the runtime delivered to it, exactly once, with its sequence number;
+every channel's schema must be a valid JSON Schema with an object at the top (Foxglove) and every message
+must validate against it; ``report`` on a recording must reproduce what ``run`` wrote; a file cut off at
+any byte must still be read through its complete chunks, and ``salvage`` must turn it into a file the
+standard seeking reader opens.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import select
+import signal
+import time
+import uuid
+from collections import Counter
+from pathlib import Path
+
+import jsonschema
+import msgspec
+import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import breakup_chunk
+
+from common.messages import (
+    ClockPing,
+    ClockPong,
+    EmergencyStop,
+    LinkDecision,
+    MasterState,
+    Message,
+    Status,
+)
+from runtime.transport import free_loopback_port
+from scenarios.cli import main
+from scenarios.offline import run_offline
+from scenarios.recording import (
+    MESSAGE_TYPES,
+    SEQUENCE_MODULUS,
+    McapSink,
+    RecordingScan,
+    json_schema,
+    read_recording,
+    salvage,
+)
+from scenarios.summary import summarize
+from tests.conftest import PAPER, SCENARIOS, paper
+from tests.stations import Processes, station_args
+
+IMPAIRED = ("link.master_to_slave.delay_ms=3", "link.master_to_slave.loss=0.05",
+            "link.slave_to_master.delay_ms=2", "link.slave_to_master.duplicate=0.05")
+
+
+class ListSink:
+    """Keeps what the runtime wrote, in order."""
+
+    def __init__(self) -> None:
+        self.written: list[tuple[str, Message, int]] = []
+
+    def write(self, key: str, message: Message, log_time_ns: int) -> None:
+        self.written.append((key, message, log_time_ns))
+
+    def close(self) -> None:
+        pass
+
+
+def record_offline(path: Path, *overrides: str) -> ListSink:
+    """Run a scenario offline into ``path``; what was written, for comparison."""
+    scenario = paper(*overrides)
+    written = ListSink()
+    with McapSink(path, scenario, mode="offline", pair="offline") as sink:
+        run_offline(scenario, sinks=[sink, written], pair="offline")
+    return written
+
+
+def raw_messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
+    """(topic, log time, publish time, sequence, payload) of every message, with the standard reader."""
+    with path.open("rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_summary() is not None, "the standard reader found no summary"
+        return [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                for _, c, m in reader.iter_messages(log_time_order=False)]
+
+
+def complete_chunk_messages(path: Path, cut: int) -> int:
+    """How many messages lie in the chunks that end at or before byte ``cut`` of a finished file."""
+    with path.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+        total = 0
+        for index in summary.chunk_indexes:
+            if index.chunk_start_offset + index.chunk_length <= cut:
+                stream.seek(index.chunk_start_offset + 9)  # opcode and record length
+                chunk = Chunk.read(ReadDataStream(stream))
+                total += sum(1 for r in breakup_chunk(chunk) if type(r).__name__ == "Message")
+        return total
+
+
+@pytest.fixture(scope="module")
+def short_recording(tmp_path_factory) -> tuple[Path, ListSink]:
+    path = tmp_path_factory.mktemp("short") / "recording.mcap"
+    return path, record_offline(path, "duration_s=1", *IMPAIRED)
+
+
+# -- schemas ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", list(MESSAGE_TYPES.values()), ids=list(MESSAGE_TYPES))
+def test_every_schema_is_a_valid_json_schema_with_an_object_at_the_top(kind) -> None:
+    schema = json_schema(kind)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    assert schema["type"] == "object" and "$ref" not in schema
+    assert schema["title"] == kind.__name__
+    assert set(schema["required"]) >= {"seq", "mono_ns", "wall_ns"}
+
+
+def test_every_channel_schema_is_valid_and_every_message_validates(short_recording) -> None:
+    path, _ = short_recording
+    checked = Counter()
+    with path.open("rb") as stream:
+        reader = make_reader(stream)
+        validators = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            if channel.id not in validators:
+                document = json.loads(schema.data)
+                assert document["type"] == "object"
+                jsonschema.Draft202012Validator.check_schema(document)
+                validators[channel.id] = jsonschema.Draft202012Validator(document)
+            validators[channel.id].validate(json.loads(message.data))
+            checked[channel.topic] += 1
+    assert set(checked) == {f"teleop/offline/{name}" for name in (
+        "master/state", "slave/feedback", "slave/truth", "link/master_to_slave", "link/slave_to_master")}
+
+
+def test_realtime_message_types_and_non_finite_numbers_validate_and_read_back(tmp_path) -> None:
+    path = tmp_path / "types.mcap"
+    stamp = {"seq": 3, "mono_ns": 5, "wall_ns": 7}
+    messages = {
+        "teleop/p/master/status": Status(
+            **stamp, station="master", state="waiting", sched_fifo=False, ticks=1, deadline_misses=0,
+            lateness_p50_us=1.0, lateness_p99_us=2.0, lateness_max_us=3.0, lateness_histogram=[1, 2],
+            accepted=0, rejected={"malformed": 1}, latency_p50_ms=math.nan, latency_p99_ms=math.inf,
+            clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=["a -> b"]),
+        "teleop/p/estop": EmergencyStop(**stamp, engaged=True, reason="test"),
+        "teleop/p/master/clock/ping": ClockPing(**stamp, origin="master"),
+        "teleop/p/slave/clock/pong": ClockPong(**stamp, origin="master", ping_mono_ns=1, received_mono_ns=2),
+        "teleop/p/link/master_to_slave/master/status": LinkDecision(
+            **stamp, direction="master_to_slave", message_seq=3, sent_ns=5, delivered_ns=-1, dropped=True),
+    }
+    with McapSink(path, paper(), mode="realtime", pair="p") as sink:
+        for key, message in messages.items():
+            sink.write(key, message, 11)
+    with path.open("rb") as stream:
+        for schema, _, message in make_reader(stream).iter_messages():
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data),
+                                cls=jsonschema.Draft202012Validator)
+    back = {r.key: r.message for r in RecordingScan(path)}
+    status = back.pop("teleop/p/master/status")
+    assert math.isnan(status.latency_p50_ms) and math.isnan(status.latency_p99_ms)  # JSON null -> NaN
+    assert status.rejected == {"malformed": 1} and status.lateness_histogram == [1, 2]
+    assert back == {k: v for k, v in messages.items() if k != "teleop/p/master/status"}
+
+
+# -- completeness, metadata, sequence numbers ------------------------------------------------------
+
+
+def test_every_message_written_is_in_the_file_exactly_once_with_its_sequence_number(short_recording) -> None:
+    path, written = short_recording
+    stored = raw_messages(path)
+    assert len(stored) == len(written.written)
+    # The file keeps the order of the writes, so the n-th stored message is the n-th written one.
+    for (topic, log_time, publish_time, sequence, data), (key, message, log_ns) in zip(
+            stored, written.written, strict=True):
+        assert (topic, log_time, publish_time, sequence) == (key, log_ns, message.mono_ns, message.seq)
+        assert msgspec.json.decode(data, type=type(message)) == message
+    assert max(Counter((t, s) for t, _, _, s, _ in stored).values()) == 1
+    # The link really did something, so both its decision channels carry dropped and duplicated copies.
+    decisions = [m for k, m, _ in written.written if isinstance(m, LinkDecision)]
+    assert any(d.dropped for d in decisions) and any(d.duplicate for d in decisions)
+
+
+def test_metadata_holds_the_scenario_the_mode_and_the_versions(short_recording) -> None:
+    path, _ = short_recording
+    recording = read_recording(path)
+    assert recording.scenario == paper("duration_s=1", *IMPAIRED)
+    assert (recording.mode, recording.pair, recording.truncated, recording.problem) == (
+        "offline", "offline", False, "")
+    assert set(recording.metadata["versions"]) >= {
+        "python", "numpy", "zenoh", "msgspec", "mcap", "sensorless-teleop"}
+    assert recording.metadata["scenario"]["name"] == "paper_example"
+
+
+def test_sequence_numbers_wider_than_32_bits_wrap_in_the_mcap_field_and_stay_exact_in_the_message(
+        tmp_path) -> None:
+    path = tmp_path / "wide.mcap"
+    seqs = [0, SEQUENCE_MODULUS - 1, SEQUENCE_MODULUS, SEQUENCE_MODULUS + 5, 2**62, -1]
+    with McapSink(path, paper(), mode="offline") as sink:
+        for i, seq in enumerate(seqs):
+            sink.write("teleop/p/master/state", MasterState(
+                seq=seq, mono_ns=-5 if seq < 0 else i, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+                operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0), i)
+    assert [s for _, _, _, s, _ in raw_messages(path)] == [s % SEQUENCE_MODULUS for s in seqs]
+    assert [r.message.seq for r in RecordingScan(path)] == seqs
+    assert raw_messages(path)[-1][2] == 0  # a negative publish time is clamped into MCAP's uint64
+
+
+def test_chunks_close_every_100_ms_of_log_time_and_of_wall_time(tmp_path) -> None:
+    path = tmp_path / "flush.mcap"
+    state = MasterState(seq=0, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+                        operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0)
+    sink = McapSink(path, paper(), mode="offline")
+    try:
+        for tick in range(250):  # 250 ms of log time, written in far less wall time
+            sink.write("teleop/p/master/state", msgspec.structs.replace(state, seq=tick), tick * 1_000_000)
+        # Still open: a reader sees the two closed chunks (0-99 ms, 100-199 ms), not the open one.
+        assert [r.message.seq for r in RecordingScan(path)] == list(range(200))
+        time.sleep(0.1)
+        assert sink.flush_if_due(), "an idle open chunk was not closed after 100 ms of wall time"
+        assert len(list(RecordingScan(path))) == 250
+    finally:
+        sink.close()
+    assert len(raw_messages(path)) == 250
+
+
+# -- report = run ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("scenario", "overrides", "code"), [
+    (PAPER, (), 0),
+    (PAPER, ("duration_s=2", *IMPAIRED), 0),
+    (SCENARIOS / "paper_continuous.toml", ("duration_s=2", "plant.master_mass_kg=0.1",
+                                           "plant.slave_mass_kg=0.1", "controller.K2=10"), 1),
+], ids=["paper", "impaired", "unstable"])
+def test_report_on_a_recording_reproduces_the_summary_that_run_wrote(tmp_path, scenario, overrides,
+                                                                      code) -> None:
+    sets = [arg for text in overrides for arg in ("--set", text)]
+    run = ["run", str(scenario), "--mode", "offline", "--out", str(tmp_path / "run"), "--quiet",
+           "--no-report", *sets]
+    assert main(run) == code
+    recording = tmp_path / "run" / "recording.mcap"
+    assert main(["report", str(recording), "--out", str(tmp_path / "report"), "--quiet"]) == code
+    ran = json.loads((tmp_path / "run" / "summary.json").read_text())
+    reported = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert reported == ran
+    assert (tmp_path / "report" / "report.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_report_writes_next_to_the_recording_by_default(tmp_path) -> None:
+    assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--quiet", "--no-report",
+                 "--set", "duration_s=0.5"]) == 0
+    (tmp_path / "summary.json").unlink()
+    assert main(["report", str(tmp_path / "recording.mcap"), "--quiet", "--no-report"]) == 0
+    assert (tmp_path / "summary.json").exists()
+
+
+def test_summary_from_read_recording_matches_the_run(short_recording) -> None:
+    path, _ = short_recording
+    scenario = paper("duration_s=1", *IMPAIRED)
+    recording = read_recording(path)
+    assert summarize(recording.trace, recording.scenario, recording.mode) == summarize(
+        run_offline(scenario).trace, scenario, "offline")
+
+
+# -- cut-off files and salvage ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.9, 0.999])
+def test_a_file_cut_anywhere_is_read_through_its_complete_chunks_and_salvaged(tmp_path, short_recording,
+                                                                              fraction) -> None:
+    path, _ = short_recording
+    data = path.read_bytes()
+    cut = int(len(data) * fraction)
+    damaged = tmp_path / "cut.mcap"
+    damaged.write_bytes(data[:cut])
+    with damaged.open("rb") as stream, pytest.raises(Exception):  # noqa: B017 (whatever it raises)
+        make_reader(stream).get_summary()  # the premise: the standard reader refuses it
+    recording = read_recording(damaged)
+    expected = complete_chunk_messages(path, cut)
+    assert recording.truncated and recording.problem
+    assert recording.messages_read == expected > 0
+    fixed = tmp_path / "fixed.mcap"
+    assert salvage(damaged, fixed) == expected
+    assert raw_messages(fixed) == raw_messages(path)[:expected]
+    salvaged = read_recording(fixed)
+    assert not salvaged.truncated and salvaged.salvaged and salvaged.messages_read == expected
+    assert salvaged.scenario == recording.scenario and salvaged.mode == "offline"
+
+
+def test_report_says_when_a_recording_was_cut_off(tmp_path, short_recording, capsys) -> None:
+    path, _ = short_recording
+    data = path.read_bytes()
+    damaged = tmp_path / "cut.mcap"
+    damaged.write_bytes(data[: len(data) * 2 // 3])
+    assert main(["report", str(damaged), "--quiet", "--no-report"]) == 0
+    err = capsys.readouterr().err
+    assert "cut off" in err and str(damaged) in err and "salvage" in err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["completed"] is False and summary["interrupted"] is True
+    assert main(["salvage", str(damaged), str(tmp_path / "fixed.mcap"), "--quiet"]) == 0
+    assert main(["report", str(tmp_path / "fixed.mcap"), "--quiet", "--no-report"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" not in err and "salvaged" in err
+
+
+@pytest.mark.parametrize(("content", "reason"), [
+    (None, "No such file"),
+    (b"", "empty"),
+    (b"not an mcap file at all", "not an MCAP file"),
+    ("header", "cut off before its metadata"),
+    ("metadata", "no master states"),
+])
+def test_bad_recordings_exit_2_naming_the_file_and_the_reason(tmp_path, short_recording, capsys, content,
+                                                              reason) -> None:
+    path = tmp_path / "bad.mcap"
+    data = short_recording[0].read_bytes()
+    with short_recording[0].open("rb") as stream:
+        first_chunk = make_reader(stream).get_summary().chunk_indexes[0].chunk_start_offset
+    if content == "header":
+        path.write_bytes(data[:30])
+    elif content == "metadata":
+        path.write_bytes(data[:first_chunk + 20])
+    elif content is not None:
+        path.write_bytes(content)
+    assert main(["report", str(path), "--no-report"]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and reason in err and "Traceback" not in err
+    if content in (None, b"", b"not an mcap file at all"):
+        assert main(["salvage", str(path), str(tmp_path / "out.mcap")]) == 2
+        assert str(path) in capsys.readouterr().err
+        assert not (tmp_path / "out.mcap").exists()
+
+
+# -- the recorder process --------------------------------------------------------------------------
+
+
+def _wait_ready(proc, timeout_s: float = 30.0) -> None:
+    readable, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline() if readable else ""
+    assert line.strip() == "ready", f"the recorder did not start: {line!r} {proc.poll()}"
+
+
+def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_repairs(tmp_path) -> None:
+    pair = f"test-{uuid.uuid4().hex[:8]}"
+    killed_port, stopped_port, slave_port, master_port = (free_loopback_port() for _ in range(4))
+    killed_file, stopped_file = tmp_path / "killed.mcap", tmp_path / "stopped.mcap"
+    # The control streams drop a sample when zenoh's queue is full, by design (DROP, express), and on a
+    # loaded 2-vCPU machine the stations' zenoh threads are sometimes starved long enough for that. The
+    # stations here block instead, so that any gap in the recording would be the recorder's.
+    blocking = tmp_path / "blocking.json5"
+    blocking.write_text('{qos: {publication: [{key_exprs: ["teleop/**"], '
+                        'config: {congestion_control: "block"}}]}}')
+    processes = Processes()
+    try:
+        recorders = {}
+        for name, port, out in (("killed", killed_port, killed_file),
+                                ("stopped", stopped_port, stopped_file)):
+            recorders[name] = processes.start(
+                name, "scenarios.recorder", "--pair", pair, "--out", str(out), "--config", str(PAPER),
+                "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
+        for proc in recorders.values():
+            _wait_ready(proc)
+        zenoh_file = ("-c", str(blocking))
+        processes.start("slave", "slave_station.station",
+                        *station_args(PAPER, pair, slave_port, [killed_port, stopped_port], *zenoh_file))
+        processes.start("master", "master_station.station",
+                        *station_args(PAPER, pair, master_port, [slave_port, killed_port, stopped_port],
+                                      *zenoh_file))
+        deadline = time.monotonic() + 30
+        # Wait until messages flow (the stations take a second or two to start), then record 2 s.
+        while time.monotonic() < deadline and killed_file.stat().st_size < 50_000:
+            time.sleep(0.1)
+        time.sleep(2.0)
+        kill_ns = time.monotonic_ns()
+        recorders["killed"].send_signal(signal.SIGKILL)
+        recorders["killed"].wait(timeout=10)
+        time.sleep(0.3)
+        recorders["stopped"].send_signal(signal.SIGTERM)
+        out, err = recorders["stopped"].communicate(timeout=30)
+        assert recorders["stopped"].returncode == 0, err
+    finally:
+        processes.stop_all()
+    assert f"teleop/{pair}/master/state:" in out and "recorded" in out
+
+    partial = read_recording(killed_file)
+    assert partial.truncated and partial.mode == "realtime" and partial.pair == pair
+    assert partial.messages_per_key.get(f"teleop/{pair}/master/state", 0) > 1000, partial.messages_per_key
+    code = main(["report", str(killed_file), "--out", str(tmp_path / "report"), "--quiet", "--no-report"])
+    assert code == 0 and (tmp_path / "report" / "summary.json").exists()
+
+    fixed = tmp_path / "salvaged.mcap"
+    assert salvage(killed_file, fixed) == partial.messages_read
+    states = [(t, log, s, json.loads(d)["seq"]) for t, log, _, s, d in raw_messages(fixed)
+              if t == f"teleop/{pair}/master/state"]
+    seqs = [seq for *_, seq in states]
+    gaps = [(a, b) for a, b in itertools.pairwise(seqs) if b != a + 1]
+    assert not gaps, f"master states are missing from the recording: {gaps[:5]}"
+    assert all(sequence == seq for _, _, sequence, seq in states)
+    # Chunks close every 100 ms; the slack is for a recorder that a loaded 2-vCPU machine did not schedule
+    # just before the kill (without the flush rule, the whole run would be lost: 1 MiB is never reached).
+    lost_ms = (kill_ns - states[-1][1]) / 1e6
+    assert 0 <= lost_ms <= 200, f"the killed recorder lost the last {lost_ms:.0f} ms (at most 100 ms + slack)"
+
+    complete = read_recording(stopped_file)
+    assert not complete.truncated
+    assert complete.messages_read > partial.messages_read
+    complete_states = [r.message.seq for r in RecordingScan(stopped_file)
+                       if r.key == f"teleop/{pair}/master/state"]
+    assert complete_states == list(range(complete_states[0], complete_states[0] + len(complete_states)))
