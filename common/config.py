@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 from typing import Annotated, Literal
 
 import msgspec
 from msgspec import Meta, field
 
-Positive = Annotated[float, Meta(gt=0.0)]
-NonNegative = Annotated[float, Meta(ge=0.0)]
+# Bounded by the largest float so that infinity (and 1.8e308, which TOML reads as infinity) is an error.
+Positive = Annotated[float, Meta(gt=0.0, le=sys.float_info.max)]
+NonNegative = Annotated[float, Meta(ge=0.0, le=sys.float_info.max)]
 Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
 
 #: Relative tolerance when checking that a duration is a whole number of ticks: generous enough for
@@ -382,6 +384,8 @@ def whole_ticks(duration_s: float, rate_hz: float) -> int:
 
 def _is_whole_ticks(duration_s: float, rate_hz: float) -> bool:
     ticks = duration_s * rate_hz
+    if not math.isfinite(ticks):
+        return False
     return round(ticks) >= 1 and math.isclose(ticks, round(ticks), rel_tol=TICK_MULTIPLE_TOLERANCE)
 
 

@@ -32,15 +32,17 @@ sampling. With gamma = 1/m_S (the slave's tick maps are exponentials of matrices
 1. At a grid mass gamma_j: the period map M_j from the cores' maps, and its exact derivative M'_j (the
    Frechet derivative of the matrix exponential of the slave's augmented system; that model is checked
    against the core's map at every grid mass, and the tiny difference is added to the bound).
-2. A periodic Lyapunov metric: P_k = I + T_k^T P_{k+1} T_k around the period. In the norms
-   ||x||_k = ||L_k^T x|| (P_k = L_k L_k^T) every tick map contracts, so bounds composed tick by tick do
-   not grow with the number of ticks.
-3. The remainder R = M(gamma) - M_j - (gamma - gamma_j) M'_j, bounded in the metric: the second-order
-   cross terms exactly; each tick's own Taylor remainder through the exact products before and after it
-   and an entrywise bound on the second derivative of the slave's tick map over the cell (analytic for the
-   phase-1 brake, whose entries are completely monotone functions of gamma; ``||Y_1||^2 exp(mu(Y))``
-   otherwise, mu the logarithmic norm, convex in gamma so largest at an end of the cell); third and higher
-   orders by products of norms.
+2. A periodic Lyapunov metric: P_0 = (M_j/r)^T P_0 (M_j/r) + sum_k Pre_k^T Pre_k with r^2 = (1 + rho^2)/2,
+   so that the period map contracts by at least r in it whatever its transient growth, then backwards
+   P_k = I + T_k^T P_{k+1} T_k. In the norms ||x||_k = ||L_k^T x|| (P_k = L_k L_k^T) the ticks after
+   the first contract, so bounds composed tick by tick do not grow with the number of ticks.
+3. The remainder R = M(gamma) - M_j - (gamma - gamma_j) M'_j, bounded in the metric two ways, the smaller
+   taken: by expanding the product (second-order cross terms exactly; each tick's own Taylor remainder
+   through the exact products before and after it; third and higher orders by products of norms), and
+   tick by tick along the partial products. Both use an entrywise bound on the second derivative of the
+   slave's tick map over the cell: analytic for the phase-1 brake, whose entries are completely monotone
+   functions of gamma; ``||Y_1||^2 exp(mu(Y))`` otherwise, mu the logarithmic norm, convex in gamma so
+   largest at an end of the cell.
 4. ||M_j + delta M'_j|| is convex in delta, so on the cell it is at most its value at an end. When that
    plus the bound on ||R|| is below one, ||M(gamma)|| < 1 in the metric for every gamma of the cell: rho < 1
    there, and V(x) = x^T P_0 x decreases over every period (a quadratic Lyapunov function on the cell).
@@ -67,7 +69,6 @@ from functools import cached_property
 import msgspec
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from common.config import Scenario
 from common.controller import ESTIMATION, TRACKING, SwitchingSchedule, control_law
@@ -106,7 +107,9 @@ MODEL_TOLERANCE = 1e-9
 
 #: Default number of log-spaced grid masses, and the most the adaptive refinement may add up to.
 DEFAULT_GRID = 64
-DEFAULT_MAX_POINTS = 6000
+DEFAULT_MAX_POINTS = 3000
+#: Wall-time budget of one interval analysis; long delay lines make every mass expensive.
+DEFAULT_TIME_BUDGET_S = 60.0
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -679,6 +682,13 @@ class _GridPoint:
         total = sum(np.abs(t) for t in t_maps) + sum(np.abs(t) for t in t_primes)
         _, (scale, _) = scipy.linalg.matrix_balance(total, permute=False, separate=True)
         d = np.asarray(scale, dtype=float)
+        # Balancing a shift register grades its scales geometrically, which would make a delayed copy
+        # look far smaller than what it copies: a delay line takes the scale of its source instead.
+        display = "tick_mean" if "tick_mean" in loop.index else "F_bar"
+        for name, i in loop.index.items():
+            source = {"x": "x_M", "v": "v_M", "d": display}.get(name[0]) if "[k-" in name else None
+            if source is not None:
+                d[i] = d[loop.index[source]]
         inv = 1.0 / d
         self.scale = d
         self.t_scaled = [inv[:, None] * t * d[None, :] for t in t_maps]
@@ -690,7 +700,7 @@ class _GridPoint:
         self.ready = self.rho < 1.0 and self._prepare()
 
     def _prepare(self) -> bool:
-        """Periodic Lyapunov metric and everything the cell test needs that does not depend on the cell."""
+        """The periodic metric, and everything the cell test needs that does not depend on the cell."""
         count = len(self.t_scaled)
         n = self.t_scaled[0].shape[0]
         eye = np.eye(n)
@@ -699,8 +709,13 @@ class _GridPoint:
         for t in self.t_scaled:
             weight += m.T @ m
             m = t @ m
-        # P_0 = M^T P_0 M + sum_k Pre_k^T Pre_k, then P_k = I + T_k^T P_{k+1} T_k backwards from P_P = P_0.
-        p_next = scipy.linalg.solve_discrete_lyapunov(m.T, weight)
+        # P_0 = (M/r)^T P_0 (M/r) + sum_k Pre_k^T Pre_k with r^2 = (1 + rho^2)/2, then backwards
+        # P_k = I + T_k^T P_{k+1} T_k from P_P = P_0. Ticks 1 ... P-1 contract in these norms by
+        # construction; the period map contracts by ||M||_{P_0} < r whatever its transient growth, so the
+        # cell test has a margin of at least 1 - r to spend (with r = 1 the margin would shrink with the
+        # non-normality of M, as it does with long delay lines).
+        rate = math.sqrt(0.5 * (1.0 + self.rho * self.rho))
+        p_next = scipy.linalg.solve_discrete_lyapunov(m.T / rate, weight)
         ps = [0.5 * (p_next + p_next.T)]
         for t in reversed(self.t_scaled[1:]):
             pk = eye + t.T @ ps[0] @ t
@@ -747,6 +762,12 @@ class _GridPoint:
         self.right = [np.abs(v_hat[k] @ prefixes[k]) for k in range(count)]
         self.u_abs = [np.abs(u) for u in u_hat]
         self.v_abs = [np.abs(v) for v in v_hat]
+        # For the tick-by-tick recursion: ||T'_k Pre'_k||, and |V_k Pre_k|, |V_k Pre'_k|; the slave's
+        # output map |U_k| has two columns, so |U_k| B X has rank two and its norm is a 2 x 2 eigenvalue.
+        self.u_gram = [u.T @ u for u in self.u_abs]
+        self.right_prime = [np.abs(v_hat[k] @ prefix_primes[k]) for k in range(count)]
+        self.cross_tick = np.array([float(np.linalg.norm(tp_hat[k] @ prefix_primes[k], 2))
+                                    for k in range(count)])
         self.t_norms = np.linalg.norm(np.array(t_hat), 2, axis=(1, 2))
         self.tp_norms = np.linalg.norm(np.array(tp_hat), 2, axis=(1, 2))
         self.contraction = float(np.linalg.norm(self.m_hat, 2))
@@ -755,7 +776,6 @@ class _GridPoint:
         for k, diff in enumerate(self.model_diff_scaled):
             gap = gap + suffixes[k] @ hat(diff, k, k + 1) @ prefixes[k]
         self.model_gap = float(np.linalg.norm(gap, 2))
-        self.metric_condition = float(max(np.linalg.cond(f) ** 2 for f in factors))
         return True
 
     def metric_change(self, left: np.ndarray, right: np.ndarray) -> float:
@@ -772,7 +792,9 @@ class _GridPoint:
         - the terms with one R_k and no other perturbation: sum_k Suf_k R_k Pre_k, bounded with the exact
           suffix and prefix products and the entrywise bound |R_k| <= U_k (delta^2 / 2) B V_k;
         - the terms with two derivative factors: delta^2 times an exact matrix;
-        - all other terms, of third order or higher: by the products of their factors' norms.
+        - all other terms, of third order or higher: by the products of their factors' norms;
+
+        or along the partial products (:meth:`_recursive_bound`); both are bounds, the smaller is returned.
         """
         delta = max(self.gamma - gamma_low, gamma_high - self.gamma)
         half = 0.5 * delta * delta
@@ -791,7 +813,24 @@ class _GridPoint:
         total = _elementary_sums(a, t)
         pairs = _elementary_sums(a, b)[2]
         rest = max(float(np.sum(total[2:])) - pairs, 0.0)
-        return first + rest
+        return min(first + rest, self._recursive_bound(delta, bounds, r))
+
+    def _recursive_bound(self, delta: float, bounds: dict[int, np.ndarray], r: np.ndarray) -> float:
+        """The same remainder bounded tick by tick, which suits long products (delay lines) better.
+
+        With Pi_k(gamma) = Pi_k + delta Pi'_k + E_k the partial products, E_{k+1} = delta^2 T'_k Pi'_k
+        + R_k (Pi_k + delta Pi'_k + E_k) + (T_k + delta T'_k) E_k; each term is bounded with the exact
+        partial products where it has them, and the bound only ever multiplies by ||T_k + delta T'_k||.
+        """
+        half = 0.5 * delta * delta
+        err = 0.0
+        for k, phase in enumerate(self.phases):
+            b = bounds[phase]
+            through = half * _rank_two_norm(self.u_gram[k], b @ self.right[k])
+            through_prime = half * _rank_two_norm(self.u_gram[k], b @ self.right_prime[k])
+            err = (delta * delta * self.cross_tick[k] + through + delta * through_prime + r[k] * err
+                   + (self.t_norms[k] + delta * self.tp_norms[k]) * err)
+        return err
 
     def cell_margin(self, gamma_low: float, gamma_high: float) -> float:
         """Upper bound on ||M(gamma)|| - 1 over the cell (metric 0); negative certifies rho < 1 there.
@@ -814,6 +853,14 @@ class _GridPoint:
                          for delta in (gamma_low - self.gamma, gamma_high - self.gamma)])
         first = float(np.max(np.linalg.norm(ends, 2, axis=(1, 2))))
         return first + self.remainder_bound(gamma_low, gamma_high) + 2.0 * self.model_gap - 1.0
+
+
+def _rank_two_norm(gram: np.ndarray, right: np.ndarray) -> float:
+    """||A C||_2 for A with A^T A = gram (2 x 2) and C = right (2 x n): sqrt(lambda_max(gram C C^T))."""
+    product = gram @ (right @ right.T)
+    # The eigenvalues of a product of two positive semi-definite 2 x 2 matrices are real and >= 0.
+    tr, det = product[0, 0] + product[1, 1], product[0, 0] * product[1, 1] - product[0, 1] * product[1, 0]
+    return math.sqrt(max(0.5 * (tr + math.sqrt(max(tr * tr - 4.0 * det, 0.0))), 0.0))
 
 
 def _norm_bound(x: np.ndarray) -> float:
@@ -906,6 +953,8 @@ class IntervalAnalysis:
         grid mass but some cells could not be covered within the point budget.
     uncovered_kg : tuple of (float, float)
         Mass intervals not covered (inconclusive verdict).
+    timed_out : bool
+        Whether the time budget, not the point budget or a failed proof, left cells uncovered.
     spectral_radius_bound : float or None
         When certified: a rigorous upper bound on rho over the whole interval (max over cells of the
         bound on the period map's norm in that cell's Lyapunov metric).
@@ -931,6 +980,7 @@ class IntervalAnalysis:
     max_spectral_radius: float
     verdict: str
     uncovered_kg: tuple[tuple[float, float], ...]
+    timed_out: bool
     spectral_radius_bound: float | None
     initial_grid: int
     cells: int
@@ -952,6 +1002,7 @@ class _Cover:
     #: (gamma_low, gamma_high, gamma of the grid mass that proves it, its margin)
     cells: list[tuple[float, float, float, float]] = field(default_factory=list)
     uncovered: list[tuple[float, float]] = field(default_factory=list)
+    timed_out: bool = False
 
 
 class _Evaluator:
@@ -979,6 +1030,8 @@ class _Evaluator:
 
 def _refine_worst(evaluator: _Evaluator, masses: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
     """Locate the largest spectral radius between the worst grid mass's neighbours (golden section)."""
+    import scipy.optimize  # only here and in the gain search: it costs a fifth of a second to import
+
     i = int(np.argmax(radii))
     if len(masses) < 3:
         return float(masses[i]), float(radii[i])
@@ -1002,6 +1055,7 @@ def analyse_interval(
     mass_range_kg: tuple[float, float] | None = None,
     delays_ticks: tuple[int, int] = (0, 0),
     lyapunov: bool = True,
+    time_budget_s: float = DEFAULT_TIME_BUDGET_S,
 ) -> IntervalAnalysis:
     """Decide linear stability of the simulated loop for every slave mass of the interval.
 
@@ -1021,6 +1075,8 @@ def analyse_interval(
         Constant (master to slave, slave to master) delays in ticks.
     lyapunov : bool
         Also search a common quadratic Lyapunov function (an SDP).
+    time_budget_s : float
+        Wall time after which cells still unproven are reported as such (verdict inconclusive).
 
     Returns
     -------
@@ -1040,11 +1096,20 @@ def analyse_interval(
         masses[0], masses[-1] = lo_kg, hi_kg
         gammas = sorted({1.0 / m for m in masses})
         cover = _Cover()
+        deadline = start + time_budget_s
         for g in gammas:
+            if time.perf_counter() > deadline and len(cover.points) >= 2:
+                break
             cover.points[g] = evaluator.point(g)
+        if len(cover.points) < len(gammas):
+            # Out of time before the grid was even evaluated: whatever lies beyond is unproven.
+            done = sorted(cover.points)
+            cover.uncovered.append((done[-1], gammas[-1]))
+            cover.timed_out = True
+            gammas = done
         unstable = any(not p.rho < 1.0 for p in cover.points.values())
         if not unstable and len(gammas) > 1:
-            unstable = _refine(cover, evaluator, gammas, max_points)
+            unstable = _refine(cover, evaluator, gammas, max_points, deadline)
         ordered = sorted(cover.points.items(), key=lambda item: -item[0])  # increasing mass
         mass_list = np.array([1.0 / g for g, _ in ordered])
         radii = np.array([p.rho for _, p in ordered])
@@ -1061,6 +1126,8 @@ def analyse_interval(
         elif verdict == "certified":
             bound = worst_rho
         budget = max(0, min(2 * len(cover.points), max_points - len(cover.points)))
+        if time.perf_counter() > deadline:
+            budget = 0
         certificate = _lyapunov_certificate(cover, verdict, lyapunov, evaluator, budget)
         # The common-P proof may have added masses (all stable): list them too.
         ordered = sorted(cover.points.items(), key=lambda item: -item[0])
@@ -1080,6 +1147,7 @@ def analyse_interval(
         max_spectral_radius=worst_rho,
         verdict=verdict,
         uncovered_kg=tuple(sorted((1.0 / b, 1.0 / a) for a, b in cover.uncovered)),
+        timed_out=cover.timed_out,
         spectral_radius_bound=bound,
         initial_grid=int(grid),
         cells=len(cover.cells),
@@ -1089,11 +1157,17 @@ def analyse_interval(
     )
 
 
-def _refine(cover: _Cover, evaluator: _Evaluator, gammas: list[float], max_points: int) -> bool:
+def _refine(
+    cover: _Cover, evaluator: _Evaluator, gammas: list[float], max_points: int, deadline: float
+) -> bool:
     """Cover [gamma_1, gamma_N] by cells, splitting where the test fails; True if an unstable mass shows."""
     stack = list(itertools.pairwise(gammas))[::-1]
     while stack:
         a, b = stack.pop()
+        if time.perf_counter() > deadline:
+            cover.uncovered.append((a, b))
+            cover.timed_out = True
+            continue
         mid = math.sqrt(a * b)
         left, right = cover.points[a], cover.points[b]
         margin_left = left.cell_margin(a, mid)
@@ -1596,6 +1670,8 @@ def suggest_gains(
     GainSuggestion
         The suggestion. Nothing is applied: the caller decides.
     """
+    import scipy.optimize
+
     feedback = feedback or scenario.controller.feedback
     ctrl = scenario.controller
     limit = actuator_limit_N if actuator_limit_N is not None else scenario.plant.slave_force_limit_N

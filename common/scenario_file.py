@@ -203,6 +203,8 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         raise ConfigError(source, "", f"cannot read the file: {error}") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(source, "", f"invalid TOML: {error}") from None
+    except RecursionError:
+        raise ConfigError(source, "", "invalid TOML: nested too deeply to read") from None
     if overrides:
         source = f"{path} (with --set {' --set '.join(overrides)})"
         for text in overrides:

@@ -24,10 +24,12 @@ OUT_OF_ORDER = "out_of_order"
 STALE = "stale"
 FROM_FUTURE = "from_future"
 FOREIGN_EPOCH = "foreign_epoch"
+UNSOLICITED = "unsolicited"  # a clock pong that answers no ping of ours, or whose times are not causal
 
 #: Every reason a received message can be refused for, in the order they are checked.
 REJECTIONS = (
     MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE,
+    UNSOLICITED,
 )
 
 _ENCODER = msgspec.msgpack.Encoder()
@@ -40,6 +42,11 @@ class _Header(msgspec.Struct):
 
 
 _HEADER = msgspec.msgpack.Decoder(_Header)
+
+#: What msgspec raises for a payload it cannot decode. RecursionError: a value nested deeper than
+#: the interpreter's recursion limit (about a kilobyte of ``0x91`` bytes in a field the struct does not
+#: know, which msgspec skips).
+_UNDECODABLE = (msgspec.DecodeError, msgspec.ValidationError, RecursionError)
 
 
 def encode(message: Message) -> bytes:
@@ -89,10 +96,10 @@ class WireDecoder(Generic[M]):
         """
         try:
             message = self._decoder.decode(payload)
-        except (msgspec.DecodeError, msgspec.ValidationError):
+        except _UNDECODABLE:
             try:
                 header = _HEADER.decode(payload)
-            except (msgspec.DecodeError, msgspec.ValidationError):
+            except _UNDECODABLE:
                 return MALFORMED
             return WRONG_VERSION if header.schema_version != SCHEMA_VERSION else MALFORMED
         if message.schema_version != SCHEMA_VERSION:

@@ -14,7 +14,7 @@ import os
 import signal
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from types import FrameType
 from typing import Any
@@ -35,7 +35,7 @@ from common.messages import (
     key,
 )
 from common.scenario_file import ConfigError, load_scenario
-from common.wire import REJECTIONS, WireDecoder, encode
+from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import StreamClass, add_zenoh_arguments, declare_publisher, open_session, zenoh_config
 
@@ -43,6 +43,8 @@ from runtime.transport import StreamClass, add_zenoh_arguments, declare_publishe
 STATUS_RATE_HZ = 10.0
 #: How long a thread may hold the GIL while another waits for it.
 GIL_SWITCH_INTERVAL_S = 1e-4
+#: Pings awaiting a pong that are remembered (at 10 Hz, 3 s of lost pongs).
+PINGS_REMEMBERED = 32
 #: How long a stopping station waits for its last messages to leave.
 LINGER_S = 0.1
 #: State changes kept in Status.
@@ -125,6 +127,10 @@ class Station:
         self._pong_decoder = WireDecoder(ClockPong)
         self._ping_decoder = WireDecoder(ClockPing)
         self._estop_decoder = WireDecoder(EmergencyStop)
+        #: Rejections on the clock and emergency-stop keys (the control streams count their own).
+        self._side_rejected: Counter[str] = Counter()
+        #: t1 of the pings still awaiting their pong (the last few only: a lost pong is forgotten).
+        self._pings_sent: set[int] = set()
         self.subscribe(EMERGENCY_STOP, self._on_estop)
         self.subscribe(clock_key(peer, "ping"), self._on_ping)
         self.subscribe(clock_key(peer, "pong"), self._on_pong)
@@ -221,18 +227,34 @@ class Station:
 
     def _on_ping(self, payload: bytes, arrival_ns: int) -> None:
         ping = self._ping_decoder.decode(payload)
-        if not isinstance(ping, str):
-            self.publish(clock_key(self.name, "pong"), ClockPong, StreamClass.CLOCK, origin=ping.origin,
-                         ping_mono_ns=ping.mono_ns, received_mono_ns=arrival_ns)
+        if isinstance(ping, str):
+            self._side_rejected[ping] += 1
+            return
+        self.publish(clock_key(self.name, "pong"), ClockPong, StreamClass.CLOCK, origin=ping.origin,
+                     ping_mono_ns=ping.mono_ns, received_mono_ns=arrival_ns)
 
     def _on_pong(self, payload: bytes, arrival_ns: int) -> None:
         pong = self._pong_decoder.decode(payload)
-        if not isinstance(pong, str) and pong.origin == self.name:
-            self.clock.add_exchange(pong.ping_mono_ns, pong.received_mono_ns, pong.mono_ns, arrival_ns)
+        if isinstance(pong, str):
+            self._side_rejected[pong] += 1
+            return
+        if pong.origin != self.name:
+            return  # the peer's answer to someone else's ping
+        # Only an answer to a ping this station sent, with a causal exchange, may move the offset: a
+        # forged one could poison it (and with absurd times, overflow the Status fields).
+        if pong.ping_mono_ns not in self._pings_sent or not (
+            pong.ping_mono_ns <= arrival_ns and pong.received_mono_ns <= pong.mono_ns
+        ):
+            self._side_rejected[UNSOLICITED] += 1
+            return
+        self._pings_sent.discard(pong.ping_mono_ns)
+        self.clock.add_exchange(pong.ping_mono_ns, pong.received_mono_ns, pong.mono_ns, arrival_ns)
 
     def _on_estop(self, payload: bytes, arrival_ns: int) -> None:
         command = self._estop_decoder.decode(payload)
-        if not isinstance(command, str) and command.engaged != self.estop_engaged:
+        if isinstance(command, str):
+            self._side_rejected[command] += 1
+        elif command.engaged != self.estop_engaged:
             self.estop_engaged = command.engaged
             self.log(f"emergency stop {'ENGAGED' if command.engaged else 're-armed'}"
                      + (f": {command.reason}" if command.reason else ""))
@@ -288,6 +310,8 @@ class Station:
         rejected = {reason: 0 for reason in REJECTIONS}
         latencies: list[int] = []
         accepted = 0
+        for reason, count in self._side_rejected.items():
+            rejected[reason] += count
         for stream in self.inputs:
             accepted += stream.accepted
             for reason, count in stream.rejected.items():
@@ -304,7 +328,10 @@ class Station:
                      clock_offset_ns=estimate.peer_ahead_ns if estimate else 0,
                      round_trip_ns=estimate.round_trip_ns if estimate else 0,
                      peer_epoch=peer_epoch, transitions=list(self.transitions))
-        self.publish(clock_key(self.name, "ping"), ClockPing, StreamClass.CLOCK, origin=self.name)
+        ping = self.publish(clock_key(self.name, "ping"), ClockPing, StreamClass.CLOCK, origin=self.name)
+        if len(self._pings_sent) >= PINGS_REMEMBERED:
+            self._pings_sent.clear()
+        self._pings_sent.add(ping.mono_ns)
 
     def run(self) -> int:
         """Run the deadline loop until a signal, or --duration-s of operation.

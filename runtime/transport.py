@@ -98,6 +98,37 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "pe
     parser.set_defaults(multicast_scouting=False)
 
 
+#: Deepest nesting of brackets and braces accepted in a zenoh configuration file. zenoh's JSON5 parser
+#: recurses once per level and overflows the stack (a segmentation fault, not an error) at some 30 000
+#: levels; real configurations use fewer than ten.
+MAX_CONFIG_NESTING = 128
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+#: The file each configuration built by :func:`zenoh_config` was read from, so that
+#: :func:`open_session` can name it. The configuration is kept with its file, so that its id cannot be
+#: taken by another object meanwhile.
+_CONFIG_FILES: dict[int, tuple[zenoh.Config, str]] = {}
+
+
+def _check_nesting(path: str) -> None:
+    """Refuse a file nested deeper than :data:`MAX_CONFIG_NESTING` (brackets in strings count too)."""
+    try:
+        with open(path, "rb") as file:
+            brackets = file.read().translate(None, _NOT_BRACKETS)
+    except OSError:
+        return  # zenoh says why it cannot read the file, in its own words
+    depth = 0
+    for byte in brackets:
+        depth += 1 if byte in b"[{" else -1
+        if depth > MAX_CONFIG_NESTING:
+            raise ConfigError(path, "", f"nested more than {MAX_CONFIG_NESTING} levels deep")
+
+
+def _is_panic(error: BaseException) -> bool:
+    """Whether an exception is a Rust panic inside zenoh (pyo3's ``PanicException``)."""
+    return type(error).__name__ == "PanicException"
+
+
 def _insert(config: zenoh.Config, key: str, value: object, source: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
@@ -124,10 +155,18 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         When the configuration file cannot be read or a value is refused (naming the file and key).
     """
     if args.zenoh_config:
+        _check_nesting(args.zenoh_config)
         try:
             config = zenoh.Config.from_file(args.zenoh_config)
         except zenoh.ZError as error:
             raise ConfigError(args.zenoh_config, "", str(error).split(" at /")[0]) from None
+        except BaseException as error:
+            # zenoh's JSON5 parser panics on some values (a string starting with a multi-byte character
+            # where a number belongs); pyo3 raises that as a PanicException, which is no Exception.
+            if not _is_panic(error):
+                raise
+            raise ConfigError(args.zenoh_config, "", f"zenoh cannot parse the file: {error}") from None
+        _CONFIG_FILES[id(config)] = (config, args.zenoh_config)
     else:
         config = zenoh.Config()
     _insert(config, "mode", args.mode, "--mode")
@@ -160,12 +199,17 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
     Raises
     ------
     ConnectionError
-        When zenoh cannot open the session (a busy port, no router for a client, a bad endpoint).
+        When zenoh cannot open the session (a busy port, no router for a client, a bad endpoint); the
+        reason names the configuration file when the configuration came from one.
     """
+    source = _CONFIG_FILES.pop(id(config), None)
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        raise ConnectionError(str(error).split(" at /")[0]) from None
+        reason = str(error).split(" at /")[0]
+        if source is not None and source[0] is config:
+            reason += f" (configuration from {source[1]} and the command line)"
+        raise ConnectionError(reason) from None
 
 
 def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass) -> zenoh.Publisher:

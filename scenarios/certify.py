@@ -35,6 +35,7 @@ from common.loop_analysis import (
     DEFAULT_GRID,
     DEFAULT_MAX_DELAY_TICKS,
     DEFAULT_MAX_POINTS,
+    DEFAULT_TIME_BUDGET_S,
     DelayMargin,
     GainSuggestion,
     IntervalAnalysis,
@@ -125,6 +126,7 @@ def _interval_doc(result: IntervalAnalysis) -> dict[str, Any]:
         "worst_mass_kg": result.worst_mass_kg, "max_spectral_radius": result.max_spectral_radius,
         "spectral_radius_bound": result.spectral_radius_bound, "masses_evaluated": len(result.masses_kg),
         "initial_grid": result.initial_grid, "cells": result.cells, "uncovered_kg": result.uncovered_kg,
+        "timed_out": result.timed_out,
         "model_mismatch": result.model_mismatch, "elapsed_s": result.elapsed_s,
         "masses_kg": result.masses_kg, "spectral_radii": result.spectral_radii,
         "lyapunov": {
@@ -201,6 +203,7 @@ def certify(
     suggest_k1: bool = False,
     max_delay_ticks: int = DEFAULT_MAX_DELAY_TICKS,
     max_points: int = DEFAULT_MAX_POINTS,
+    time_budget_s: float = DEFAULT_TIME_BUDGET_S,
 ) -> dict[str, Any]:
     """Run every analysis and return the JSON document of the report.
 
@@ -222,6 +225,8 @@ def certify(
         Longest delay scanned.
     max_points : int
         Budget of masses for the sharper analysis.
+    time_budget_s : float
+        Wall-time budget of the sharper analysis, per feedback variant.
 
     Returns
     -------
@@ -246,8 +251,8 @@ def certify(
     loop: dict[str, IntervalAnalysis] = {}
     for variant in VARIANTS:
         clock = time.perf_counter()
-        loop[variant] = analyse_interval(
-            scenario, variant, grid=grid, max_points=max_points, delays_ticks=delays)
+        loop[variant] = analyse_interval(scenario, variant, grid=grid, max_points=max_points,
+                                         delays_ticks=delays, time_budget_s=time_budget_s)
         timing[f"loop_{variant}_s"] = time.perf_counter() - clock
     margins: dict[str, dict[str, DelayMargin]] = {}
     clock = time.perf_counter()
@@ -428,7 +433,8 @@ def _loop_lines(loop: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
         elif res["verdict"] == "inconclusive":
             gaps = ", ".join(f"[{a:.4g}, {b:.4g}] kg" for a, b in res["uncovered_kg"][:4])
             more = " ..." if len(res["uncovered_kg"]) > 4 else ""
-            lines.append(f"      not proven on: {gaps}{more}")
+            why = " (the time budget ran out: see --time-budget)" if res["timed_out"] else ""
+            lines.append(f"      not proven on: {gaps}{more}{why}")
         lyap = res["lyapunov"]
         lines.append(f"      Lyapunov certificate: {lyap['kind']}: {lyap['reason']}")
     return lines
@@ -516,12 +522,15 @@ def command_certify(args: argparse.Namespace) -> int:
         return _error(f"--grid {args.grid}: need at least 2 masses (both ends of mass_range_kg)")
     if args.max_delay_ticks < 0:
         return _error(f"--max-delay-ticks {args.max_delay_ticks}: must be >= 0")
+    if not args.time_budget > 0:
+        return _error(f"--time-budget {args.time_budget}: must be a positive number of seconds")
     if args.mu is not None and args.theta is not None:
         return _error("give --mu or --theta, not both (they determine each other through lambda_max)")
     try:
         doc = certify(
             scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
             simulate=not args.no_simulate, suggest_k1=args.suggest_k1, max_delay_ticks=args.max_delay_ticks,
+            time_budget_s=args.time_budget,
         )
     except ValueError as error:
         return _error(f"{args.file}: {error}")
@@ -566,6 +575,10 @@ def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
                                 help="Theorem 1's vartheta (> lambda_max), instead of --mu")
     certify_parser.add_argument("--max-delay-ticks", type=int, default=DEFAULT_MAX_DELAY_TICKS, metavar="N",
                                 help=f"longest delay scanned (default {DEFAULT_MAX_DELAY_TICKS} ticks)")
+    certify_parser.add_argument("--time-budget", type=float, default=DEFAULT_TIME_BUDGET_S, metavar="S",
+                                help="wall-time budget of the sharper analysis per feedback variant (default "
+                                     f"{DEFAULT_TIME_BUDGET_S:g} s); cells still unproven then make it "
+                                     "inconclusive")
     certify_parser.add_argument("--no-simulate", action="store_true",
                                 help="skip the offline runs that the delay margin is compared with")
     certify_parser.add_argument("--suggest-k1", action="store_true",

@@ -203,12 +203,13 @@ def test_the_slowest_mode_is_the_heavy_slave_creeping_after_the_master() -> None
 
 def test_remainder_bound_dominates_the_true_remainder_off_the_grid() -> None:
     rng = np.random.default_rng(5)
-    cases = [(paper(), "held"), (paper(), "continuous"),
-             (paper("controller.K0=1e3", "controller.K2=40"), "held"),
-             (paper("plant.master_mass_kg=0.1", "controller.K2=3"), "continuous")]
+    cases = [(paper(), "held", (0, 0)), (paper(), "continuous", (0, 0)),
+             (paper("controller.K0=1e3", "controller.K2=40"), "held", (0, 0)),
+             (paper("plant.master_mass_kg=0.1", "controller.K2=3"), "continuous", (0, 0)),
+             (paper(), "continuous", (4, 3))]
     with single_threaded_blas():
-        for scenario, feedback in cases:
-            evaluator = _Evaluator(scenario, feedback, (0, 0))
+        for scenario, feedback, delays in cases:
+            evaluator = _Evaluator(scenario, feedback, delays)
             for mass in (0.1, 0.7, 10.0):
                 point = evaluator.point(1.0 / mass)
                 g = point.gamma

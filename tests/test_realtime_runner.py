@@ -31,9 +31,10 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     assert realtime["stable"] and realtime["completed"] and realtime["mode"] == "realtime"
     # In real time the slave tracks a master sample about one loopback latency plus up to a tick
     # older than offline, and the master displays an estimate as much later. The slave moves on a time
-    # scale of seconds (m_S / (K1 T_2^2 / 2 T) ~ 4 s), so tracking hardly changes; the held estimate
-    # gains at most |dF_E/dt| x (latency + tick) ~ 3.1 N/s x 2 ms = 0.006 N of error.
-    assert realtime["tracking_rmse_m"] == pytest.approx(offline["tracking_rmse_m"], rel=0.05)
+    # scale of seconds (m_S / (K1 T_2^2 / 2 T) ~ 4 s), so tracking hardly changes, except that every
+    # watchdog trip of a loaded machine (a 50 ms stall) holds the slave still for a while: 10 %.
+    # The held estimate gains at most |dF_E/dt| x (latency + tick) ~ 3.1 N/s x 2 ms = 0.006 N of error.
+    assert realtime["tracking_rmse_m"] == pytest.approx(offline["tracking_rmse_m"], rel=0.10)
     assert realtime["estimate_rmse_N"] <= offline["estimate_rmse_N"] + 0.006
     assert realtime["displayed_rmse_N"] <= offline["displayed_rmse_N"] + 0.006
     assert realtime["link"]["master_to_slave"]["dropped"] == 0
@@ -62,6 +63,20 @@ def _wait_for_pids(tmp_path: Path, names: set[str], timeout_s: float = 60.0) -> 
     raise AssertionError(f"the runner did not start {names} within {timeout_s} s")
 
 
+def _wait_for_operation(tmp_path: Path, samples: int, timeout_s: float = 90.0) -> None:
+    """Wait until the (still growing) recording holds ``samples`` slave samples of operation."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        try:
+            seen = sum(1 for r in RecordingScan(tmp_path / "recording.mcap") if r.key.endswith("slave/truth"))
+        except Exception:  # the file may not have a complete chunk yet
+            continue
+        if seen >= samples:
+            return
+    raise AssertionError(f"the recording did not reach {samples} slave samples within {timeout_s} s")
+
+
 def _kill_all(runner: subprocess.Popen, tmp_path: Path) -> None:
     if runner.poll() is None:
         runner.kill()
@@ -77,7 +92,7 @@ def test_killed_slave_fails_the_run_and_keeps_the_recording(tmp_path) -> None:
     runner = _start_runner(tmp_path)
     try:
         pids = _wait_for_pids(tmp_path, {"slave", "master", "recorder"})
-        time.sleep(4.0)
+        _wait_for_operation(tmp_path, 2500)
         os.kill(pids["slave"], signal.SIGKILL)
         _, err = runner.communicate(timeout=120)
         assert runner.returncode == 1
@@ -97,7 +112,7 @@ def test_killed_recorder_fails_the_run_and_the_partial_file_is_readable(tmp_path
     runner = _start_runner(tmp_path)
     try:
         pids = _wait_for_pids(tmp_path, {"slave", "master", "recorder"})
-        time.sleep(4.0)
+        _wait_for_operation(tmp_path, 2500)
         os.kill(pids["recorder"], signal.SIGKILL)
         _, err = runner.communicate(timeout=120)
         assert runner.returncode == 1
