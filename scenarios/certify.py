@@ -47,6 +47,7 @@ from common.loop_analysis import (
 )
 from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, theorem2
 from common.scenario_file import ConfigError, load_scenario
+from common.signals import environment_walls
 from scenarios.offline import run_offline
 from scenarios.summary import summarize
 
@@ -82,15 +83,19 @@ def _finite(value: Any) -> Any:
     return value
 
 
-def _link_extras(scenario: Scenario) -> list[str]:
-    """Link settings other than a fixed delay, which the analysis does not cover."""
+def _not_covered(scenario: Scenario) -> list[str]:
+    """Settings of the scenario that the linear analysis leaves out (it says so in the report)."""
     defaults = LinkDirection()
     extras = []
+    if scenario.plant.slave_force_limit_N is not None:
+        extras.append("plant.slave_force_limit_N (the analysis takes the actuator unsaturated)")
+    if environment_walls(scenario.environment):
+        extras.append("environment walls (the analysis is out of contact)")
     for direction in DIRECTIONS:
         link = getattr(scenario.link, direction)
         for name in link.__struct_fields__:
             if name != "delay_ms" and getattr(link, name) != getattr(defaults, name):
-                extras.append(f"link.{direction}.{name}")
+                extras.append(f"link.{direction}.{name} (only a constant delay is modelled)")
     return extras
 
 
@@ -290,7 +295,7 @@ def certify(
             "slave_mass_kg": scenario.plant.slave_mass_kg, "delays_ticks": list(delays),
             "operator": {"gain_N_per_m": scenario.operator.gain_N_per_m, "lead_s": scenario.operator.lead_s,
                          "lag_s": scenario.operator.lag_s},
-            "not_covered": _link_extras(scenario),
+            "not_covered": _not_covered(scenario),
         },
         "paper": {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)},
         "loop": {variant: _interval_doc(result) for variant, result in loop.items()},
@@ -381,8 +386,7 @@ def _header_lines(cfg: dict[str, Any]) -> list[str]:
         f"master->slave, {cfg['delays_ticks'][1]} ticks slave->master",
     ]
     if cfg["not_covered"]:
-        lines.append(f"  NOTE: no analysis below covers {', '.join(cfg['not_covered'])}: only a constant "
-                     "delay is modelled")
+        lines.append(f"  NOTE: the linear analysis below leaves out {'; '.join(cfg['not_covered'])}")
     return lines
 
 
