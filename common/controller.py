@@ -15,7 +15,8 @@ What the master is shown (DESIGN 2 item 1):
     the live value cannot be sent as a point sample (its spike lasts ~m/K0, microseconds), so the tick
     mean of K0 v_S over each phase-1 tick, K0 (x_S(t+h) - x_S(t)) / h, is sent instead: it carries the
     same impulse. It reaches the master one tick late. Unstable with the operator in the loop for many
-    gains (K2 above about 3 N s/m at m = 0.1 kg).
+    gains (at m = 0.1 kg: the linearised loop for K2 above about 5.4 N s/m, the paper's saturating step
+    already above about 3).
 """
 
 from __future__ import annotations
