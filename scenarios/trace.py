@@ -139,7 +139,10 @@ class TraceBuilder:
 
         end_ns = master[-1].mono_ns if master else 0
         links = {}
-        for direction, decisions in self._decisions.items():
+        for direction, all_decisions in self._decisions.items():
+            # What was sent after the master's last tick is not part of the run (in real time the
+            # slave outlives the master by a moment).
+            decisions = [d for d in all_decisions if d.sent_ns <= end_ns]
             kept = [d for d in decisions if not d.dropped]
             delivered = [d for d in kept if d.delivered_ns <= end_ns]
             links[direction] = LinkRecord(
