@@ -7,13 +7,17 @@ of the test, whatever happens.
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
@@ -122,3 +126,56 @@ def collector(pair: str, port: int) -> Iterator[Collector]:
     with zenoh.open(config) as session:
         session.declare_subscriber(f"teleop/{pair}/**", lambda sample: sink.on_sample(pair, sample))
         yield sink
+
+
+@dataclass(frozen=True)
+class HostPair:
+    """Two network namespaces joined by a veth pair: host A at ``addr_a``, host B at ``addr_b``."""
+
+    prefix_a: tuple[str, ...]
+    prefix_b: tuple[str, ...]
+    addr_a: str
+    addr_b: str
+
+
+def netns_unavailable() -> str | None:
+    """Why two network namespaces cannot be made here, or None when they can."""
+    if os.geteuid() != 0:
+        return "needs root to create network namespaces"
+    if shutil.which("ip") is None:
+        return "iproute2's ip command is not installed"
+    probe = subprocess.run(["ip", "netns", "list"], capture_output=True, check=False)
+    if probe.returncode != 0:
+        return f"ip netns is unavailable: {probe.stderr.decode().strip()}"
+    return None
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+@contextmanager
+def two_hosts(second_octet: int) -> Iterator[HostPair]:
+    """Make two namespaces joined by a veth pair, and delete them (and the veth) afterwards.
+
+    The addresses are a /30 of 10.<second_octet>.x.0 inside namespaces made here: no other host can see
+    them. Commands run in a host with its prefix, e.g. ``("ip", "netns", "exec", name)``.
+    """
+    tag = uuid.uuid4().hex[:6]
+    host_a, host_b = f"tha{tag}", f"thb{tag}"
+    subnet = int(tag[:2], 16)
+    addr_a, addr_b = f"10.{second_octet}.{subnet}.1", f"10.{second_octet}.{subnet}.2"
+    try:
+        _ip("netns", "add", host_a)
+        _ip("netns", "add", host_b)
+        _ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
+        _ip("link", "set", f"va{tag}", "netns", host_a)
+        _ip("link", "set", f"vb{tag}", "netns", host_b)
+        for host, dev, addr in ((host_a, f"va{tag}", addr_a), (host_b, f"vb{tag}", addr_b)):
+            _ip("-n", host, "addr", "add", f"{addr}/30", "dev", dev)
+            _ip("-n", host, "link", "set", dev, "up")
+            _ip("-n", host, "link", "set", "lo", "up")
+        yield HostPair(("ip", "netns", "exec", host_a), ("ip", "netns", "exec", host_b), addr_a, addr_b)
+    finally:
+        for host in (host_a, host_b):
+            subprocess.run(["ip", "netns", "del", host], check=False, capture_output=True)

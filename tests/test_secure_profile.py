@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -44,6 +42,7 @@ from runtime.secure_profile import (
 )
 from runtime.transport import free_loopback_port
 from tests.conftest import SCENARIOS
+from tests.stations import netns_unavailable, two_hosts
 
 #: Real-time processes: these tests run after the parallel part of the suite, on an idle machine.
 pytestmark = pytest.mark.realtime
@@ -374,47 +373,17 @@ def test_secure_profile_on_loopback(processes, tmp_path: Path) -> None:
     _secure_pair(processes, tmp_path, "127.0.0.1", "127.0.0.1", (), (), ports=ports)
 
 
-def _netns_unavailable() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root to create network namespaces"
-    if shutil.which("ip") is None:
-        return "iproute2's ip command is not installed"
-    probe = subprocess.run(["ip", "netns", "list"], capture_output=True, check=False)
-    if probe.returncode != 0:
-        return f"ip netns is unavailable: {probe.stderr.decode().strip()}"
-    return None
-
-
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True)
-
-
 def test_secure_profile_across_two_network_namespaces(processes, tmp_path: Path) -> None:
-    reason = _netns_unavailable()
+    reason = netns_unavailable()
     if reason:
         pytest.skip(reason)
-    tag = uuid.uuid4().hex[:6]
-    host_a, host_b = f"ssa{tag}", f"ssb{tag}"
-    # A /30 of the private range inside namespaces this test creates itself: no other host can see it.
-    subnet = int(tag[:2], 16)
-    addr_a, addr_b = f"10.214.{subnet}.1", f"10.214.{subnet}.2"
-    try:
-        _ip("netns", "add", host_a)
-        _ip("netns", "add", host_b)
-        _ip("link", "add", f"sa{tag}", "type", "veth", "peer", "name", f"sb{tag}")
-        _ip("link", "set", f"sa{tag}", "netns", host_a)
-        _ip("link", "set", f"sb{tag}", "netns", host_b)
-        for host, dev, addr in ((host_a, f"sa{tag}", addr_a), (host_b, f"sb{tag}", addr_b)):
-            _ip("-n", host, "addr", "add", f"{addr}/30", "dev", dev)
-            _ip("-n", host, "link", "set", dev, "up")
-            _ip("-n", host, "link", "set", "lo", "up")
-        # The slave binds every address of its host, as on a real one; the others dial its veth address.
-        _secure_pair(processes, tmp_path, addr_a, addr_b, ("ip", "netns", "exec", host_a),
-                     ("ip", "netns", "exec", host_b), slave_listen="tls/0.0.0.0:7447")
-    finally:
-        processes.stop_all()
-        for host in (host_a, host_b):
-            subprocess.run(["ip", "netns", "del", host], check=False, capture_output=True)
+    with two_hosts(214) as hosts:
+        try:
+            # The slave binds every address of its host, as on a real one; the others dial its veth address.
+            _secure_pair(processes, tmp_path, hosts.addr_a, hosts.addr_b, hosts.prefix_a, hosts.prefix_b,
+                         slave_listen="tls/0.0.0.0:7447")
+        finally:
+            processes.stop_all()
 
 
 if __name__ == "__main__":

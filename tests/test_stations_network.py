@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import sys
 import time
@@ -14,7 +12,7 @@ import pytest
 from common.messages import SLAVE_STATUS
 from runtime.transport import free_loopback_port as free_port
 from tests.conftest import SCENARIOS
-from tests.stations import collector, station_args
+from tests.stations import collector, netns_unavailable, station_args, two_hosts
 
 #: Real-time processes: these tests run after the parallel part of the suite, on an idle machine.
 pytestmark = pytest.mark.realtime
@@ -22,53 +20,23 @@ pytestmark = pytest.mark.realtime
 PAPER = SCENARIOS / "paper_example.toml"
 
 
-def _netns_unavailable() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root to create network namespaces"
-    if shutil.which("ip") is None:
-        return "iproute2's ip command is not installed"
-    probe = subprocess.run(["ip", "netns", "list"], capture_output=True, check=False)
-    if probe.returncode != 0:
-        return f"ip netns is unavailable: {probe.stderr.decode().strip()}"
-    return None
-
-
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True)
-
-
 def test_two_hosts_in_network_namespaces(processes) -> None:
-    reason = _netns_unavailable()
+    reason = netns_unavailable()
     if reason:
         pytest.skip(reason)
-    tag = uuid.uuid4().hex[:6]
-    host_a, host_b = f"tsa{tag}", f"tsb{tag}"
-    # A /30 of the private range inside namespaces this test creates itself: no other host can see it.
-    subnet = int(tag[:2], 16)
-    addr_a, addr_b = f"10.213.{subnet}.1", f"10.213.{subnet}.2"
-    try:
-        _ip("netns", "add", host_a)
-        _ip("netns", "add", host_b)
-        _ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
-        _ip("link", "set", f"va{tag}", "netns", host_a)
-        _ip("link", "set", f"vb{tag}", "netns", host_b)
-        for host, dev, addr in ((host_a, f"va{tag}", addr_a), (host_b, f"vb{tag}", addr_b)):
-            _ip("-n", host, "addr", "add", f"{addr}/30", "dev", dev)
-            _ip("-n", host, "link", "set", dev, "up")
-            _ip("-n", host, "link", "set", "lo", "up")
-        common = ["--config", str(PAPER), "--pair", "netns", "--quiet", "--duration-s", "2"]
-        processes.start("slave", "slave_station.station", *common, "-l", f"tcp/{addr_a}:7447",
-                        prefix=("ip", "netns", "exec", host_a))
-        processes.start("master", "master_station.station", *common, "-e", f"tcp/{addr_a}:7447",
-                        prefix=("ip", "netns", "exec", host_b))
-        for role in ("slave", "master"):
-            code, err = processes.output(role, timeout_s=60)
-            assert code == 0, err
-            assert "(2000 operating)" in err, err
-    finally:
-        processes.stop_all()
-        for host in (host_a, host_b):
-            subprocess.run(["ip", "netns", "del", host], check=False, capture_output=True)
+    with two_hosts(213) as hosts:
+        try:
+            common = ["--config", str(PAPER), "--pair", "netns", "--quiet", "--duration-s", "2"]
+            processes.start("slave", "slave_station.station", *common, "-l", f"tcp/{hosts.addr_a}:7447",
+                            prefix=hosts.prefix_a)
+            processes.start("master", "master_station.station", *common, "-e", f"tcp/{hosts.addr_a}:7447",
+                            prefix=hosts.prefix_b)
+            for role in ("slave", "master"):
+                code, err = processes.output(role, timeout_s=60)
+                assert code == 0, err
+                assert "(2000 operating)" in err, err
+        finally:
+            processes.stop_all()
 
 
 def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
