@@ -166,3 +166,35 @@ def clock_key(station: str, half: str) -> str:
         ``<station>/clock/<half>``.
     """
     return f"{station}/clock/{half}"
+
+
+#: The message type of every stream a pair publishes (besides the link decisions).
+STREAM_TYPES: dict[str, type[Message]] = {
+    MASTER_STATE: MasterState,
+    SLAVE_FEEDBACK: SlaveFeedback,
+    SLAVE_TRUTH: SlaveTruth,
+    MASTER_STATUS: Status,
+    SLAVE_STATUS: Status,
+    EMERGENCY_STOP: EmergencyStop,
+    **{clock_key(station, "ping"): ClockPing for station in ("master", "slave")},
+    **{clock_key(station, "pong"): ClockPong for station in ("master", "slave")},
+}
+LINK_PREFIX = "link/"
+
+
+def stream_type(name: str) -> type[Message] | None:
+    """The message type of a stream.
+
+    Parameters
+    ----------
+    name : str
+        The stream name, the key without ``teleop/<pair>/``.
+
+    Returns
+    -------
+    type or None
+        The message Struct, or None for a stream no station publishes.
+    """
+    if name.startswith(LINK_PREFIX):
+        return LinkDecision
+    return STREAM_TYPES.get(name)

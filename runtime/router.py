@@ -7,12 +7,10 @@ also listen find each other through it with gossip. Runs until SIGINT or SIGTERM
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
-from types import FrameType
 
 from common.scenario_file import ConfigError
+from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 
 
@@ -40,13 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ConnectionError) as error:
         print(f"teleop-router: error: {error}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     with session:
         print(f"teleop-router: routing on {', '.join(args.listen) or 'the configured endpoints'}",
               file=sys.stderr, flush=True)

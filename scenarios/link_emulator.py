@@ -18,12 +18,10 @@ that does not decode is forwarded unchanged (the emulator is a network, not a fi
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass
-from types import FrameType
 
 import msgspec
 import zenoh
@@ -46,6 +44,7 @@ from common.messages import (
 )
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder, encode
+from runtime.signals import stop_on_signals
 from runtime.transport import StreamClass, declare_publisher, open_session
 from scenarios.link import LinkModel, link_from_config
 
@@ -243,13 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"teleop-link-emulator: error: {error}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     try:
         forwarded = run(scenario, args.pair, args.master_side, args.slave_side, args.record, stop)
     except ConnectionError as error:

@@ -19,37 +19,21 @@ messages it wrote per key. It never forks (a child of a process with a zenoh ses
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
-from types import FrameType
 
 import msgspec
 import zenoh
 
 from common.messages import (
-    EMERGENCY_STOP,
-    MASTER_STATE,
-    MASTER_STATUS,
-    SLAVE_FEEDBACK,
-    SLAVE_STATUS,
-    SLAVE_TRUTH,
-    ClockPing,
-    ClockPong,
-    EmergencyStop,
-    LinkDecision,
-    MasterState,
     Message,
-    SlaveFeedback,
-    SlaveTruth,
-    Status,
-    clock_key,
+    stream_type,
 )
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import NON_FINITE, WireDecoder
+from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 from scenarios.recording import FLUSH_POLL_NS, McapSink
 
@@ -57,36 +41,7 @@ EXIT_OK, EXIT_BAD_INPUT = 0, 2
 
 #: The message type of every stream name under ``teleop/<pair>/`` (the link emulator's ``link/...``
 #: keys are matched by prefix).
-STREAM_TYPES: dict[str, type[Message]] = {
-    MASTER_STATE: MasterState,
-    SLAVE_FEEDBACK: SlaveFeedback,
-    SLAVE_TRUTH: SlaveTruth,
-    MASTER_STATUS: Status,
-    SLAVE_STATUS: Status,
-    EMERGENCY_STOP: EmergencyStop,
-    **{clock_key(station, "ping"): ClockPing for station in ("master", "slave")},
-    **{clock_key(station, "pong"): ClockPong for station in ("master", "slave")},
-}
-LINK_PREFIX = "link/"
 UNKNOWN_KEY = "unknown_key"
-
-
-def stream_type(name: str) -> type[Message] | None:
-    """The message type of a stream.
-
-    Parameters
-    ----------
-    name : str
-        The stream name, the key without ``teleop/<pair>/``.
-
-    Returns
-    -------
-    type or None
-        The message Struct, or None for a stream the recorder does not know.
-    """
-    if name.startswith(LINK_PREFIX):
-        return LinkDecision
-    return STREAM_TYPES.get(name)
 
 
 class _KeyDecoder:
@@ -213,13 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     out = Path(args.out)
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_on_signals()
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         sink = McapSink(out, scenario, mode=args.run_mode, pair=args.pair)

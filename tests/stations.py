@@ -23,25 +23,14 @@ from pathlib import Path
 import zenoh
 
 from common.messages import (
-    MASTER_STATE,
     MASTER_STATUS,
-    SLAVE_FEEDBACK,
     SLAVE_STATUS,
-    SLAVE_TRUTH,
-    MasterState,
-    SlaveFeedback,
-    SlaveTruth,
+    STREAM_TYPES,
     Status,
 )
 from common.wire import WireDecoder
 
-DECODERS = {
-    MASTER_STATE: WireDecoder(MasterState),
-    SLAVE_FEEDBACK: WireDecoder(SlaveFeedback),
-    SLAVE_TRUTH: WireDecoder(SlaveTruth),
-    MASTER_STATUS: WireDecoder(Status),
-    SLAVE_STATUS: WireDecoder(Status),
-}
+DECODERS = {name: WireDecoder(kind) for name, kind in STREAM_TYPES.items()}
 
 
 class Processes:

@@ -9,7 +9,6 @@ import uuid
 
 import pytest
 
-from common.messages import SLAVE_STATUS
 from runtime.transport import free_loopback_port as free_port
 from tests.conftest import SCENARIOS
 from tests.stations import collector, netns_unavailable, station_args, two_hosts
@@ -89,4 +88,3 @@ def test_emergency_stop_holds_both_until_rearmed(processes) -> None:
         assert subprocess.run([sys.executable, "-m", "runtime.estop", "rearm", *estop],
                               capture_output=True, timeout=60, check=False).returncode == 0
         sink.wait_for(both("running"), 10, "both running again")
-    assert sink.get(SLAVE_STATUS)
