@@ -1,11 +1,17 @@
 """The newest valid message of a stream, as a station's tick reads it.
 
-Messages are accepted only if they move the stream forward: within one sender epoch the sequence
-number must grow (equal: duplicate; smaller: out of order). A different epoch (the sender restarted)
-is accepted once the current one has been silent for ``epoch_silence_ns``; before that it is taken for
-a stray or replayed stream and refused. Once the clocks are synchronised, a message older than
-``stale_ns`` is refused as stale, and one stamped more than ``stale_ns`` in the future as from the
-future. Accepted messages are held until a newer one comes.
+While the stream is live (a message was accepted less than ``silence_ns`` ago), a message is accepted
+only if it moves the stream forward: within the sender's epoch the sequence number must grow (equal:
+duplicate; smaller: out of order), and by no more than ``max_seq_jump`` (a sender at the scenario's rate
+cannot get further ahead while the stream is live: a larger jump is forged or corrupt, and accepting it
+would make every genuine message after it look out of order). A different epoch (the sender restarted)
+is refused as foreign while the stream is live. Once nothing has been accepted for ``silence_ns`` the
+stream starts over: the next message is judged by its age alone, whatever its epoch and sequence, so
+that no single message, forged or not, can lock a stream out for longer than ``silence_ns``.
+
+Once the clocks are synchronised, a message older than ``stale_ns`` is refused as stale, and one stamped
+more than ``stale_ns`` in the future as from the future. Accepted messages are held until a newer one
+comes.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from typing import Generic, TypeVar
 
 from common.clock_sync import ClockSync
 from common.messages import Message
-from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, STALE
+from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
 
 M = TypeVar("M", bound=Message)
 
@@ -30,16 +36,19 @@ class LatestInput(Generic[M]):
     ----------
     stale_ns : int
         Oldest (and most future) acceptable age of a message, once the clock offset is known.
-    epoch_silence_ns : int
-        How long the current epoch must have been silent before another epoch is accepted.
+    silence_ns : int
+        How long after the last accepted message the stream starts over (another epoch, any sequence).
     clock : ClockSync
         The offset to the sender's clock.
+    max_seq_jump : int
+        The largest sequence step accepted while the stream is live.
     """
 
-    def __init__(self, stale_ns: int, epoch_silence_ns: int, clock: ClockSync) -> None:
+    def __init__(self, stale_ns: int, silence_ns: int, clock: ClockSync, max_seq_jump: int) -> None:
         self._stale_ns = stale_ns
-        self._epoch_silence_ns = epoch_silence_ns
+        self._silence_ns = silence_ns
         self._clock = clock
+        self._max_seq_jump = max_seq_jump
         self.latest: M | None = None
         self.arrived_ns: int | None = None
         self._latencies_ns: list[int] = []
@@ -85,23 +94,26 @@ class LatestInput(Generic[M]):
         self.rejected[reason] += 1
 
     def _judge(self, message: M, now_ns: int) -> tuple[str | None, int | None]:
-        latest = self.latest
-        if latest is not None:
-            if message.epoch != latest.epoch:
-                if self.arrived_ns is not None and now_ns - self.arrived_ns < self._epoch_silence_ns:
-                    return FOREIGN_EPOCH, None
-            elif message.seq == latest.seq:
+        # While the stream is live, the message it holds is what a new one is judged against.
+        live = self.latest if self.arrived_ns is not None and now_ns - self.arrived_ns < self._silence_ns \
+            else None
+        if live is not None:
+            if message.epoch != live.epoch:
+                return FOREIGN_EPOCH, None
+            if message.seq == live.seq:
                 return DUPLICATE, None
-            elif message.seq < latest.seq:
+            if message.seq < live.seq:
                 return OUT_OF_ORDER, None
+        age_ns = None
         sent_ns = self._clock.to_local_ns(message.mono_ns)
-        if sent_ns is None:
-            return None, None
-        age_ns = now_ns - sent_ns
-        if age_ns > self._stale_ns:
-            return STALE, None
-        if age_ns < -self._stale_ns:
-            return FROM_FUTURE, None
+        if sent_ns is not None:
+            age_ns = now_ns - sent_ns
+            if age_ns > self._stale_ns:
+                return STALE, None
+            if age_ns < -self._stale_ns:
+                return FROM_FUTURE, None
+        if live is not None and message.seq - live.seq > self._max_seq_jump:
+            return SEQ_JUMP, None
         return None, age_ns
 
     def take_latencies(self) -> list[int]:
@@ -118,7 +130,7 @@ class LatestInput(Generic[M]):
         return taken
 
     def silent_for_ns(self, now_ns: int) -> int | None:
-        """Time since the last accepted message.
+        """Time since the last accepted message (a clock that stepped back restarts the count).
 
         Parameters
         ----------
@@ -130,4 +142,10 @@ class LatestInput(Generic[M]):
         int or None
             Nanoseconds, or None when nothing was ever accepted.
         """
-        return None if self.arrived_ns is None else now_ns - self.arrived_ns
+        if self.arrived_ns is None:
+            return None
+        if now_ns < self.arrived_ns:
+            # Our clock stepped back: count the silence from now, or the watchdog would be blind
+            # for as long as the step.
+            self.arrived_ns = now_ns
+        return now_ns - self.arrived_ns

@@ -21,6 +21,7 @@ WRONG_VERSION = "wrong_version"
 NON_FINITE = "non_finite"
 DUPLICATE = "duplicate"
 OUT_OF_ORDER = "out_of_order"
+SEQ_JUMP = "seq_jump"  # further ahead than a live sender can be
 STALE = "stale"
 FROM_FUTURE = "from_future"
 FOREIGN_EPOCH = "foreign_epoch"
@@ -29,7 +30,7 @@ UNSOLICITED = "unsolicited"  # a clock pong that answers no ping of ours, or who
 #: Every reason a received message can be refused for, in the order they are checked.
 REJECTIONS = (
     MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE,
-    UNSOLICITED,
+    SEQ_JUMP, UNSOLICITED,
 )
 
 _ENCODER = msgspec.msgpack.Encoder()

@@ -49,6 +49,8 @@ PINGS_REMEMBERED = 32
 LINGER_S = 0.1
 #: State changes kept in Status.
 TRANSITIONS_KEPT = 8
+#: Slack on the largest sequence step a live stream may take, for tick-rate rounding and bursts.
+SEQ_JUMP_SLACK = 16
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -211,7 +213,12 @@ class Station:
         LatestInput
             Holds the newest valid message; counts every rejection by reason.
         """
-        latest: LatestInput[Any] = LatestInput(self._stale_ns, self.watchdog_ns, self.clock)
+        # A live stream was accepted less than a watchdog period ago, and both of its ends were then at
+        # most stale_ms old: a genuine sender at the scenario's rate cannot be further ahead than this,
+        # doubled for safety.
+        window_s = (self._stale_ns + self.watchdog_ns) / 1e9
+        max_seq_jump = 2 * math.ceil(self.scenario.timing.rate_hz * window_s) + SEQ_JUMP_SLACK
+        latest: LatestInput[Any] = LatestInput(self._stale_ns, self.watchdog_ns, self.clock, max_seq_jump)
         decoder = WireDecoder(kind)
 
         def handle(payload: bytes, arrival_ns: int) -> None:

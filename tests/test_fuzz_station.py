@@ -61,6 +61,7 @@ from common.wire import (
     MALFORMED,
     NON_FINITE,
     OUT_OF_ORDER,
+    SEQ_JUMP,
     STALE,
     WRONG_VERSION,
     WireDecoder,
@@ -88,7 +89,8 @@ TARGETS: dict[str, type[Message]] = {
     clock_key("slave", "pong"): ClockPong,
 }
 #: The reasons the flood must show up under, at each station (its control input is the other's stream).
-EXPECTED_REASONS = {MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, OUT_OF_ORDER, STALE, FROM_FUTURE}
+EXPECTED_REASONS = {MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, OUT_OF_ORDER, SEQ_JUMP, STALE,
+                    FROM_FUTURE}
 
 FLOOD_S = 3.0
 FLOOD_RATE_HZ = 3000.0
@@ -158,6 +160,10 @@ def listener(pair: str, port: int) -> Iterator[Listener]:
         yield sink
 
 
+#: Stamped with the send time, at the moment it is sent (the payloads are made before the flood starts).
+STAMP_AT_SEND = -1
+
+
 def _tame(name: str, kind: type[Message], payload: bytes, fuzz: Fuzz, live: dict[str, Message]) -> bytes:
     """The payload, unless it decodes to something a station would act on (see the module docstring)."""
     message = decoder(kind).decode(payload)
@@ -170,7 +176,7 @@ def _tame(name: str, kind: type[Message], payload: bytes, fuzz: Fuzz, live: dict
     else:
         genuine = live[name]
         far_ns = fuzz.rng.randint(STALE_NS + 10**9, 10**15) * fuzz.rng.choice((1, -1))
-        choice = fuzz.rng.randrange(3)
+        choice = fuzz.rng.randrange(4)
         if choice == 0:  # a replay: at or behind where the live stream already was
             message = msgspec.structs.replace(message, epoch=genuine.epoch,
                                               seq=genuine.seq - fuzz.rng.randint(0, 10**6))
@@ -178,11 +184,22 @@ def _tame(name: str, kind: type[Message], payload: bytes, fuzz: Fuzz, live: dict
             epoch = fuzz.rng.getrandbits(63)
             message = msgspec.structs.replace(message, epoch=epoch if epoch != genuine.epoch else epoch + 1,
                                               mono_ns=time.monotonic_ns() + far_ns)
-        else:  # a huge sequence jump in the live epoch, stamped far from now
+        else:  # a huge sequence jump in the live epoch, stamped far from now or now
             message = msgspec.structs.replace(message, epoch=genuine.epoch,
                                               seq=genuine.seq + fuzz.rng.randint(10**6, 2**62),
-                                              mono_ns=time.monotonic_ns() + far_ns)
+                                              mono_ns=time.monotonic_ns() + far_ns if choice == 2
+                                              else STAMP_AT_SEND)
     return msgspec.msgpack.encode(message)
+
+
+def _stamped(name: str, payload: bytes) -> bytes:
+    """The payload, with the send time as its stamp if it was made with :data:`STAMP_AT_SEND`."""
+    if name not in (MASTER_STATE, SLAVE_FEEDBACK):
+        return payload
+    message = decoder(TARGETS[name]).decode(payload)
+    if isinstance(message, str) or message.mono_ns != STAMP_AT_SEND:
+        return payload
+    return msgspec.msgpack.encode(msgspec.structs.replace(message, mono_ns=time.monotonic_ns()))
 
 
 def hostile_payloads(live: dict[str, Message]) -> list[tuple[str, bytes]]:
@@ -269,7 +286,7 @@ def test_stations_ride_through_a_flood_of_hostile_messages(processes: Processes)
             start_ns = time.monotonic_ns()
             period_ns = FLOOD_S * 1e9 / len(payloads)
             for index, (name, payload) in enumerate(payloads):
-                publishers[name].put(payload)
+                publishers[name].put(_stamped(name, payload))
                 delay_ns = start_ns + index * period_ns - time.monotonic_ns()
                 if delay_ns > 0:
                     time.sleep(delay_ns / 1e9)

@@ -70,6 +70,7 @@ from common.wire import (
     NON_FINITE,
     OUT_OF_ORDER,
     REJECTIONS,
+    SEQ_JUMP,
     STALE,
     WRONG_VERSION,
     WireDecoder,
@@ -90,6 +91,9 @@ DECODER_REASONS = {MALFORMED, WRONG_VERSION, NON_FINITE}
 #: The paper example's safety settings (safety.stale_ms = 200, watchdog_ms = 50), in ns.
 STALE_NS = 200_000_000
 SILENCE_NS = 50_000_000
+#: A 1 kHz sender cannot be further ahead of a stream accepted less than SILENCE_NS ago, with messages
+#: up to STALE_NS old, than (STALE_NS + SILENCE_NS) at 1 kHz: 250 messages (the stations allow twice that).
+MAX_SEQ_JUMP = 500
 #: The sender's clock is an hour ahead of ours (as in the skewed-clock station test).
 PEER_AHEAD_NS = 3_600 * 10**9
 #: Our monotonic clock when a test starts: any positive value will do.
@@ -398,7 +402,7 @@ class Handler:
 
     def __init__(self, kind: type[Message], clock: ClockSync | None = None) -> None:
         self.decoder = decoder(kind)
-        self.stream: LatestInput = LatestInput(STALE_NS, SILENCE_NS, clock or synced_clock())
+        self.stream: LatestInput = LatestInput(STALE_NS, SILENCE_NS, clock or synced_clock(), MAX_SEQ_JUMP)
         self.offered = 0
 
     def __call__(self, payload: bytes, arrival_ns: int) -> str | None:
@@ -536,20 +540,42 @@ def test_extreme_finite_values_are_delivered_intact(kind: type[Message]) -> None
 
 @pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
 @settings(max_examples=150, deadline=None)
-@given(behind=st.integers(1, 2**63), jump=st.integers(1, 2**63 - 1))
-def test_repeats_and_replays_are_duplicate_and_out_of_order(kind: type[Message], behind: int,
-                                                            jump: int) -> None:
+@given(behind=st.integers(1, 2**63), step=st.integers(1, MAX_SEQ_JUMP),
+       jump=st.integers(MAX_SEQ_JUMP + 1, 2**63 - 1))
+def test_repeats_replays_and_jumps_are_refused_while_the_stream_is_live(kind: type[Message], behind: int,
+                                                                       step: int, jump: int) -> None:
     handle = Handler(kind)
     now = START_NS
-    # A huge jump forward is a newer message of the same epoch: it is accepted...
+    # A step forward that a live sender can make is a newer message: it is accepted...
     assert handle(packed(genuine(kind, seq=0, arrival_ns=now)), now) is None
-    assert handle(packed(genuine(kind, seq=jump, arrival_ns=now + 1)), now + 1) is None
-    assert handle.stream.latest.seq == jump
-    # ...and from then on a repeat is a duplicate and anything behind it out of order.
-    assert handle(packed(genuine(kind, seq=jump, arrival_ns=now + 2)), now + 2) == DUPLICATE
-    assert handle(packed(genuine(kind, seq=jump - behind, arrival_ns=now + 3)), now + 3) == OUT_OF_ORDER
-    assert handle.stream.rejected == Counter({DUPLICATE: 1, OUT_OF_ORDER: 1})
-    assert handle.stream.latest.seq == jump and handle.stream.accepted == 2
+    assert handle(packed(genuine(kind, seq=step, arrival_ns=now + 1)), now + 1) is None
+    assert handle.stream.latest.seq == step
+    # ...and from then on a repeat is a duplicate, anything behind it out of order, and a jump further
+    # than a live sender can get ahead a forgery that must not lock the genuine stream out.
+    assert handle(packed(genuine(kind, seq=step, arrival_ns=now + 2)), now + 2) == DUPLICATE
+    assert handle(packed(genuine(kind, seq=step - behind, arrival_ns=now + 3)), now + 3) == OUT_OF_ORDER
+    assert handle(packed(genuine(kind, seq=step + jump, arrival_ns=now + 4)), now + 4) == SEQ_JUMP
+    assert handle(packed(genuine(kind, seq=step + 1, arrival_ns=now + 5)), now + 5) is None
+    assert handle.stream.rejected == Counter({DUPLICATE: 1, OUT_OF_ORDER: 1, SEQ_JUMP: 1})
+    assert handle.stream.latest.seq == step + 1 and handle.stream.accepted == 3
+    handle.assert_counts_add_up()
+
+
+@pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
+@settings(max_examples=150, deadline=None)
+@given(seq=st.integers(0, 2**63 - 1), quiet_ns=st.integers(0, 10 * SILENCE_NS))
+def test_one_accepted_message_locks_the_stream_out_for_at_most_the_silence(kind: type[Message], seq: int,
+                                                                          quiet_ns: int) -> None:
+    # Whatever got accepted last (here a message after a silence, with any sequence number), the genuine
+    # sender is accepted again as soon as nothing else has been for SILENCE_NS.
+    handle = Handler(kind)
+    assert handle(packed(genuine(kind, seq=seq, arrival_ns=START_NS)), START_NS) is None
+    now = START_NS + quiet_ns
+    reason = handle(packed(genuine(kind, seq=0, arrival_ns=now)), now)
+    if seq == 0:
+        assert reason == (None if quiet_ns >= SILENCE_NS else DUPLICATE)
+    else:
+        assert reason == (None if quiet_ns >= SILENCE_NS else OUT_OF_ORDER)
     handle.assert_counts_add_up()
 
 
@@ -575,7 +601,7 @@ def test_another_epoch_is_foreign_while_the_current_one_is_alive(kind: type[Mess
 
 @pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
 @settings(max_examples=150, deadline=None)
-@given(beyond_ns=st.integers(1, 2**62), seq=st.integers(1, 2**63 - 1))
+@given(beyond_ns=st.integers(1, 2**62), seq=st.integers(1, MAX_SEQ_JUMP - 1))
 def test_old_and_future_timestamps_are_stale_and_from_future(kind: type[Message], beyond_ns: int,
                                                             seq: int) -> None:
     handle = Handler(kind)
@@ -680,23 +706,24 @@ def test_latest_only_moves_forward_and_every_message_is_counted_once(kind: type[
         message = handle.decoder.decode(payload)
         assert not isinstance(message, str)
         age_ns = None if not synced else now - (message.mono_ns - PEER_AHEAD_NS)
-        if before is not None and message.epoch == before.epoch:
-            expected = (DUPLICATE if message.seq == before.seq else OUT_OF_ORDER
-                        if message.seq < before.seq else None)
-        elif before is not None and now - before_arrival < SILENCE_NS:
+        live = before is not None and now - before_arrival < SILENCE_NS
+        if not live:
+            expected = None
+        elif message.epoch != before.epoch:
             expected = FOREIGN_EPOCH
         else:
-            expected = None
+            expected = (DUPLICATE if message.seq == before.seq else OUT_OF_ORDER
+                        if message.seq < before.seq else None)
         if expected is None and age_ns is not None:
             expected = STALE if age_ns > STALE_NS else FROM_FUTURE if age_ns < -STALE_NS else None
+        if expected is None and live and message.seq - before.seq > MAX_SEQ_JUMP:
+            expected = SEQ_JUMP
         assert reason == expected, (reason, expected, message, before)
         if reason is None:
             latest = stream.latest
             assert latest == message
-            if before is not None and latest.epoch == before.epoch:
-                assert latest.seq > before.seq
-            elif before is not None:
-                assert now - before_arrival >= SILENCE_NS
+            if live:
+                assert latest.epoch == before.epoch and 0 < latest.seq - before.seq <= MAX_SEQ_JUMP
             if synced:
                 assert -STALE_NS <= age_ns <= STALE_NS
             assert_decoder_contract(kind, latest)

@@ -53,7 +53,8 @@ FORGED_AHEAD = 10**6
 FORGED_POSITION_M = 1000.0
 #: Rejections an arriving attack would cause; "stale" and "from_future" are left out, since a loaded
 #: machine's stalls cause those.
-ATTACK_REJECTIONS = ("malformed", "wrong_version", "non_finite", "foreign_epoch", "duplicate", "out_of_order")
+ATTACK_REJECTIONS = ("malformed", "wrong_version", "non_finite", "foreign_epoch", "duplicate", "out_of_order",
+                     "seq_jump")
 #: Attacks refused before any session exists (TLS or user/password), and attacks by a peer that
 #: authenticates but whose identity the slave's ACL does not let publish.
 REFUSED_AT_AUTHENTICATION = ("no_credentials", "certificate_only", "wrong_password", "foreign_ca",
@@ -324,13 +325,16 @@ def _secure_pair(processes, tmp: Path, slave_host: str, master_host: str, slave_
         observer.wait_for(_both(state), 10, f"both stations {state} after the e-stop operator's {action}")
 
     # Control 2: stolen master credentials are not something the profile can stop; the same forgery
-    # then arrives, which shows that the observation above would have seen it.
+    # then arrives (the states are refused as sequence jumps, the e-stop is obeyed), which shows that the
+    # observation above would have seen it.
     live = observer.latest["master"]
+    jumps = after["status"]["slave"]["rejected"]["seq_jump"]
     stolen = _run_attacks(processes, master_prefix, pair, live, attacks, ("stolen_master_identity",))
     assert stolen["stolen_master_identity"]["peers"] >= 1
     seen = observer.wait_for(lambda o: o.status("slave").get("state") == "estop"
-                             and o.latest["max_feedback_master_seq"] >= live["seq"] + FORGED_AHEAD,
+                             and o.status("slave")["rejected"]["seq_jump"] > jumps,
                              10, "the stolen identity's forged state and e-stop at the slave")
+    assert seen["max_abs_slave_m"] < 1.0, "the slave moved towards a forged position"
     malformed = after["status"]["slave"]["rejected"]["malformed"]
     assert seen["status"]["slave"]["rejected"]["malformed"] > malformed, "the garbage was not counted"
 
