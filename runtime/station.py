@@ -84,6 +84,9 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                         help="spin this long before each deadline instead of sleeping (default 150)")
     parser.add_argument("--clock-offset-ms", type=float, default=0.0, metavar="MS",
                         help="add MS to this station's clock (to test unsynchronised hosts)")
+    parser.add_argument("--clock-step-ms", type=float, default=0.0, metavar="MS",
+                        help="on SIGUSR1, step this station's clock by MS (to test a host whose clock "
+                             "steps; default 0: SIGUSR1 is ignored)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     add_zenoh_arguments(parser)
     return parser
@@ -351,8 +354,15 @@ class Station:
         def stop(signum: int, frame: FrameType | None) -> None:
             self.stopping = True
 
+        def step_clock(signum: int, frame: FrameType | None) -> None:
+            self._offset_ns += round(self.args.clock_step_ms * 1e6)
+            # A raw write: a buffered print could be interrupted by this very handler mid-write.
+            os.write(sys.stderr.fileno(), f"teleop-{self.name}[{self.pair}]: clock stepped by "
+                                          f"{self.args.clock_step_ms:+g} ms\n".encode())
+
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGUSR1, step_clock)
         fifo = False
         if not self.args.no_sched_fifo:
             problem = enable_sched_fifo()

@@ -110,6 +110,34 @@ _NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
 _CONFIG_FILES: dict[int, tuple[zenoh.Config, str]] = {}
 
 
+#: Batches each transmission queue of a link holds (zenoh's default is 2). Express messages, as the
+#: control streams are, take a batch each; when a loaded machine keeps zenoh's sending thread off the
+#: CPU for more than two messages' time plus ``wait_before_drop`` (1 ms), a third is dropped before it
+#: leaves the station. Sixteen ride through 16 ms of starvation, for 1 MB of buffers per link at most
+#: (they are allocated lazily).
+TX_QUEUE_BATCHES = 16
+_TX_QUEUE_KEY = "transport/link/tx/queue/size"
+#: The priorities the stations publish with (:data:`_QOS`).
+_TX_QUEUES = ("real_time", "data")
+
+
+def deepen_tx_queues(config: zenoh.Config) -> None:
+    """Give the queues the stations publish through :data:`TX_QUEUE_BATCHES` batches.
+
+    A size that a configuration file set to something other than zenoh's default is left alone.
+
+    Parameters
+    ----------
+    config : zenoh.Config
+        The configuration, changed in place.
+    """
+    default = json.loads(zenoh.Config().get_json(_TX_QUEUE_KEY))
+    for queue in _TX_QUEUES:
+        key = f"{_TX_QUEUE_KEY}/{queue}"
+        if json.loads(config.get_json(key)) == default[queue]:
+            config.insert_json5(key, str(TX_QUEUE_BATCHES))
+
+
 def _check_nesting(path: str) -> None:
     """Refuse a file nested deeper than :data:`MAX_CONFIG_NESTING` (brackets in strings count too)."""
     try:
@@ -179,6 +207,7 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     if args.lowlatency:
         _insert(config, "transport/unicast/lowlatency", True, "--lowlatency")
         _insert(config, "transport/unicast/qos/enabled", False, "--lowlatency")
+    deepen_tx_queues(config)
     return config
 
 

@@ -18,6 +18,7 @@ from typing import Any
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from scenarios.certify import add_certify_parser
+from scenarios.faults import add_faults_parser
 from scenarios.offline import run_offline
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
@@ -171,6 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_certify_parser(verbs)
     add_recording_parsers(verbs)
     add_sweep_parser(verbs)
+    add_faults_parser(verbs)
     return parser
 
 

@@ -10,6 +10,11 @@ which process it was and why (its exit code and the end of its log); the run the
 Ctrl-C stops everything in the same order and keeps the recording. Each process's standard error is
 kept in ``DIR/logs/<process>.log``, and their process ids in ``DIR/logs/processes.json``.
 
+A run may be given :class:`TimedAction`s, which the fault suite (:mod:`scenarios.faults`) uses to kill,
+restart or signal a process, or to load a core, at given times; what was done when (on
+``CLOCK_MONOTONIC``, the clock the stations and the recorder stamp with) is kept in
+``DIR/logs/events.json``.
+
 The runner itself opens no zenoh session, so it can start its children with ``subprocess`` safely.
 """
 
@@ -21,10 +26,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from common.config import Scenario
 from runtime.transport import free_loopback_port
@@ -38,6 +43,11 @@ STOP_TIMEOUT_S = 10.0
 POLL_S = 0.05
 #: How long the slave and the recorder keep going after the master's last message.
 SETTLE_S = 0.2
+#: The processes, in the order they are stopped: the stations first (they print their final
+#: statistics), then the emulator, then the recorder, so that the recording sees everything.
+STOP_ORDER = ("master", "slave", "link emulator", "recorder", "cpu hog")
+#: A process that spins on one core (the fault suite's CPU hog); it pins itself to the core it is given.
+_HOG = "import os, sys; os.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True: pass"
 
 
 @dataclass
@@ -56,55 +66,218 @@ class _Child:
 
 @dataclass
 class RealtimeRun:
-    """What happened: the recording, and the failure if there was one."""
+    """What happened: the recording, the failure if there was one, and the actions done."""
 
     recording: Path
     failure: str | None = None
     interrupted: bool = False
     children: list[str] = field(default_factory=list)
+    #: ``(CLOCK_MONOTONIC ns, what)`` of every action done, in order.
+    events: list[tuple[int, str]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class TimedAction:
+    """Something done to a run ``at_s`` seconds after the master was started.
+
+    ``act`` is called with the run's :class:`RunProcesses` and returns what it did, in words.
+    """
+
+    at_s: float
+    act: Callable[[RunProcesses], str]
 
 
 def _endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
-class _Runner:
+class RunProcesses:
+    """The processes of one run: started, watched, restarted, signalled and stopped by name.
+
+    Parameters
+    ----------
+    scenario_file : Path
+        The scenario every process reads.
+    overrides : sequence of str
+        Its ``--set`` overrides.
+    scenario : Scenario
+        The validated scenario.
+    out : Path
+        The output directory (logs go to ``out/logs``).
+    """
+
     def __init__(self, scenario_file: Path, overrides: Sequence[str], scenario: Scenario, out: Path) -> None:
         self.scenario_file, self.overrides, self.scenario, self.out = scenario_file, overrides, scenario, out
         self.pair = f"run-{int(time.time() * 1e3) % 10**9}"
         self.children: list[_Child] = []
+        #: How each process was started, for restarts: module, arguments.
+        self._commands: dict[str, tuple[str, list[str]]] = {}
+        #: Processes that an action stopped on purpose: their exit is not a failure.
+        self.expected_exits: set[str] = set()
         (out / "logs").mkdir(parents=True, exist_ok=True)
 
-    def _scenario_args(self) -> list[str]:
+    def scenario_args(self) -> list[str]:
+        """The arguments that give a process the run's scenario and pair."""
         args = ["--config", str(self.scenario_file)]
         for text in self.overrides:
             args += ["--set", text]
-        return args
+        return [*args, "--pair", self.pair]
 
-    def start(self, name: str, module: str, args: list[str], wait_ready: bool) -> _Child:
-        log_path = self.out / "logs" / f"{name}.log"
+    def child(self, name: str) -> _Child | None:
+        """The newest process of that name."""
+        return next((c for c in reversed(self.children) if c.name == name), None)
+
+    def spawn(self, name: str, module: str, args: list[str], wait_ready: bool) -> _Child:
+        """Start a process; one started with ``wait_ready`` must print ``ready`` (see :meth:`ready`)."""
+        self._commands[name] = (module, args)
+        runs = sum(c.name == name for c in self.children)
+        log_path = self.out / "logs" / (f"{name}.log" if not runs else f"{name}.restart{runs}.log")
         log = log_path.open("w")
-        proc = subprocess.Popen([sys.executable, "-m", module, *args],
-                                stdout=subprocess.PIPE if wait_ready else subprocess.DEVNULL, stderr=log,
-                                stdin=subprocess.DEVNULL, text=True)
+        command = [sys.executable, "-m", module, *args] if module else [sys.executable, "-c", *args]
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE if wait_ready else subprocess.DEVNULL,
+                                stderr=log, stdin=subprocess.DEVNULL, text=True)
         child = _Child(name, proc, log_path, log)
         self.children.append(child)
         # Who is who, for a user (or a test) who wants to look at or signal one of them.
-        pids = {c.name: c.proc.pid for c in self.children}
+        pids = {c.name: c.proc.pid for c in self.children if c.proc.poll() is None}
         (self.out / "logs" / "processes.json").write_text(json.dumps(pids, indent=2) + "\n")
-        if wait_ready:
-            assert proc.stdout is not None
-            readable, _, _ = select.select([proc.stdout], [], [], READY_TIMEOUT_S)
-            line = proc.stdout.readline() if readable else ""
-            if line.strip() != "ready":
-                if proc.poll() is None:
-                    proc.kill()
-                code = proc.wait(timeout=STOP_TIMEOUT_S)
-                why = f"exit code {code}" if readable else f"not ready after {READY_TIMEOUT_S:g} s"
-                raise RuntimeError(f"the {name} failed to start ({why}):\n{child.tail()}")
+        self.expected_exits.discard(name)
         return child
 
+    def ready(self, children: Sequence[_Child]) -> None:
+        """Wait until each of these processes printed ``ready``, all at once.
+
+        Raises
+        ------
+        RuntimeError
+            Naming the first process that exited or was not ready within :data:`READY_TIMEOUT_S`.
+        """
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        waiting = {c.proc.stdout: c for c in children if c.proc.stdout is not None}
+        while waiting:
+            readable, _, _ = select.select(list(waiting), [], [], max(0.0, deadline - time.monotonic()))
+            if not readable:
+                child = next(iter(waiting.values()))
+                self._refuse(child, f"not ready after {READY_TIMEOUT_S:g} s")
+            for stream in readable:
+                child = waiting.pop(stream)
+                if stream.readline().strip() != "ready":
+                    self._refuse(child, None)
+
+    def _refuse(self, child: _Child, why: str | None) -> None:
+        if child.proc.poll() is None:
+            child.proc.kill()
+        code = child.proc.wait(timeout=STOP_TIMEOUT_S)
+        why = why or f"exit code {code}"
+        raise RuntimeError(f"the {child.name} failed to start ({why}):\n{child.tail()}")
+
+    def kill(self, name: str, expected: bool = True) -> str:
+        """SIGKILL a process.
+
+        Parameters
+        ----------
+        name : str
+            Which.
+        expected : bool
+            True: the run goes on without it (until a restart); False: its death fails the run, as an
+            unexpected one would.
+
+        Returns
+        -------
+        str
+            What was done.
+        """
+        child = self.child(name)
+        if child is None or child.proc.poll() is not None:
+            return f"{name} not running, not killed"
+        if expected:
+            self.expected_exits.add(name)
+        child.proc.kill()
+        child.proc.wait()
+        return f"killed the {name} (pid {child.proc.pid})"
+
+    def restart(self, name: str, **replaced: str) -> str:
+        """Start a process again as it was started, with some ``--flag value`` pairs replaced.
+
+        Parameters
+        ----------
+        name : str
+            Which.
+        **replaced : str
+            ``duration_s="2.5"`` replaces the value of ``--duration-s``.
+
+        Returns
+        -------
+        str
+            What was done.
+        """
+        module, args = self._commands[name]
+        args = list(args)
+        for option, value in replaced.items():
+            flag = "--" + option.replace("_", "-")
+            args[args.index(flag) + 1] = value
+        child = self.spawn(name, module, args, wait_ready=False)
+        return f"restarted the {name} (pid {child.proc.pid})"
+
+    def send_signal(self, name: str, signum: int) -> str:
+        """Send a signal to a process.
+
+        Returns
+        -------
+        str
+            What was done.
+        """
+        child = self.child(name)
+        if child is None or child.proc.poll() is not None:
+            return f"{name} not running, not signalled"
+        child.proc.send_signal(signum)
+        return f"sent {signal.Signals(signum).name} to the {name}"
+
+    def start_hog(self, cpu: int) -> str:
+        """Start a process that spins on one core, at normal priority.
+
+        Returns
+        -------
+        str
+            What was done.
+        """
+        self.spawn("cpu hog", "", [_HOG, str(cpu)], wait_ready=False)
+        return f"started a CPU hog on core {cpu}"
+
+    def stop_hog(self) -> str:
+        """Stop the CPU hog.
+
+        Returns
+        -------
+        str
+            What was done.
+        """
+        child = self.child("cpu hog")
+        if child is not None:
+            self.expected_exits.add("cpu hog")
+            self.stop(child)
+        return "stopped the CPU hog"
+
+    def failed(self) -> str | None:
+        """Why the run has failed, if a process that should be running has exited.
+
+        Returns
+        -------
+        str or None
+            The process, its exit code and the end of its log; None while all is well.
+        """
+        for name in STOP_ORDER:
+            child = self.child(name)
+            if child is None or name in self.expected_exits:
+                continue
+            code = child.proc.poll()
+            # The master exits by itself, with 0, after duration_s of operation.
+            if code is not None and not (name == "master" and code == 0):
+                return f"the {name} died (exit code {code}):\n{child.tail()}"
+        return None
+
     def stop(self, child: _Child) -> None:
+        """Stop one process: SIGTERM, then SIGKILL after :data:`STOP_TIMEOUT_S`."""
         if child.proc.poll() is None:
             child.proc.send_signal(signal.SIGTERM)
             try:
@@ -115,10 +288,8 @@ class _Runner:
         child.log.close()
 
     def stop_all(self) -> None:
-        # The stations first (they print their final statistics), then the emulator, then the recorder,
-        # so that the recording sees everything.
-        order = ("master", "slave", "link emulator", "recorder")
-        for name in order:
+        """Stop every process, in :data:`STOP_ORDER`."""
+        for name in STOP_ORDER:
             for child in self.children:
                 if child.name == name:
                     self.stop(child)
@@ -130,6 +301,8 @@ def run_realtime(
     scenario: Scenario,
     out: Path,
     progress: Callable[[float], None] | None = None,
+    actions: Sequence[TimedAction] = (),
+    station_args: Mapping[str, Sequence[str]] | None = None,
 ) -> RealtimeRun:
     """Run a scenario on real processes and record it to ``out/recording.mcap``.
 
@@ -145,46 +318,60 @@ def run_realtime(
         The output directory.
     progress : callable, optional
         Called with the fraction of ``duration_s`` done.
+    actions : sequence of TimedAction
+        Done in order of ``at_s`` while the run goes on (the fault suite's faults).
+    station_args : mapping, optional
+        More arguments for ``"master"`` or ``"slave"`` (e.g. ``--clock-step-ms``).
 
     Returns
     -------
     RealtimeRun
-        Where the recording is, and what failed if anything did.
+        Where the recording is, what failed if anything did, and the actions done.
     """
     recording = out / "recording.mcap"
-    runner = _Runner(scenario_file, overrides, scenario, out)
+    run = RunProcesses(scenario_file, overrides, scenario, out)
     result = RealtimeRun(recording=recording)
     record_port, master_port, slave_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
-    common = [*runner._scenario_args(), "--pair", runner.pair]
-    # The master runs duration_s of operation; the slave runs until the master is done, so that its
-    # samples cover every master tick, and is then stopped.
-    master_args = ["--duration-s", str(scenario.duration_s), "--quiet"]
+    common = run.scenario_args()
+    pending = sorted(actions, key=lambda a: a.at_s)
     try:
-        runner.start("recorder", "scenarios.recorder",
-                     [*common, "--mode", "realtime", "--out", str(recording), "-l", _endpoint(record_port)],
-                     wait_ready=True)
-        runner.start("link emulator", "scenarios.link_emulator",
-                     [*common, "--master-side", _endpoint(master_port), "--slave-side", _endpoint(slave_port),
-                      "--record", _endpoint(record_port)], wait_ready=True)
-        runner.start("slave", "slave_station.station",
-                     [*common, "--quiet", "-e", _endpoint(slave_port), "-e", _endpoint(record_port)],
-                     wait_ready=False)
-        master = runner.start(
-            "master", "master_station.station",
-            [*common, *master_args, "-e", _endpoint(master_port), "-e", _endpoint(record_port)],
-            wait_ready=False,
-        )
+        # The recorder and the emulator start together; the stations only once both are ready, so that
+        # the recording misses nothing and the stations' first connection attempt succeeds.
+        run.ready([
+            run.spawn("recorder", "scenarios.recorder",
+                      [*common, "--mode", "realtime", "--out", str(recording), "-l", _endpoint(record_port)],
+                      wait_ready=True),
+            run.spawn("link emulator", "scenarios.link_emulator",
+                      [*common, "--master-side", _endpoint(master_port),
+                       "--slave-side", _endpoint(slave_port), "--record", _endpoint(record_port)],
+                      wait_ready=True),
+        ])
+        # The master runs duration_s of operation; the slave runs until the master is done, so that its
+        # samples cover every master tick, and is then stopped.
+        extra = station_args or {}
+        run.spawn("slave", "slave_station.station",
+                  [*common, "--quiet", "-e", _endpoint(slave_port), "-e", _endpoint(record_port),
+                   *extra.get("slave", ())], wait_ready=False)
+        run.spawn("master", "master_station.station",
+                  [*common, "--duration-s", str(scenario.duration_s), "--quiet", "-e", _endpoint(master_port),
+                   "-e", _endpoint(record_port), *extra.get("master", ())], wait_ready=False)
         started = time.monotonic()
-        deadline = started + scenario.duration_s + GRACE_S
-        while master.proc.poll() != 0:
-            for child in runner.children:
-                code = child.proc.poll()
-                if code is not None and not (child is master and code == 0):
-                    raise RuntimeError(f"the {child.name} died (exit code {code}):\n{child.tail()}")
-            if time.monotonic() > deadline:
+        deadline = started + scenario.duration_s + GRACE_S + max((a.at_s for a in pending), default=0.0)
+        while True:
+            now = time.monotonic()
+            while pending and now - started >= pending[0].at_s:
+                done = pending.pop(0).act(run)
+                result.events.append((time.monotonic_ns(), done))
+            failure = run.failed()
+            if failure is not None:
+                raise RuntimeError(failure)
+            master = run.child("master")
+            if master is not None and "master" not in run.expected_exits and master.proc.poll() == 0:
+                break
+            if now > deadline:
                 raise RuntimeError(f"the master did not finish within duration_s + {GRACE_S:g} s")
             if progress is not None:
-                progress(min(1.0, (time.monotonic() - started) / scenario.duration_s))
+                progress(min(1.0, (now - started) / scenario.duration_s))
             time.sleep(POLL_S)
         time.sleep(SETTLE_S)
     except RuntimeError as failure:
@@ -192,10 +379,16 @@ def run_realtime(
     except KeyboardInterrupt:
         result.interrupted = True
     finally:
-        runner.stop_all()
-    result.children = [c.name for c in runner.children]
-    recorder = next((c for c in runner.children if c.name == "recorder"), None)
+        run.stop_all()
+        _write_events(out, result.events)
+    result.children = [c.name for c in run.children]
+    recorder = run.child("recorder")
     recorder_failed = recorder is not None and recorder.proc.returncode not in (0, -signal.SIGTERM)
     if result.failure is None and recorder_failed:
         result.failure = f"the recorder failed (exit code {recorder.proc.returncode}):\n{recorder.tail()}"
     return result
+
+
+def _write_events(out: Path, events: list[tuple[int, str]]) -> None:
+    entries: list[dict[str, Any]] = [{"mono_ns": at, "what": what} for at, what in events]
+    (out / "logs" / "events.json").write_text(json.dumps(entries, indent=2) + "\n")

@@ -1,0 +1,250 @@
+"""What a real-time recording shows about a fault: state changes, gaps, link decisions, bounds.
+
+One pass over a recording (:class:`scenarios.recording.RecordingScan`) collects what the fault suite
+(:mod:`scenarios.faults`) judges by, all on the recorder's clock (its ``CLOCK_MONOTONIC`` receive times,
+the clock the runner's events and the link emulator's decisions are on too):
+
+- every station state change, from the ``transitions`` of the stations' Status messages. A station
+  stamps a change with its own clock, which a fault may have stepped; it is moved onto the recorder's
+  clock through the Status message that first listed it (``log_time - (mono_ns - stamp)``);
+- the sequence numbers of every station stream, per sender epoch, with their receive times, for the
+  gaps and repeats in what was recorded;
+- the link emulator's decisions on the two control streams;
+- the largest position of either robot, and whether any was not finite.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.messages import (
+    LINK_PREFIX,
+    MASTER_STATE,
+    LinkDecision,
+    MasterState,
+    SlaveTruth,
+    Status,
+)
+from scenarios.recording import RecordingScan
+
+STATIONS = ("master", "slave")
+#: The state of a station that is operating normally; every other state after it is an excursion.
+RUNNING = "running"
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One state change of a station, on the recorder's clock."""
+
+    at_ns: int
+    old: str
+    new: str
+    why: str
+
+
+@dataclass(frozen=True)
+class Excursion:
+    """A stretch out of ``running``: from ``start_ns`` to ``end_ns`` (None: never back), worst state."""
+
+    station: str
+    state: str
+    start_ns: int
+    end_ns: int | None
+
+    def length_ns(self, until_ns: int) -> int:
+        """How long it lasted (until ``until_ns`` if it never ended)."""
+        return (until_ns if self.end_ns is None else self.end_ns) - self.start_ns
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """One copy of a control message through the link: sent and delivered (-1: dropped) on CLOCK_MONOTONIC."""
+
+    sent_ns: int
+    delivered_ns: int
+    reason: str
+    duplicate: bool
+
+
+@dataclass
+class Evidence:
+    """What one recording shows (see the module docstring)."""
+
+    path: Path
+    truncated: bool = False
+    problem: str = ""
+    messages: int = 0
+    transitions: dict[str, list[Transition]] = field(default_factory=lambda: {s: [] for s in STATIONS})
+    #: Receive times by (stream, epoch, seq): a seq recorded twice has two entries.
+    received: dict[tuple[str, int], dict[int, list[int]]] = field(
+        default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    #: Control-stream decisions by direction.
+    deliveries: dict[str, list[Delivery]] = field(default_factory=lambda: defaultdict(list))
+    #: Decisions of every stream by reason ("" for a normal delivery), duplicates under "duplicate".
+    decision_counts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    #: The newest Status of each station (by receive time).
+    last_status: dict[str, Status] = field(default_factory=dict)
+    #: Rejections summed over each station's epochs (each epoch's newest Status).
+    rejected: dict[str, dict[str, int]] = field(default_factory=dict)
+    deadline_misses: dict[str, int] = field(default_factory=dict)
+    ticks: dict[str, int] = field(default_factory=dict)
+    max_abs_position_m: float = 0.0
+    finite: bool = True
+    first_ns: int | None = None
+    last_ns: int = 0
+    #: When the master published its last state (the run's end, for the stations).
+    master_last_ns: int = 0
+
+    def excursions(self, station: str) -> list[Excursion]:
+        """The station's stretches out of ``running`` after it first ran, in order.
+
+        A station that was restarted starts again in ``waiting``; that counts as part of the stretch that
+        its death began (its Status stops, so nothing is recorded in between).
+        """
+        stretches: list[Excursion] = []
+        start, worst, ran = None, "", False
+        for change in self.transitions[station]:
+            if change.new == RUNNING:
+                if start is not None:
+                    stretches.append(Excursion(station, worst, start, change.at_ns))
+                start, ran = None, True
+            elif ran and start is None:
+                start, worst = change.at_ns, change.new
+            elif start is not None and change.new != "waiting":
+                worst = change.new
+        if start is not None:
+            stretches.append(Excursion(station, worst, start, None))
+        return stretches
+
+    def gaps(self, before_ns: int) -> tuple[int, int, list[str]]:
+        """Missing and repeated messages among those received before ``before_ns``.
+
+        For every station stream and epoch, the sequence numbers from the first to the last received
+        before ``before_ns`` must each be there exactly once.
+
+        Returns
+        -------
+        (int, int, list of str)
+            Messages missing, messages recorded more than once, and a description of each stream
+            with a problem.
+        """
+        missing = repeated = 0
+        where: list[str] = []
+        for (stream, epoch), seqs in sorted(self.received.items()):
+            seen = {seq: times for seq, times in seqs.items() if min(times) < before_ns}
+            if not seen:
+                continue
+            span = max(seen) - min(seen) + 1
+            lost = span - len(seen)
+            twice = sum(sum(t < before_ns for t in times) - 1 for times in seen.values())
+            missing, repeated = missing + lost, repeated + twice
+            if lost or twice:
+                where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated of {span}")
+        return missing, repeated, where
+
+    def last_delivered_ns(self, direction: str, sent_before_ns: int) -> int | None:
+        """When the last control message sent before ``sent_before_ns`` in a direction reached its station."""
+        times = [d.delivered_ns for d in self.deliveries[direction]
+                 if d.sent_ns < sent_before_ns and d.delivered_ns >= 0]
+        return max(times) if times else None
+
+    def link_origin_ns(self) -> int | None:
+        """The link emulator's time origin: when it saw the first master state (its link time 0)."""
+        sent = [d.sent_ns for d in self.deliveries["master_to_slave"]]
+        return min(sent) if sent else None
+
+
+def _stream(key: str) -> str:
+    """``teleop/<pair>/master/state`` -> ``master/state``."""
+    parts = key.split("/", 2)
+    return parts[2] if len(parts) == 3 else key
+
+
+def _parse_transition(entry: str) -> tuple[int, str, str, str] | None:
+    """``"<ns> <old> -> <new>: <why>"`` (see :meth:`runtime.station.Station.set_state`)."""
+    stamp, _, rest = entry.partition(" ")
+    change, _, why = rest.partition(": ")
+    old, arrow, new = change.partition(" -> ")
+    if not arrow or not stamp.lstrip("-").isdigit():
+        return None
+    return int(stamp), old, new, why
+
+
+def gather(path: Path) -> Evidence:
+    """Read a recording (complete or cut off) into :class:`Evidence`.
+
+    Parameters
+    ----------
+    path : Path
+        The recording.
+
+    Returns
+    -------
+    Evidence
+        What it shows.
+    """
+    evidence = Evidence(path)
+    scan = RecordingScan(path)
+    seen_changes: dict[str, set[str]] = {s: set() for s in STATIONS}
+    newest_by_epoch: dict[tuple[str, int], Status] = {}
+    last_status_ns: dict[str, int] = {}
+    for recorded in scan:
+        message, at = recorded.message, recorded.log_time_ns
+        stream = _stream(recorded.key)
+        evidence.messages += 1
+        evidence.first_ns = at if evidence.first_ns is None else min(evidence.first_ns, at)
+        evidence.last_ns = max(evidence.last_ns, at)
+        if isinstance(message, LinkDecision):
+            evidence.decision_counts[message.reason] += 1
+            evidence.decision_counts["duplicate"] += message.duplicate
+            if stream.count("/") == 1:  # link/<direction>: the control stream's decisions
+                evidence.deliveries[message.direction].append(Delivery(
+                    message.sent_ns, message.delivered_ns, message.reason, message.duplicate))
+            continue
+        if stream.startswith(LINK_PREFIX):
+            continue
+        evidence.received[(stream, message.epoch)][message.seq].append(at)
+        if isinstance(message, MasterState | SlaveTruth):
+            position = message.position_m if isinstance(message, MasterState) else message.slave_position_m
+            if not math.isfinite(position):
+                evidence.finite = False
+            else:
+                evidence.max_abs_position_m = max(evidence.max_abs_position_m, abs(position))
+            if stream == MASTER_STATE:
+                evidence.master_last_ns = max(evidence.master_last_ns, at)
+        elif isinstance(message, Status) and message.station in STATIONS:
+            _take_status(evidence, message, at, seen_changes[message.station])
+            key = (message.station, message.epoch)
+            if key not in newest_by_epoch or newest_by_epoch[key].seq < message.seq:
+                newest_by_epoch[key] = message
+            if at >= last_status_ns.get(message.station, 0):
+                evidence.last_status[message.station], last_status_ns[message.station] = message, at
+    evidence.truncated, evidence.problem = scan.truncated, scan.problem
+    for station in STATIONS:
+        evidence.transitions[station].sort(key=lambda t: t.at_ns)
+        statuses = [s for (name, _), s in newest_by_epoch.items() if name == station]
+        rejected: dict[str, int] = defaultdict(int)
+        for status in statuses:
+            for reason, count in status.rejected.items():
+                rejected[reason] += count
+        evidence.rejected[station] = dict(rejected)
+        evidence.deadline_misses[station] = sum(s.deadline_misses for s in statuses)
+        evidence.ticks[station] = sum(s.ticks for s in statuses)
+    return evidence
+
+
+def _take_status(evidence: Evidence, status: Status, at_ns: int, seen: set[str]) -> None:
+    """Collect the state changes a Status lists that no earlier one did."""
+    for entry in status.transitions:
+        if entry in seen:
+            continue
+        seen.add(entry)
+        parsed = _parse_transition(entry)
+        if parsed is None:
+            continue
+        stamp, old, new, why = parsed
+        on_recorder_ns = at_ns - (status.mono_ns - stamp)
+        evidence.transitions[status.station].append(Transition(on_recorder_ns, old, new, why))
