@@ -16,9 +16,12 @@ the clock the runner's events and the link emulator's decisions are on too):
 from __future__ import annotations
 
 import math
+from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from common.messages import (
     LINK_PREFIX,
@@ -31,6 +34,7 @@ from common.messages import (
 from scenarios.recording import RecordingScan
 
 STATIONS = ("master", "slave")
+_INT64_MAX = 2**63 - 1
 #: The state of a station that is operating normally; every other state after it is an excursion.
 RUNNING = "running"
 
@@ -78,9 +82,9 @@ class Evidence:
     problem: str = ""
     messages: int = 0
     transitions: dict[str, list[Transition]] = field(default_factory=lambda: {s: [] for s in STATIONS})
-    #: Receive times by (stream, epoch, seq): a seq recorded twice has two entries.
-    received: dict[tuple[str, int], dict[int, list[int]]] = field(
-        default_factory=lambda: defaultdict(lambda: defaultdict(list)))
+    #: Sequence numbers and receive times, in file order, by (stream, epoch).
+    received: dict[tuple[str, int], tuple[array[int], array[int]]] = field(
+        default_factory=lambda: defaultdict(lambda: (array("q"), array("q"))))
     #: Control-stream decisions by direction.
     deliveries: dict[str, list[Delivery]] = field(default_factory=lambda: defaultdict(list))
     #: Decisions of every stream by reason ("" for a normal delivery), duplicates under "duplicate".
@@ -133,13 +137,13 @@ class Evidence:
         """
         missing = repeated = 0
         where: list[str] = []
-        for (stream, epoch), seqs in sorted(self.received.items()):
-            seen = {seq: times for seq, times in seqs.items() if min(times) < before_ns}
-            if not seen:
+        for (stream, epoch), (seqs, times) in sorted(self.received.items()):
+            seen = np.frombuffer(seqs, dtype=np.int64)[np.frombuffer(times, dtype=np.int64) < before_ns]
+            if not seen.size:
                 continue
-            span = max(seen) - min(seen) + 1
-            lost = span - len(seen)
-            twice = sum(sum(t < before_ns for t in times) - 1 for times in seen.values())
+            distinct = np.unique(seen).size
+            span = int(seen.max() - seen.min()) + 1
+            lost, twice = span - distinct, int(seen.size) - distinct
             missing, repeated = missing + lost, repeated + twice
             if lost or twice:
                 where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated of {span}")
@@ -206,7 +210,9 @@ def gather(path: Path) -> Evidence:
             continue
         if stream.startswith(LINK_PREFIX):
             continue
-        evidence.received[(stream, message.epoch)][message.seq].append(at)
+        seqs, times = evidence.received[(stream, message.epoch)]
+        seqs.append(max(min(message.seq, _INT64_MAX), -_INT64_MAX))  # a forged seq may not fit
+        times.append(at)
         if isinstance(message, MasterState | SlaveTruth):
             position = message.position_m if isinstance(message, MasterState) else message.slave_position_m
             if not math.isfinite(position):

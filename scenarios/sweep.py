@@ -112,6 +112,31 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
         return {"error": f"{type(error).__name__}: {error}"}
 
 
+def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
+    """One real-time run (as ``run --mode realtime``): its summary, with the failure if one process failed."""
+    from scenarios.realtime import run_realtime
+    from scenarios.recording import RecordingError, read_recording
+    from scenarios.recording_commands import recording_summary
+    from scenarios.summary import write_summary
+
+    try:
+        scenario = load_scenario(path, overrides)
+    except ConfigError as error:
+        return {"error": str(error)}
+    run = run_realtime(Path(path), overrides, scenario, Path(out))
+    if run.interrupted:
+        raise KeyboardInterrupt
+    try:
+        summary = recording_summary(read_recording(run.recording))
+    except RecordingError as error:
+        return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}
+    summary["failure"] = run.failure
+    write_summary(summary, Path(out) / "summary.json")
+    if run.failure:
+        summary["error"] = run.failure.splitlines()[0]
+    return summary
+
+
 def _row(overrides: list[str], swept: list[str], result: dict[str, Any]) -> dict[str, Any]:
     values = dict(text.split("=", 1) for text in overrides)
     row: dict[str, Any] = {key: values[key] for key in swept}
@@ -212,13 +237,17 @@ def command_sweep(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as error:
         print(f"teleop-scenario: error: {error}", file=sys.stderr)
         return 2
-    if args.mode == "realtime":
-        print("teleop-scenario: error: --mode realtime sweeps are not available yet; use --mode offline",
-              file=sys.stderr)
-        return 2
-    progress = Progress(f"sweep of {len(runs)} runs over {', '.join(swept) or 'no key'}",
+    progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
                         enabled=not args.quiet)
-    rows = run_sweep(Path(args.file), args.set, Path(args.out), args.jobs, progress=progress)
+    run_one = _run_one_realtime if args.mode == "realtime" else _run_one
+    try:
+        rows = run_sweep(Path(args.file), args.set, Path(args.out), args.jobs, progress=progress,
+                         run_one=run_one)
+    except KeyboardInterrupt:
+        progress.finish()
+        print("teleop-scenario: interrupted; the runs done so far are in "
+              f"{Path(args.out) / 'runs'}, without sweep.csv", file=sys.stderr)
+        return 130
     progress.finish()
     failed = [r for r in rows if r["error"]]
     unstable = [r for r in rows if not r["error"] and r["stable"] is not True]
@@ -251,7 +280,9 @@ def add_sweep_parser(verbs: argparse._SubParsersAction) -> None:
     sweep.add_argument("--jobs", type=int, default=default_jobs(), metavar="N",
                        help=f"worker processes for offline runs (default: one per core, {default_jobs()})")
     sweep.add_argument("--mode", choices=("offline", "realtime"), default="offline",
-                       help="offline (default) or realtime (one run at a time)")
+                       help="offline (default; --jobs runs in parallel) or realtime (real processes, as "
+                            "run --mode realtime, one run at a time so that runs do not share the cores; "
+                            "each run's recording and logs stay in DIR/runs/<i>/)")
     sweep.add_argument("--out", required=True, metavar="DIR", help="output directory")
     sweep.add_argument("--quiet", action="store_true", help="print nothing but errors")
     sweep.set_defaults(handler=command_sweep)
