@@ -78,7 +78,8 @@ class MemorySampler:
 
 def main() -> None:
     """Run the soak and print its figures."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--minutes", type=float, default=10.0, help="length of the run (default 10)")
     parser.add_argument("--scenario", type=Path, default=PAPER, help="the scenario (default: paper example)")
     parser.add_argument("--warmup-s", type=float, default=10.0,
