@@ -2,7 +2,8 @@
 
 1. A bare :class:`scenarios.recording.McapSink` write loop in this process (the messages of an offline
    run of the paper example: master states, feedback, truth and link decisions): messages per second
-   and microseconds per message, the ceiling of what the recorder can write.
+   and microseconds per message, one ``write`` at a time and in batches of :data:`BATCH` through
+   ``write_many`` (what the recorder's main thread does), the ceiling of what the recorder can write.
 2. The recorder process (``python -m scenarios.recorder``) with the two station processes at 1 kHz on
    loopback (three 1 kHz streams plus status and clock pings, about 3 kHz): over ``--seconds`` of
    steady operation, the messages it recorded per second, the gaps in the sequence numbers of the
@@ -61,6 +62,8 @@ print(count[0], flush=True)
 """
 #: How long the stations run before the measured window opens.
 WARM_UP_S = 1.0
+#: About what the recorder takes from its queue at each drain (every 10 ms at 3 kHz).
+BATCH = 30
 
 
 class _Collect:
@@ -74,17 +77,24 @@ class _Collect:
         pass
 
 
-def bare_sink_rate(folder: Path) -> tuple[float, int]:
-    """Messages per second of a bare McapSink write loop, and how many were written."""
+def bare_sink_rates(folder: Path) -> tuple[float, float, int]:
+    """Messages per second of a bare McapSink loop, one write at a time and in batches; how many."""
     scenario = load_scenario(PAPER, ["duration_s=5"])
     collected = _Collect()
     run_offline(scenario, sinks=[collected])
+    written = collected.written
     sink = McapSink(folder / "bare.mcap", scenario, mode="offline")
     start = time.perf_counter()
-    for key, message, log_time_ns in collected.written:
+    for key, message, log_time_ns in written:
         sink.write(key, message, log_time_ns)
     sink.close()
-    return len(collected.written) / (time.perf_counter() - start), len(collected.written)
+    single = len(written) / (time.perf_counter() - start)
+    sink = McapSink(folder / "batched.mcap", scenario, mode="offline")
+    start = time.perf_counter()
+    for first in range(0, len(written), BATCH):
+        sink.write_many(written[first:first + BATCH])
+    sink.close()
+    return single, len(written) / (time.perf_counter() - start), len(written)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -150,9 +160,10 @@ def main() -> None:
     parser.add_argument("--drop", action="store_true", help="keep the stations' DROP congestion control")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
-        rate, count = bare_sink_rate(Path(folder))
+        rate, batched, count = bare_sink_rates(Path(folder))
         print(f"bare McapSink write loop: {rate:,.0f} messages/s ({1e6 / rate:.1f} us/message, "
-              f"{count} messages of an offline run)")
+              f"{count} messages of an offline run); in batches of {BATCH}: {batched:,.0f} messages/s "
+              f"({1e6 / batched:.1f} us/message)")
         figures = recorder_run(Path(folder), args.seconds, args.drop)
     lost = {k.removeprefix("lost "): int(v) for k, v in figures.items() if k.startswith("lost ")}
     verdict = "zero loss" if not any(lost.values()) else f"LOSS: {lost}"

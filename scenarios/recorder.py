@@ -10,10 +10,16 @@ unknown key, garbage, another schema version) is counted by key and reason, not 
 a non-finite number is recorded (it is data, not an attack: a station's status has NaN latencies before
 its first input).
 
-It prints ``ready`` on standard output once subscribed. Chunks are closed at least every 100 ms, so a
-killed recorder loses at most the last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT
-or SIGTERM, or after ``--duration-s``, it closes the session, finishes the file and prints how many
-messages it wrote per key. It never forks (a child of a process with a zenoh session hangs).
+Zenoh's callback only queues the key, the payload and the arrival time; the main thread decodes and
+writes what has queued every :data:`scenarios.recording.FLUSH_POLL_NS` (10 ms), in one batch. Decoding
+and writing in the callback, one sample at a time on a zenoh thread, cost 35–40 µs of CPU a sample at
+3 kHz (``benchmarks.bench_recorder``), several times what the same work costs in a loop.
+
+It prints ``ready`` on standard output once subscribed. Chunks are closed at most 100 ms after their
+oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
+last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT or SIGTERM, or after
+``--duration-s``, it closes the session, writes what is still queued, finishes the file and prints how
+many messages it wrote per key. It never forks (a child of a process with a zenoh session hangs).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from pathlib import Path
 
 import msgspec
@@ -35,13 +41,14 @@ from common.scenario_file import ConfigError, load_scenario
 from common.wire import NON_FINITE, WireDecoder
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
-from scenarios.recording import FLUSH_POLL_NS, McapSink
+from scenarios.recording import FLUSH_POLL_NS, MAX_CHANNELS, McapSink
 
 EXIT_OK, EXIT_BAD_INPUT = 0, 2
 
-#: The message type of every stream name under ``teleop/<pair>/`` (the link emulator's ``link/...``
-#: keys are matched by prefix).
+#: Why a sample's key is not recorded: no stream of a pair has that name, or the recording already has a
+#: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
 UNKNOWN_KEY = "unknown_key"
+TOO_MANY_KEYS = "too_many_keys"
 
 
 class _KeyDecoder:
@@ -59,7 +66,7 @@ class _KeyDecoder:
 
 
 class Recorder:
-    """Decodes the samples of one pair and writes them to a sink.
+    """Queues the samples of one pair as they arrive, and decodes and writes them in batches.
 
     Parameters
     ----------
@@ -73,16 +80,27 @@ class Recorder:
         self.sink = sink
         self.prefix = f"teleop/{pair}/"
         self.stopping = False
-        self._decoders: dict[str, _KeyDecoder | None] = {}
+        # A deque, because zenoh's threads append while the main thread pops (both atomic in CPython).
+        self._queue: deque[tuple[str, bytes, int]] = deque()
+        self._decoders: dict[str, _KeyDecoder | str] = {}
+        self._recorded_keys = 0
         self.skipped: defaultdict[str, Counter[str]] = defaultdict(Counter)
 
-    def _decoder(self, key: str) -> _KeyDecoder | None:
+    def _decoder(self, key: str) -> _KeyDecoder | str:
+        """The decoder of a key seen for the first time, or why it is not recorded."""
         kind = stream_type(key[len(self.prefix):]) if key.startswith(self.prefix) else None
-        decoder = self._decoders[key] = None if kind is None else _KeyDecoder(kind)
+        if kind is None:
+            decoder: _KeyDecoder | str = UNKNOWN_KEY
+        elif self._recorded_keys >= MAX_CHANNELS:
+            decoder = TOO_MANY_KEYS
+        else:
+            decoder = _KeyDecoder(kind)
+            self._recorded_keys += 1
+        self._decoders[key] = decoder
         return decoder
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Record one sample (zenoh's callback; it must not block for long).
+        """Queue one sample for :meth:`drain` (zenoh's callback: it does as little as it can).
 
         Parameters
         ----------
@@ -90,26 +108,40 @@ class Recorder:
             What arrived.
         """
         arrival_ns = time.monotonic_ns()  # first: the log time is the arrival, not the end of decoding
-        if self.stopping:
-            return
-        key = str(sample.key_expr)
-        try:
-            decoder = self._decoders[key]
-        except KeyError:
-            decoder = self._decoder(key)
-        if decoder is None:
-            self.skipped[key][UNKNOWN_KEY] += 1
-            return
-        message = decoder.decode(sample.payload.to_bytes())
-        if isinstance(message, str):
-            self.skipped[key][message] += 1
-            return
-        try:
-            self.sink.write(key, message, arrival_ns)
-        except ValueError:
-            # Callbacks may still fire while the session closes; the sink may be closed by then.
-            if not self.stopping:
-                raise
+        if not self.stopping:
+            self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), arrival_ns))
+
+    def drain(self) -> int:
+        """Decode every sample queued so far and write the valid ones to the sink, in arrival order.
+
+        Call it before each :meth:`McapSink.flush_if_due`, so that a chunk that is due also takes what
+        waited in the queue; the sink counts a chunk's age from its oldest message's arrival.
+
+        Returns
+        -------
+        int
+            How many samples were taken from the queue (recorded or not).
+        """
+        queue = self._queue
+        taken = len(queue)  # what arrives meanwhile waits for the next call
+        batch: list[tuple[str, Message, int]] = []
+        for _ in range(taken):
+            key, payload, arrival_ns = queue.popleft()
+            decoder = self._decoders.get(key)
+            if decoder is None:
+                decoder = self._decoder(key)
+            if isinstance(decoder, str):
+                self.skipped[key][decoder] += 1
+                continue
+            message = decoder.decode(payload)
+            if isinstance(message, str):
+                self.skipped[key][message] += 1
+                continue
+            batch.append((key, message, arrival_ns))
+        if batch:
+            # Zenoh's threads take their arrival times and queue in either order: the oldest may not be first.
+            self.sink.write_many(batch, received_ns=min(arrival_ns for _, _, arrival_ns in batch))
+        return taken
 
 
 def recorder_parser() -> argparse.ArgumentParser:
@@ -188,12 +220,14 @@ def main(argv: list[str] | None = None) -> int:
                                        zenoh.handlers.Callback(recorder.on_sample, indirect=False))
             print("ready", flush=True)
             deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
-            # Chunks close on arrivals, and here when nothing arrives for a while.
             while not stop.wait(FLUSH_POLL_NS / 1e9):
+                recorder.drain()
                 sink.flush_if_due()
                 if deadline is not None and time.monotonic() >= deadline:
                     break
             recorder.stopping = True
+        # Callbacks may fire while the session closes; what they queued before stopping is recorded.
+        recorder.drain()
     finally:
         recorder.stopping = True
         sink.close()

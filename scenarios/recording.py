@@ -35,8 +35,9 @@ import platform
 import struct
 import threading
 import time
+import zlib
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata as package_metadata
 from pathlib import Path
@@ -44,9 +45,25 @@ from typing import IO, Any
 
 import msgspec
 import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Chunk, Footer, Header, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -81,9 +98,16 @@ FLUSH_POLL_NS = 10_000_000
 SEQUENCE_MODULUS = 2**32
 #: A chunk that grows past this many bytes is closed early.
 CHUNK_SIZE_BYTES = 1 << 20
+#: MCAP's channel ids are uint16, and the writer numbers channels from 1.
+MAX_CHANNELS = 2**16 - 1
 _MAGIC = b"\x89MCAP0\r\n"
 #: Timestamps are uint64 in MCAP.
 _U64_MAX = 2**64 - 1
+#: A Message record up to its data: opcode, record length, channel id, sequence, log and publish time.
+_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_OPCODE_MESSAGE = int(Opcode.MESSAGE)
+#: A Message record's length counts its fields after the opcode and length: 22 bytes, then the data.
+_MESSAGE_FIXED_BYTES = _MESSAGE_HEADER.size - 9
 
 METADATA_SCENARIO = "scenario"
 METADATA_RUN = "run"
@@ -152,6 +176,206 @@ def _u64(value: int) -> int:
     return value if 0 <= value <= _U64_MAX else min(max(value, 0), _U64_MAX)
 
 
+def _record_bytes(record: McapRecord) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+class _McapFile:
+    """An MCAP file as :class:`mcap.writer.Writer` lays one out, with a cheaper way in for messages.
+
+    ``Writer.add_message`` costs several microseconds a message (a record object, index and statistics
+    updates and several small writes each time); here a message is one ``struct.pack`` appended to the
+    open chunk, in a loop over a batch, and everything else is derived once per chunk from its message
+    indexes. The layout is the library's: the header and the metadata records, then zstd chunks (the
+    schema and channel records registered since the last chunk, then messages), each followed by one
+    message index record per channel; at the end, the data end record, the summary (schemas, channels,
+    statistics, chunk indexes, metadata indexes, summary offsets) and the footer. Records other than
+    messages and message indexes are built by ``mcap.records``. A chunk closed by either of the rules
+    below, or by :meth:`flush`, is handed to the operating system at once.
+
+    Parameters
+    ----------
+    stream : file object
+        Where the file goes, opened for binary writing at its start.
+    library : str
+        The header's library field.
+    chunk_span_ns : int
+        A message this much log time after the open chunk's earliest closes the chunk first.
+    chunk_size_bytes : int
+        A chunk whose records grow past this size is closed after the batch.
+    """
+
+    def __init__(self, stream: IO[bytes], library: str, chunk_span_ns: int, chunk_size_bytes: int) -> None:
+        self._stream = stream
+        self._span_ns = chunk_span_ns
+        self._size_bytes = chunk_size_bytes
+        self._compressor = zstandard.ZstdCompressor()
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._message_counts: Counter[int] = Counter()  # of the chunks written, per channel id
+        # The open chunk: its records, per channel its index entries as flat (log time, offset) pairs
+        # (empty while it holds no message), and its earliest log time.
+        self._records = bytearray()
+        self._message_indexes: dict[int, list[int]] = {}
+        self._chunk_start_time = 0
+        stream.write(_MAGIC)
+        stream.write(_record_bytes(Header(profile="", library=library)))
+
+    @property
+    def chunk_open(self) -> bool:
+        """Whether a chunk holds messages not yet written."""
+        return bool(self._message_indexes)
+
+    @property
+    def chunk_count(self) -> int:
+        """How many chunks were written."""
+        return len(self._chunk_indexes)
+
+    def messages_per_topic(self) -> Counter[str]:
+        """How many messages were added, per channel topic (the open chunk's included)."""
+        counts: Counter[str] = Counter()
+        for channel_id, count in self._message_counts.items():
+            counts[self._channels[channel_id - 1].topic] += count
+        for channel_id, entries in self._message_indexes.items():
+            counts[self._channels[channel_id - 1].topic] += len(entries) // 2
+        return counts
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record, straight to the stream (the recording's are written before any chunk)."""
+        offset = self._stream.tell()
+        record = _record_bytes(Metadata(name=name, metadata=data))
+        self._stream.write(record)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Add a schema record to the open chunk; its id."""
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._records += _record_bytes(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        """Add a channel record to the open chunk; its id (ValueError past MCAP's 65535 channels)."""
+        if len(self._channels) >= MAX_CHANNELS:
+            raise ValueError(f"cannot record {topic}: MCAP allows at most {MAX_CHANNELS} channels")
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          metadata={}, schema_id=schema_id)
+        self._channels.append(channel)
+        self._records += _record_bytes(channel)
+        return channel.id
+
+    def add_messages(self, messages: Iterable[tuple[int, int, int, int, bytes]]) -> None:
+        """Append message records to the open chunk, closing chunks by log-time span and by size.
+
+        Parameters
+        ----------
+        messages : iterable of (int, int, int, int, bytes)
+            Channel id, sequence (uint32), log time and publish time (clamped here into uint64), and
+            the data.
+        """
+        records, indexes, start = self._records, self._message_indexes, self._chunk_start_time
+        for channel_id, sequence, log_time, publish_time, data in messages:
+            if not indexes:
+                start = log_time
+            elif log_time - start >= self._span_ns:
+                self.flush()  # empties records and indexes in place
+                start = log_time
+            elif log_time < start:
+                start = log_time
+            try:
+                header = _MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED_BYTES + len(data), channel_id,
+                                              sequence, log_time, publish_time)
+            except struct.error:
+                log_time, publish_time = _u64(log_time), _u64(publish_time)
+                header = _MESSAGE_HEADER.pack(_OPCODE_MESSAGE, _MESSAGE_FIXED_BYTES + len(data), channel_id,
+                                              sequence, log_time, publish_time)
+            index = indexes.get(channel_id)
+            if index is None:
+                index = indexes[channel_id] = []
+            index += (log_time, len(records))
+            records += header
+            records += data
+        self._chunk_start_time = start
+        if len(records) > self._size_bytes:
+            self.flush()
+
+    def finish_chunk(self) -> None:
+        """Write the open chunk and its message indexes, if it holds a message."""
+        if not self._message_indexes:
+            return
+        records = bytes(self._records)
+        compressed = self._compressor.compress(records)
+        # Every log time of the chunk is in its indexes, at the even positions.
+        start = min(min(entries[::2]) for entries in self._message_indexes.values())
+        end = max(max(entries[::2]) for entries in self._message_indexes.values())
+        chunk_start = self._stream.tell()
+        chunk = _record_bytes(Chunk(
+            compression="zstd", data=compressed, message_start_time=start, message_end_time=end,
+            uncompressed_crc=zlib.crc32(records), uncompressed_size=len(records)))
+        indexes = bytearray()
+        index_offsets: dict[int, int] = {}
+        for channel_id, entries in self._message_indexes.items():
+            index_offsets[channel_id] = chunk_start + len(chunk) + len(indexes)
+            indexes += struct.pack(f"<BQHI{len(entries)}Q", Opcode.MESSAGE_INDEX, 6 + 8 * len(entries),
+                                   channel_id, 8 * len(entries), *entries)
+            self._message_counts[channel_id] += len(entries) // 2
+        self._stream.write(chunk)
+        self._stream.write(indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+            chunk_length=len(chunk), message_index_offsets=index_offsets, message_index_length=len(indexes),
+            compression="zstd", compressed_size=len(compressed), uncompressed_size=len(records)))
+        self._records.clear()
+        self._message_indexes.clear()
+
+    def flush(self) -> None:
+        """Write the open chunk and hand everything to the operating system."""
+        self.finish_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """Write the open chunk, the summary and the footer (the stream stays open)."""
+        self.finish_chunk()
+        self._stream.write(_record_bytes(DataEnd(data_section_crc=0)))
+        summary_start = self._stream.tell()
+        summary = bytearray()
+        offsets: list[SummaryOffset] = []
+        chunks = self._chunk_indexes
+        statistics = Statistics(
+            message_count=sum(self._message_counts.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(chunks),
+            message_start_time=min((c.message_start_time for c in chunks), default=0),
+            message_end_time=max((c.message_end_time for c in chunks), default=0),
+            channel_message_counts=dict(self._message_counts))
+        groups: list[tuple[Opcode, list[Any]]] = [
+            (Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, chunks),
+            (Opcode.METADATA_INDEX, self._metadata_indexes)]
+        for opcode, records in groups:
+            if records:
+                group_start = len(summary)
+                for record in records:
+                    summary += _record_bytes(record)
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                             group_length=len(summary) - group_start))
+        summary_offset_start = summary_start + len(summary)
+        for offset in offsets:
+            summary += _record_bytes(offset)
+        # The footer's CRC covers the summary and the footer's fields up to summary_offset_start.
+        footer_prefix = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start)
+        summary_crc = zlib.crc32(footer_prefix, zlib.crc32(summary))
+        self._stream.write(summary)
+        self._stream.write(_record_bytes(Footer(summary_start=summary_start,
+                                                summary_offset_start=summary_offset_start,
+                                                summary_crc=summary_crc)))
+        self._stream.write(_MAGIC)
+
+
 class McapSink:
     """Writes every message of a run to one MCAP file (a :class:`scenarios.sink.MessageSink`).
 
@@ -160,7 +384,9 @@ class McapSink:
     (flushed, not fsynced: a killed process loses none of it, a power cut may). Every chunk is closed
     at most :data:`FLUSH_INTERVAL_NS` after its first message, in log time (checked at each write) and
     in wall time (checked at each write and by :meth:`flush_if_due`, which a writer that may receive
-    nothing for a while must call every :data:`FLUSH_POLL_NS`).
+    nothing for a while must call every :data:`FLUSH_POLL_NS`). A writer that queues messages before
+    writing them says when the oldest was received (:meth:`write_many`), and the wall time counts from
+    there.
 
     Parameters
     ----------
@@ -195,13 +421,13 @@ class McapSink:
         self.path = Path(path)
         self._lock = threading.Lock()
         self._stream: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 (held until close())
-        self._writer = Writer(self._stream, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(library=f"sensorless-teleop {versions()['sensorless-teleop']}")
-        self._writer.add_metadata(METADATA_SCENARIO, {
+        self._file = _McapFile(self._stream, f"sensorless-teleop {versions()['sensorless-teleop']}",
+                               chunk_span_ns=flush_interval_ns, chunk_size_bytes=chunk_size_bytes)
+        self._file.add_metadata(METADATA_SCENARIO, {
             "name": scenario.name,
             "scenario_json": msgspec.json.encode(scenario).decode(),
         })
-        self._writer.add_metadata(METADATA_RUN, {
+        self._file.add_metadata(METADATA_RUN, {
             "mode": mode,
             "pair": pair,
             "started_wall_ns": str(time.time_ns()),
@@ -210,21 +436,17 @@ class McapSink:
             "publish_time": "the sender's mono_ns",
             "sequence": "the message's seq modulo 2**32; the exact seq is in the message",
         })
-        self._writer.add_metadata(METADATA_VERSIONS, versions())
-        self._writer.flush()
-        self._encoder = msgspec.json.Encoder()
+        self._file.add_metadata(METADATA_VERSIONS, versions())
+        self._file.flush()
+        self._encode = msgspec.json.Encoder().encode
         self._schemas: dict[type[Message], int] = {}
         self._channels: dict[str, tuple[type[Message], int]] = {}
         self._typed_channels: dict[tuple[str, type[Message]], int] = {}
-        self._interval_ns = flush_interval_ns
         # The wall-clock rule closes a chunk one poll early, so that a poll every FLUSH_POLL_NS keeps
         # every message within flush_interval_ns of the disk.
         self._wall_interval_ns = max(flush_interval_ns - FLUSH_POLL_NS, 0)
-        self._chunk_messages = 0
-        self._chunk_start_log_ns = 0
-        self._last_flush_wall_ns = time.monotonic_ns()
-        self.counts: Counter[str] = Counter()
-        self.chunks_flushed = 0
+        # When (CLOCK_MONOTONIC) the open chunk's oldest message was received: the wall-clock rule's origin.
+        self._chunk_received_ns = 0
 
     def _channel(self, key: str, kind: type[Message]) -> int:
         """Register the channel of a key (and its type's schema) on first use."""
@@ -233,9 +455,9 @@ class McapSink:
             schema_id = self._schemas.get(kind)
             if schema_id is None:
                 data = msgspec.json.encode(json_schema(kind))
-                schema_id = self._schemas[kind] = self._writer.register_schema(
+                schema_id = self._schemas[kind] = self._file.register_schema(
                     kind.__name__, SCHEMA_ENCODING, data)
-            channel_id = self._writer.register_channel(key, MESSAGE_ENCODING, schema_id)
+            channel_id = self._file.register_channel(key, MESSAGE_ENCODING, schema_id)
             self._typed_channels[(key, kind)] = channel_id
         self._channels[key] = (kind, channel_id)
         return channel_id
@@ -255,39 +477,57 @@ class McapSink:
         Raises
         ------
         ValueError
-            When the sink is closed.
+            When the sink is closed, or the key would be channel number 65536.
+        """
+        self.write_many(((key, message, log_time_ns),))
+
+    def write_many(self, messages: Iterable[tuple[str, Message, int]],
+                   received_ns: int | None = None) -> None:
+        """Record messages in order, as :meth:`write` would one by one, at a fraction of the cost.
+
+        Parameters
+        ----------
+        messages : iterable of (str, Message, int)
+            Each message with its key and its log time, as for :meth:`write`.
+        received_ns : int, optional
+            When the oldest of them was received, on ``CLOCK_MONOTONIC`` (``time.monotonic_ns``): a
+            chunk is closed at most :data:`FLUSH_INTERVAL_NS` after that. Default: now.
+
+        Raises
+        ------
+        ValueError
+            When the sink is closed, or a key would be channel number 65536 (then none of these
+            messages is written).
         """
         with self._lock:
             if self._stream is None:
                 raise ValueError(f"{self.path}: the recording is closed")
-            entry = self._channels.get(key)
-            kind = type(message)
-            channel_id = entry[1] if entry is not None and entry[0] is kind else self._channel(key, kind)
-            if self._chunk_messages and (
-                    log_time_ns - self._chunk_start_log_ns >= self._interval_ns
-                    or time.monotonic_ns() - self._last_flush_wall_ns >= self._wall_interval_ns):
-                self._flush_locked()
-            if not self._chunk_messages:
-                self._chunk_start_log_ns = log_time_ns
+            file, channels, encode = self._file, self._channels, self._encode
+            now = time.monotonic_ns()
+            if file.chunk_open and now - self._chunk_received_ns >= self._wall_interval_ns:
+                file.flush()
+            rows = []
+            for key, message, log_time_ns in messages:
+                entry = channels.get(key)
+                kind = type(message)
+                channel_id = entry[1] if entry is not None and entry[0] is kind else self._channel(key, kind)
+                rows.append((channel_id, message.seq % SEQUENCE_MODULUS, log_time_ns, message.mono_ns,
+                             encode(message)))
+            was_open, chunks = file.chunk_open, file.chunk_count
+            file.add_messages(rows)
+            received = now if received_ns is None else min(received_ns, now)
+            if not was_open or file.chunk_count != chunks:
+                # A chunk opened in this batch: it is as old as the batch's oldest message.
+                self._chunk_received_ns = received
             else:
-                self._chunk_start_log_ns = min(self._chunk_start_log_ns, log_time_ns)
-            self._writer.add_message(channel_id, _u64(log_time_ns), self._encoder.encode(message),
-                                     _u64(message.mono_ns), message.seq % SEQUENCE_MODULUS)
-            self._chunk_messages += 1
-            self.counts[key] += 1
-
-    def _flush_locked(self) -> None:
-        if self._chunk_messages:
-            self.chunks_flushed += 1
-        self._writer.flush()
-        self._chunk_messages = 0
-        self._last_flush_wall_ns = time.monotonic_ns()
+                # A writer's queue may be out of order: this batch may hold an older message.
+                self._chunk_received_ns = min(self._chunk_received_ns, received)
 
     def flush(self) -> None:
         """Close the open chunk and hand everything written so far to the operating system."""
         with self._lock:
             if self._stream is not None:
-                self._flush_locked()
+                self._file.flush()
 
     def flush_if_due(self) -> bool:
         """Close the open chunk if it has waited long enough (call every :data:`FLUSH_POLL_NS`).
@@ -298,16 +538,28 @@ class McapSink:
             Whether a chunk was closed.
         """
         with self._lock:
-            if (self._stream is None or not self._chunk_messages
-                    or time.monotonic_ns() - self._last_flush_wall_ns < self._wall_interval_ns):
+            if (self._stream is None or not self._file.chunk_open
+                    or time.monotonic_ns() - self._chunk_received_ns < self._wall_interval_ns):
                 return False
-            self._flush_locked()
+            self._file.flush()
             return True
+
+    @property
+    def counts(self) -> Counter[str]:
+        """How many messages were written per key."""
+        with self._lock:
+            return self._file.messages_per_topic()
 
     @property
     def messages_written(self) -> int:
         """How many messages were written."""
         return sum(self.counts.values())
+
+    @property
+    def chunks_flushed(self) -> int:
+        """How many chunks were written to the file."""
+        with self._lock:
+            return self._file.chunk_count
 
     def close(self) -> None:
         """Write the last chunk, the indexes and the footer, and close the file (idempotent)."""
@@ -315,9 +567,8 @@ class McapSink:
             if self._stream is None:
                 return
             stream, self._stream = self._stream, None
-            self.chunks_flushed += 1 if self._chunk_messages else 0
             try:
-                self._writer.finish()
+                self._file.finish()
             finally:
                 stream.close()
 

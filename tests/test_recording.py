@@ -4,7 +4,10 @@ A recording must hold every message the runtime delivered to it, exactly once, w
 every channel's schema must be a valid JSON Schema with an object at the top (Foxglove) and every message
 must validate against it; ``report`` on a recording must reproduce what ``run`` wrote; a file cut off at
 any byte must still be read through its complete chunks, and ``salvage`` must turn it into a file the
-standard seeking reader opens.
+standard seeking reader opens. The file is written without ``mcap.writer.Writer``, so its records, indexes,
+statistics and CRCs are checked against the MCAP specification byte by byte, and both standard readers
+must read it with every CRC checked. The recorder must record what it queued, in arrival order, and count
+what it refuses by key and reason.
 """
 
 from __future__ import annotations
@@ -14,20 +17,29 @@ import json
 import math
 import select
 import signal
+import struct
 import time
 import uuid
+import zlib
 from collections import Counter
+from collections.abc import Iterator
+from io import BytesIO
 from pathlib import Path
+from types import SimpleNamespace
 
 import jsonschema
 import msgspec
 import pytest
+import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.opcode import Opcode
+from mcap.reader import NonSeekingReader, SeekingReader, make_reader
+from mcap.records import Chunk, ChunkIndex, Footer, MessageIndex, Statistics, SummaryOffset
+from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
 
 from common.messages import (
+    SCHEMA_VERSION,
     ClockPing,
     ClockPong,
     EmergencyStop,
@@ -36,9 +48,12 @@ from common.messages import (
     Message,
     Status,
 )
+from common.wire import MALFORMED, WRONG_VERSION, encode
 from runtime.transport import free_loopback_port
+from scenarios import recorder as recorder_module
 from scenarios.cli import main
 from scenarios.offline import run_offline
+from scenarios.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
 from scenarios.recording import (
     MESSAGE_TYPES,
     SEQUENCE_MODULUS,
@@ -227,6 +242,119 @@ def test_chunks_close_every_100_ms_of_log_time_and_of_wall_time(tmp_path) -> Non
     assert len(raw_messages(path)) == 250
 
 
+# -- the file as the MCAP specification defines it -------------------------------------------------
+
+MAGIC = b"\x89MCAP0\r\n"
+#: A footer record: opcode, length, then summary_start, summary_offset_start (uint64) and summary_crc.
+FOOTER_BYTES = 1 + 8 + 8 + 8 + 4
+
+
+def records_between(data: bytes, start: int, end: int) -> Iterator[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of every record from ``start`` to ``end``, which must end a record."""
+    offset = start
+    while offset < end:
+        opcode, length = struct.unpack_from("<BQ", data, offset)
+        yield offset, opcode, data[offset + 9:offset + 9 + length]
+        offset += 9 + length
+    assert offset == end, "a record runs past the end of its section"
+
+
+def body_stream(body: bytes) -> ReadDataStream:
+    return ReadDataStream(BytesIO(body))
+
+
+def test_the_file_follows_the_mcap_specification_and_the_standard_readers_read_every_message(
+        short_recording) -> None:
+    path, written = short_recording
+    data = path.read_bytes()
+    assert data[:8] == data[-8:] == MAGIC
+    footer_start = len(data) - 8 - FOOTER_BYTES
+    footer = Footer.read(body_stream(data[footer_start + 9:-8]))
+    # summary_crc: CRC32 of the summary and summary offset sections and the footer up to summary_crc.
+    assert footer.summary_crc == zlib.crc32(data[footer.summary_start:footer_start + 9 + 16])
+
+    # The data section: header, metadata, then chunks each followed by its message indexes, data end.
+    data_records = list(records_between(data, 8, footer.summary_start))
+    assert data_records[0][1] == Opcode.HEADER and data_records[-1][1] == Opcode.DATA_END
+    assert [op for _, op, _ in data_records[1:4]] == [Opcode.METADATA] * 3
+    chunks: list[ChunkIndex] = []
+    in_file: list[tuple[int, int, int, int, bytes]] = []  # channel, log time, publish time, sequence, data
+    for position, (offset, opcode, body) in enumerate(data_records):
+        if opcode != Opcode.CHUNK:
+            continue
+        chunk = Chunk.read(body_stream(body))
+        assert chunk.compression == "zstd"
+        records = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        assert len(records) == chunk.uncompressed_size and zlib.crc32(records) == chunk.uncompressed_crc
+        messages = {at: McapMessage.read(body_stream(inner), len(inner))
+                    for at, op, inner in records_between(records, 0, len(records)) if op == Opcode.MESSAGE}
+        assert messages, "a chunk without messages"
+        in_file += [(m.channel_id, m.log_time, m.publish_time, m.sequence, m.data) for m in messages.values()]
+        assert chunk.message_start_time == min(m.log_time for m in messages.values())
+        assert chunk.message_end_time == max(m.log_time for m in messages.values())
+        # One message index per channel of the chunk: (log time, offset in the chunk) of each message.
+        index_offsets = {}
+        following = itertools.takewhile(lambda r: r[1] == Opcode.MESSAGE_INDEX, data_records[position + 1:])
+        for index_offset, _, index_body in following:
+            index = MessageIndex.read(body_stream(index_body))
+            index_offsets[index.channel_id] = index_offset
+            assert index.records == [(m.log_time, at) for at, m in messages.items()
+                                     if m.channel_id == index.channel_id]
+        assert set(index_offsets) == {m.channel_id for m in messages.values()}
+        chunks.append(ChunkIndex(
+            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+            chunk_start_offset=offset, chunk_length=9 + len(body), message_index_offsets=index_offsets,
+            message_index_length=data_records[position + 1 + len(index_offsets)][0] - offset - 9 - len(body),
+            compression="zstd", compressed_size=len(chunk.data), uncompressed_size=len(records)))
+    assert len(chunks) > 5  # 1 s of log time, a chunk per 100 ms
+
+    # The summary: schemas, channels, statistics, chunk indexes, metadata indexes; then their offsets.
+    summary = list(records_between(data, footer.summary_start, footer.summary_offset_start))
+    groups: dict[int, list[tuple[int, bytes]]] = {}
+    for offset, opcode, body in summary:
+        groups.setdefault(opcode, []).append((offset, body))
+    assert list(groups) == [Opcode.SCHEMA, Opcode.CHANNEL, Opcode.STATISTICS, Opcode.CHUNK_INDEX,
+                            Opcode.METADATA_INDEX]
+    assert [ChunkIndex.read(body_stream(body)) for _, body in groups[Opcode.CHUNK_INDEX]] == chunks
+    for _, opcode, body in records_between(data, footer.summary_offset_start, footer_start):
+        assert opcode == Opcode.SUMMARY_OFFSET
+        group = SummaryOffset.read(body_stream(body))
+        members = groups.get(group.group_opcode)
+        if members is None:  # an empty group, as the mcap library writes one for absent attachments
+            assert group.group_length == 0
+            continue
+        first, (last, last_body) = members[0][0], members[-1]
+        assert (group.group_start, group.group_length) == (first, last + 9 + len(last_body) - first)
+    statistics = Statistics.read(body_stream(groups[Opcode.STATISTICS][0][1]))
+    keys = Counter(key for key, _, _ in written.written)
+    assert (statistics.message_count, statistics.chunk_count, statistics.metadata_count,
+            statistics.attachment_count) == (len(written.written), len(chunks), 3, 0)
+    assert statistics.channel_count == len(keys) == len(groups[Opcode.CHANNEL])
+    assert statistics.schema_count == len({type(m) for _, m, _ in written.written})
+    assert statistics.message_start_time == min(log for _, _, log in written.written)
+    assert statistics.message_end_time == max(log for _, _, log in written.written)
+
+    # The standard readers, with every CRC checked: the seeking one in log-time order, the other in
+    # file order; both see each message written, with its times and sequence.
+    expected = [(key, log, m.mono_ns, m.seq % SEQUENCE_MODULUS, msgspec.json.encode(m))
+                for key, m, log in written.written]
+    with path.open("rb") as stream:
+        reader = SeekingReader(stream, validate_crcs=True)
+        by_time = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                   for _, c, m in reader.iter_messages(log_time_order=True)]
+        channels = reader.get_summary().channels
+        assert statistics.channel_message_counts == {
+            i: keys[c.topic] for i, c in channels.items()}
+        assert [r.name for r in reader.iter_metadata()] == ["scenario", "run", "versions"]
+    assert [log for _, log, *_ in by_time] == sorted(log for _, log, *_ in by_time)
+    assert Counter(by_time) == Counter(expected)
+    assert [(channels[c].topic, *rest) for c, *rest in in_file] == expected
+    with path.open("rb") as stream:
+        linear = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                  for _, c, m in NonSeekingReader(stream, validate_crcs=True).iter_messages()]
+    assert linear == expected
+
+
 # -- report = run ----------------------------------------------------------------------------------
 
 
@@ -411,3 +539,79 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
     complete_states = [r.message.seq for r in RecordingScan(stopped_file)
                        if r.key == f"teleop/{pair}/master/state"]
     assert complete_states == list(range(complete_states[0], complete_states[0] + len(complete_states)))
+
+
+def _sample(key: str, payload: bytes) -> SimpleNamespace:
+    """What the recorder reads of a zenoh sample: its key and its payload."""
+    return SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: payload))
+
+
+STATE = MasterState(seq=0, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0, operator_force_N=0.0,
+                    feedback_force_N=0.0, reference_m=0.0)
+
+
+def test_the_recorder_queues_samples_then_records_the_valid_ones_in_arrival_order(tmp_path) -> None:
+    path = tmp_path / "recorder.mcap"
+    status = Status(
+        seq=7, mono_ns=70, wall_ns=0, station="master", state="waiting", sched_fifo=False, ticks=0,
+        deadline_misses=0, lateness_p50_us=0.0, lateness_p99_us=0.0, lateness_max_us=0.0,
+        lateness_histogram=[], accepted=0, rejected={}, latency_p50_ms=math.nan, latency_p99_ms=math.inf,
+        clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=[])
+    state_key = "teleop/p/master/state"
+    samples = [
+        (state_key, encode(msgspec.structs.replace(STATE, seq=1, mono_ns=10))),
+        (state_key, b"\xc1 not MessagePack"),
+        (state_key, encode(msgspec.structs.replace(STATE, seq=2, schema_version=SCHEMA_VERSION + 1))),
+        ("teleop/p/master/status", encode(status)),  # non-finite numbers are data: recorded
+        ("teleop/p/no/such/stream", encode(STATE)),
+        ("teleop/other/master/state", encode(STATE)),
+        (state_key, encode(msgspec.structs.replace(STATE, seq=3, mono_ns=30))),
+    ]
+    sink = McapSink(path, paper(), mode="realtime", pair="p")
+    recorder = Recorder(sink, "p")
+    before_ns = time.monotonic_ns()
+    for key, payload in samples:
+        recorder.on_sample(_sample(key, payload))
+    after_ns = time.monotonic_ns()
+    assert sink.messages_written == 0  # the callback only queues
+    assert recorder.drain() == len(samples) and recorder.drain() == 0
+    recorder.stopping = True
+    recorder.on_sample(_sample(state_key, encode(msgspec.structs.replace(STATE, seq=4))))
+    assert recorder.drain() == 0  # nothing is queued once stopping
+    sink.close()
+    back = list(RecordingScan(path))
+    assert [(r.key, r.message.seq, r.publish_time_ns, r.sequence) for r in back] == [
+        (state_key, 1, 10, 1), ("teleop/p/master/status", 7, 70, 7), (state_key, 3, 30, 3)]
+    log_times = [r.log_time_ns for r in back]
+    assert before_ns <= log_times[0] < log_times[1] < log_times[2] <= after_ns  # the arrival times
+    assert math.isnan(back[1].message.latency_p50_ms) and math.isnan(back[1].message.latency_p99_ms)
+    assert recorder.skipped == {
+        state_key: {MALFORMED: 1, WRONG_VERSION: 1},
+        "teleop/p/no/such/stream": {UNKNOWN_KEY: 1},
+        "teleop/other/master/state": {UNKNOWN_KEY: 1},
+    }
+
+
+def test_the_recorder_counts_keys_past_the_channel_limit_instead_of_failing(tmp_path, monkeypatch) -> None:
+    # MCAP numbers channels with a uint16; a peer inventing link/... keys must not stop the recording.
+    monkeypatch.setattr(recorder_module, "MAX_CHANNELS", 2)
+    decision = LinkDecision(seq=0, mono_ns=0, wall_ns=0, direction="master_to_slave", message_seq=0,
+                            sent_ns=0, delivered_ns=0, dropped=False)
+    keys = [f"teleop/p/link/invented/{i}" for i in range(4)]
+    with McapSink(tmp_path / "keys.mcap", paper(), mode="realtime", pair="p") as sink:
+        recorder = Recorder(sink, "p")
+        for key in keys * 2:
+            recorder.on_sample(_sample(key, encode(decision)))
+        recorder.drain()
+    assert sink.counts == {keys[0]: 2, keys[1]: 2}
+    assert recorder.skipped == {keys[2]: {TOO_MANY_KEYS: 2}, keys[3]: {TOO_MANY_KEYS: 2}}
+
+
+def test_a_chunk_closes_100_ms_after_its_oldest_message_arrived_however_long_it_was_queued(tmp_path) -> None:
+    path = tmp_path / "queued.mcap"
+    with McapSink(path, paper(), mode="realtime", pair="p") as sink:
+        arrived_ns = time.monotonic_ns() - 95_000_000  # queued for 95 ms before the writer got to it
+        sink.write_many([("teleop/p/master/state", STATE, arrived_ns)], received_ns=arrived_ns)
+        # Due at once: the next poll (FLUSH_POLL_NS later) would be past 100 ms since the arrival.
+        assert sink.flush_if_due()
+        assert [r.log_time_ns for r in RecordingScan(path)] == [arrived_ns]
