@@ -127,6 +127,10 @@ class RunProcesses:
         """The newest process of that name."""
         return next((c for c in reversed(self.children) if c.name == name), None)
 
+    def _running(self, name: str) -> _Child | None:
+        child = self.child(name)
+        return child if child is not None and child.proc.poll() is None else None
+
     def spawn(self, name: str, module: str, args: list[str], wait_ready: bool) -> _Child:
         """Start a process; one started with ``wait_ready`` must print ``ready`` (see :meth:`ready`)."""
         self._commands[name] = (module, args)
@@ -187,8 +191,8 @@ class RunProcesses:
         str
             What was done.
         """
-        child = self.child(name)
-        if child is None or child.proc.poll() is not None:
+        child = self._running(name)
+        if child is None:
             return f"{name} not running, not killed"
         if expected:
             self.expected_exits.add(name)
@@ -227,8 +231,8 @@ class RunProcesses:
         str
             What was done.
         """
-        child = self.child(name)
-        if child is None or child.proc.poll() is not None:
+        child = self._running(name)
+        if child is None:
             return f"{name} not running, not signalled"
         child.proc.send_signal(signum)
         return f"sent {signal.Signals(signum).name} to the {name}"
