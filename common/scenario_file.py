@@ -48,9 +48,8 @@ def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
     """Split a msgspec validation error into (dotted key, reason)."""
     text = str(error)
     match = _MSGSPEC_PATH.match(text)
-    if not match:
-        return "", text
-    reason, key = match["reason"], _dotted(match["path"])
+    # At the top level msgspec names no path.
+    reason, key = (match["reason"], _dotted(match["path"])) if match else (text, "")
     unknown = _UNKNOWN_FIELD.match(reason)
     prefixed = _FIELD_PREFIX.match(reason)
     if unknown:

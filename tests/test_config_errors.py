@@ -24,6 +24,7 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
 
 FILE_CASES = [
     ("unknown key", "K2 = 1.0", "K2 = 1.0\nK9 = 3.0", "controller.K9", "unknown key"),
+    ("unknown top-level key", "seed = 0", "seed = 0\nsede = 1", "sede", "unknown key"),
     ("wrong type", "K2 = 1.0", 'K2 = "stiff"', "controller.K2", "Expected `float`, got `str`"),
     ("zero slave mass", "slave_mass_kg = 1.0", "slave_mass_kg = 0.0", "plant.slave_mass_kg", "> 0.0"),
     ("negative master mass", "master_mass_kg = 1.0", "master_mass_kg = -1.0", "plant.master_mass_kg",
