@@ -48,7 +48,6 @@ from common.loop_analysis import (
 from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, theorem2
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
-from scenarios.offline import run_offline
 from scenarios.summary import summarize
 
 EXIT_CERTIFIED, EXIT_NOT_CERTIFIED, EXIT_BAD_INPUT = 0, 1, 2
@@ -188,6 +187,8 @@ def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: in
                  other: msgspec.structs.replace(getattr(link, other), delay_ms=0.0)})
     run_scenario = msgspec.structs.replace(with_changes(scenario, slave_mass_kg=mass_kg), link=new_link)
     start = time.perf_counter()
+    from scenarios.offline import run_offline  # the analysis alone needs no simulation
+
     run = run_offline(run_scenario)
     summary = summarize(run.trace, run_scenario, "offline")
     return {

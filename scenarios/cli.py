@@ -19,7 +19,6 @@ from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from scenarios.certify import add_certify_parser
 from scenarios.faults import add_faults_parser
-from scenarios.offline import run_offline
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
 from scenarios.recording import McapSink, RecordingError, read_recording
@@ -83,6 +82,8 @@ def command_run(args: argparse.Namespace) -> int:
     except OSError as error:
         return _error(f"--out {out}: cannot create recording.mcap: {error.strerror}")
     try:
+        from scenarios.offline import run_offline  # a real-time run does not need the simulator
+
         run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
     finally:
         recorder.close()  # also after an error: what was recorded stays readable

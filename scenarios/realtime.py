@@ -41,11 +41,14 @@ GRACE_S = 30.0
 #: How long a process may take to stop after SIGTERM before it is killed.
 STOP_TIMEOUT_S = 10.0
 POLL_S = 0.05
-#: How long the slave and the recorder keep going after the master's last message.
-SETTLE_S = 0.2
-#: The processes, in the order they are stopped: the stations first (they print their final
-#: statistics), then the emulator, then the recorder, so that the recording sees everything.
-STOP_ORDER = ("master", "slave", "link emulator", "recorder", "cpu hog")
+#: How long the slave and the recorder keep going after the master exits (which it does 0.1 s after
+#: its last message, runtime.station.LINGER_S): by then the slave has answered the last master tick.
+SETTLE_S = 0.05
+#: The processes, in the stages they are stopped in: the stations first (they print their final
+#: statistics), then the emulator, then the recorder, so that the recording sees everything. The
+#: processes of a stage are stopped together.
+STOP_STAGES = (("master", "slave", "cpu hog"), ("link emulator",), ("recorder",))
+STOP_ORDER = tuple(name for stage in STOP_STAGES for name in stage)
 #: A process that spins on one core (the fault suite's CPU hog); it pins itself to the core it is given.
 _HOG = "import os, sys; os.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True: pass"
 
@@ -282,21 +285,25 @@ class RunProcesses:
 
     def stop(self, child: _Child) -> None:
         """Stop one process: SIGTERM, then SIGKILL after :data:`STOP_TIMEOUT_S`."""
-        if child.proc.poll() is None:
-            child.proc.send_signal(signal.SIGTERM)
+        self._stop_together([child])
+
+    def _stop_together(self, children: Sequence[_Child]) -> None:
+        for child in children:
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for child in children:
             try:
-                child.proc.wait(timeout=STOP_TIMEOUT_S)
+                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 child.proc.kill()
                 child.proc.wait()
-        child.log.close()
+            child.log.close()
 
     def stop_all(self) -> None:
-        """Stop every process, in :data:`STOP_ORDER`."""
-        for name in STOP_ORDER:
-            for child in self.children:
-                if child.name == name:
-                    self.stop(child)
+        """Stop every process, stage by stage (:data:`STOP_STAGES`)."""
+        for stage in STOP_STAGES:
+            self._stop_together([c for c in self.children if c.name in stage])
 
 
 def run_realtime(

@@ -5,11 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # no display on the stations' hosts or in CI
-
-import matplotlib.pyplot as plt
 import numpy as np
 
 from scenarios.trace import Trace
@@ -47,6 +42,12 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
         The PNG to write.
     """
     t = trace.time_s
+    # matplotlib takes 0.4 s to import: only runs that draw a report pay for it.
+    import matplotlib
+
+    matplotlib.use("Agg")  # no display on the stations' hosts or in CI
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(5, 1, figsize=(11, 14), constrained_layout=True)
     verdict = "stable" if summary["stable"] else f"UNSTABLE (diverged at {summary['diverged_at_s']} s)"
     fig.suptitle(
