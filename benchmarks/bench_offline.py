@@ -3,6 +3,9 @@
 Prints, for this machine and this run:
 - the cost of one slave-core tick and one master-core tick, in microseconds (median of repeats);
 - the wall time of the paper example offline (10 s at 1 kHz) and its ratio to real time;
+- the offline sweep throughput: a grid of ``--sweep-runs`` runs of the paper example over K2 and the
+  slave's mass through ``teleop-scenario sweep``'s own code on every core, in simulated seconds per
+  wall-clock second (issue 4's target: 2000x on 2 cores), against the single run's rate times the cores;
 - as a baseline measured in the same run, the cost of one bare 2x18 numpy matrix-vector product, so
   that figures from different machines can be compared.
 
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -21,6 +25,7 @@ import numpy as np
 from common.scenario_file import load_scenario
 from master_station.core import MasterCore
 from scenarios.offline import run_offline
+from scenarios.sweep import default_jobs, run_sweep
 from slave_station.core import SlaveCore
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
@@ -39,6 +44,8 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=5, help="repeats of each measurement (default 5)")
     parser.add_argument("--ticks", type=int, default=20000, help="ticks per core measurement (default 20000)")
+    parser.add_argument("--sweep-runs", type=int, default=16,
+                        help="runs of the sweep measurement (default 16)")
     args = parser.parse_args()
     scenario = load_scenario(PAPER)
 
@@ -69,6 +76,20 @@ def main() -> None:
     print(f"offline paper example, {scenario.duration_s:g} s at {scenario.timing.rate_hz:g} Hz: "
           f"{wall:.3f} s wall, {scenario.duration_s / wall:.0f}x real time "
           f"({wall / scenario.ticks * 1e6:.1f} us per tick, both stations and messages)")
+
+    jobs = default_jobs()
+    masses = [f"{m:g}" for m in np.geomspace(0.2, 5.0, max(1, args.sweep_runs // 4))]
+    sets = [f"controller.K2={','.join(['0.5', '1', '2', '4'][:min(4, args.sweep_runs)])}",
+            f"plant.slave_mass_kg={','.join(masses)}"]
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        rows = run_sweep(PAPER, sets, Path(out), jobs)
+        sweep_wall = time.perf_counter() - start
+    simulated = len(rows) * scenario.duration_s
+    print(f"offline sweep, {len(rows)} runs of {scenario.duration_s:g} s on {jobs} workers: "
+          f"{sweep_wall:.2f} s wall, "
+          f"{simulated / sweep_wall:.0f}x real time in aggregate (target 2000x; {jobs} x the single run: "
+          f"{jobs * scenario.duration_s / wall:.0f}x)")
 
 
 if __name__ == "__main__":

@@ -95,6 +95,7 @@ def grid(sets: Sequence[str]) -> tuple[list[str], list[list[str]]]:
 
 def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     """One offline run in a worker: its summary, or its error."""
+    from common.loop_analysis import single_threaded_blas
     from scenarios.offline import run_offline
     from scenarios.summary import summarize, write_summary
 
@@ -103,7 +104,10 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     except ConfigError as error:
         return {"error": str(error)}
     try:
-        run = run_offline(scenario)
+        # One BLAS thread per worker: with one worker per core, OpenBLAS's own threads only fight over
+        # the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
+        with single_threaded_blas():
+            run = run_offline(scenario)
         summary = summarize(run.trace, scenario, "offline")
         Path(out).mkdir(parents=True, exist_ok=True)
         write_summary(summary, Path(out) / "summary.json")
