@@ -215,7 +215,12 @@ class _McapFile:
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        # The chunk indexes go to the summary at the end. Kept as the records' bytes: as objects they
+        # cost some 2 kB a chunk, 10 MB in a 10 minute recording at 10 chunks a second.
+        self._chunk_index_records = bytearray()
+        self._chunk_count = 0
+        self._start_time: int | None = None
+        self._end_time = 0
         self._message_counts: Counter[int] = Counter()  # of the chunks written, per channel id
         # The open chunk: its records, per channel its index entries as flat (log time, offset) pairs
         # (empty while it holds no message), and its earliest log time.
@@ -233,7 +238,7 @@ class _McapFile:
     @property
     def chunk_count(self) -> int:
         """How many chunks were written."""
-        return len(self._chunk_indexes)
+        return self._chunk_count
 
     def messages_per_topic(self) -> Counter[str]:
         """How many messages were added, per channel topic (the open chunk's included)."""
@@ -325,10 +330,13 @@ class _McapFile:
             self._message_counts[channel_id] += len(entries) // 2
         self._stream.write(chunk)
         self._stream.write(indexes)
-        self._chunk_indexes.append(ChunkIndex(
+        self._chunk_index_records += _record_bytes(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
             chunk_length=len(chunk), message_index_offsets=index_offsets, message_index_length=len(indexes),
             compression="zstd", compressed_size=len(compressed), uncompressed_size=len(records)))
+        self._chunk_count += 1
+        self._start_time = start if self._start_time is None else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
         self._records.clear()
         self._message_indexes.clear()
 
@@ -344,23 +352,24 @@ class _McapFile:
         summary_start = self._stream.tell()
         summary = bytearray()
         offsets: list[SummaryOffset] = []
-        chunks = self._chunk_indexes
         statistics = Statistics(
             message_count=sum(self._message_counts.values()), schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0,
-            metadata_count=len(self._metadata_indexes), chunk_count=len(chunks),
-            message_start_time=min((c.message_start_time for c in chunks), default=0),
-            message_end_time=max((c.message_end_time for c in chunks), default=0),
+            metadata_count=len(self._metadata_indexes), chunk_count=self._chunk_count,
+            message_start_time=self._start_time or 0, message_end_time=self._end_time,
             channel_message_counts=dict(self._message_counts))
-        groups: list[tuple[Opcode, list[Any]]] = [
+        groups: list[tuple[Opcode, list[Any] | bytearray]] = [
             (Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
-            (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, chunks),
+            (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_index_records),
             (Opcode.METADATA_INDEX, self._metadata_indexes)]
         for opcode, records in groups:
             if records:
                 group_start = len(summary)
-                for record in records:
-                    summary += _record_bytes(record)
+                if isinstance(records, bytearray):
+                    summary += records
+                else:
+                    for record in records:
+                        summary += _record_bytes(record)
                 offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
                                              group_length=len(summary) - group_start))
         summary_offset_start = summary_start + len(summary)
