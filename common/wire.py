@@ -73,14 +73,17 @@ class WireDecoder(Generic[M]):
     ----------
     kind : type
         The message struct expected on the key.
+    require_finite : bool
+        Refuse a message with a NaN or an infinity (``non_finite``), as a station must. An observer (the
+        recorder, a test's collector) records them: a Status has NaN latencies while no input arrives.
     """
 
-    def __init__(self, kind: type[M]) -> None:
+    def __init__(self, kind: type[M], require_finite: bool = True) -> None:
         self.kind = kind
         self._decoder = msgspec.msgpack.Decoder(kind)
         self._floats = [
             f.name for f in msgspec.structs.fields(kind) if f.type is float  # type: ignore[arg-type]
-        ]
+        ] if require_finite else []
 
     def decode(self, payload: bytes) -> M | str:
         """Decode one payload.

@@ -30,7 +30,6 @@ import time
 from collections import Counter, defaultdict, deque
 from pathlib import Path
 
-import msgspec
 import zenoh
 
 from common.messages import (
@@ -38,7 +37,7 @@ from common.messages import (
     stream_type,
 )
 from common.scenario_file import ConfigError, load_scenario
-from common.wire import NON_FINITE, WireDecoder
+from common.wire import WireDecoder
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 from scenarios.recording import FLUSH_POLL_NS, MAX_CHANNELS, McapSink
@@ -49,20 +48,6 @@ EXIT_OK, EXIT_BAD_INPUT = 0, 2
 #: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
 UNKNOWN_KEY = "unknown_key"
 TOO_MANY_KEYS = "too_many_keys"
-
-
-class _KeyDecoder:
-    """The checking decoder of one key, and a plain one for messages that are only non-finite."""
-
-    def __init__(self, kind: type[Message]) -> None:
-        self.checked: WireDecoder[Message] = WireDecoder(kind)
-        self.plain = msgspec.msgpack.Decoder(kind)
-
-    def decode(self, payload: bytes) -> Message | str:
-        decoded = self.checked.decode(payload)
-        if decoded == NON_FINITE:
-            return self.plain.decode(payload)
-        return decoded
 
 
 class Recorder:
@@ -82,19 +67,19 @@ class Recorder:
         self.stopping = False
         # A deque, because zenoh's threads append while the main thread pops (both atomic in CPython).
         self._queue: deque[tuple[str, bytes, int]] = deque()
-        self._decoders: dict[str, _KeyDecoder | str] = {}
+        self._decoders: dict[str, WireDecoder[Message] | str] = {}
         self._recorded_keys = 0
         self.skipped: defaultdict[str, Counter[str]] = defaultdict(Counter)
 
-    def _decoder(self, key: str) -> _KeyDecoder | str:
+    def _decoder(self, key: str) -> WireDecoder[Message] | str:
         """The decoder of a key seen for the first time, or why it is not recorded."""
         kind = stream_type(key[len(self.prefix):]) if key.startswith(self.prefix) else None
         if kind is None:
-            decoder: _KeyDecoder | str = UNKNOWN_KEY
+            decoder: WireDecoder[Message] | str = UNKNOWN_KEY
         elif self._recorded_keys >= MAX_CHANNELS:
             decoder = TOO_MANY_KEYS
         else:
-            decoder = _KeyDecoder(kind)
+            decoder = WireDecoder(kind, require_finite=False)
             self._recorded_keys += 1
         self._decoders[key] = decoder
         return decoder

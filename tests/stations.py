@@ -30,7 +30,8 @@ from common.messages import (
 )
 from common.wire import WireDecoder
 
-DECODERS = {name: WireDecoder(kind) for name, kind in STREAM_TYPES.items()}
+#: As the recorder decodes: a Status with NaN latencies (no input in its window) is data, not garbage.
+DECODERS = {name: WireDecoder(kind, require_finite=False) for name, kind in STREAM_TYPES.items()}
 
 
 class Processes:

@@ -72,7 +72,9 @@ def _observe(pair: str, config_file: str) -> None:
     from common.messages import MasterState, SlaveFeedback, SlaveTruth, Status
     from common.wire import WireDecoder
 
-    decoders = {"master/status": WireDecoder(Status), "slave/status": WireDecoder(Status),
+    # A Status carries NaN latencies while its station receives nothing: it is data, not garbage.
+    decoders = {"master/status": WireDecoder(Status, require_finite=False),
+                "slave/status": WireDecoder(Status, require_finite=False),
                 "master/state": WireDecoder(MasterState), "slave/feedback": WireDecoder(SlaveFeedback),
                 "slave/truth": WireDecoder(SlaveTruth)}
     lock = threading.Lock()
