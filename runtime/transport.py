@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -136,6 +137,33 @@ def deepen_tx_queues(config: zenoh.Config) -> None:
         key = f"{_TX_QUEUE_KEY}/{queue}"
         if json.loads(config.get_json(key)) == default[queue]:
             config.insert_json5(key, str(TX_QUEUE_BATCHES))
+
+
+def peer_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """A peer session on given endpoints, with no scouting.
+
+    How the runner's own processes and the tests' observers and attackers meet the stations.
+
+    Parameters
+    ----------
+    listen, connect : sequence of str
+        Endpoints, e.g. ``tcp/127.0.0.1:7447``.
+
+    Returns
+    -------
+    zenoh.Config
+        Multicast scouting and gossip off, the transmission queues as the stations have them.
+    """
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    deepen_tx_queues(config)
+    return config
 
 
 def _check_nesting(path: str) -> None:

@@ -45,7 +45,7 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder, encode
 from runtime.signals import stop_on_signals
-from runtime.transport import StreamClass, declare_publisher, deepen_tx_queues, open_session
+from runtime.transport import StreamClass, declare_publisher, open_session, peer_config
 from scenarios.link import LinkModel, link_from_config
 
 #: The streams each direction carries, with their message type and QoS class; the first is the control
@@ -137,13 +137,7 @@ class _Stream:
 
 
 def _session(endpoint: str, listen: bool) -> zenoh.Session:
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("listen/endpoints" if listen else "connect/endpoints", f'["{endpoint}"]')
-    deepen_tx_queues(config)
-    return open_session(config)
+    return open_session(peer_config(listen=[endpoint]) if listen else peer_config(connect=[endpoint]))
 
 
 def run(scenario: Scenario, pair: str, master_side: str, slave_side: str, record: str | None,

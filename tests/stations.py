@@ -29,6 +29,7 @@ from common.messages import (
     Status,
 )
 from common.wire import WireDecoder
+from runtime.transport import peer_config
 
 #: As the recorder decodes: a Status with NaN latencies (no input in its window) is data, not garbage.
 DECODERS = {name: WireDecoder(kind, require_finite=False) for name, kind in STREAM_TYPES.items()}
@@ -107,13 +108,8 @@ class Collector:
 @contextmanager
 def collector(pair: str, port: int) -> Iterator[Collector]:
     """Listen on ``port`` (the stations connect to it, so it sees them from their first message)."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{port}"]')
     sink = Collector()
-    with zenoh.open(config) as session:
+    with zenoh.open(peer_config(listen=[f"tcp/127.0.0.1:{port}"])) as session:
         session.declare_subscriber(f"teleop/{pair}/**", lambda sample: sink.on_sample(pair, sample))
         yield sink
 

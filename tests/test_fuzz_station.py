@@ -66,7 +66,7 @@ from common.wire import (
     WRONG_VERSION,
     WireDecoder,
 )
-from runtime.transport import free_loopback_port
+from runtime.transport import free_loopback_port, peer_config
 from tests.conftest import SCENARIOS
 from tests.stations import Processes, station_args
 from tests.test_fuzz_wire import CATEGORIES, SEEDS, Fuzz, decoder, hostile
@@ -140,16 +140,8 @@ class Listener:
 
 
 def _session(listen: int | None = None, connect: tuple[int, ...] = ()) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    if listen is not None:
-        config.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{listen}"]')
-    if connect:
-        config.insert_json5("connect/endpoints", msgspec.json.encode(
-            [f"tcp/127.0.0.1:{port}" for port in connect]).decode())
-    return config
+    return peer_config(listen=[] if listen is None else [f"tcp/127.0.0.1:{listen}"],
+                       connect=[f"tcp/127.0.0.1:{port}" for port in connect])
 
 
 @contextmanager

@@ -14,6 +14,7 @@ import zenoh
 from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH, MasterState, key
 from common.wire import encode
 from runtime.transport import free_loopback_port as free_port
+from runtime.transport import peer_config
 from tests.conftest import SCENARIOS
 from tests.stations import Processes, collector, station_args
 
@@ -144,12 +145,8 @@ def test_hostile_messages_are_counted_and_ignored(processes) -> None:
             # A replay of an old message of the live epoch: behind the stream.
             "out_of_order": [good],
         }
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{slave_port}"]')
         before = sink.latest_status("slave").rejected
-        with zenoh.open(config) as attacker:
+        with zenoh.open(peer_config(connect=[f"tcp/127.0.0.1:{slave_port}"])) as attacker:
             publisher = attacker.declare_publisher(key(pair, MASTER_STATE))
             time.sleep(0.5)
             for payloads in hostile.values():
