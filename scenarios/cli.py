@@ -39,6 +39,9 @@ def _describe(summary: dict[str, Any], wall_s: float) -> str:
     verdict = "stable" if summary["stable"] else f"UNSTABLE, diverged at t = {summary['diverged_at_s']} s"
     if not summary["completed"]:
         verdict += " (run not completed)"
+    if summary.get("master_restarts"):
+        verdict += (f"; the master restarted {summary['master_restarts']} time(s): the figures are its "
+                    "last run's")
     speed = f", {summary['duration_s'] / wall_s:.0f}x real time" if wall_s > 0 else ""
     return "\n".join([
         f"{summary['scenario']} ({summary['mode']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"

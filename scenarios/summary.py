@@ -53,6 +53,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         "stable": unstable is None,
         "completed": bool(len(trace) and trace.tick[-1] == n),
         "samples": len(trace),
+        "master_restarts": trace.master_epochs - 1,
         "diverged_at_s": None if unstable is None else float(trace.time_s[unstable]),
         "ticks": n,
         "feedback": scenario.controller.feedback,

@@ -5,11 +5,13 @@ messages a run published (:class:`TraceBuilder` is a :class:`scenarios.sink.Mess
 later from a recording of the same messages is therefore the same as the one the run wrote.
 
 The grid is the master's: for each master tick k, the last state the master published with that tick
-(the master as it truly was at t_k). The slave's signals are taken at the same instant on the common
-monotonic clock: positions, velocities and F_E interpolated linearly between the slave's samples, the
-held estimate and the phase as they last were (they are piecewise constant). The estimate error is
-taken from one slave sample, as the slave had it at its own tick. In the offline runtime both
-stations sample the same instants, so this is exact; in real time on one host both use the same clock.
+(the master as it truly was at t_k). A master that was restarted (a new epoch, its ticks from 0 again)
+ran the scenario twice: the trace is the last run's, and says how many there were. The slave's signals
+are taken at the same instant on the common monotonic clock: positions, velocities and F_E interpolated
+linearly between the slave's samples, the held estimate and the phase as they last were (they are
+piecewise constant). The estimate error is taken from one slave sample, as the slave had it at its own
+tick. In the offline runtime both stations sample the same instants, so this is exact; in real time on
+one host both use the same clock.
 """
 
 from __future__ import annotations
@@ -67,6 +69,8 @@ class Trace:
     instantaneous_estimate_N: np.ndarray
     phase: np.ndarray
     links: dict[str, LinkRecord]
+    #: How many master epochs (starts of the master) the messages came from; the trace is the last one's.
+    master_epochs: int = 1
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -82,7 +86,8 @@ _HELD = ("held_estimate_N", "phase")
 class TraceBuilder:
     """Collects master states, slave truth and link decisions, joined on the tick (sequence) number."""
 
-    _master: dict[int, MasterState] = field(default_factory=dict)
+    #: Per master epoch, in the order they first appeared, its states by tick.
+    _master: dict[int, dict[int, MasterState]] = field(default_factory=dict)
     _truth: list[SlaveTruth] = field(default_factory=list)
     _decisions: dict[str, list[LinkDecision]] = field(default_factory=lambda: {d: [] for d in DIRECTIONS})
 
@@ -100,7 +105,7 @@ class TraceBuilder:
             When it was seen.
         """
         if isinstance(message, MasterState):
-            self._master[message.tick] = message
+            self._master.setdefault(message.epoch, {})[message.tick] = message
         elif isinstance(message, SlaveTruth):
             self._truth.append(message)
         elif isinstance(message, LinkDecision) and key.endswith(f"link/{message.direction}"):
@@ -119,7 +124,8 @@ class TraceBuilder:
         """
         truth = sorted(self._truth, key=lambda m: m.mono_ns)
         truth_ns = np.array([m.mono_ns for m in truth], dtype=np.int64)
-        master = [self._master[k] for k in sorted(self._master)]
+        last_run = list(self._master.values())[-1] if self._master else {}
+        master = [last_run[k] for k in sorted(last_run)]
         master = [m for m in master if truth and truth_ns[0] <= m.mono_ns <= truth_ns[-1]]
         master_ns = np.array([m.mono_ns for m in master], dtype=np.int64)
         before, after, weight = _bracket(truth_ns, master_ns)
@@ -170,6 +176,7 @@ class TraceBuilder:
             instantaneous_estimate_N=s["instantaneous_estimate_N"],
             phase=s["phase"],
             links=links,
+            master_epochs=max(1, len(self._master)),
         )
 
 

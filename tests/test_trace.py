@@ -1,0 +1,52 @@
+"""The trace that summaries are computed from: joined on the master's ticks, one master run at a time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.messages import MasterState, SlaveTruth
+from scenarios.summary import summarize
+from scenarios.trace import TraceBuilder
+from tests.conftest import paper
+
+MS = 1_000_000
+
+
+def _master(epoch: int, tick: int, at_ns: int, x_m: float) -> MasterState:
+    return MasterState(epoch=epoch, seq=tick, mono_ns=at_ns, wall_ns=0, position_m=x_m, velocity_m_per_s=0.0,
+                       operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0, tick=tick)
+
+
+def _truth(seq: int, at_ns: int, x_m: float) -> SlaveTruth:
+    return SlaveTruth(epoch=9, seq=seq, mono_ns=at_ns, wall_ns=0, environment_force_N=0.0,
+                      slave_position_m=x_m, slave_velocity_m_per_s=0.0, instantaneous_estimate_N=0.0,
+                      held_estimate_N=0.0, phase=2)
+
+
+def test_a_restarted_master_is_traced_by_its_last_run_only() -> None:
+    builder = TraceBuilder()
+    # The slave sits at 0.1 m throughout; the first master run (ticks 0-99) at 0.3 m, then after a
+    # restart the second (ticks 0-49, later in time) at 0.2 m. The same tick numbers occur twice.
+    for k in range(300):
+        builder.write("teleop/p/slave/truth", _truth(k, k * MS, 0.1), k * MS)
+    for k in range(100):
+        builder.write("teleop/p/master/state", _master(1, k, k * MS, 0.3), k * MS)
+    for k in range(50):
+        builder.write("teleop/p/master/state", _master(2, k, (200 + k) * MS, 0.2), (200 + k) * MS)
+    trace = builder.trace()
+    assert trace.master_epochs == 2 and len(trace) == 50
+    assert np.all(trace.master_position_m == 0.2)
+    assert np.allclose(trace.master_position_m - trace.slave_position_m, 0.1)
+    summary = summarize(trace, paper("duration_s=0.05"), "realtime")
+    assert summary["master_restarts"] == 1 and summary["tracking_rmse_m"] == pytest.approx(0.1)
+
+
+def test_one_master_run_is_one_epoch() -> None:
+    builder = TraceBuilder()
+    for k in range(10):
+        builder.write("teleop/p/slave/truth", _truth(k, k * MS, 0.0), k * MS)
+        builder.write("teleop/p/master/state", _master(1, k, k * MS, 0.0), k * MS)
+    trace = builder.trace()
+    assert trace.master_epochs == 1 and len(trace) == 10
+    assert summarize(trace, paper("duration_s=0.01"), "offline")["master_restarts"] == 0
