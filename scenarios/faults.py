@@ -116,8 +116,8 @@ class FaultCase:
     step: str | None = None
     step_ms: float = 0.0
     kills_recorder: bool = False
-    injected: Injected = field(
-        default=lambda evidence, run: (True, ""))
+    #: How the fault shows it happened: every case must say (a fault that did nothing passes the rest).
+    injected: Injected = field(kw_only=True)
 
 
 def _decisions(reason: str, least: int = 1) -> Injected:
