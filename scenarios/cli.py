@@ -41,7 +41,7 @@ def _describe(summary: dict[str, Any], wall_s: float) -> str:
         verdict += " (run not completed)"
     if summary.get("master_restarts"):
         verdict += (f"; the master restarted {summary['master_restarts']} time(s): the figures are its "
-                    "last run's")
+                    "longest run's")
     speed = f", {summary['duration_s'] / wall_s:.0f}x real time" if wall_s > 0 else ""
     return "\n".join([
         f"{summary['scenario']} ({summary['mode']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"

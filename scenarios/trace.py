@@ -6,12 +6,14 @@ later from a recording of the same messages is therefore the same as the one the
 
 The grid is the master's: for each master tick k, the last state the master published with that tick
 (the master as it truly was at t_k). A master that was restarted (a new epoch, its ticks from 0 again)
-ran the scenario twice: the trace is the last run's, and says how many there were. The slave's signals
-are taken at the same instant on the common monotonic clock: positions, velocities and F_E interpolated
-linearly between the slave's samples, the held estimate and the phase as they last were (they are
-piecewise constant). The estimate error is taken from one slave sample, as the slave had it at its own
-tick. In the offline runtime both stations sample the same instants, so this is exact; in real time on
-one host both use the same clock.
+ran the scenario twice: the trace is the longest run's (the last of equals), and says how many runs of
+at least :data:`MIN_RUN_STATES` states there were; a stray or forged state of another epoch is no run.
+
+The slave's signals are taken at the same instant on the common monotonic clock: positions, velocities
+and F_E interpolated linearly between the slave's samples, the held estimate and the phase as they last
+were (they are piecewise constant). The estimate error is taken from one slave sample, as the slave had
+it at its own tick. In the offline runtime both stations sample the same instants, so this is exact; in
+real time on one host both use the same clock.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import numpy as np
 from common.messages import LinkDecision, MasterState, Message, SlaveTruth
 
 DIRECTIONS = ("master_to_slave", "slave_to_master")
+#: The fewest master states of one epoch that count as a run of the master (0.1 s at 1 kHz).
+MIN_RUN_STATES = 100
 
 
 @dataclass(frozen=True)
@@ -69,7 +73,7 @@ class Trace:
     instantaneous_estimate_N: np.ndarray
     phase: np.ndarray
     links: dict[str, LinkRecord]
-    #: How many master epochs (starts of the master) the messages came from; the trace is the last one's.
+    #: How many runs of the master (epochs of at least MIN_RUN_STATES states) the messages came from.
     master_epochs: int = 1
 
     def __len__(self) -> int:
@@ -124,8 +128,10 @@ class TraceBuilder:
         """
         truth = sorted(self._truth, key=lambda m: m.mono_ns)
         truth_ns = np.array([m.mono_ns for m in truth], dtype=np.int64)
-        last_run = list(self._master.values())[-1] if self._master else {}
-        master = [last_run[k] for k in sorted(last_run)]
+        runs = list(self._master.values())
+        # The longest run, the last of equals (max keeps the first maximum: search from the end).
+        chosen = max(reversed(runs), key=len) if runs else {}
+        master = [chosen[k] for k in sorted(chosen)]
         master = [m for m in master if truth and truth_ns[0] <= m.mono_ns <= truth_ns[-1]]
         master_ns = np.array([m.mono_ns for m in master], dtype=np.int64)
         before, after, weight = _bracket(truth_ns, master_ns)
@@ -176,7 +182,7 @@ class TraceBuilder:
             instantaneous_estimate_N=s["instantaneous_estimate_N"],
             phase=s["phase"],
             links=links,
-            master_epochs=max(1, len(self._master)),
+            master_epochs=max(1, sum(len(run) >= MIN_RUN_STATES for run in runs)),
         )
 
 

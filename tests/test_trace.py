@@ -24,22 +24,34 @@ def _truth(seq: int, at_ns: int, x_m: float) -> SlaveTruth:
                       held_estimate_N=0.0, phase=2)
 
 
-def test_a_restarted_master_is_traced_by_its_last_run_only() -> None:
+def test_a_restarted_master_is_traced_by_its_longest_run_only() -> None:
     builder = TraceBuilder()
-    # The slave sits at 0.1 m throughout; the first master run (ticks 0-99) at 0.3 m, then after a
-    # restart the second (ticks 0-49, later in time) at 0.2 m. The same tick numbers occur twice.
-    for k in range(300):
+    # The slave sits at 0.1 m throughout; the first master run (ticks 0-119) at 0.3 m, then after a
+    # restart the second (ticks 0-149, later in time) at 0.2 m. The same tick numbers occur twice.
+    for k in range(400):
         builder.write("teleop/p/slave/truth", _truth(k, k * MS, 0.1), k * MS)
-    for k in range(100):
+    for k in range(120):
         builder.write("teleop/p/master/state", _master(1, k, k * MS, 0.3), k * MS)
-    for k in range(50):
+    for k in range(150):
         builder.write("teleop/p/master/state", _master(2, k, (200 + k) * MS, 0.2), (200 + k) * MS)
     trace = builder.trace()
-    assert trace.master_epochs == 2 and len(trace) == 50
+    assert trace.master_epochs == 2 and len(trace) == 150
     assert np.all(trace.master_position_m == 0.2)
     assert np.allclose(trace.master_position_m - trace.slave_position_m, 0.1)
-    summary = summarize(trace, paper("duration_s=0.05"), "realtime")
+    summary = summarize(trace, paper("duration_s=0.15"), "realtime")
     assert summary["master_restarts"] == 1 and summary["tracking_rmse_m"] == pytest.approx(0.1)
+
+
+def test_a_stray_state_of_another_epoch_is_not_a_run() -> None:
+    # A forged (or corrupt) master state with its own epoch, far from the real run, is recorded too.
+    builder = TraceBuilder()
+    for k in range(300):
+        builder.write("teleop/p/slave/truth", _truth(k, k * MS, 0.1), k * MS)
+        if k < 250:
+            builder.write("teleop/p/master/state", _master(1, k, k * MS, 0.3), k * MS)
+    builder.write("teleop/p/master/state", _master(666, 5, 260 * MS, 1000.0), 260 * MS)
+    trace = builder.trace()
+    assert trace.master_epochs == 1 and len(trace) == 250 and np.all(trace.master_position_m == 0.3)
 
 
 def test_one_master_run_is_one_epoch() -> None:
