@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from common.config import Scenario
@@ -184,11 +185,13 @@ CASES: tuple[FaultCase, ...] = (
                         for k in _both("schedule")),
         link_window=_window(2.0), injected=_decisions("gilbert_elliott", least=20)),
     FaultCase(
-        "delay_spike", "the delay jumps from 0 to 200 ms for 1 s, both directions",
-        overrides=tuple(f"{k}=[{{at_s = {LINK_FAULT_AT_S}, delay_ms = 200.0}}, "
+        # Twice the paper example's stale_ms: a spike of exactly stale_ms would be refused as stale only by
+        # the loopback's fraction of a millisecond.
+        "delay_spike", "the delay jumps from 0 to 400 ms for 1 s, both directions",
+        overrides=tuple(f"{k}=[{{at_s = {LINK_FAULT_AT_S}, delay_ms = 400.0}}, "
                         f"{{at_s = {LINK_FAULT_AT_S + 1.0}, delay_ms = 0.0}}]" for k in _both("schedule")),
-        link_window=_window(1.0), cuts=("master_to_slave", "slave_to_master"), recovery_s=0.5,
-        injected=_delayed(190.0)),
+        link_window=_window(1.0), cuts=("master_to_slave", "slave_to_master"), recovery_s=0.8,
+        injected=_delayed(390.0)),
     FaultCase(
         "duplicate_storm", "every message sent twice for 1 s, both directions",
         overrides=tuple(f"{k}=[{{at_s = {LINK_FAULT_AT_S}, duplicate = 1.0}}, "
@@ -396,7 +399,7 @@ def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: 
             count = sum(1 for _ in reader.iter_messages())
         ok = count == evidence.messages == copied
         checks.append(Check("salvage", ok, f"{count} messages in the salvaged file, standard reader"))
-    except (RecordingError, OSError, ValueError) as error:
+    except (RecordingError, McapError, OSError, ValueError) as error:
         checks.append(Check("salvage", False, str(error)))
     return checks
 
@@ -513,6 +516,12 @@ def command_faults(args: argparse.Namespace) -> int:
         print(f"teleop-scenario: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
     out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        print(f"teleop-scenario: error: --out {out}: cannot create the directory: {error.strerror}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     results: list[CaseResult] = []
     started = time.monotonic()
     try:
