@@ -144,8 +144,9 @@ class LatestInput(Generic[M]):
         """
         if self.arrived_ns is None:
             return None
-        if now_ns < self.arrived_ns:
-            # Our clock stepped back: count the silence from now, or the watchdog would be blind
-            # for as long as the step.
+        if self.arrived_ns - now_ns > self._silence_ns:
+            # Our clock stepped back (a message that arrived since the caller read its clock is
+            # microseconds ahead, not this much): count the silence from now, or the watchdog would be
+            # blind for as long as the step.
             self.arrived_ns = now_ns
         return now_ns - self.arrived_ns

@@ -86,7 +86,7 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                         help="add MS to this station's clock (to test unsynchronised hosts)")
     parser.add_argument("--clock-step-ms", type=float, default=0.0, metavar="MS",
                         help="on SIGUSR1, step this station's clock by MS (to test a host whose clock "
-                             "steps; default 0: SIGUSR1 is ignored)")
+                             "steps; default 0: off)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     add_zenoh_arguments(parser)
     return parser
@@ -136,11 +136,20 @@ class Station:
         self._side_rejected: Counter[str] = Counter()
         #: t1 of the pings still awaiting their pong (the last few only: a lost pong is forgotten).
         self._pings_sent: set[int] = set()
+        if args.clock_step_ms:
+            signal.signal(signal.SIGUSR1, self._step_clock)
         self.subscribe(EMERGENCY_STOP, self._on_estop)
         self.subscribe(clock_key(peer, "ping"), self._on_ping)
         self.subscribe(clock_key(peer, "pong"), self._on_pong)
 
     # -- time and messages -------------------------------------------------------------------------
+
+    def _step_clock(self, signum: int, frame: FrameType | None) -> None:
+        """SIGUSR1 with --clock-step-ms: the station's clock steps, as a host's might."""
+        self._offset_ns += round(self.args.clock_step_ms * 1e6)
+        # A raw write: a buffered print could be interrupted by this very handler mid-write.
+        os.write(sys.stderr.fileno(), f"teleop-{self.name}[{self.pair}]: clock stepped by "
+                                      f"{self.args.clock_step_ms:+g} ms\n".encode())
 
     def now_ns(self) -> int:
         """Read the station's monotonic clock (with the configured test offset)."""
@@ -258,7 +267,11 @@ class Station:
             self._side_rejected[UNSOLICITED] += 1
             return
         self._pings_sent.discard(pong.ping_mono_ns)
-        self.clock.add_exchange(pong.ping_mono_ns, pong.received_mono_ns, pong.mono_ns, arrival_ns)
+        steps = self.clock.steps
+        estimate = self.clock.add_exchange(pong.ping_mono_ns, pong.received_mono_ns, pong.mono_ns, arrival_ns)
+        if self.clock.steps != steps and estimate is not None:
+            self.log(f"the {self.peer}'s clock and ours disagree by a step: offset now "
+                     f"{estimate.peer_ahead_ns / 1e6:+.3f} ms", warning=True)
 
     def _on_estop(self, payload: bytes, arrival_ns: int) -> None:
         command = self._estop_decoder.decode(payload)
@@ -354,15 +367,8 @@ class Station:
         def stop(signum: int, frame: FrameType | None) -> None:
             self.stopping = True
 
-        def step_clock(signum: int, frame: FrameType | None) -> None:
-            self._offset_ns += round(self.args.clock_step_ms * 1e6)
-            # A raw write: a buffered print could be interrupted by this very handler mid-write.
-            os.write(sys.stderr.fileno(), f"teleop-{self.name}[{self.pair}]: clock stepped by "
-                                          f"{self.args.clock_step_ms:+g} ms\n".encode())
-
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
-        signal.signal(signal.SIGUSR1, step_clock)
         fifo = False
         if not self.args.no_sched_fifo:
             problem = enable_sched_fifo()

@@ -114,8 +114,8 @@ _CONFIG_FILES: dict[int, tuple[zenoh.Config, str]] = {}
 #: Batches each transmission queue of a link holds (zenoh's default is 2). Express messages, as the
 #: control streams are, take a batch each; when a loaded machine keeps zenoh's sending thread off the
 #: CPU for more than two messages' time plus ``wait_before_drop`` (1 ms), a third is dropped before it
-#: leaves the station. Sixteen ride through 16 ms of starvation, for 1 MB of buffers per link at most
-#: (they are allocated lazily).
+#: leaves the station. Sixteen ride through 16 ms of starvation, for 2 MiB of buffers per link at most
+#: (16 batches of 64 KiB in each of the two queues, allocated lazily).
 TX_QUEUE_BATCHES = 16
 _TX_QUEUE_KEY = "transport/link/tx/queue/size"
 #: The priorities the stations publish with (:data:`_QOS`).
