@@ -51,7 +51,10 @@ class Transition:
 
 @dataclass(frozen=True)
 class Excursion:
-    """A stretch out of ``running``: from ``start_ns`` to ``end_ns`` (None: never back), worst state."""
+    """A stretch out of ``running``: from ``start_ns`` to ``end_ns`` (None: never back).
+
+    ``state`` is the last state other than ``waiting`` that the stretch went through.
+    """
 
     station: str
     state: str
@@ -105,8 +108,9 @@ class Evidence:
     def excursions(self, station: str) -> list[Excursion]:
         """The station's stretches out of ``running`` after it first ran, in order.
 
-        A station that was restarted starts again in ``waiting``; that counts as part of the stretch that
-        its death began (its Status stops, so nothing is recorded in between).
+        A SIGKILL leaves no state change: a killed station's stretch is not among these (the fault suite
+        judges it by its restarted process's first change to ``running``), and the ``waiting`` its new
+        process starts in does not open one.
         """
         stretches: list[Excursion] = []
         start, worst, ran = None, "", False
@@ -222,7 +226,8 @@ def gather(path: Path) -> Evidence:
             if stream == MASTER_STATE:
                 evidence.master_last_ns = max(evidence.master_last_ns, at)
         elif isinstance(message, Status) and message.station in STATIONS:
-            _take_status(evidence, message, at, seen_changes[message.station])
+            station = message.station
+            _take_status(evidence, message, at, last_status_ns.get(station), seen_changes[station])
             key = (message.station, message.epoch)
             if key not in newest_by_epoch or newest_by_epoch[key].seq < message.seq:
                 newest_by_epoch[key] = message
@@ -242,8 +247,14 @@ def gather(path: Path) -> Evidence:
     return evidence
 
 
-def _take_status(evidence: Evidence, status: Status, at_ns: int, seen: set[str]) -> None:
-    """Collect the state changes a Status lists that no earlier one did."""
+def _take_status(evidence: Evidence, status: Status, at_ns: int, previous_ns: int | None,
+                 seen: set[str]) -> None:
+    """Collect the state changes a Status lists that no earlier one did.
+
+    A change first listed by this Status happened after the station's previous Status (received at
+    ``previous_ns``) and before this one: a clock that stepped in between would otherwise move it by
+    the whole step.
+    """
     for entry in status.transitions:
         if entry in seen:
             continue
@@ -252,5 +263,7 @@ def _take_status(evidence: Evidence, status: Status, at_ns: int, seen: set[str])
         if parsed is None:
             continue
         stamp, old, new, why = parsed
-        on_recorder_ns = at_ns - (status.mono_ns - stamp)
+        on_recorder_ns = min(at_ns - (status.mono_ns - stamp), at_ns)
+        if previous_ns is not None:
+            on_recorder_ns = max(on_recorder_ns, previous_ns)
         evidence.transitions[status.station].append(Transition(on_recorder_ns, old, new, why))

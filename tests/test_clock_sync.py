@@ -44,13 +44,16 @@ def test_a_stepped_clock_is_followed_at_the_next_exchange(step_ms: float) -> Non
     assert clock.steps == 1
 
 
-def test_drift_below_the_tolerance_is_not_a_step() -> None:
+def test_a_disagreement_beyond_the_round_trips_but_within_the_tolerance_is_not_a_step() -> None:
+    # Two exchanges with 0.4 ms round trips may disagree by 0.4 ms; beyond that, up to the 1 ms tolerance,
+    # it is drift; beyond the tolerance, a step.
+    assert STEP_TOLERANCE_NS == MS
     clock = ClockSync()
-    for i in range(WINDOW):
-        # 100 ppm of drift over 3.2 s: 0.32 ms in all, below the tolerance.
-        drift_ns = i * 10_000
-        exchange(clock, i * 100 * MS, peer_ahead_ns=7 * MS + drift_ns, out_ns=200_000, back_ns=200_000)
-    assert clock.steps == 0 and STEP_TOLERANCE_NS > 320_000
+    exchange(clock, 0, peer_ahead_ns=7 * MS, out_ns=200_000, back_ns=200_000)
+    exchange(clock, 100 * MS, peer_ahead_ns=7 * MS + 900_000, out_ns=200_000, back_ns=200_000)
+    assert clock.steps == 0
+    exchange(clock, 200 * MS, peer_ahead_ns=7 * MS + 1_500_000, out_ns=200_000, back_ns=200_000)
+    assert clock.steps == 1
 
 
 def test_an_exchange_during_which_a_clock_stepped_back_is_ignored() -> None:

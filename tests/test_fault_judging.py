@@ -48,6 +48,8 @@ class MadeUpRun:
     lost_master_seq: int | None = None
     stall: tuple[int, int] | None = None  # a slave stretch in safe, away from the fault
     slave_clock_ahead_ns: int = 0
+    #: The slave's clock steps forward by this much at this instant: (at_ns, step_ns).
+    slave_step: tuple[int, int] | None = None
     failure: str | None = None
     master_positions_m: dict[int, float] = field(default_factory=dict)
 
@@ -63,6 +65,13 @@ class MadeUpRun:
         if station == "slave" and self.stall is not None:
             changes += [(self.stall[0], "running -> safe: stall"), (self.stall[1], "safe -> running: back")]
         return sorted(changes)
+
+    def _ahead_ns(self, station: str, at_ns: int) -> int:
+        """How far the station's clock is ahead of the recorder's at an instant."""
+        if station != "slave":
+            return 0
+        stepped = self.slave_step is not None and at_ns >= self.slave_step[0]
+        return self.slave_clock_ahead_ns + (self.slave_step[1] if stepped else 0)  # type: ignore[index]
 
     def write(self, path: Path) -> Path:
         with McapSink(path, paper(), mode="realtime", pair="test") as sink:
@@ -84,8 +93,8 @@ class MadeUpRun:
                         reason="outage" if sent_in_outage else ""), at)
                 if k % 10 == 0:  # Status at 10 Hz, listing the changes made by then
                     for station in ("master", "slave"):
-                        ahead = self.slave_clock_ahead_ns if station == "slave" else 0
-                        listed = [f"{t + ahead} {change}"
+                        ahead = self._ahead_ns(station, at)
+                        listed = [f"{t + self._ahead_ns(station, t)} {change}"
                                   for t, change in self.transitions(station) if t <= at]
                         sink.write(f"teleop/test/{station}/status",
                                    _status(station, k // 10, at, listed[-8:], ahead), at)
@@ -160,3 +169,15 @@ def test_the_link_origin_and_the_last_delivery_before_the_fault(tmp_path: Path) 
     assert evidence.link_origin_ns() == ORIGIN_NS
     assert evidence.last_delivered_ns("master_to_slave", FAULT_START_NS) == FAULT_START_NS - PERIOD_NS + MS
     assert evidence.decision_counts["outage"] == 2 * 50  # 0.5 s at 100 Hz, both directions
+
+
+def test_a_change_stamped_just_before_a_clock_step_stays_between_its_two_status_messages(
+        tmp_path: Path) -> None:
+    # The slave goes safe at 2.555 s, its clock steps 1 s forward at 2.560 s, and the first Status to list
+    # the change comes at 2.6 s, stamped on the stepped clock. Moved by that Status's offset, the change
+    # would land a second early; it happened after the previous Status (2.5 s) and before this one.
+    safe_ns = FAULT_START_NS + 55 * MS
+    run = MadeUpRun(slave_safe_ns=safe_ns, slave_step=(FAULT_START_NS + 60 * MS, 1000 * MS))
+    evidence = gather(run.write(tmp_path / "recording.mcap"))
+    placed = next(t.at_ns for t in evidence.transitions["slave"] if t.new == "safe")
+    assert FAULT_START_NS <= placed <= FAULT_START_NS + 100 * MS
