@@ -48,6 +48,8 @@ EXIT_OK, EXIT_BAD_INPUT = 0, 2
 #: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
 UNKNOWN_KEY = "unknown_key"
 TOO_MANY_KEYS = "too_many_keys"
+#: Most samples waiting for the writer: 30 s of a pair's 3 kHz, some 10 MB.
+MAX_QUEUED = 100_000
 
 
 class Recorder:
@@ -70,6 +72,8 @@ class Recorder:
         self._decoders: dict[str, WireDecoder[Message] | str] = {}
         self._recorded_keys = 0
         self.skipped: defaultdict[str, Counter[str]] = defaultdict(Counter)
+        #: Samples refused because MAX_QUEUED were already waiting.
+        self.overflowed = 0
 
     def _decoder(self, key: str) -> WireDecoder[Message] | str:
         """The decoder of a key seen for the first time, or why it is not recorded."""
@@ -93,8 +97,13 @@ class Recorder:
             What arrived.
         """
         arrival_ns = time.monotonic_ns()  # first: the log time is the arrival, not the end of decoding
-        if not self.stopping:
-            self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), arrival_ns))
+        if self.stopping:
+            return
+        if len(self._queue) >= MAX_QUEUED:
+            # The writer has stalled for seconds, or a peer floods: lose samples, not the process.
+            self.overflowed += 1
+            return
+        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), arrival_ns))
 
     def drain(self) -> int:
         """Decode every sample queued so far and write the valid ones to the sink, in arrival order.
@@ -222,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     for key, reasons in sorted(recorder.skipped.items()):
         detail = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
         print(f"{name}: not recorded from {key}: {detail}", file=sys.stderr)
+    if recorder.overflowed:
+        print(f"{name}: {recorder.overflowed} samples lost: the writer fell {MAX_QUEUED} samples behind",
+              file=sys.stderr)
     sys.stdout.flush()
     return EXIT_OK
 

@@ -615,3 +615,14 @@ def test_a_chunk_closes_100_ms_after_its_oldest_message_arrived_however_long_it_
         # Due at once: the next poll (FLUSH_POLL_NS later) would be past 100 ms since the arrival.
         assert sink.flush_if_due()
         assert [r.log_time_ns for r in RecordingScan(path)] == [arrived_ns]
+
+
+def test_a_writer_that_falls_behind_loses_what_exceeds_the_queue_and_counts_it(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(recorder_module, "MAX_QUEUED", 5)
+    sink = McapSink(tmp_path / "behind.mcap", paper(), mode="realtime", pair="p")
+    recorder = Recorder(sink, "p")
+    for seq in range(8):  # the writer does not drain meanwhile
+        recorder.on_sample(_sample("teleop/p/master/state", encode(msgspec.structs.replace(STATE, seq=seq))))
+    assert recorder.overflowed == 3 and recorder.drain() == 5
+    sink.close()
+    assert sorted(r.message.seq for r in RecordingScan(tmp_path / "behind.mcap")) == [0, 1, 2, 3, 4]
