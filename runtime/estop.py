@@ -13,6 +13,7 @@ import time
 from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.scenario_file import ConfigError
 from common.wire import encode
+from runtime.bad_input import bad_input
 from runtime.transport import StreamClass, add_zenoh_arguments, declare_publisher, open_session, zenoh_config
 
 REPEATS, SPACING_S = 10, 0.05
@@ -40,8 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         session = open_session(zenoh_config(args))
     except (ConfigError, ConnectionError) as error:
-        print(f"teleop-estop: error: {error}", file=sys.stderr)
-        return 2
+        return bad_input("teleop-estop", str(error))
     with session:
         publisher = declare_publisher(session, key(args.pair, EMERGENCY_STOP), StreamClass.SAFETY)
         for seq in range(REPEATS):

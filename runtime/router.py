@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from common.scenario_file import ConfigError
+from runtime.bad_input import bad_input
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 
@@ -36,8 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         config = zenoh_config(args)
         session = open_session(config)
     except (ConfigError, ConnectionError) as error:
-        print(f"teleop-router: error: {error}", file=sys.stderr)
-        return 2
+        return bad_input("teleop-router", str(error))
     stop = stop_on_signals()
     with session:
         print(f"teleop-router: routing on {', '.join(args.listen) or 'the configured endpoints'}",

@@ -63,6 +63,7 @@ from common.messages import (
     SLAVE_TRUTH,
     clock_key,
 )
+from runtime.bad_input import bad_input
 
 ROLES = ("master", "slave", "estop", "recorder")
 LISTENING_ROLES = ("slave", "master")
@@ -88,7 +89,7 @@ _PAIR_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
 _SECRET_MODE = 0o600
 _PUBLIC_MODE = 0o644
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK = 0
 
 
 class ProfileError(ValueError):
@@ -748,8 +749,7 @@ def main(argv: list[str] | None = None) -> int:
         files = write_profile(out, args.pair, topology, identities, certs / CA_FILE,
                               Path(args.install_dir) if args.install_dir else None)
     except ProfileError as error:
-        print(f"secure_profile: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input("secure_profile", str(error))
     where = Path(args.install_dir) if args.install_dir else None
 
     def on_host(role: str) -> Path:

@@ -36,6 +36,7 @@ from common.messages import (
 )
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
+from runtime.bad_input import bad_input
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import StreamClass, add_zenoh_arguments, declare_publisher, open_session, zenoh_config
 
@@ -52,7 +53,7 @@ TRANSITIONS_KEPT = 8
 #: Slack on the largest sequence step a live stream may take, for tick-rate rounding and bursts.
 SEQ_JUMP_SLACK = 16
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK = 0
 
 
 def station_parser(name: str, description: str) -> argparse.ArgumentParser:
@@ -436,12 +437,10 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
         scenario = load_scenario(args.config, args.set)
         config = zenoh_config(args)
     except ConfigError as error:
-        print(f"{name}: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(name, str(error))
     try:
         session = open_session(config)
     except ConnectionError as error:
-        print(f"{name}: error: cannot open the zenoh session: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(name, f"cannot open the zenoh session: {error}")
     with session:
         return station_class(args, scenario, session).run()

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import textwrap
 import time
 from pathlib import Path
@@ -48,20 +47,17 @@ from common.loop_analysis import (
 from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, theorem2
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
+from runtime.bad_input import bad_input
 from scenarios.summary import summarize
 
-EXIT_CERTIFIED, EXIT_NOT_CERTIFIED, EXIT_BAD_INPUT = 0, 1, 2
+PROG = "teleop-scenario certify"
+EXIT_CERTIFIED, EXIT_NOT_CERTIFIED = 0, 1
 
 VARIANTS = ("held", "continuous")
 DIRECTIONS = ("master_to_slave", "slave_to_master")
 
 #: A gain change is suggested only if it widens the worst-case margin 1 - rho by at least this fraction.
 SUGGESTION_MIN_GAIN = 0.01
-
-
-def _error(message: str) -> int:
-    print(f"teleop-scenario certify: error: {message}", file=sys.stderr)
-    return EXIT_BAD_INPUT
 
 
 def _finite(value: Any) -> Any:
@@ -522,15 +518,16 @@ def command_certify(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.file, args.set)
     except ConfigError as error:
-        return _error(str(error))
+        return bad_input(PROG, str(error))
     if args.grid < 2:
-        return _error(f"--grid {args.grid}: need at least 2 masses (both ends of mass_range_kg)")
+        return bad_input(PROG, f"--grid {args.grid}: need at least 2 masses (both ends of mass_range_kg)")
     if args.max_delay_ticks < 0:
-        return _error(f"--max-delay-ticks {args.max_delay_ticks}: must be >= 0")
+        return bad_input(PROG, f"--max-delay-ticks {args.max_delay_ticks}: must be >= 0")
     if not args.time_budget > 0:
-        return _error(f"--time-budget {args.time_budget}: must be a positive number of seconds")
+        return bad_input(PROG, f"--time-budget {args.time_budget}: must be a positive number of seconds")
     if args.mu is not None and args.theta is not None:
-        return _error("give --mu or --theta, not both (they determine each other through lambda_max)")
+        return bad_input(PROG, "give --mu or --theta, not both (they determine each other through "
+                               "lambda_max)")
     try:
         doc = certify(
             scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
@@ -538,12 +535,12 @@ def command_certify(args: argparse.Namespace) -> int:
             time_budget_s=args.time_budget,
         )
     except ValueError as error:
-        return _error(f"{args.file}: {error}")
+        return bad_input(PROG, f"{args.file}: {error}")
     if args.json:
         try:
             Path(args.json).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
         except OSError as error:
-            return _error(f"--json {args.json}: cannot write: {error.strerror}")
+            return bad_input(PROG, f"--json {args.json}: cannot write: {error.strerror}")
     if not args.quiet:
         print(format_report(doc))
     return int(doc["verdict"]["exit_code"])

@@ -17,22 +17,20 @@ from typing import Any
 
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
+from runtime.bad_input import bad_input
 from scenarios.certify import add_certify_parser
 from scenarios.faults import add_faults_parser
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
-from scenarios.recording import McapSink, RecordingError, read_recording
-from scenarios.recording_commands import add_recording_parsers, recording_summary
+from scenarios.recording import McapSink, RecordingError
+from scenarios.recording_commands import add_recording_parsers, realtime_run_summary
 from scenarios.report_plot import write_report
 from scenarios.summary import summarize, write_summary
 from scenarios.sweep import add_sweep_parser
+from scenarios.trace import Trace
 
-EXIT_STABLE, EXIT_UNSTABLE, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 0, 1, 2, 130, 141
-
-
-def _error(message: str) -> int:
-    print(f"teleop-scenario: error: {message}", file=sys.stderr)
-    return EXIT_BAD_INPUT
+PROG = "teleop-scenario"
+EXIT_STABLE, EXIT_UNSTABLE, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 0, 1, 130, 141
 
 
 def _describe(summary: dict[str, Any], wall_s: float) -> str:
@@ -54,6 +52,19 @@ def _describe(summary: dict[str, Any], wall_s: float) -> str:
     ])
 
 
+def _write_outputs(args: argparse.Namespace, scenario: Scenario, out: Path, trace: Trace,
+                   summary: dict[str, Any], wall_s: float, more: str = "") -> None:
+    """Write summary.json and report.png of a run, and say what was written (unless --quiet)."""
+    write_summary(summary, out / "summary.json")
+    if not args.no_report:
+        write_report(trace, summary, scenario.controller.period_s, out / "report.png")
+    if not args.quiet:
+        print(_describe(summary, wall_s))
+        written = [out / "summary.json", out / "recording.mcap"]
+        written += [] if args.no_report else [out / "report.png"]
+        print(f"  wrote {', '.join(map(str, written))}{more}")
+
+
 def command_run(args: argparse.Namespace) -> int:
     """Run one scenario and write summary.json and report.png.
 
@@ -70,12 +81,12 @@ def command_run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.file, args.set)
     except ConfigError as error:
-        return _error(str(error))
+        return bad_input(PROG, str(error))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        return _error(f"--out {out}: cannot create the directory: {error.strerror}")
+        return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
     if args.mode == "realtime":
         return _command_run_realtime(args, scenario, out)
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
@@ -83,7 +94,7 @@ def command_run(args: argparse.Namespace) -> int:
     try:
         recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair="offline")
     except OSError as error:
-        return _error(f"--out {out}: cannot create recording.mcap: {error.strerror}")
+        return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.strerror}")
     try:
         from scenarios.offline import run_offline  # a real-time run does not need the simulator
 
@@ -94,14 +105,7 @@ def command_run(args: argparse.Namespace) -> int:
     progress.finish()
     summary = summarize(run.trace, scenario, "offline")
     summary["interrupted"] = run.interrupted
-    write_summary(summary, out / "summary.json")
-    if not args.no_report:
-        write_report(run.trace, summary, scenario.controller.period_s, out / "report.png")
-    if not args.quiet:
-        print(_describe(summary, wall_s))
-        written = [out / "summary.json", out / "recording.mcap"]
-        written += [] if args.no_report else [out / "report.png"]
-        print(f"  wrote {', '.join(map(str, written))}")
+    _write_outputs(args, scenario, out, run.trace, summary, wall_s)
     if run.interrupted:
         print("teleop-scenario: interrupted; the results so far were written", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -118,23 +122,14 @@ def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Pat
     if run.failure:
         print(f"teleop-scenario: run failed: {run.failure}", file=sys.stderr)
     try:
-        recording = read_recording(run.recording)
+        recording, summary = realtime_run_summary(run)
     except RecordingError as error:
         print(f"teleop-scenario: no usable recording: {error}", file=sys.stderr)
         return EXIT_UNSTABLE
     if recording.truncated:
         print(f"teleop-scenario: the recording was cut off ({recording.problem}); "
               "the summary covers its complete chunks", file=sys.stderr)
-    summary = recording_summary(recording)
-    summary["interrupted"] = run.interrupted
-    summary["failure"] = run.failure
-    write_summary(summary, out / "summary.json")
-    if not args.no_report:
-        write_report(recording.trace, summary, scenario.controller.period_s, out / "report.png")
-    if not args.quiet:
-        print(_describe(summary, wall_s))
-        written = [out / "summary.json", run.recording] + ([] if args.no_report else [out / "report.png"])
-        print(f"  wrote {', '.join(map(str, written))}; process logs in {out / 'logs'}")
+    _write_outputs(args, scenario, out, recording.trace, summary, wall_s, f"; process logs in {out / 'logs'}")
     if run.interrupted:
         print("teleop-scenario: interrupted; the recording and the results so far were written",
               file=sys.stderr)

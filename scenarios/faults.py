@@ -44,6 +44,7 @@ from mcap.reader import make_reader
 
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
+from runtime.bad_input import bad_input
 from scenarios.fault_evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun, TimedAction, run_realtime
 from scenarios.recording import RecordingError, salvage
@@ -72,7 +73,8 @@ RESTART_RECOVERY_S = 5.0
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "paper_example.toml"
 
-EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+PROG = "teleop-scenario"
+EXIT_PASSED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 
 
 def _both(setting: str) -> tuple[str, ...]:
@@ -503,9 +505,7 @@ def command_faults(args: argparse.Namespace) -> int:
         return EXIT_PASSED
     unknown = [n for n in args.only if n not in names]
     if unknown:
-        print(f"teleop-scenario: error: --only {', '.join(unknown)}: no such fault (see --list: "
-              f"{', '.join(names)})", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(PROG, f"--only {', '.join(unknown)}: no such fault (see --list: {', '.join(names)})")
     chosen = [c for c in CASES
               if (not args.only or c.name in args.only) and (not args.quick or c.name in QUICK)]
     scenario_file = Path(args.file)
@@ -513,15 +513,12 @@ def command_faults(args: argparse.Namespace) -> int:
         for case in chosen:  # every case's scenario is checked before anything runs
             load_scenario(scenario_file, [*args.set, f"duration_s={FAULT_RUN_S}", *case.overrides])
     except ConfigError as error:
-        print(f"teleop-scenario: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(PROG, str(error))
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        print(f"teleop-scenario: error: --out {out}: cannot create the directory: {error.strerror}",
-              file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
     results: list[CaseResult] = []
     started = time.monotonic()
     try:

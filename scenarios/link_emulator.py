@@ -44,6 +44,7 @@ from common.messages import (
 )
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder, encode
+from runtime.bad_input import bad_input
 from runtime.signals import stop_on_signals
 from runtime.transport import StreamClass, declare_publisher, open_session, peer_config
 from scenarios.link import LinkModel, link_from_config
@@ -235,14 +236,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.config, args.set)
     except ConfigError as error:
-        print(f"teleop-link-emulator: error: {error}", file=sys.stderr)
-        return 2
+        return bad_input("teleop-link-emulator", str(error))
     stop = stop_on_signals()
     try:
         forwarded = run(scenario, args.pair, args.master_side, args.slave_side, args.record, stop)
     except ConnectionError as error:
-        print(f"teleop-link-emulator: error: cannot open a zenoh session: {error}", file=sys.stderr)
-        return 2
+        return bad_input("teleop-link-emulator", f"cannot open a zenoh session: {error}")
     print("teleop-link-emulator: forwarded " + ", ".join(f"{n} {k}" for k, n in forwarded.items()),
           file=sys.stderr)
     return 0

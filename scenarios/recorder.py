@@ -38,11 +38,12 @@ from common.messages import (
 )
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
+from runtime.bad_input import bad_input
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 from scenarios.recording import FLUSH_POLL_NS, MAX_CHANNELS, McapSink
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK = 0
 
 #: Why a sample's key is not recorded: no stream of a pair has that name, or the recording already has a
 #: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
@@ -191,24 +192,20 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.config, args.set)
         config = zenoh_config(args)
     except ConfigError as error:
-        print(f"{name}: error: {error}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(name, str(error))
     out = Path(args.out)
     stop = stop_on_signals()
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         sink = McapSink(out, scenario, mode=args.run_mode, pair=args.pair)
     except OSError as error:
-        print(f"{name}: error: --out {out}: cannot create the recording: {error.strerror or error}",
-              file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad_input(name, f"--out {out}: cannot create the recording: {error.strerror or error}")
     recorder = Recorder(sink, args.pair)
     try:
         try:
             session = open_session(config)
         except ConnectionError as error:
-            print(f"{name}: error: cannot open the zenoh session: {error}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return bad_input(name, f"cannot open the zenoh session: {error}")
         with session:
             session.declare_subscriber(f"teleop/{args.pair}/**",
                                        zenoh.handlers.Callback(recorder.on_sample, indirect=False))

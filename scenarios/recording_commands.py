@@ -11,18 +11,18 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from runtime.bad_input import bad_input
 from scenarios.recording import Recording, RecordingError, read_recording, salvage
 from scenarios.report_plot import write_report
 from scenarios.summary import summarize, write_summary
 
-EXIT_STABLE, EXIT_UNSTABLE, EXIT_BAD_INPUT = 0, 1, 2
+if TYPE_CHECKING:
+    from scenarios.realtime import RealtimeRun
 
-
-def _error(message: str) -> int:
-    print(f"teleop-scenario: error: {message}", file=sys.stderr)
-    return EXIT_BAD_INPUT
+PROG = "teleop-scenario"
+EXIT_STABLE, EXIT_UNSTABLE = 0, 1
 
 
 def recording_summary(recording: Recording) -> dict[str, Any]:
@@ -47,6 +47,31 @@ def recording_summary(recording: Recording) -> dict[str, Any]:
     return summary
 
 
+def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any]]:
+    """The summary of a real-time run, from its recording and from what the runner saw.
+
+    Parameters
+    ----------
+    run : RealtimeRun
+        What :func:`scenarios.realtime.run_realtime` returned.
+
+    Returns
+    -------
+    (Recording, dict)
+        The recording, and its summary with the runner's ``interrupted`` and ``failure``.
+
+    Raises
+    ------
+    RecordingError
+        When the run left no usable recording.
+    """
+    recording = read_recording(run.recording)
+    summary = recording_summary(recording)
+    summary["interrupted"] = run.interrupted
+    summary["failure"] = run.failure
+    return recording, summary
+
+
 def command_report(args: argparse.Namespace) -> int:
     """Write summary.json and report.png from a recording.
 
@@ -63,16 +88,16 @@ def command_report(args: argparse.Namespace) -> int:
     try:
         recording = read_recording(args.recording)
     except RecordingError as error:
-        return _error(str(error))
+        return bad_input(PROG, str(error))
     if not len(recording.trace):
         cut = f" (cut off: {recording.problem})" if recording.truncated else ""
-        return _error(f"{args.recording}: no master states and slave ground truth to report on among its "
-                      f"{recording.messages_read} messages{cut}")
+        return bad_input(PROG, f"{args.recording}: no master states and slave ground truth to report on "
+                               f"among its {recording.messages_read} messages{cut}")
     out = Path(args.out) if args.out else Path(args.recording).resolve().parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        return _error(f"--out {out}: cannot create the directory: {error.strerror}")
+        return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
     if recording.truncated:
         print(f"teleop-scenario: warning: {args.recording} was cut off ({recording.problem}); read the "
               f"{recording.messages_read} messages of its complete chunks. 'teleop-scenario salvage' "
@@ -92,7 +117,7 @@ def command_report(args: argparse.Namespace) -> int:
                          out / "report.png")
             written.append(out / "report.png")
     except OSError as error:
-        return _error(f"{error.filename or out}: cannot write: {error.strerror or error}")
+        return bad_input(PROG, f"{error.filename or out}: cannot write: {error.strerror or error}")
     if not args.quiet:
         # A lazy import: scenarios.cli imports this module to build its parser.
         from scenarios.cli import _describe
@@ -118,7 +143,7 @@ def command_salvage(args: argparse.Namespace) -> int:
     try:
         messages = salvage(args.recording, args.output)
     except RecordingError as error:
-        return _error(str(error))
+        return bad_input(PROG, str(error))
     if not args.quiet:
         print(f"salvaged {messages} messages from {args.recording} into {args.output}")
     return EXIT_STABLE

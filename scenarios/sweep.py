@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from common.scenario_file import ConfigError, load_scenario
+from runtime.bad_input import bad_input
 from scenarios.progress import Progress
 
 #: Summary keys written to sweep.csv (besides the swept values and the error).
@@ -119,8 +120,8 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
 def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     """One real-time run (as ``run --mode realtime``): its summary, with the failure if one process failed."""
     from scenarios.realtime import run_realtime
-    from scenarios.recording import RecordingError, read_recording
-    from scenarios.recording_commands import recording_summary
+    from scenarios.recording import RecordingError
+    from scenarios.recording_commands import realtime_run_summary
     from scenarios.summary import write_summary
 
     try:
@@ -131,10 +132,9 @@ def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, An
     if run.interrupted:
         raise KeyboardInterrupt
     try:
-        summary = recording_summary(read_recording(run.recording))
+        _, summary = realtime_run_summary(run)
     except RecordingError as error:
         return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}
-    summary["failure"] = run.failure
     write_summary(summary, Path(out) / "summary.json")
     if run.failure:
         summary["error"] = run.failure.splitlines()[0]
@@ -239,8 +239,7 @@ def command_sweep(args: argparse.Namespace) -> int:
         swept, runs = grid(args.set)
         load_scenario(args.file)
     except (ValueError, ConfigError) as error:
-        print(f"teleop-scenario: error: {error}", file=sys.stderr)
-        return 2
+        return bad_input("teleop-scenario", str(error))
     progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
                         enabled=not args.quiet)
     run_one = _run_one_realtime if args.mode == "realtime" else _run_one

@@ -1,0 +1,26 @@
+"""How every command refuses bad input: one line on standard error naming what was wrong, exit code 2."""
+
+from __future__ import annotations
+
+import sys
+
+EXIT_BAD_INPUT = 2
+
+
+def bad_input(prog: str, message: str) -> int:
+    """Print ``prog: error: message`` on standard error.
+
+    Parameters
+    ----------
+    prog : str
+        The command, e.g. ``teleop-scenario``.
+    message : str
+        What was wrong: the file, the key or option, and the reason.
+
+    Returns
+    -------
+    int
+        :data:`EXIT_BAD_INPUT`, for the command to return.
+    """
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
