@@ -170,8 +170,14 @@ def _kill_and_restart(station: str) -> tuple[TimedAction, ...]:
             TimedAction(PROCESS_FAULT_AT_S + DEAD_S, lambda run: run.restart(station, **restart)))
 
 
-def _step(station: str) -> tuple[TimedAction, ...]:
-    return (TimedAction(PROCESS_FAULT_AT_S, lambda run: run.send_signal(station, signal.SIGUSR1)),)
+def _clock_step(name: str, what: str, station: str, step_ms: float) -> FaultCase:
+    """A case in which one station's clock steps by ``step_ms``.
+
+    The runner sends SIGUSR1 to the station, which was started with ``--clock-step-ms``.
+    """
+    signal_it = TimedAction(PROCESS_FAULT_AT_S, lambda run: run.send_signal(station, signal.SIGUSR1))
+    return FaultCase(name, what, actions=(signal_it,), step=station, step_ms=step_ms, recovery_s=1.0,
+                     injected=_stepped(station, step_ms))
 
 
 CASES: tuple[FaultCase, ...] = (
@@ -222,14 +228,8 @@ CASES: tuple[FaultCase, ...] = (
         actions=(TimedAction(PROCESS_FAULT_AT_S - 0.5, lambda run: run.start_hog(1)),
                  TimedAction(PROCESS_FAULT_AT_S + 2.0, lambda run: run.stop_hog())),
         injected=_events("started a CPU hog", "stopped the CPU hog")),
-    FaultCase(
-        "clock_step_master", "the master's clock steps 1 s forward",
-        actions=_step("master"), step="master", step_ms=1000.0, recovery_s=1.0,
-        injected=_stepped("master", 1000.0)),
-    FaultCase(
-        "clock_step_slave", "the slave's clock steps 1 s back",
-        actions=_step("slave"), step="slave", step_ms=-1000.0, recovery_s=1.0,
-        injected=_stepped("slave", -1000.0)),
+    _clock_step("clock_step_master", "the master's clock steps 1 s forward", "master", 1000.0),
+    _clock_step("clock_step_slave", "the slave's clock steps 1 s back", "slave", -1000.0),
 )
 
 #: The subset CI runs (``--quick``): one fault of each kind.
