@@ -58,9 +58,12 @@ def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
         time.sleep(1.0)
         status = sink.latest_status("slave")
     # The master's clock is an hour behind the slave's: the estimate must say so, to well under a
-    # millisecond (the loopback round trip), and the one-way latency must be loopback-sized.
+    # millisecond (the loopback round trip), and the one-way latency must be loopback-sized. A true
+    # latency is never negative, but an offset taken from a ping exchange is only known to within half
+    # its round trip, so the estimated latency may fall below zero by at most that much.
     assert status.clock_offset_ns / 1e6 == pytest.approx(-skew_ms, abs=1.0)
-    assert 0.0 <= status.latency_p50_ms < 5.0
+    half_round_trip_ms = status.round_trip_ns / 2e6
+    assert -half_round_trip_ms <= status.latency_p50_ms < 5.0
     assert status.rejected["stale"] == 0 and status.rejected["from_future"] == 0
 
 
