@@ -123,14 +123,15 @@ def main() -> None:
               f"dropped {figures['dropped']}, latency p50 {figures['latency_ms']['p50']:.3f} ms, "
               f"p99 {figures['latency_ms']['p99']:.3f} ms")
 
-    missing, repeated, where = evidence.gaps(evidence.last_ns + 1)
+    gaps = evidence.gaps(evidence.last_ns + 1)
     recorded = sum(len(seqs) for seqs, _ in evidence.received.values())
     print("\nrecording")
     print(f"  {evidence.messages} messages ({recorded} from the stations), "
-          f"{missing} missing, {repeated} repeated: "
-          f"{100.0 * recorded / max(recorded + missing, 1):.4f} % complete"
+          f"{gaps.missing} missing, {gaps.repeated} repeated: "
+          f"{100.0 * recorded / max(recorded + gaps.missing, 1):.4f} % complete; "
+          f"{gaps.sender_dropped} control messages never left their sender"
           + (" (cut off: " + evidence.problem + ")" if evidence.truncated else ""))
-    for line in where:
+    for line in gaps.where:
         print(f"    {line}")
     print(f"\nsummary: stable {summary['stable']}, tracking RMSE {summary['tracking_rmse_m']:.4g} m, "
           f"estimate RMSE {summary['estimate_rmse_N']:.4g} N")

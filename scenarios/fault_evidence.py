@@ -9,7 +9,10 @@ the clock the runner's events and the link emulator's decisions are on too):
   clock through the Status message that first listed it (``log_time - (mono_ns - stamp)``);
 - the sequence numbers of every station stream, per sender epoch, with their receive times, for the
   gaps and repeats in what was recorded;
-- the link emulator's decisions on the two control streams;
+- the link emulator's decisions on the two control streams. The emulator subscribes to them beside the
+  recorder, so a control message missing from the recording that the emulator did not see either never
+  left its sender (zenoh drops a message that finds its transmission queue full); one that the emulator
+  saw was lost by the recorder;
 - the largest position of either robot, and whether any was not finite.
 """
 
@@ -24,8 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from common.messages import (
+    LINK_MASTER_TO_SLAVE,
     LINK_PREFIX,
+    LINK_SLAVE_TO_MASTER,
     MASTER_STATE,
+    SLAVE_FEEDBACK,
     LinkDecision,
     MasterState,
     SlaveTruth,
@@ -37,6 +43,13 @@ STATIONS = ("master", "slave")
 _INT64_MAX = 2**63 - 1
 #: The state of a station that is operating normally; every other state after it is an excursion.
 RUNNING = "running"
+#: The control streams the link emulator decides on, and the direction (and decision stream) of each.
+CONTROL_DIRECTIONS = {MASTER_STATE: "master_to_slave", SLAVE_FEEDBACK: "slave_to_master"}
+_DECISION_STREAMS = {"master_to_slave": LINK_MASTER_TO_SLAVE, "slave_to_master": LINK_SLAVE_TO_MASTER}
+#: How far outside an epoch's first and last receive times the emulator's receipt of one of its messages
+#: is looked for: the two subscribers receive a message within a millisecond of each other, and a
+#: restarted sender's new epoch begins far more than this after its old one ended.
+ATTRIBUTION_MARGIN_NS = 100_000_000
 
 
 @dataclass(frozen=True)
@@ -68,12 +81,32 @@ class Excursion:
 
 @dataclass(frozen=True)
 class Delivery:
-    """One copy of a control message through the link: sent and delivered (-1: dropped) on CLOCK_MONOTONIC."""
+    """One copy of a control message through the link: sent and delivered (-1: dropped) on CLOCK_MONOTONIC.
 
+    ``seq`` is the message's sequence number, ``decision_seq`` the decision's own.
+    """
+
+    seq: int
+    decision_seq: int
     sent_ns: int
     delivered_ns: int
     reason: str
     duplicate: bool
+
+
+@dataclass(frozen=True)
+class Gaps:
+    """What is missing or repeated among the station streams recorded before some instant.
+
+    ``missing`` counts the messages the recording lacks although they reached the network;
+    ``sender_dropped`` those of the control streams that neither the recorder nor the link emulator
+    received (see the module docstring). ``where`` describes each stream with a problem.
+    """
+
+    missing: int
+    sender_dropped: int
+    repeated: int
+    where: list[str]
 
 
 @dataclass
@@ -127,31 +160,57 @@ class Evidence:
             stretches.append(Excursion(station, worst, start, None))
         return stretches
 
-    def gaps(self, before_ns: int) -> tuple[int, int, list[str]]:
+    def gaps(self, before_ns: int) -> Gaps:
         """Missing and repeated messages among those received before ``before_ns``.
 
         For every station stream and epoch, the sequence numbers from the first to the last received
-        before ``before_ns`` must each be there exactly once.
+        before ``before_ns`` must each be there exactly once. A control message that is not there counts
+        as dropped by its sender when the link emulator's decisions show that it did not receive it
+        either, and those decisions are themselves complete around the epoch.
 
         Returns
         -------
-        (int, int, list of str)
-            Messages missing, messages recorded more than once, and a description of each stream
-            with a problem.
+        Gaps
+            The counts, and a description of each stream with a problem.
         """
-        missing = repeated = 0
+        missing = dropped = repeated = 0
         where: list[str] = []
         for (stream, epoch), (seqs, times) in sorted(self.received.items()):
-            seen = np.frombuffer(seqs, dtype=np.int64)[np.frombuffer(times, dtype=np.int64) < before_ns]
+            received_ns = np.frombuffer(times, dtype=np.int64)
+            before = received_ns < before_ns
+            seen = np.frombuffer(seqs, dtype=np.int64)[before]
             if not seen.size:
                 continue
-            distinct = np.unique(seen).size
-            span = int(seen.max() - seen.min()) + 1
-            lost, twice = span - distinct, int(seen.size) - distinct
-            missing, repeated = missing + lost, repeated + twice
-            if lost or twice:
-                where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated of {span}")
-        return missing, repeated, where
+            distinct = np.unique(seen)
+            absent = np.setdiff1d(np.arange(int(distinct[0]), int(distinct[-1]) + 1), distinct)
+            twice = int(seen.size) - int(distinct.size)
+            unsent = 0
+            if absent.size and stream in CONTROL_DIRECTIONS:
+                during = received_ns[before]
+                unsent = self._unseen_by_link(CONTROL_DIRECTIONS[stream], absent,
+                                              int(during.min()) - ATTRIBUTION_MARGIN_NS,
+                                              int(during.max()) + ATTRIBUTION_MARGIN_NS)
+            lost = int(absent.size) - unsent
+            missing, dropped, repeated = missing + lost, dropped + unsent, repeated + twice
+            if lost or twice or unsent:
+                where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated, "
+                             f"{unsent} dropped by the sender, of {int(distinct[-1] - distinct[0]) + 1}")
+        return Gaps(missing, dropped, repeated, where)
+
+    def _unseen_by_link(self, direction: str, absent: np.ndarray, from_ns: int, to_ns: int) -> int:
+        """How many of the ``absent`` sequence numbers the link emulator did not receive either.
+
+        Zero, so that every absent message counts against the recording, when the emulator's own
+        decisions between ``from_ns`` and ``to_ns`` have a gap: what it saw is then not known.
+        """
+        near = [d for d in self.deliveries[direction] if from_ns <= d.sent_ns <= to_ns]
+        if not near:
+            return 0
+        decisions = np.unique(np.fromiter((d.decision_seq for d in near), dtype=np.int64, count=len(near)))
+        if int(decisions[-1] - decisions[0]) + 1 != decisions.size:
+            return 0
+        seen_by_link = np.fromiter((d.seq for d in near), dtype=np.int64, count=len(near))
+        return int(np.isin(absent, seen_by_link, invert=True).sum())
 
     def last_delivered_ns(self, direction: str, sent_before_ns: int) -> int | None:
         """When the last control message sent before ``sent_before_ns`` in a direction reached its station."""
@@ -210,7 +269,8 @@ def gather(path: Path) -> Evidence:
             evidence.decision_counts["duplicate"] += message.duplicate
             if stream.count("/") == 1:  # link/<direction>: the control stream's decisions
                 evidence.deliveries[message.direction].append(Delivery(
-                    message.sent_ns, message.delivered_ns, message.reason, message.duplicate))
+                    message.message_seq, message.seq, message.sent_ns, message.delivered_ns, message.reason,
+                    message.duplicate))
             continue
         if stream.startswith(LINK_PREFIX):
             continue

@@ -307,11 +307,12 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
     if case.kills_recorder:
         checks.extend(_recorder_checks(evidence, run, start_ns, out, figures))
         return checks, figures
-    missing, repeated, where = evidence.gaps(start_ns)
-    figures["lost_before_fault"] = missing
-    checks.append(Check("recording", not missing and not repeated,
-                        f"{missing} missing, {repeated} repeated before the fault"
-                        + (": " + "; ".join(where[:3]) if where else "")))
+    gaps = evidence.gaps(start_ns)
+    figures["lost_before_fault"], figures["sender_dropped"] = gaps.missing, gaps.sender_dropped
+    checks.append(Check("recording", not gaps.missing and not gaps.repeated,
+                        f"{gaps.missing} missing, {gaps.repeated} repeated before the fault "
+                        f"({gaps.sender_dropped} never left their sender)"
+                        + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
     if run.failure:
         checks.append(Check("run", False, run.failure.splitlines()[0]))
     watchdog_ms = scenario.safety.watchdog_ms
@@ -386,13 +387,13 @@ def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: 
                         + (evidence.problem or "the file was complete (the recorder finished it?)")))
     lost_s = (killed_ns - evidence.last_ns) / 1e9
     figures["recording_lost_s"] = lost_s
-    missing, repeated, where = evidence.gaps(evidence.last_ns + 1)
-    figures["lost_before_fault"] = missing
-    checks.append(Check("recording", lost_s <= FLUSH_LOSS_S and not missing and not repeated,
+    gaps = evidence.gaps(evidence.last_ns + 1)
+    figures["lost_before_fault"], figures["sender_dropped"] = gaps.missing, gaps.sender_dropped
+    checks.append(Check("recording", lost_s <= FLUSH_LOSS_S and not gaps.missing and not gaps.repeated,
                         f"the last {lost_s * 1e3:.0f} ms before the kill lost "
-                        f"(bound {FLUSH_LOSS_S * 1e3:.0f} ms); {missing} missing, {repeated} repeated "
-                        "before that"
-                        + (": " + "; ".join(where[:3]) if where else "")))
+                        f"(bound {FLUSH_LOSS_S * 1e3:.0f} ms); {gaps.missing} missing, {gaps.repeated} "
+                        f"repeated before that ({gaps.sender_dropped} never left their sender)"
+                        + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
     salvaged = out / "salvaged.mcap"
     try:
         copied = salvage(run.recording, salvaged)
@@ -466,13 +467,14 @@ def table(results: Sequence[CaseResult]) -> str:
     str
         The table.
     """
-    head = ("fault", "result", "safe entry", "recovery", "lost before", "max |x|", "misses")
+    head = ("fault", "result", "safe entry", "recovery", "lost before", "sender drops", "max |x|", "misses")
     rows = [head]
     for r in results:
         f = r.figures
         rows.append((r.case.name, "pass" if r.passed else "FAIL",
                      "-" if f.get("safe_entry_ms") is None else f"{f['safe_entry_ms']:.1f} ms",
                      _cell(f.get("recovery_ms"), "ms"), _cell(f.get("lost_before_fault"), ""),
+                     _cell(f.get("sender_dropped"), ""),
                      "-" if "max_abs_position_m" not in f else f"{f['max_abs_position_m']:.3f} m",
                      _cell(f.get("deadline_misses"), "")))
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]

@@ -46,6 +46,10 @@ class MadeUpRun:
     master_fading_ns: int | None = FAULT_START_NS + 55 * MS
     master_back_ns: int | None = FAULT_END_NS + 25 * MS
     lost_master_seq: int | None = None
+    #: A master state that never left the master: neither the recorder nor the link emulator has it.
+    unsent_master_seq: int | None = None
+    #: The recorder also lost the link emulator's decision on the lost master state.
+    lost_its_decision: bool = False
     stall: tuple[int, int] | None = None  # a slave stretch in safe, away from the fault
     slave_clock_ahead_ns: int = 0
     #: The slave's clock steps forward by this much at this instant: (at_ns, step_ns).
@@ -74,10 +78,11 @@ class MadeUpRun:
         return self.slave_clock_ahead_ns + (self.slave_step[1] if stepped else 0)  # type: ignore[index]
 
     def write(self, path: Path) -> Path:
+        decisions = {"master_to_slave": 0, "slave_to_master": 0}
         with McapSink(path, paper(), mode="realtime", pair="test") as sink:
             for k, at in enumerate(range(ORIGIN_NS, END_NS, PERIOD_NS)):
                 sent_in_outage = FAULT_START_NS <= at < FAULT_END_NS
-                if k != self.lost_master_seq:
+                if k not in (self.lost_master_seq, self.unsent_master_seq):
                     x = self.master_positions_m.get(k, 0.1)
                     sink.write("teleop/test/master/state", MasterState(
                         epoch=1, seq=k, mono_ns=at, wall_ns=0, position_m=x, velocity_m_per_s=0.0,
@@ -87,8 +92,15 @@ class MadeUpRun:
                     slave_velocity_m_per_s=0.0, instantaneous_estimate_N=0.0, held_estimate_N=0.0, phase=2),
                     at)
                 for direction in ("master_to_slave", "slave_to_master"):
+                    to_slave = direction == "master_to_slave"
+                    if to_slave and k == self.unsent_master_seq:
+                        continue  # the emulator never saw it, so it decided nothing
+                    decision = decisions[direction]
+                    decisions[direction] += 1
+                    if to_slave and k == self.lost_master_seq and self.lost_its_decision:
+                        continue
                     sink.write(f"teleop/test/link/{direction}", LinkDecision(
-                        seq=k, mono_ns=at, wall_ns=0, direction=direction, message_seq=k, sent_ns=at,
+                        seq=decision, mono_ns=at, wall_ns=0, direction=direction, message_seq=k, sent_ns=at,
                         delivered_ns=-1 if sent_in_outage else at + MS, dropped=sent_in_outage,
                         reason="outage" if sent_in_outage else ""), at)
                 if k % 10 == 0:  # Status at 10 Hz, listing the changes made by then
@@ -140,6 +152,23 @@ def test_a_station_back_after_the_bound_or_never_fails_recovery(tmp_path: Path,
 def test_a_message_lost_before_the_fault_fails_the_recording_one_after_it_does_not(tmp_path: Path) -> None:
     assert not MadeUpRun(lost_master_seq=100).verdict(tmp_path / "before")["recording"]
     assert MadeUpRun(lost_master_seq=400).verdict(tmp_path / "after")["recording"]
+
+
+def test_a_message_that_never_left_its_sender_is_counted_apart_and_does_not_fail_the_recording(
+        tmp_path: Path) -> None:
+    run = MadeUpRun(unsent_master_seq=100)
+    gaps = gather(run.write(tmp_path / "recording.mcap")).gaps(FAULT_START_NS)
+    assert (gaps.missing, gaps.sender_dropped, gaps.repeated) == (0, 1, 0)
+    assert run.verdict(tmp_path / "judged")["recording"]
+
+
+def test_a_message_whose_link_decision_was_lost_too_counts_against_the_recording(tmp_path: Path) -> None:
+    # The recorder lost both the master state and the emulator's decision on it: the gap in the
+    # decisions' own numbers shows that what the emulator saw is not known, so nothing is excused.
+    run = MadeUpRun(lost_master_seq=100, lost_its_decision=True)
+    gaps = gather(run.write(tmp_path / "recording.mcap")).gaps(FAULT_START_NS)
+    assert (gaps.missing, gaps.sender_dropped) == (1, 0)
+    assert not run.verdict(tmp_path / "judged")["recording"]
 
 
 @pytest.mark.parametrize("length_s, passes", [(STALL_S - 0.2, True), (STALL_S + 0.1, False)])
