@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -54,12 +54,13 @@ ATTRIBUTION_MARGIN_NS = 100_000_000
 
 @dataclass(frozen=True)
 class Transition:
-    """One state change of a station, on the recorder's clock."""
+    """One state change of a station's process (its ``epoch``), on the recorder's clock."""
 
     at_ns: int
     old: str
     new: str
     why: str
+    epoch: int
 
 
 @dataclass(frozen=True)
@@ -143,11 +144,19 @@ class Evidence:
 
         A SIGKILL leaves no state change: a killed station's stretch is not among these (the fault suite
         judges it by its restarted process's first change to ``running``), and the ``waiting`` its new
-        process starts in does not open one.
+        process starts in does not open one. A stretch its process was in when it died ends with the last
+        message heard from that process.
         """
         stretches: list[Excursion] = []
         start, worst, ran = None, "", False
+        epoch: int | None = None
         for change in self.transitions[station]:
+            if change.epoch != epoch:
+                if start is not None and epoch is not None:
+                    stretches.append(Excursion(station, worst, start,
+                                               max(start, self.last_heard_ns(station, epoch))))
+                    start = None
+                epoch = change.epoch
             if change.new == RUNNING:
                 if start is not None:
                     stretches.append(Excursion(station, worst, start, change.at_ns))
@@ -159,6 +168,13 @@ class Evidence:
         if start is not None:
             stretches.append(Excursion(station, worst, start, None))
         return stretches
+
+    def last_heard_ns(self, station: str, epoch: int) -> int:
+        """When the recorder last received a message of a station's process (``epoch``); 0 if never."""
+        prefix = f"{station}/"
+        return max((int(np.frombuffer(times, dtype=np.int64).max())
+                    for (stream, stream_epoch), (_, times) in self.received.items()
+                    if stream_epoch == epoch and stream.startswith(prefix) and len(times)), default=0)
 
     def gaps(self, before_ns: int) -> Gaps:
         """Missing and repeated messages among those received before ``before_ns``.
@@ -313,8 +329,11 @@ def _take_status(evidence: Evidence, status: Status, at_ns: int, previous_ns: in
 
     A change first listed by this Status happened after the station's previous Status (received at
     ``previous_ns``) and before this one: a clock that stepped in between would otherwise move it by
-    the whole step.
+    the whole step. The changes are listed in the order they happened; the later ones are the more
+    likely to be stamped on the clock this Status was, so an earlier change that would land after a later
+    one (its stamp is from before a backward step) is moved back to it.
     """
+    placed: list[Transition] = []
     for entry in status.transitions:
         if entry in seen:
             continue
@@ -326,4 +345,8 @@ def _take_status(evidence: Evidence, status: Status, at_ns: int, previous_ns: in
         on_recorder_ns = min(at_ns - (status.mono_ns - stamp), at_ns)
         if previous_ns is not None:
             on_recorder_ns = max(on_recorder_ns, previous_ns)
-        evidence.transitions[status.station].append(Transition(on_recorder_ns, old, new, why))
+        placed.append(Transition(on_recorder_ns, old, new, why, status.epoch))
+    for i in range(len(placed) - 2, -1, -1):
+        if placed[i].at_ns > placed[i + 1].at_ns:
+            placed[i] = replace(placed[i], at_ns=placed[i + 1].at_ns)
+    evidence.transitions[status.station].extend(placed)

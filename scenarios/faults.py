@@ -379,7 +379,8 @@ def _ended(at_ns: int | None, end_ns: int) -> str:
 
 def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: Path,
                      figures: dict[str, Any]) -> list[Check]:
-    named = run.failure is not None and "recorder" in run.failure
+    # The runner names the failed process on the first line; the lines after it are that process's log.
+    named = run.failure is not None and "recorder" in run.failure.splitlines()[0]
     checks = [Check("run failed, naming the recorder", named,
                     (run.failure or "the run did not fail").splitlines()[0])]
     checks.append(Check("cut-off file read", evidence.truncated and evidence.messages > 0,
