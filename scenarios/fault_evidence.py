@@ -153,8 +153,8 @@ class Evidence:
         for change in self.transitions[station]:
             if change.epoch != epoch:
                 if start is not None and epoch is not None:
-                    stretches.append(Excursion(station, worst, start,
-                                               max(start, self.last_heard_ns(station, epoch))))
+                    died_ns = self.epochs_heard(station).get(epoch, (start, start))[1]
+                    stretches.append(Excursion(station, worst, start, max(start, died_ns)))
                     start = None
                 epoch = change.epoch
             if change.new == RUNNING:
@@ -169,12 +169,25 @@ class Evidence:
             stretches.append(Excursion(station, worst, start, None))
         return stretches
 
-    def last_heard_ns(self, station: str, epoch: int) -> int:
-        """When the recorder last received a message of a station's process (``epoch``); 0 if never."""
+    def epochs_heard(self, station: str) -> dict[int, tuple[int, int]]:
+        """When the recorder first and last received a message of each of a station's processes.
+
+        Returns
+        -------
+        dict
+            ``{epoch: (first_ns, last_ns)}`` over all the station's streams.
+        """
         prefix = f"{station}/"
-        return max((int(np.frombuffer(times, dtype=np.int64).max())
-                    for (stream, stream_epoch), (_, times) in self.received.items()
-                    if stream_epoch == epoch and stream.startswith(prefix) and len(times)), default=0)
+        heard: dict[int, tuple[int, int]] = {}
+        for (stream, epoch), (_, times) in self.received.items():
+            if not stream.startswith(prefix) or not len(times):
+                continue
+            received_ns = np.frombuffer(times, dtype=np.int64)
+            first, last = int(received_ns.min()), int(received_ns.max())
+            if epoch in heard:
+                first, last = min(first, heard[epoch][0]), max(last, heard[epoch][1])
+            heard[epoch] = (first, last)
+        return heard
 
     def gaps(self, before_ns: int) -> Gaps:
         """Missing and repeated messages among those received before ``before_ns``.

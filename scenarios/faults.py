@@ -154,6 +154,20 @@ def _events(*words: str) -> Injected:
     return seen
 
 
+def _restarted(station: str) -> Injected:
+    """The runner killed and restarted the station, and a new process of it was heard after the kill."""
+    runner_did = _events(f"killed the {station}", f"restarted the {station}")
+
+    def seen(evidence: Evidence, run: RealtimeRun) -> tuple[bool, str]:
+        done, how = runner_did(evidence, run)
+        killed_ns = next((at for at, what in run.events if f"killed the {station}" in what), None)
+        new = killed_ns is not None and any(
+            first_ns > killed_ns for first_ns, _ in evidence.epochs_heard(station).values())
+        return done and new, how + (f"; a new {station} process was heard" if new
+                                    else f"; no new {station} process was heard after the kill")
+    return seen
+
+
 def _stepped(station: str, step_ms: float) -> Injected:
     def seen(evidence: Evidence, run: RealtimeRun) -> tuple[bool, str]:
         log = run.recording.parent / "logs" / f"{station}.log"
@@ -214,11 +228,11 @@ CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "kill_master", f"SIGKILL the master, restart it {DEAD_S:g} s later",
         actions=_kill_and_restart("master"), cuts=("master_to_slave",), recovery_s=RESTART_RECOVERY_S,
-        killed="master", injected=_events("killed the master", "restarted the master")),
+        killed="master", injected=_restarted("master")),
     FaultCase(
         "kill_slave", f"SIGKILL the slave, restart it {DEAD_S:g} s later",
         actions=_kill_and_restart("slave"), cuts=("slave_to_master",), recovery_s=RESTART_RECOVERY_S,
-        killed="slave", injected=_events("killed the slave", "restarted the slave")),
+        killed="slave", injected=_restarted("slave")),
     FaultCase(
         "kill_recorder", "SIGKILL the recorder: the run fails, the recording up to it survives",
         actions=(TimedAction(PROCESS_FAULT_AT_S, lambda run: run.kill("recorder", expected=False)),),
@@ -282,7 +296,8 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
     run : RealtimeRun
         What the runner did and saw.
     out : Path
-        The run's directory (for the stations' logs and the salvaged file).
+        The run's directory, for the salvaged file (the stations' logs are read from beside the
+        recording, in ``logs/``).
 
     Returns
     -------

@@ -154,6 +154,8 @@ class MadeUpRun:
     clock_step: tuple[str, int, int] | None = None
     #: When the killed station's new process is back in running (None: it waits for its peer for ever).
     restarted_running_ns: int | None = None
+    #: Whether the killed station's new process publishes at all.
+    restart_heard: bool = True
     #: The killed recorder's file is cut mid-way through the chunk holding the first message at or after
     #: this (None: through its last chunk, the one it was writing when it died).
     lost_from_ns: int | None = None
@@ -197,7 +199,7 @@ class MadeUpRun:
         if station != self.case.killed or ORIGIN_NS + k * PERIOD_NS < self.events[0][0]:
             return EPOCHS[station], 0
         first = -(-(self.events[-1][0] + STARTUP_NS - ORIGIN_NS) // PERIOD_NS)  # killed, then restarted
-        return (RESTARTED_EPOCHS[station], first) if k >= first else None
+        return (RESTARTED_EPOCHS[station], first) if k >= first and self.restart_heard else None
 
     def write(self, path: Path) -> Path:
         decisions = {"master_to_slave": 0, "slave_to_master": 0}
@@ -466,6 +468,15 @@ def test_the_cut_off_station_enters_its_safe_state_in_time_from_its_last_input(
     cut_off = "slave" if case.killed == "master" else "master"
     verdict = killed_run(case, entry_ms=entry_ms).verdict(tmp_path)
     assert verdict == {**_passing_kill(case), f"{cut_off} safe entry": passes}
+
+
+@pytest.mark.parametrize("case", KILLS, ids=lambda c: c.name)
+def test_a_restart_that_no_new_process_answers_fails_injected_and_recovery(tmp_path: Path,
+                                                                           case: FaultCase) -> None:
+    # The runner says it restarted the station, but nothing of a new process ever reached the recorder.
+    run = killed_run(case, back_after_restart_s=None)
+    run.restart_heard = False
+    assert run.verdict(tmp_path) == {**_passing_kill(case), "injected": False, "recovery": False}
 
 
 def test_a_runner_fault_without_events_cannot_be_located(tmp_path: Path) -> None:
