@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import sys
 import threading
+from collections.abc import Iterator
 from types import FrameType
 
 
@@ -23,3 +26,39 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     return stop
+
+
+@contextlib.contextmanager
+def interrupt_once(prog: str) -> Iterator[None]:
+    """Within the block, the first SIGINT raises KeyboardInterrupt and later ones do not.
+
+    A command that catches the first Ctrl-C then stops its processes, closes its recording and writes what
+    it has. A second Ctrl-C, which impatient users press, would otherwise raise again in the middle of that
+    (in a ``wait`` for a child, while a file is written) and leave orphans and unfinished files. Later ones
+    only say that the command is still stopping; SIGQUIT (Ctrl-backslash) or SIGTERM still end it at once.
+    The previous handler is restored at the end of the block unless a SIGINT came: the command is then
+    on its way out, and one more Ctrl-C would only turn its exit status 130 into a death by SIGINT.
+    Outside the main thread, where Python delivers no signals, it does nothing.
+
+    Parameters
+    ----------
+    prog : str
+        The command's name, for the message.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def later(signum: int, frame: FrameType | None) -> None:
+        print(f"{prog}: still stopping and saving what was done (Ctrl-\\ abandons it)", file=sys.stderr)
+
+    def first(signum: int, frame: FrameType | None) -> None:
+        signal.signal(signal.SIGINT, later)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, first)
+    try:
+        yield
+    finally:
+        if signal.getsignal(signal.SIGINT) is first:
+            signal.signal(signal.SIGINT, previous)

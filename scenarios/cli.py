@@ -8,6 +8,7 @@ until then is still written).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -18,6 +19,7 @@ from typing import Any
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
+from runtime.signals import interrupt_once
 from scenarios.certify import add_certify_parser
 from scenarios.faults import add_faults_parser
 from scenarios.progress import Progress
@@ -53,11 +55,17 @@ def _describe(summary: dict[str, Any], wall_s: float) -> str:
 
 
 def _write_outputs(args: argparse.Namespace, scenario: Scenario, out: Path, trace: Trace,
-                   summary: dict[str, Any], wall_s: float, more: str = "") -> None:
-    """Write summary.json and report.png of a run, and say what was written (unless --quiet)."""
-    write_summary(summary, out / "summary.json")
-    if not args.no_report:
-        write_report(trace, summary, scenario.controller.period_s, out / "report.png")
+                   summary: dict[str, Any], wall_s: float, more: str = "") -> str | None:
+    """Write summary.json and report.png of a run, and say what was written (unless --quiet).
+
+    Returns None, or why a file could not be written (a directory in its place, a full disk).
+    """
+    try:
+        write_summary(summary, out / "summary.json")
+        if not args.no_report:
+            write_report(trace, summary, scenario.controller.period_s, out / "report.png")
+    except OSError as error:
+        return f"{error.filename or out}: cannot write: {error.strerror or error}"
     if not args.quiet:
         print(_describe(summary, wall_s))
         written = [out / "summary.json", out / "recording.mcap"]
@@ -99,13 +107,27 @@ def command_run(args: argparse.Namespace) -> int:
         from scenarios.offline import run_offline  # a real-time run does not need the simulator
 
         run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
-    finally:
-        recorder.close()  # also after an error: what was recorded stays readable
+    except OSError as error:
+        # The recording could not be written (a full disk): what reached the file stays readable.
+        progress.finish()
+        with contextlib.suppress(OSError):  # the disk is still full; its complete chunks stay readable
+            recorder.close()
+        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot write: {error.strerror or error}; the "
+              "messages written before it are readable with 'teleop-scenario report'", file=sys.stderr)
+        return EXIT_UNSTABLE
+    try:
+        recorder.close()
+    except OSError as error:
+        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot finish the file: {error.strerror or error}; "
+              "'teleop-scenario salvage' recovers its complete chunks", file=sys.stderr)
+        return EXIT_UNSTABLE
     wall_s = time.perf_counter() - start
     progress.finish()
     summary = summarize(run.trace, scenario, "offline")
     summary["interrupted"] = run.interrupted
-    _write_outputs(args, scenario, out, run.trace, summary, wall_s)
+    problem = _write_outputs(args, scenario, out, run.trace, summary, wall_s)
+    if problem:
+        return bad_input(PROG, problem)
     if run.interrupted:
         print("teleop-scenario: interrupted; the results so far were written", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -129,7 +151,10 @@ def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Pat
     if recording.truncated:
         print(f"teleop-scenario: the recording was cut off ({recording.problem}); "
               "the summary covers its complete chunks", file=sys.stderr)
-    _write_outputs(args, scenario, out, recording.trace, summary, wall_s, f"; process logs in {out / 'logs'}")
+    problem = _write_outputs(args, scenario, out, recording.trace, summary, wall_s,
+                             f"; process logs in {out / 'logs'}")
+    if problem:
+        return bad_input(PROG, problem)
     if run.interrupted:
         print("teleop-scenario: interrupted; the recording and the results so far were written",
               file=sys.stderr)
@@ -190,7 +215,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
+        with interrupt_once(PROG):
+            return args.handler(args)
+    except KeyboardInterrupt:
+        # A command that has something to keep catches Ctrl-C itself and says what it kept.
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader of our output went away (``| head``); the files are written by then. Exit as a
         # process killed by SIGPIPE would, without a traceback, and keep Python from failing at exit.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +81,8 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
     ax.plot(t, trace.held_estimate_N - trace.environment_force_N, color="tab:orange", label="held - true")
     ax.plot(t, trace.displayed_force_N - trace.environment_force_N, color="tab:green", alpha=0.6,
             label="displayed - true")
-    limit = 4.0 * max(float(summary["estimate_max_abs_N"] or 0.0), 1e-3)
+    largest_N = float(summary["estimate_max_abs_N"] or 0.0)
+    limit = 4.0 * (largest_N if math.isfinite(largest_N) and largest_N > 1e-3 else 1e-3)
     ax.set_ylim(-limit, limit)
     ax.set_ylabel("force error [N]")
     ax.set_title(f"estimate error: RMSE {summary['estimate_rmse_N']:.3g} N; "

@@ -64,3 +64,44 @@ def test_every_bundled_scenario_runs_stable(tmp_path, path) -> None:
     assert code == 0, path
     first_line = path.read_text().splitlines()[0]
     assert first_line.startswith("# "), f"{path.name} must start with a comment saying what it shows"
+
+
+def test_an_unwritable_summary_is_a_clear_error_not_a_traceback(tmp_path, capsys) -> None:
+    (tmp_path / "summary.json").mkdir()  # in the way of the file
+    code = main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--out", str(tmp_path),
+                 "--quiet", "--no-report"])
+    assert code == 2
+    assert f"{tmp_path / 'summary.json'}: cannot write" in capsys.readouterr().err
+
+
+def test_a_full_disk_while_recording_is_reported_and_keeps_what_was_written(tmp_path, capsys,
+                                                                           monkeypatch) -> None:
+    from scenarios.recording import McapSink, read_recording
+
+    written = McapSink.write
+    calls = {"n": 0}
+
+    def write_until_full(self, key, message, log_time_ns) -> None:
+        calls["n"] += 1
+        if calls["n"] > 20_000:
+            raise OSError(28, "No space left on device")
+        written(self, key, message, log_time_ns)
+
+    monkeypatch.setattr(McapSink, "write", write_until_full)
+    code = main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--quiet", "--no-report"])
+    assert code == 1
+    assert "recording.mcap: cannot write: No space left on device" in capsys.readouterr().err
+    # The chunks closed before the disk filled up are still there.
+    assert read_recording(tmp_path / "recording.mcap").messages_read > 10_000
+
+
+def test_the_report_of_a_run_with_no_samples_is_drawn(tmp_path) -> None:
+    from scenarios.report_plot import write_report
+    from scenarios.summary import summarize
+    from scenarios.trace import TraceBuilder
+    from tests.conftest import paper
+
+    empty = TraceBuilder().trace()
+    summary = summarize(empty, paper(), "realtime")
+    write_report(empty, summary, paper().controller.period_s, tmp_path / "report.png")
+    assert (tmp_path / "report.png").read_bytes().startswith(b"\x89PNG")

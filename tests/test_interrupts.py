@@ -1,0 +1,97 @@
+"""Ctrl-C, pressed twice: the runs still stop cleanly, keep their recording and write their summary.
+
+The first SIGINT stops a run; a second one that comes while it stops its processes and writes its files
+must not interrupt that (it used to raise in the middle of a ``wait`` or of building the trace, leaving
+orphan processes, an unfinished recording and no summary).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from scenarios.recording import read_recording
+from tests.conftest import PAPER
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The second Ctrl-C comes this long after the first: while the run is stopping (which the run's message
+#: about it confirms; an offline run of a few simulated seconds takes longer than this to write its files).
+SECOND_AFTER_S = 0.02
+
+
+def _start(out: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", str(PAPER), "--out", str(out),
+                             "--no-report", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _interrupt_twice_once_recording(proc: subprocess.Popen[str], recording: Path, least_bytes: int,
+                                    timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not (recording.exists() and recording.stat().st_size >= least_bytes):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run never got going"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(SECOND_AFTER_S)
+    proc.send_signal(signal.SIGINT)
+
+
+def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: float) -> str:
+    _, err = proc.communicate(timeout=timeout_s)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    assert "still stopping" in err, f"the second Ctrl-C came after the run had stopped: {err}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    recording = read_recording(out / "recording.mcap")
+    assert not recording.truncated, recording.problem
+    assert len(recording.trace) > 0
+    return err
+
+
+def test_a_second_ctrl_c_does_not_break_an_offline_run_that_is_stopping(tmp_path: Path) -> None:
+    proc = _start(tmp_path, "--mode", "offline", "--set", "duration_s=120")
+    try:
+        _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 2_000_000, 60)
+        _assert_stopped_and_kept(proc, tmp_path, 60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+@pytest.mark.realtime
+def test_a_second_ctrl_c_does_not_orphan_the_processes_of_a_realtime_run(tmp_path: Path) -> None:
+    proc = _start(tmp_path, "--mode", "realtime", "--set", "duration_s=30")
+    pids: dict[str, int] = {}
+    try:
+        # Only the runner is signalled (as `kill -INT` would), not its children.
+        _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 100_000, 60)
+        pids = json.loads((tmp_path / "logs" / "processes.json").read_text())
+        assert {"recorder", "link emulator", "master", "slave"} <= pids.keys()
+        _assert_stopped_and_kept(proc, tmp_path, 60)
+        alive = [name for name, pid in pids.items() if _alive(pid)]
+        assert not alive, f"still running after the run stopped: {alive}"
+    finally:
+        for pid in [proc.pid, *pids.values()]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A child the runner has not reaped yet is a zombie, not a running process.
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().rsplit(")", 1)[-1].split()[0] != "Z"
