@@ -4,7 +4,11 @@ Runs a scenario (the paper example by default) as ``teleop-scenario run --mode r
 ``--minutes`` (default 10), and reports:
 
 - the resident memory (VmRSS) of every process at the start (``--warmup-s`` into the run, once imports
-  and buffers have settled) and at the end, and the growth per minute between;
+  and buffers have settled) and near the end (the last sample before 99 % of the run: the master's exit
+  loads code pages into every process, about 1 MiB, which is not growth), and the growth per minute as
+  a least-squares slope over every sample between, for all of VmRSS and for its anonymous part
+  (RssAnon: the heap; one-off jumps such as zstd enlarging its workspace show in the first-to-last
+  figure far more than in the slope);
 - each station's ticks and deadline misses (from its last Status of the run), per 10,000 ticks;
 - per link direction, the control messages sent, delivered and dropped by the emulator (dropped ones
   only by the scenario's own impairment: the paper example has none, so any drop is a loss);
@@ -23,6 +27,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 from common.scenario_file import load_scenario
 from scenarios.fault_evidence import STATIONS, gather
 from scenarios.realtime import run_realtime
@@ -34,15 +40,27 @@ PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
 SAMPLE_EVERY_S = 10.0
 
 
-def rss_kib(pid: int) -> int | None:
-    """The resident set size of a process in KiB (None once it has exited)."""
+#: Memory is sampled until this fraction of the run (see the module docstring).
+SAMPLE_UNTIL_FRACTION = 0.99
+
+
+def rss_kib(pid: int) -> tuple[int, int] | None:
+    """VmRSS and RssAnon of a process in KiB (None once it has exited)."""
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
+        fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                      if ":" in line)
+        return int(fields["VmRSS"].split()[0]), int(fields["RssAnon"].split()[0])
+    except (OSError, ValueError, KeyError):
         return None
-    return None
+
+
+def slope_mib_per_min(samples: list[tuple[float, int, int]], column: int) -> float:
+    """The least-squares growth of one column of the samples, in MiB per minute (NaN for fewer than 2)."""
+    if len(samples) < 2:
+        return float("nan")
+    minutes = np.array([s[0] for s in samples]) / 60.0
+    mib = np.array([s[column] for s in samples]) / 1024.0
+    return float(np.polyfit(minutes, mib, 1)[0])
 
 
 class MemorySampler:
@@ -52,7 +70,8 @@ class MemorySampler:
         self._listing = out / "logs" / "processes.json"
         self._duration_s, self._warmup_s = duration_s, warmup_s
         self._next_s = warmup_s
-        self.samples: dict[str, list[tuple[float, int]]] = {}
+        #: Per process: (seconds into the run, VmRSS KiB, RssAnon KiB).
+        self.samples: dict[str, list[tuple[float, int, int]]] = {}
         self._start = time.monotonic()
         self._printed = 0.0
 
@@ -62,8 +81,7 @@ class MemorySampler:
         if elapsed - self._printed >= 60.0:
             self._printed = elapsed
             print(f"  {elapsed / 60:.0f} min of {self._duration_s / 60:.0f} ({fraction:.0%})", flush=True)
-        # The last sample is taken just before the run ends (the master stops at fraction 1).
-        if elapsed < self._next_s and fraction < 0.995:
+        if elapsed < self._next_s or fraction >= SAMPLE_UNTIL_FRACTION:
             return
         self._next_s = elapsed + SAMPLE_EVERY_S
         try:
@@ -73,7 +91,7 @@ class MemorySampler:
         for name, pid in pids.items():
             kib = rss_kib(pid)
             if kib is not None:
-                self.samples.setdefault(name, []).append((elapsed, kib))
+                self.samples.setdefault(name, []).append((elapsed, *kib))
 
 
 def main() -> None:
@@ -99,12 +117,14 @@ def main() -> None:
     evidence = gather(run.recording)
     summary = recording_summary(read_recording(run.recording))
 
-    print("\nmemory (VmRSS)")
-    print(f"  {'process':14} {'start MiB':>10} {'end MiB':>9} {'growth MiB/min':>15}")
+    print("\nmemory (VmRSS, and its anonymous part RssAnon), growth in MiB/min")
+    print(f"  {'process':14} {'start MiB':>10} {'end MiB':>9} {'first-to-last':>14} {'slope':>7} "
+          f"{'anon slope':>11}")
     for name, samples in sampler.samples.items():
-        (t0, first), (t1, last) = samples[0], samples[-1]
+        (t0, first, _), (t1, last, _) = samples[0], samples[-1]
         rate = (last - first) / 1024 / ((t1 - t0) / 60) if t1 > t0 else float("nan")
-        print(f"  {name:14} {first / 1024:10.1f} {last / 1024:9.1f} {rate:15.3f}")
+        print(f"  {name:14} {first / 1024:10.1f} {last / 1024:9.1f} {rate:14.3f} "
+              f"{slope_mib_per_min(samples, 1):7.3f} {slope_mib_per_min(samples, 2):11.3f}")
 
     print("\nstations (their last Status)")
     for station in STATIONS:
