@@ -43,7 +43,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from common.config import Scenario
-from common.scenario_file import ConfigError, load_scenario
+from common.scenario_file import ConfigError, load_scenario, parse_override
 from runtime.bad_input import bad_input
 from scenarios.fault_evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun, TimedAction, run_realtime
@@ -503,6 +503,93 @@ def table(results: Sequence[CaseResult]) -> str:
     return "\n".join(lines)
 
 
+def _looks_like_a_file(name: str) -> bool:
+    return name.endswith(".toml") or Path(name).is_file()
+
+
+def _selection_problem(only: Sequence[str], quick: bool) -> str | None:
+    """Why ``--only`` and ``--quick`` select no case to run (None when they select some)."""
+    names = [c.name for c in CASES]
+    unknown = [n for n in only if n not in names]
+    if unknown:
+        message = f"--only {', '.join(unknown)}: no such fault (see --list: {', '.join(names)})"
+        files = [n for n in unknown if _looks_like_a_file(n)]
+        if files:
+            # --only takes one or more names, so argparse hands it the scenario file that follows.
+            message += (f"; {files[0]} looks like the scenario FILE, which --only took as a case name: "
+                        f"put FILE before --only, or after --, as in {PROG} faults FILE --only NAME ...")
+        return message
+    left_out = [n for n in only if n not in QUICK] if quick else []
+    if left_out:
+        # --quick keeps only the quick cases: a named case outside them would silently not run.
+        empty = "selects no case" if len(left_out) == len(only) else f"would not run {', '.join(left_out)}"
+        return (f"--only {', '.join(only)} with --quick {empty}: {', '.join(left_out)} "
+                f"{'is' if len(left_out) == 1 else 'are'} not in the quick set ({', '.join(QUICK)}); "
+                f"drop --quick to run {'it' if len(only) == 1 else 'all of them'}")
+    return None
+
+
+def _suite_keys(case: FaultCase) -> dict[str, str]:
+    """The keys the suite sets for a case, each with why (a user's --set of one would be overridden)."""
+    keys = {"duration_s": f"every case runs {FAULT_RUN_S:g} s, its fault at fixed times in it"}
+    why = f"the {case.name} case sets it to inject its fault; --only can leave that case out"
+    for override in case.overrides:
+        keys[override.partition("=")[0].strip()] = why
+    return keys
+
+
+def _contains(value: Any, rest: Sequence[str]) -> bool:
+    """Whether a table value (from ``--set link.master_to_slave={...}``) sets the key path ``rest``."""
+    for segment in rest:
+        if not isinstance(value, dict) or segment not in value:
+            return False
+        value = value[segment]
+    return True
+
+
+def _overrides_conflict(text: str, suite_key: str) -> bool:
+    """Whether the user's ``--set`` text sets ``suite_key``, itself, a part of it or a table holding it."""
+    user = text.partition("=")[0].strip().split(".")
+    suite = suite_key.split(".")
+    if user[: len(suite)] == suite:
+        return True
+    if suite[: len(user)] != user:
+        return False
+    try:
+        _, value = parse_override(text)
+    except ValueError:  # malformed: load_scenario says so
+        return False
+    return _contains(value, suite[len(user):])
+
+
+def _overrides_problem(scenario_file: Path, overrides: Sequence[str],
+                       chosen: Sequence[FaultCase]) -> str | None:
+    """Why the user's ``--set`` overrides cannot be used with the chosen cases (None when they can).
+
+    A key the suite sets itself is refused rather than silently overridden; the overrides are validated
+    on their own first, so that an error names only what the user typed, then with each case's own.
+    """
+    for text in overrides:
+        for case in chosen:
+            for key, why in _suite_keys(case).items():
+                if _overrides_conflict(text, key):
+                    given = text.partition("=")[0].strip()
+                    return f"--set {given}: the fault suite sets {key} itself ({why})"
+    try:
+        load_scenario(scenario_file, list(overrides))
+    except ConfigError as error:
+        return str(error)
+    source = f"{scenario_file}" + (f" (with --set {' --set '.join(overrides)})" if overrides else "")
+    for case in chosen:  # every case's scenario is checked before anything runs
+        try:
+            load_scenario(scenario_file, [*overrides, f"duration_s={FAULT_RUN_S}", *case.overrides])
+        except ConfigError as error:
+            where = f"{source}: {error.key}" if error.key else source
+            return (f"{where}: {error.reason} (in the {case.name} case, which sets "
+                    f"{', '.join(_suite_keys(case))})")
+    return None
+
+
 def command_faults(args: argparse.Namespace) -> int:
     """``teleop-scenario faults``: run the cases, print the table, write ``DIR/faults.json``.
 
@@ -516,22 +603,19 @@ def command_faults(args: argparse.Namespace) -> int:
     int
         0 when every case passed, 1 when one failed, 2 for bad input, 130 when interrupted.
     """
-    names = [c.name for c in CASES]
     if args.list:
         for case in CASES:
             print(f"{case.name:18} {'quick ' if case.name in QUICK else '      '}{case.what}")
         return EXIT_PASSED
-    unknown = [n for n in args.only if n not in names]
-    if unknown:
-        return bad_input(PROG, f"--only {', '.join(unknown)}: no such fault (see --list: {', '.join(names)})")
+    problem = _selection_problem(args.only, args.quick)
+    if problem:
+        return bad_input(PROG, problem)
     chosen = [c for c in CASES
               if (not args.only or c.name in args.only) and (not args.quick or c.name in QUICK)]
     scenario_file = Path(args.file)
-    try:
-        for case in chosen:  # every case's scenario is checked before anything runs
-            load_scenario(scenario_file, [*args.set, f"duration_s={FAULT_RUN_S}", *case.overrides])
-    except ConfigError as error:
-        return bad_input(PROG, str(error))
+    problem = _overrides_problem(scenario_file, args.set, chosen)
+    if problem:
+        return bad_input(PROG, problem)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -6,17 +6,25 @@ with ``spawn``, never ``fork``); ``--mode realtime`` runs them one after another
 that fails (a combination that is not a valid scenario, or a crash) becomes a row with its error.
 Results: ``DIR/sweep.csv`` (one row per run: the swept values, the summary's numbers, the error) and,
 for a two-key grid, ``DIR/sweep.png`` (heatmaps of stability, tracking and estimate errors).
+
+Ctrl-C stops the sweep: the runs not started are cancelled, the offline runs in progress are stopped
+(their workers ignore SIGINT, so that the parent decides and ends them), a real-time run in progress is
+stopped cleanly, and sweep.csv is still written, the runs that did not finish marked ``interrupted``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import itertools
+import json
 import multiprocessing
 import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -31,6 +39,24 @@ COLUMNS = (
     "final_master_position_m", "final_slave_position_m", "estimate_rmse_N", "estimate_max_abs_N",
     "displayed_rmse_N", "displayed_max_abs_N",
 )
+#: The error column of a run that Ctrl-C kept from finishing.
+INTERRUPTED = "interrupted"
+#: How long to wait for a terminated worker to be gone.
+WORKER_EXIT_S = 2.0
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped the sweep; sweep.csv was written with the runs that finished.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The rows written, in grid order; the runs that did not finish have ``error`` ``"interrupted"``.
+    """
+
+    def __init__(self, rows: list[dict[str, Any]]) -> None:
+        super().__init__("sweep interrupted")
+        self.rows = rows
 
 
 def split_values(text: str) -> tuple[str, list[str]]:
@@ -87,18 +113,81 @@ def grid(sets: Sequence[str]) -> tuple[list[str], list[list[str]]]:
     -------
     (list of str, list of list of str)
         The keys swept over more than one value, and one override list per run.
+
+    Raises
+    ------
+    ValueError
+        When an argument is malformed, or a key is given twice (the later values would silently win).
     """
     axes = [split_values(text) for text in sets]
+    seen: set[str] = set()
+    for key, _ in axes:
+        if key in seen:
+            raise ValueError(f"--set {key} given twice: give all its values in one --set {key}=V1,V2,...")
+        seen.add(key)
     swept = [key for key, values in axes if len(values) > 1]
     combinations = itertools.product(*[[f"{key}={v}" for v in values] for key, values in axes])
     return swept, [list(c) for c in combinations]
 
 
+def _ignore_sigint() -> None:
+    """Pool initializer: a worker ignores Ctrl-C, which reaches the whole process group.
+
+    The parent decides what Ctrl-C does (cancel, end the workers, write the table); a worker that took it
+    itself would cut its run short and report it as an ordinary, incomplete one.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[None]:
+    """Hold back SIGINT in this thread while the workers are started.
+
+    A spawned worker inherits the blocked signal, so that a Ctrl-C during its start-up, before its
+    initializer runs, neither kills it with a traceback; the parent gets the signal once this ends.
+    """
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore a further Ctrl-C while the sweep stops and writes its table.
+
+    That takes a second at most; an impatient second Ctrl-C would otherwise lose the table.
+    """
+    if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _write_summary_whole(summary: dict[str, Any], out: Path) -> None:
+    """Write out/summary.json in one step, so that a run ended while writing leaves none rather than half."""
+    from scenarios.summary import write_summary
+
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "summary.json.partial"
+    write_summary(summary, partial)
+    os.replace(partial, out / "summary.json")
+
+
 def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One offline run in a worker: its summary, or its error."""
+    """One offline run in a worker: its summary, or its error.
+
+    Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the sweep's own process:
+    workers ignore SIGINT), writing no summary for it.
+    """
     from common.loop_analysis import single_threaded_blas
     from scenarios.offline import run_offline
-    from scenarios.summary import summarize, write_summary
+    from scenarios.summary import summarize
 
     try:
         scenario = load_scenario(path, overrides)
@@ -109,9 +198,10 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
         # the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
         with single_threaded_blas():
             run = run_offline(scenario)
+        if run.interrupted:  # run_offline keeps a partial trace; a sweep row is a finished run or none
+            raise KeyboardInterrupt
         summary = summarize(run.trace, scenario, "offline")
-        Path(out).mkdir(parents=True, exist_ok=True)
-        write_summary(summary, Path(out) / "summary.json")
+        _write_summary_whole(summary, Path(out))
         return summary
     except Exception as error:  # a failing run becomes a row, whatever it raised
         return {"error": f"{type(error).__name__}: {error}"}
@@ -122,7 +212,6 @@ def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, An
     from scenarios.realtime import run_realtime
     from scenarios.recording import RecordingError
     from scenarios.recording_commands import realtime_run_summary
-    from scenarios.summary import write_summary
 
     try:
         scenario = load_scenario(path, overrides)
@@ -135,7 +224,7 @@ def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, An
         _, summary = realtime_run_summary(run)
     except RecordingError as error:
         return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}
-    write_summary(summary, Path(out) / "summary.json")
+    _write_summary_whole(summary, Path(out))
     if run.failure:
         summary["error"] = run.failure.splitlines()[0]
     return summary
@@ -147,6 +236,63 @@ def _row(overrides: list[str], swept: list[str], result: dict[str, Any]) -> dict
     row.update({column: result.get(column, "") for column in COLUMNS})
     row["error"] = result.get("error", "")
     return row
+
+
+def _finished_summary(out: Path) -> dict[str, Any] | None:
+    """The summary a run wrote before the sweep was stopped, if it wrote one.
+
+    Its result may not have come back from the worker in time; run_sweep removed any older summary first.
+    """
+    try:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return summary if isinstance(summary, dict) else None
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel the runs not started and end the workers, rather than wait for the runs they are in."""
+    # Python 3.11 has no public way to end a pool's workers (terminate_workers() is 3.14); _processes is
+    # the pid -> Process map the pool keeps, and shutdown() drops it, so it is taken first.
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for worker in workers:
+        worker.terminate()
+    for worker in workers:
+        worker.join(WORKER_EXIT_S)
+        if worker.is_alive():
+            worker.kill()
+
+
+def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
+                 results: list[dict[str, Any] | None], progress: Callable[[float], None] | None) -> None:
+    """The offline runs on ``jobs`` spawned workers, each result stored into ``results`` as it comes."""
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=context,
+                               initializer=_ignore_sigint)
+    try:
+        with _sigint_held():  # the workers are started by submit()
+            futures = {pool.submit(_run_one, str(path), overrides, str(out / "runs" / str(i))): i
+                       for i, overrides in enumerate(runs)}
+        for done, future in enumerate(as_completed(futures), start=1):
+            try:
+                results[futures[future]] = future.result()
+            except Exception as error:  # a worker that died (killed, out of memory) fails its run only
+                results[futures[future]] = {"error": f"{type(error).__name__}: {error}"}
+            if progress is not None:
+                progress(done / len(runs))
+    except KeyboardInterrupt:
+        with _sigint_ignored():
+            _stop_pool(pool)
+        raise
+    pool.shutdown()
+
+
+def _write_table(out: Path, swept: list[str], rows: list[dict[str, Any]]) -> None:
+    with (out / "sweep.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=[*swept, *COLUMNS, "error"])
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def run_sweep(
@@ -179,31 +325,40 @@ def run_sweep(
     -------
     list of dict
         The rows of sweep.csv, in grid order.
+
+    Raises
+    ------
+    SweepInterrupted
+        On Ctrl-C, once the runs in progress are stopped and sweep.csv is written (without sweep.png,
+        which takes too long to draw for a prompt exit).
     """
     swept, runs = grid(sets)
     out.mkdir(parents=True, exist_ok=True)
+    # What DIR holds from an earlier sweep must not pass for this one's, should this one be interrupted.
+    (out / "sweep.png").unlink(missing_ok=True)
+    for i in range(len(runs)):
+        (out / "runs" / str(i) / "summary.json").unlink(missing_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(runs)
-    done = 0
-    if run_one is _run_one and jobs > 1 and len(runs) > 1:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-            futures = {pool.submit(run_one, str(path), overrides, str(out / "runs" / str(i))): i
-                       for i, overrides in enumerate(runs)}
-            for future in as_completed(futures):
-                results[futures[future]] = future.result()
-                done += 1
+    try:
+        if run_one is _run_one and jobs > 1 and len(runs) > 1:
+            _run_in_pool(path, runs, out, jobs, results, progress)
+        else:
+            for i, overrides in enumerate(runs):
+                results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
                 if progress is not None:
-                    progress(done / len(runs))
-    else:
-        for i, overrides in enumerate(runs):
-            results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
-            if progress is not None:
-                progress((i + 1) / len(runs))
+                    progress((i + 1) / len(runs))
+    except KeyboardInterrupt:
+        with _sigint_ignored():
+            for i, result in enumerate(results):
+                if result is None:
+                    results[i] = _finished_summary(out / "runs" / str(i)) or {"error": INTERRUPTED}
+                    (out / "runs" / str(i) / "summary.json.partial").unlink(missing_ok=True)
+            rows = [_row(overrides, swept, result or {})
+                    for overrides, result in zip(runs, results, strict=True)]
+            _write_table(out, swept, rows)
+        raise SweepInterrupted(rows) from None
     rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
-    with (out / "sweep.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=[*swept, *COLUMNS, "error"])
-        writer.writeheader()
-        writer.writerows(rows)
+    _write_table(out, swept, rows)
     if len(swept) == 2:
         from scenarios.sweep_plot import write_heatmaps
 
@@ -222,6 +377,19 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+def _check_out(out: Path) -> str | None:
+    """Why ``--out`` cannot hold the sweep (None when it can): checked before any run, not after them."""
+    if out.exists() and not out.is_dir():
+        return f"--out {out}: exists and is not a directory"
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        return f"--out {out}: cannot create the directory: {error.strerror or error}"
+    if not os.access(out, os.W_OK):
+        return f"--out {out}: the directory is not writable"
+    return None
+
+
 def command_sweep(args: argparse.Namespace) -> int:
     """Run ``teleop-scenario sweep``.
 
@@ -233,23 +401,40 @@ def command_sweep(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        0 when every run ran and was stable, 1 when one was unstable or failed, 2 on bad input.
+        0 when every run ran and was stable, 1 when one was unstable or failed, 2 on bad input, 130 when
+        interrupted (sweep.csv is written all the same).
     """
+    if args.jobs < 1:
+        return bad_input("teleop-scenario", f"--jobs must be at least 1, not {args.jobs}")
     try:
         swept, runs = grid(args.set)
         load_scenario(args.file)
     except (ValueError, ConfigError) as error:
         return bad_input("teleop-scenario", str(error))
+    out = Path(args.out)
+    problem = _check_out(out)
+    if problem:
+        return bad_input("teleop-scenario", problem)
     progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
                         enabled=not args.quiet)
     run_one = _run_one_realtime if args.mode == "realtime" else _run_one
     try:
-        rows = run_sweep(Path(args.file), args.set, Path(args.out), args.jobs, progress=progress,
-                         run_one=run_one)
-    except KeyboardInterrupt:
+        rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one)
+    except SweepInterrupted as interrupted:
+        # The sweep is over and its table written: a further Ctrl-C would only kill the process on its way
+        # out, turning exit code 130 into a death by signal.
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         progress.finish()
-        print("teleop-scenario: interrupted; the runs done so far are in "
-              f"{Path(args.out) / 'runs'}, without sweep.csv", file=sys.stderr)
+        stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
+        print(f"teleop-scenario: interrupted; wrote {out / 'sweep.csv'} with the "
+              f"{len(interrupted.rows) - stopped} of {len(interrupted.rows)} runs that finished, the other "
+              f"{stopped} marked interrupted" + (" (no sweep.png)" if len(swept) == 2 else "")
+              + f"; each run's files are in {out / 'runs'}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # outside the runs: before the first, or while sweep.png is drawn
+        progress.finish()
+        print(f"teleop-scenario: interrupted; what was written so far is in {out}", file=sys.stderr)
         return 130
     progress.finish()
     failed = [r for r in rows if r["error"]]
@@ -257,8 +442,8 @@ def command_sweep(args: argparse.Namespace) -> int:
     if not args.quiet:
         stable = len(rows) - len(failed) - len(unstable)
         print(f"{len(rows)} runs: {stable} stable, {len(unstable)} unstable, {len(failed)} failed; "
-              f"wrote {Path(args.out) / 'sweep.csv'}"
-              + (f" and {Path(args.out) / 'sweep.png'}" if len(swept) == 2 else ""))
+              f"wrote {out / 'sweep.csv'}"
+              + (f" and {out / 'sweep.png'}" if len(swept) == 2 else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
     return 1 if failed or unstable else 0

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from scenarios.cli import main
-from scenarios.sweep import grid, split_values
+from scenarios.sweep import SweepInterrupted, grid, run_sweep, split_values
 from tests.conftest import PAPER
 
 
@@ -68,3 +75,110 @@ def test_a_realtime_sweep_runs_each_combination_on_real_processes(tmp_path: Path
         summary = json.loads((run / "summary.json").read_text())
         assert summary["mode"] == "realtime" and summary["duration_s"] == 1.0
         assert (run / "recording.mcap").stat().st_size > 0
+
+
+def _group_gone(pgid: int, within_s: float) -> bool:
+    """Whether every process of the group has exited within ``within_s``."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_ctrl_c_stops_an_offline_sweep_at_once_and_still_writes_the_table(tmp_path: Path) -> None:
+    # Three runs of 0.05 s, then three of 300 s (at about 40x real time, several seconds of wall time
+    # each): on two workers the short ones finish, long ones are in progress or waiting when Ctrl-C comes.
+    out = tmp_path / "sweep"
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "scenarios.cli", "sweep", str(PAPER), "--set", "duration_s=0.05,300",
+         "--set", "controller.K2=1,2,3", "--jobs", "2", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0)
+    try:
+        deadline = time.monotonic() + 120
+        short = [out / "runs" / str(i) / "summary.json" for i in range(3)]
+        while not all(summary.exists() for summary in short):
+            assert sweep.poll() is None and time.monotonic() < deadline, "the short runs did not finish"
+            time.sleep(0.02)
+        # The whole group, as the terminal's Ctrl-C does: the workers get SIGINT too.
+        os.killpg(sweep.pid, signal.SIGINT)
+        signalled = time.monotonic()
+        _, log = sweep.communicate(timeout=30)
+        after_s = time.monotonic() - signalled
+        gone = _group_gone(sweep.pid, 5.0)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(sweep.pid, signal.SIGKILL)
+        sweep.wait()
+    assert sweep.returncode == 130, log
+    # Not the seconds the long runs take: the pending ones are cancelled, those in progress stopped.
+    assert after_s < 1.5, f"exited {after_s:.2f} s after Ctrl-C\n{log}"
+    assert gone, "a worker outlived the sweep"
+    assert "Traceback" not in log and "interrupted" in log and "sweep.csv" in log, log
+    rows = _rows(out)
+    assert [(r["duration_s"], r["controller.K2"]) for r in rows] == [
+        (d, k) for d in ("0.05", "300") for k in ("1", "2", "3")]
+    for row in rows[:3]:
+        assert row["error"] == "" and row["stable"] == "True" and row["completed"] == "True", row
+        assert 0.0 < float(row["tracking_rmse_m"]) < 0.25
+    for i, row in enumerate(rows[3:], start=3):
+        assert row["error"] == "interrupted" and row["stable"] == "" and row["tracking_rmse_m"] == "", row
+        # A run cut short leaves no summary that could pass for a finished (or merely incomplete) run.
+        assert not (out / "runs" / str(i) / "summary.json").exists()
+    assert not (out / "sweep.png").exists()
+
+
+def test_ctrl_c_in_a_run_by_run_sweep_keeps_the_rows_of_the_runs_done(tmp_path: Path) -> None:
+    # The realtime mode runs one combination after the other in the sweep's process, as this fake does;
+    # its run_one raises KeyboardInterrupt when Ctrl-C stopped the run in progress.
+    ran: list[list[str]] = []
+
+    def run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
+        ran.append(overrides)
+        if len(ran) == 2:
+            raise KeyboardInterrupt
+        return {"stable": True, "completed": True, "tracking_rmse_m": 0.01}
+
+    with pytest.raises(SweepInterrupted) as stopped:
+        run_sweep(PAPER, ["controller.K2=1,2,3"], tmp_path, jobs=1, run_one=run_one)
+    assert len(ran) == 2, "the sweep went on after Ctrl-C"
+    rows = _rows(tmp_path)
+    assert [r["controller.K2"] for r in rows] == ["1", "2", "3"]
+    assert rows[0]["error"] == "" and rows[0]["stable"] == "True" and rows[0]["tracking_rmse_m"] == "0.01"
+    assert [r["error"] for r in rows[1:]] == ["interrupted", "interrupted"]
+    assert [r["error"] for r in stopped.value.rows] == ["", "interrupted", "interrupted"]
+
+
+def test_a_key_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(ValueError, match=r"--set controller\.K2 given twice"):
+        grid(["controller.K2=1,2", "duration_s=0.05", "controller.K2=3,4"])
+    code = main(["sweep", str(PAPER), "--set", "controller.K2=1,2", "--set", "controller.K2=3,4",
+                 "--out", str(tmp_path / "sweep")])
+    assert code == 2
+    assert "--set controller.K2 given twice" in capsys.readouterr().err
+    assert not (tmp_path / "sweep").exists()  # refused before anything ran
+
+
+@pytest.mark.parametrize("jobs", ["0", "-5"])
+def test_jobs_below_one_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str], jobs: str) -> None:
+    code = main(["sweep", str(PAPER), "--set", "controller.K2=1,2", "--jobs", jobs, "--out", str(tmp_path)])
+    assert code == 2
+    assert "--jobs must be at least 1" in capsys.readouterr().err
+    assert not (tmp_path / "sweep.csv").exists()
+
+
+@pytest.mark.parametrize(("under", "reason"), [("", "exists and is not a directory"),
+                                               ("x", "Not a directory")])
+def test_an_out_that_cannot_be_a_directory_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      under: str, reason: str) -> None:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a directory\n")
+    out = a_file / under if under else a_file
+    code = main(["sweep", str(PAPER), "--set", "duration_s=0.05", "--out", str(out)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: " in err and reason in err and "Traceback" not in err
+    assert a_file.read_text() == "not a directory\n"
