@@ -15,6 +15,13 @@ from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 
 
+def _help_text() -> tuple[str, str]:
+    """The description and epilog of --help: the module docstring's paragraphs, without its markup."""
+    # The docstring is reStructuredText; --help is read as plain text.
+    first, rest = __doc__.replace("``", "").split("\n\n", 1)
+    return first, rest.strip()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``teleop-router``.
 
@@ -28,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     int
         0 after a clean stop, 2 for bad input or a session that cannot be opened.
     """
-    parser = argparse.ArgumentParser(prog="teleop-router", description=__doc__.splitlines()[0])
+    description, epilog = _help_text()
+    parser = argparse.ArgumentParser(prog="teleop-router", description=description, epilog=epilog)
     add_zenoh_arguments(parser, default_mode="router")
     args = parser.parse_args(argv)
     if not args.listen and not args.zenoh_config:

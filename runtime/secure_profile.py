@@ -1,6 +1,6 @@
 """The ``secure`` profile: zenoh configuration files with mutual TLS, user/password and access control.
 
-``python -m runtime.secure_profile --pair ID --out DIR --slave-endpoint tls/HOST:PORT [...]`` writes one
+``teleop-secure-profile --pair ID --out DIR --slave-endpoint tls/HOST:PORT [...]`` writes one
 directory per role (``master``, ``slave``, ``estop``, ``recorder``), each holding what that role's host
 needs: its zenoh JSON5 configuration (run the role with ``-c FILE``), the CA certificate, the role's
 certificate and private key, and, for a listening role, the user/password dictionary. With
@@ -49,6 +49,7 @@ import re
 import secrets
 import shutil
 import sys
+import unicodedata
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +65,7 @@ from common.messages import (
     clock_key,
 )
 from runtime.bad_input import bad_input
+from runtime.pair import PAIR_HELP, PairIdError, pair_id
 
 ROLES = ("master", "slave", "estop", "recorder")
 LISTENING_ROLES = ("slave", "master")
@@ -85,11 +87,15 @@ SUBSCRIBES: dict[str, tuple[str, ...]] = {
 
 DICTIONARY_FILE = "users.txt"
 CA_FILE = "ca.pem"
-_PAIR_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+_LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+_HOST_NAME = re.compile(rf"{_LABEL}(?:\.{_LABEL})*\.?")
 _SECRET_MODE = 0o600
 _PUBLIC_MODE = 0o644
 
 EXIT_OK = 0
+PROG = "teleop-secure-profile"
+#: Longest validity of test certificates: ten years, far beyond any trial (and X.509's year 9999).
+MAX_TEST_DAYS = 3650.0
 
 
 class ProfileError(ValueError):
@@ -424,14 +430,36 @@ def endpoint_host(endpoint: str) -> str:
     Raises
     ------
     ProfileError
-        When the endpoint is not a ``tls/`` endpoint with a host and a port.
+        When the endpoint is not a ``tls/`` endpoint with a port from 1 to 65535 and, as host, an IP
+        address (IPv6 in brackets) or an ASCII host name.
     """
     protocol, _, address = endpoint.partition("/")
     address = re.split(r"[?#]", address)[0]
     host, _, port = address.rpartition(":")
-    if protocol != "tls" or not host or not port.isdigit():
-        raise ProfileError(f"{endpoint!r} is not a tls/HOST:PORT endpoint (the profile uses TLS only)")
-    return host.strip("[]")
+    if protocol != "tls" or not host or not re.fullmatch(r"[0-9]{1,5}", port) or not 0 < int(port) < 65536:
+        raise ProfileError(f"{endpoint!r} is not a tls/HOST:PORT endpoint with a port from 1 to 65535 (the "
+                           "profile uses TLS only)")
+    bracketed = host.startswith("[") and host.endswith("]")
+    host = host[1:-1] if bracketed else host
+    try:
+        ip = ipaddress.ip_address(host)
+    except ValueError:
+        if bracketed:
+            raise ProfileError(f"{endpoint!r}: [{host}] is not an IPv6 address") from None
+        if re.fullmatch(r"[0-9.]+", host):
+            raise ProfileError(f"{endpoint!r}: {host!r} is not an IPv4 address (four numbers from 0 to 255, "
+                               "without leading zeros)") from None
+        # The host goes into a certificate's subject alternative names, which hold ASCII host names only
+        # (a Unicode name must be given in its xn-- form).
+        if not _HOST_NAME.fullmatch(host):
+            raise ProfileError(f"{endpoint!r}: {host!r} is neither an IP address nor a host name (ASCII "
+                               "letters, digits and '-', in dot-separated labels)") from None
+    else:
+        # zenoh reads HOST:PORT as a socket address: an IPv6 one needs its brackets.
+        if (ip.version == 6) != bracketed:
+            raise ProfileError(f"{endpoint!r}: an IPv6 address, and only one, is written in brackets, "
+                               "as in tls/[2001:db8::1]:7447")
+    return host
 
 
 def _write(path: Path, data: bytes, mode: int) -> None:
@@ -466,7 +494,15 @@ def make_test_certificates(
     -------
     Path
         ``directory``.
+
+    Raises
+    ------
+    ProfileError
+        For a pair id :func:`runtime.pair.pair_id` refuses, or a validity that is not more than 0 and at
+        most :data:`MAX_TEST_DAYS` days.
     """
+    _check_pair(pair)
+    _check_days(days)
     x509 = _crypto()
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -615,8 +651,17 @@ def load_identities(
 
 
 def _check_pair(pair: str) -> None:
-    if not _PAIR_ID.match(pair):
-        raise ProfileError(f"pair id {pair!r} must be letters, digits, '_', '.' or '-' (it is a key chunk)")
+    try:
+        pair_id(pair)
+    except PairIdError as error:
+        raise ProfileError(str(error)) from None
+
+
+def _check_days(days: float) -> None:
+    # NaN fails both comparisons; a negative validity ends before it starts.
+    if not 0.0 < days <= MAX_TEST_DAYS:
+        raise ProfileError(f"--days {days:g}: the validity of the test certificates must be more than 0 and "
+                           f"at most {MAX_TEST_DAYS:g} days")
 
 
 def write_profile(
@@ -677,11 +722,43 @@ def _role_values(items: Sequence[str], option: str) -> dict[str, str]:
     return values
 
 
+def _read_password(role: str, file: str) -> str:
+    """The first line of a --password-file, refused when it is not one line of text."""
+    where = f"--password-file {role}={file}"
+    try:
+        data = Path(file).read_bytes()
+    except OSError as error:
+        raise ProfileError(f"{where}: {error.strerror}") from None
+    try:
+        lines = data.decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise ProfileError(f"{where}: not UTF-8 text (is it a binary file?)") from None
+    password = lines[0] if lines else ""
+    # Control characters are no password anyone types; they are the sign of a wrong file, and zenoh's
+    # dictionary file is read line by line.
+    if any(unicodedata.category(c) == "Cc" for c in password):
+        raise ProfileError(f"{where}: the first line has control characters (is it a binary file?)")
+    return password
+
+
+def _make_out(out: Path) -> None:
+    """Create --out (and its parents) before anything is generated, so that a bad path says so."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ProfileError(f"--out {out}: cannot create the directory: {error.strerror}"
+                           + (f" ({error.filename})" if error.filename and str(error.filename) != str(out)
+                              else "")) from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ProfileError(f"--out {out}: the directory is not writable")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m runtime.secure_profile",
+        prog=PROG,
         description="Write the zenoh configurations of the secure profile (mutual TLS, user/password, ACL).")
-    parser.add_argument("--pair", required=True, metavar="ID", help="the master-slave pair")
+    parser.add_argument("--pair", type=pair_id, required=True, metavar="ID",
+                        help=PAIR_HELP.replace(" (default: default)", ""))
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output directory (one subdirectory per role)")
     parser.add_argument("--slave-endpoint", required=True, metavar="tls/HOST:PORT",
@@ -697,7 +774,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="a directory with ca.pem and <role>.pem / <role>.key for every role")
     source.add_argument("--make-test-certificates", action="store_true",
                         help="make a throw-away CA and certificates in OUT/pki (tests and trials only)")
-    parser.add_argument("--days", type=float, default=7.0, help="validity of test certificates (default 7)")
+    parser.add_argument("--days", type=float, default=7.0,
+                        help=f"validity of test certificates, more than 0 and at most {MAX_TEST_DAYS:g} days "
+                             "(default 7)")
     parser.add_argument("--user", action="append", default=[], metavar="ROLE=NAME",
                         help="a role's user name (default teleop-<pair>-<role>)")
     parser.add_argument("--password-file", action="append", default=[], metavar="ROLE=FILE",
@@ -723,7 +802,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     out = Path(args.out)
     try:
-        _check_pair(args.pair)
+        if args.make_test_certificates:
+            _check_days(args.days)
         if args.master_listen and not args.master_endpoint:
             raise ProfileError("--master-listen needs --master-endpoint (how the others reach the master)")
         topology = Topology(args.slave_endpoint, args.slave_listen or args.slave_endpoint,
@@ -735,11 +815,8 @@ def main(argv: list[str] | None = None) -> int:
         users = {role: f"teleop-{args.pair}-{role}" for role in ROLES} | _role_values(args.user, "--user")
         passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
         for role, file in _role_values(args.password_file, "--password-file").items():
-            try:
-                lines = Path(file).read_text().splitlines()
-            except OSError as error:
-                raise ProfileError(f"--password-file {role}={file}: {error.strerror}") from None
-            passwords[role] = lines[0] if lines else ""
+            passwords[role] = _read_password(role, file)
+        _make_out(out)
         if args.make_test_certificates:
             hosts = {role: [endpoint_host(e)] for role in LISTENING_ROLES if (e := topology.endpoint(role))}
             certs = make_test_certificates(out / "pki", args.pair, hosts, days=args.days)
@@ -749,7 +826,11 @@ def main(argv: list[str] | None = None) -> int:
         files = write_profile(out, args.pair, topology, identities, certs / CA_FILE,
                               Path(args.install_dir) if args.install_dir else None)
     except ProfileError as error:
-        return bad_input("secure_profile", str(error))
+        return bad_input(PROG, str(error))
+    except OSError as error:
+        # The checks above made --out; what fails now is writing inside it (a full disk, a bundle
+        # directory that exists as a file, ...).
+        return bad_input(PROG, f"--out {out}: cannot write {error.filename}: {error.strerror}")
     where = Path(args.install_dir) if args.install_dir else None
 
     def on_host(role: str) -> Path:

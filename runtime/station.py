@@ -37,8 +37,16 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
 from runtime.bad_input import bad_input
+from runtime.pair import PAIR_HELP, pair_id
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
-from runtime.transport import StreamClass, add_zenoh_arguments, declare_publisher, open_session, zenoh_config
+from runtime.transport import (
+    StreamClass,
+    add_zenoh_arguments,
+    declare_publisher,
+    number_in,
+    open_session,
+    zenoh_config,
+)
 
 #: Status messages (and clock pings) per second.
 STATUS_RATE_HZ = 10.0
@@ -54,6 +62,14 @@ TRANSITIONS_KEPT = 8
 SEQ_JUMP_SLACK = 16
 
 EXIT_OK = 0
+
+#: How long before each deadline a station spins by default (a sleeping thread wakes ~90 us late).
+DEFAULT_SPIN_US = 150.0
+#: Longest --duration-s: a year. Longer runs are runs until stopped (0).
+MAX_DURATION_S = 365 * 86400.0
+#: Largest --clock-offset-ms and --clock-step-ms, either way: a day, far more than any two hosts'
+#: clocks disagree by, and small enough that the stamped nanoseconds stay far inside the wire's int64.
+MAX_CLOCK_SHIFT_MS = 86400e3
 
 
 def station_parser(name: str, description: str) -> argparse.ArgumentParser:
@@ -75,19 +91,23 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
     parser.add_argument("--config", required=True, metavar="FILE", help="the scenario file (TOML)")
     parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                         help="override a key of the scenario, as for teleop-scenario run (repeatable)")
-    parser.add_argument("--pair", default="default", metavar="ID",
-                        help="the master-slave pair: keys live under teleop/<ID>/ (default: default)")
-    parser.add_argument("--duration-s", type=float, default=0.0, metavar="S",
-                        help="stop after S seconds of operation with the peer (default 0: run until stopped)")
+    parser.add_argument("--pair", type=pair_id, default="default", metavar="ID", help=PAIR_HELP)
+    parser.add_argument("--duration-s", type=number_in(0.0, MAX_DURATION_S, "s"), default=0.0, metavar="S",
+                        help="stop after S seconds of operation with the peer, 0 to "
+                             f"{MAX_DURATION_S:.0f} (365 days; default 0: run until stopped)")
     parser.add_argument("--no-sched-fifo", action="store_true",
                         help="do not ask for SCHED_FIFO (by default it is tried, with a warning on failure)")
-    parser.add_argument("--spin-us", type=float, default=150.0, metavar="US",
-                        help="spin this long before each deadline instead of sleeping (default 150)")
-    parser.add_argument("--clock-offset-ms", type=float, default=0.0, metavar="MS",
-                        help="add MS to this station's clock (to test unsynchronised hosts)")
-    parser.add_argument("--clock-step-ms", type=float, default=0.0, metavar="MS",
+    parser.add_argument("--spin-us", type=float, default=None, metavar="US",
+                        help="spin this long before each deadline instead of sleeping, 0 to one tick "
+                             f"(1e6 / timing.rate_hz us; default {DEFAULT_SPIN_US:g}, or a tick if shorter)")
+    clock_shift = number_in(-MAX_CLOCK_SHIFT_MS, MAX_CLOCK_SHIFT_MS, "ms")
+    parser.add_argument("--clock-offset-ms", type=clock_shift, default=0.0, metavar="MS",
+                        help="add MS to this station's clock (to test unsynchronised hosts), "
+                             f"-{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} (a day; default 0)")
+    parser.add_argument("--clock-step-ms", type=clock_shift, default=0.0, metavar="MS",
                         help="on SIGUSR1, step this station's clock by MS (to test a host whose clock "
-                             "steps; default 0: off)")
+                             f"steps), -{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} "
+                             "(default 0: off)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     add_zenoh_arguments(parser)
     return parser
@@ -381,7 +401,10 @@ class Station:
         # holds it when a deadline comes makes the tick that late.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         rate = self.scenario.timing.rate_hz
-        ticker = DeadlineTicker(rate, self.args.spin_us)
+        spin_us = self.args.spin_us
+        if spin_us is None:  # not given: the default, unless a tick is shorter (main_for checked a given one)
+            spin_us = min(DEFAULT_SPIN_US, 1e6 / rate)
+        ticker = DeadlineTicker(rate, spin_us)
         status_every = max(1, round(rate / STATUS_RATE_HZ))
         operating_ticks, limit_ticks = 0, round(self.args.duration_s * rate)
         self.log(f"started: epoch {self.epoch:x}, {rate:g} Hz, waiting for the {self.peer} "
@@ -435,7 +458,16 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
     zenoh.try_init_log_from_env()  # RUST_LOG=... then shows zenoh's own view (refused links, ...)
     try:
         scenario = load_scenario(args.config, args.set)
-        config = zenoh_config(args)
+    except ConfigError as error:
+        return bad_input(name, str(error))
+    # Spinning longer than a tick would spin through the whole period, a full core for nothing; the
+    # tick is known only now, from the scenario.
+    tick_us = 1e6 / scenario.timing.rate_hz
+    if args.spin_us is not None and not 0.0 <= args.spin_us <= tick_us:
+        return bad_input(name, f"--spin-us {args.spin_us:g}: must be from 0 to one tick, {tick_us:g} us at "
+                               f"the scenario's {scenario.timing.rate_hz:g} Hz")
+    try:
+        config = zenoh_config(args)  # last: its check of the connect endpoints may ask the resolver
     except ConfigError as error:
         return bad_input(name, str(error))
     try:

@@ -21,9 +21,11 @@ ends of a link must then use it.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import re
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -97,6 +99,117 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "pe
     group.add_argument("--lowlatency", action="store_true",
                        help="use zenoh's low-latency transport (no priorities; both ends must use it)")
     parser.set_defaults(multicast_scouting=False)
+
+
+def number_in(low: float, high: float, unit: str) -> Callable[[str], float]:
+    """An argparse ``type`` accepting a finite number from ``low`` to ``high`` (inclusive).
+
+    ``float()`` alone lets ``nan`` and ``inf`` through, which the stations then turn into ticks or
+    nanoseconds (a ValueError or an OverflowError long after the command line was read).
+
+    Parameters
+    ----------
+    low, high : float
+        The allowed range.
+    unit : str
+        The value's unit, for the message (e.g. ``"s"``).
+
+    Returns
+    -------
+    callable
+        Parses one argument; raises :class:`argparse.ArgumentTypeError` naming the value and the range,
+        which argparse prints after the option's name with exit code 2.
+    """
+    def number(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        # NaN fails both comparisons, infinities one of them.
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range {low:.15g} to {high:.15g} "
+                                             f"{unit}")
+        return value
+
+    return number
+
+
+#: Protocols whose endpoint address is ``HOST:PORT`` (the others, e.g. ``unixsock-stream/PATH``, are
+#: left to zenoh).
+_HOST_PORT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
+def connect_endpoint_problem(endpoint: str) -> str | None:
+    """Why zenoh could never connect to an endpoint, or None when it might.
+
+    zenoh accepts an endpoint it cannot dial (``tcp/999.1.1.1:1``, a host that does not resolve, a port
+    above 65535) and retries it forever, so that a station waits for its peer without saying why.
+
+    Parameters
+    ----------
+    endpoint : str
+        E.g. ``tcp/192.0.2.10:7447``, ``tcp/[::1]:7447``, ``tls/slave.lab:7447?iface=eth0``.
+
+    Returns
+    -------
+    str or None
+        The reason, in words; None for an address that parses and whose host resolves (or whose
+        protocol zenoh alone understands).
+    """
+    protocol, slash, rest = endpoint.partition("/")
+    if not slash or not protocol:
+        return "expected PROTOCOL/ADDRESS, e.g. tcp/192.0.2.10:7447"
+    if protocol not in _HOST_PORT_PROTOCOLS:
+        return None
+    address = re.split(r"[?#]", rest, maxsplit=1)[0]
+    host, colon, port = address.rpartition(":")
+    if not colon or not re.fullmatch(r"[0-9]{1,5}", port) or not 1 <= int(port) <= 65535:
+        return f"{address!r} needs a port from 1 to 65535, as in {protocol}/HOST:PORT"
+    if not host:
+        return f"{address!r} has no host"
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            return f"{host} is not an IPv6 address"
+        return None
+    if ":" in host:
+        return f"an IPv6 address must be in brackets, as in {protocol}/[{host}]:{port}"
+    if re.fullmatch(r"[0-9.]+", host):
+        # A name of digits and dots is meant as an IPv4 address; the C resolver would read "1.2.3" as
+        # 1.2.0.3, and zenoh's (Rust's) parser would not resolve it at all.
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return f"{host!r} is not an IPv4 address (four numbers from 0 to 255, without leading zeros)"
+        return None
+    try:
+        socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
+    except OSError as error:  # socket.gaierror: no such name, no resolver reachable
+        return f"host {host!r} does not resolve ({error.strerror or error})"
+    except ValueError as error:  # a NUL in the name; idna's UnicodeError for a label over 63 characters
+        return f"{host!r} is not a host name ({error})"
+    return None
+
+
+def check_connect_endpoints(endpoints: Sequence[str]) -> None:
+    """Refuse ``-e/--connect`` endpoints that zenoh could never connect to.
+
+    Parameters
+    ----------
+    endpoints : sequence of str
+        The ``--connect`` values.
+
+    Raises
+    ------
+    ConfigError
+        For the first endpoint with a problem (see :func:`connect_endpoint_problem`), naming the option,
+        the endpoint and the reason.
+    """
+    for endpoint in endpoints:
+        problem = connect_endpoint_problem(endpoint)
+        if problem is not None:
+            raise ConfigError(f"--connect {endpoint}", "", problem)
 
 
 #: Deepest nesting of brackets and braces accepted in a zenoh configuration file. zenoh's JSON5 parser
@@ -208,8 +321,11 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     Raises
     ------
     ConfigError
-        When the configuration file cannot be read or a value is refused (naming the file and key).
+        When the configuration file cannot be read or a value is refused (naming the file and key), or a
+        ``--connect`` endpoint could never be dialled (:func:`check_connect_endpoints`: zenoh would
+        accept it and retry it for ever while the process waits for its peer).
     """
+    check_connect_endpoints(args.connect)
     if args.zenoh_config:
         _check_nesting(args.zenoh_config)
         try:

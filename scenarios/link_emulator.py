@@ -45,6 +45,7 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder, encode
 from runtime.bad_input import bad_input
+from runtime.pair import PAIR_HELP, pair_id
 from runtime.signals import stop_on_signals
 from runtime.transport import StreamClass, declare_publisher, open_session, peer_config
 from scenarios.link import LinkModel, link_from_config
@@ -226,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="teleop-link-emulator", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True, metavar="FILE", help="the scenario: [link] and seed")
     parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], help="override a key")
-    parser.add_argument("--pair", default="default", metavar="ID", help="the pair (default: default)")
+    parser.add_argument("--pair", type=pair_id, default="default", metavar="ID", help=PAIR_HELP)
     parser.add_argument("--master-side", required=True, metavar="ENDPOINT",
                         help="endpoint to listen on for the master, e.g. tcp/127.0.0.1:7450")
     parser.add_argument("--slave-side", required=True, metavar="ENDPOINT",

@@ -39,6 +39,7 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
 from runtime.bad_input import bad_input
+from runtime.pair import pair_id
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 from scenarios.recording import FLUSH_POLL_NS, MAX_CHANNELS, McapSink
@@ -154,7 +155,7 @@ def recorder_parser() -> argparse.ArgumentParser:
         prog="python -m scenarios.recorder", conflict_handler="resolve",
         description="Record every message of a master-slave pair into one MCAP file.",
     )
-    parser.add_argument("--pair", default="default", metavar="ID",
+    parser.add_argument("--pair", type=pair_id, default="default", metavar="ID",
                         help="the pair: records teleop/<ID>/** (default: default)")
     parser.add_argument("--out", required=True, metavar="FILE", help="the MCAP file to write")
     parser.add_argument("--config", required=True, metavar="FILE",
