@@ -3,8 +3,10 @@
 Every struct forbids unknown fields, so a misspelt key is an error rather than a silently ignored setting.
 Field-level ranges are declared with ``msgspec.Meta`` and checked while decoding; relations between fields
 (T0 < T, whole numbers of ticks, the slave mass inside the design range) are checked by
-:func:`semantic_errors` after decoding, so that each error can name the key it is about. Checks inside
-one table are made in ``__post_init__``, whose messages start with ``field:`` for the same reason.
+:func:`semantic_errors` after decoding, so that each error can name the key it is about; it also rejects
+every NaN or infinite number anywhere in the scenario (:func:`non_finite_errors`), so that a plain
+``float`` field needs no bounds of its own to be safe. Checks inside one table are made in
+``__post_init__``, whose messages start with ``field:`` for the same reason.
 """
 
 from __future__ import annotations
@@ -21,6 +23,16 @@ from msgspec import Meta, field
 Positive = Annotated[float, Meta(gt=0.0, le=sys.float_info.max)]
 NonNegative = Annotated[float, Meta(ge=0.0, le=sys.float_info.max)]
 Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
+
+#: The longest time a scenario may name, in seconds (about 31.7 years). The link model and the stations
+#: turn times into integer nanoseconds, through floats: under this bound even the sum of two times (an
+#: outage's start_s + duration_s) is 2e18 ns, finite as a float and inside a signed 64-bit integer
+#: (9.2e18 ns), where 1e308 s would overflow to infinity.
+MAX_TIME_S = 1e9
+Seconds = Annotated[float, Meta(ge=0.0, le=MAX_TIME_S)]
+PositiveSeconds = Annotated[float, Meta(gt=0.0, le=MAX_TIME_S)]
+Milliseconds = Annotated[float, Meta(ge=0.0, le=MAX_TIME_S * 1e3)]
+PositiveMilliseconds = Annotated[float, Meta(gt=0.0, le=MAX_TIME_S * 1e3)]
 
 #: Relative tolerance when checking that a duration is a whole number of ticks: generous enough for
 #: decimal literals such as 0.005 s at 1 kHz, far tighter than any real misconfiguration.
@@ -51,8 +63,8 @@ class Plant(_Section):
 class Controller(_Section):
     """The switching controller of the paper (Sec. 3): period T, estimation phase T0, gains."""
 
-    period_s: Positive = 0.01
-    estimation_s: Positive = 0.005
+    period_s: PositiveSeconds = 0.01
+    estimation_s: PositiveSeconds = 0.005
     K0: Positive = 1e5
     K1: Positive = 200.0
     K2: NonNegative = 1.0
@@ -69,7 +81,7 @@ class StepReference(_Section, tag_field="kind", tag="step"):
 
     initial_m: float = 0.0
     final_m: float = 0.25
-    at_s: NonNegative = 0.0
+    at_s: Seconds = 0.0
 
 
 class RampReference(_Section, tag_field="kind", tag="ramp"):
@@ -77,12 +89,15 @@ class RampReference(_Section, tag_field="kind", tag="ramp"):
 
     initial_m: float = 0.0
     final_m: float = 0.25
-    start_s: NonNegative = 0.0
-    duration_s: Positive = 1.0
+    start_s: Seconds = 0.0
+    duration_s: PositiveSeconds = 1.0
 
 
 class SineReference(_Section, tag_field="kind", tag="sine"):
-    """x_ref = offset_m + amplitude_m sin(2 pi frequency_hz t + phase_rad)."""
+    """x_ref = offset_m + amplitude_m sin(2 pi frequency_hz t + phase_rad).
+
+    ``frequency_hz`` must be below the Nyquist rate ``timing.rate_hz / 2`` (see :func:`semantic_errors`).
+    """
 
     amplitude_m: float = 0.1
     frequency_hz: Positive = 0.5
@@ -96,7 +111,7 @@ class WaypointsReference(_Section, tag_field="kind", tag="waypoints"):
     Before the first point x_ref is the first position; after the last, the last position.
     """
 
-    points: list[tuple[NonNegative, float]]
+    points: list[tuple[Seconds, float]]
 
     def __post_init__(self) -> None:
         if not self.points:
@@ -133,12 +148,15 @@ class StepForce(_Section, tag_field="kind", tag="step"):
     """F_E jumps from ``initial_N`` to ``force_N`` at ``at_s``."""
 
     force_N: float = 1.0
-    at_s: NonNegative = 0.0
+    at_s: Seconds = 0.0
     initial_N: float = 0.0
 
 
 class SineForce(_Section, tag_field="kind", tag="sine"):
-    """F_E = offset_N + amplitude_N sin(2 pi frequency_hz t + phase_rad)."""
+    """F_E = offset_N + amplitude_N sin(2 pi frequency_hz t + phase_rad).
+
+    ``frequency_hz`` must be below the Nyquist rate ``timing.rate_hz / 2`` (see :func:`semantic_errors`).
+    """
 
     amplitude_N: float = 0.5
     frequency_hz: Positive = 1.0
@@ -203,9 +221,9 @@ class LinkChange(_Section):
     Keys left out keep the value in force just before ``at_s`` (the table's own, or an earlier entry's).
     """
 
-    at_s: NonNegative
-    delay_ms: NonNegative | None = None
-    jitter_ms: NonNegative | None = None
+    at_s: Seconds
+    delay_ms: Milliseconds | None = None
+    jitter_ms: Milliseconds | None = None
     jitter_distribution: JitterDistribution | None = None
     keep_order: bool | None = None
     loss: Probability | None = None
@@ -247,8 +265,8 @@ class LinkDirection(_Section):
       is back in the good state once a message has been sent with the model off (no table, or p = 0).
     """
 
-    delay_ms: NonNegative = 0.0
-    jitter_ms: NonNegative = 0.0
+    delay_ms: Milliseconds = 0.0
+    jitter_ms: Milliseconds = 0.0
     jitter_distribution: JitterDistribution = "uniform"
     keep_order: bool = True
     loss: Probability = 0.0
@@ -256,7 +274,7 @@ class LinkDirection(_Section):
     duplicate: Probability = 0.0
     reorder: Probability = 0.0
     reorder_gap: ReorderGap = 1
-    outages: list[tuple[NonNegative, Positive]] = field(default_factory=list)
+    outages: list[tuple[Seconds, PositiveSeconds]] = field(default_factory=list)
     schedule: list[LinkChange] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -301,9 +319,9 @@ class Limits(_Section):
 class Safety(_Section):
     """The stations' watchdogs and safe state (real-time runtime)."""
 
-    watchdog_ms: Positive = 50.0
-    fade_ms: NonNegative = 100.0
-    stale_ms: Positive = 200.0
+    watchdog_ms: PositiveMilliseconds = 50.0
+    fade_ms: Milliseconds = 100.0
+    stale_ms: PositiveMilliseconds = 200.0
     hold_force_limit_N: Positive = 20.0
     hold_damping_Ns_per_m: Positive | None = None
 
@@ -331,7 +349,7 @@ class Safety(_Section):
 class Scenario(_Section):
     """A whole scenario file."""
 
-    duration_s: Positive
+    duration_s: PositiveSeconds
     name: str = ""
     seed: int = 0
     timing: Timing = field(default_factory=Timing)
@@ -407,8 +425,12 @@ def environment_terms(environment: Environment) -> list[EnvironmentTerm]:
     return [environment]
 
 
-def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
-    """Check the relations between fields that the field types cannot express.
+def non_finite_errors(scenario: Scenario) -> list[tuple[str, str]]:
+    """Find every NaN or infinite number in a scenario, whatever field holds it.
+
+    The scenario is walked as a whole, through every table, list and pair, so that no field can be
+    forgotten: a NaN position or an infinite phase passes a plain ``float`` type, and then silently
+    disables a wall, or fails deep inside the run.
 
     Parameters
     ----------
@@ -418,9 +440,74 @@ def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
     Returns
     -------
     list of (str, str)
-        ``(dotted key, reason)`` for every violated rule; empty when the scenario is valid.
+        ``(dotted key, reason)`` for every number that is not finite, with keys such as
+        ``environment.phase_rad`` or ``link.master_to_slave.outages[0][1]``; empty when all are finite.
     """
     errors: list[tuple[str, str]] = []
+
+    def visit(key: str, value: object) -> None:
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                errors.append((key, f"must be finite, not {value!r}"))
+        elif isinstance(value, msgspec.Struct):
+            for name in value.__struct_fields__:
+                visit(f"{key}.{name}" if key else name, getattr(value, name))
+        elif isinstance(value, list | tuple):
+            for index, item in enumerate(value):
+                visit(f"{key}[{index}]", item)
+
+    visit("", scenario)
+    return errors
+
+
+def name_error(name: str) -> str | None:
+    """Why a scenario name cannot be used, or None when it can.
+
+    The name is the output directory ``runs/<name>`` when no ``--out`` is given, so it must be one plain
+    directory name: not empty (the files would land in ``runs/`` itself), not ``.`` or ``..``, and without
+    a path separator or NUL (``../../x`` or ``/tmp/x`` would write outside ``runs/``).
+
+    Parameters
+    ----------
+    name : str
+        The scenario's ``name``.
+
+    Returns
+    -------
+    str or None
+        The reason, in words a user can act on; None for a usable name.
+    """
+    if not name:
+        return "must not be empty: it names the output directory runs/<name>"
+    if name in (".", ".."):
+        return f"{name!r} is not a directory name of its own; choose one for the output directory runs/<name>"
+    for char, shown in (("/", "'/'"), ("\\", "'\\'"), ("\0", "NUL")):
+        if char in name:
+            return (f"{name!r} contains {shown}: the name is the output directory runs/<name>, so it must be "
+                    "a single directory name, not a path")
+    return None
+
+
+def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
+    """Check what the field types cannot express: finiteness, the name, and relations between fields.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A scenario that decoded successfully.
+
+    Returns
+    -------
+    list of (str, str)
+        ``(dotted key, reason)`` for every violated rule; empty when the scenario is valid. When some
+        number is not finite only those are reported, as the other rules compare numbers.
+    """
+    errors = non_finite_errors(scenario)
+    if errors:
+        return errors
+    problem = name_error(scenario.name)
+    if problem:
+        errors.append(("name", problem))
     rate = scenario.timing.rate_hz
     ctrl = scenario.controller
     for key, value in (
@@ -446,6 +533,21 @@ def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
              f"{mass!r} kg is outside controller.mass_range_kg = [{low!r}, {high!r}], "
              "the uncertainty the controller is designed for")
         )
+    # A sine sampled once a tick at or above rate_hz / 2 aliases to a lower frequency: the run would not
+    # follow the signal that the file describes. The bound also keeps 2 pi f t far from overflowing.
+    sines: list[tuple[str, SineReference | SineForce]] = []
+    if isinstance(scenario.operator.reference, SineReference):
+        sines.append(("operator.reference", scenario.operator.reference))
+    if isinstance(scenario.environment, SumForce):
+        sines += [(f"environment.terms[{i}]", t) for i, t in enumerate(scenario.environment.terms)
+                  if isinstance(t, SineForce)]
+    elif isinstance(scenario.environment, SineForce):
+        sines.append(("environment", scenario.environment))
+    for where, sine in sines:
+        if sine.frequency_hz >= rate / 2:
+            errors.append((f"{where}.frequency_hz",
+                           f"{sine.frequency_hz!r} Hz is not below the Nyquist rate timing.rate_hz / 2 = "
+                           f"{rate / 2!r} Hz: sampled once a tick, the signal would alias"))
     walls = [t for t in environment_terms(scenario.environment) if isinstance(t, Wall)]
     if len(walls) > MAX_WALLS:
         errors.append(("environment.terms", f"{len(walls)} walls; at most {MAX_WALLS} are supported"))

@@ -9,7 +9,7 @@ from typing import Any
 
 import msgspec
 
-from common.config import Scenario, semantic_errors
+from common.config import MAX_TIME_S, Scenario, semantic_errors
 
 
 class ConfigError(Exception):
@@ -35,8 +35,17 @@ class ConfigError(Exception):
 
 _MSGSPEC_PATH = re.compile(r"^(?P<reason>.*) - at `\$(?P<path>[^`]*)`$", re.DOTALL)
 _UNKNOWN_FIELD = re.compile(r"^Object contains unknown field `(?P<name>[^`]+)`$")
+_MISSING_FIELD = re.compile(r"^Object missing required field `(?P<name>[^`]+)`$")
 #: ``__post_init__`` checks (common.config) start their message with the field they are about.
 _FIELD_PREFIX = re.compile(r"^(?P<name>[A-Za-z_]\w*): (?P<reason>.*)$", re.DOTALL)
+
+
+#: msgspec's words for the time bounds of common.config, and what they mean.
+_TIME_BOUND_WHY = "(about 31.7 years), so that every time of the run fits in integer nanoseconds"
+_TIME_BOUNDS = {
+    f"Expected `float` <= {MAX_TIME_S!r}": f"must be at most {MAX_TIME_S:g} s {_TIME_BOUND_WHY}",
+    f"Expected `float` <= {MAX_TIME_S * 1e3!r}": f"must be at most {MAX_TIME_S * 1e3:g} ms {_TIME_BOUND_WHY}",
+}
 
 
 def _dotted(path: str) -> str:
@@ -51,11 +60,17 @@ def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
     # At the top level msgspec names no path.
     reason, key = (match["reason"], _dotted(match["path"])) if match else (text, "")
     unknown = _UNKNOWN_FIELD.match(reason)
+    missing = _MISSING_FIELD.match(reason)
     prefixed = _FIELD_PREFIX.match(reason)
     if unknown:
         name, reason = unknown["name"], "unknown key"
+    elif missing:
+        # msgspec names the table that lacks the key; the key itself is what the user has to add.
+        name, reason = missing["name"], "missing (required)"
     elif prefixed:
         name, reason = prefixed["name"], prefixed["reason"]
+    elif reason in _TIME_BOUNDS:
+        return key, _TIME_BOUNDS[reason]
     else:
         return key, reason
     return (f"{key}.{name}" if key else name), reason
@@ -170,6 +185,32 @@ def scenario_from_document(document: dict[str, Any], source: str, default_name: 
         extra = "".join(f"\n  {k}: {r}" for k, r in problems[1:])
         raise ConfigError(source, key, reason + extra)
     return scenario
+
+
+def revalidate_scenario(scenario: Scenario, source: str) -> Scenario:
+    """Validate a scenario that did not come from a scenario file as strictly as if it had.
+
+    A recording's metadata holds a scenario that was decoded into a :class:`Scenario` but not checked
+    against :func:`common.config.semantic_errors`; a damaged or hand-made file can hold any numbers there.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario to check.
+    source : str
+        How to name its origin in errors, e.g. ``"run.mcap: scenario metadata"``.
+
+    Returns
+    -------
+    Scenario
+        The scenario, validated again from its plain data.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`scenario_from_document` does.
+    """
+    return scenario_from_document(msgspec.to_builtins(scenario), source)
 
 
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:

@@ -9,10 +9,12 @@ MCAP file.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from common.scenario_file import ConfigError, revalidate_scenario
 from runtime.bad_input import bad_input
 from scenarios.recording import Recording, RecordingError, read_recording, salvage
 from scenarios.report_plot import write_report
@@ -72,6 +74,26 @@ def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any]]:
     return recording, summary
 
 
+#: What ``run`` adds to a real-time run's summary from the runner, which its recording cannot know.
+RUNNER_KEYS = ("interrupted", "failure")
+
+
+def _runner_keys(summary_path: Path, recording: Path) -> dict[str, Any]:
+    """The runner's keys of the summary that a report of a run's own recording is about to replace.
+
+    Only a summary beside the recording is the run's own; any other is left alone (it is overwritten).
+    """
+    if summary_path.parent.resolve() != recording.resolve().parent:
+        return {}
+    try:
+        previous = json.loads(summary_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(previous, dict):
+        return {}
+    return {k: previous[k] for k in RUNNER_KEYS if k in previous}
+
+
 def command_report(args: argparse.Namespace) -> int:
     """Write summary.json and report.png from a recording.
 
@@ -87,7 +109,10 @@ def command_report(args: argparse.Namespace) -> int:
     """
     try:
         recording = read_recording(args.recording)
-    except RecordingError as error:
+        # The recording is input like any scenario file: its metadata may have been damaged or written
+        # by hand, and the summary and the plot assume a valid scenario (whole ticks, finite numbers).
+        revalidate_scenario(recording.scenario, f"{args.recording}: scenario metadata")
+    except (RecordingError, ConfigError) as error:
         return bad_input(PROG, str(error))
     if not len(recording.trace):
         cut = f" (cut off: {recording.problem})" if recording.truncated else ""
@@ -109,6 +134,7 @@ def command_report(args: argparse.Namespace) -> int:
         print(f"teleop-scenario: warning: {recording.undecodable} messages of {args.recording} could not "
               "be decoded and were left out", file=sys.stderr)
     summary = recording_summary(recording)
+    summary.update(_runner_keys(out / "summary.json", Path(args.recording)))
     written = [out / "summary.json"]
     try:
         write_summary(summary, out / "summary.json")
@@ -138,12 +164,16 @@ def command_salvage(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        0 when the output was written, 2 for bad input.
+        0 when the output was written, 2 for bad input, 130 when interrupted (Ctrl-C).
     """
     try:
         messages = salvage(args.recording, args.output)
     except RecordingError as error:
         return bad_input(PROG, str(error))
+    except KeyboardInterrupt:
+        # salvage() has removed its temporary file, and OUT.mcap is only ever renamed into place whole.
+        print(f"{PROG}: interrupted; {args.output} was not written", file=sys.stderr)
+        return 130  # what a shell reports for SIGINT, as for run and sweep
     if not args.quiet:
         print(f"salvaged {messages} messages from {args.recording} into {args.output}")
     return EXIT_STABLE

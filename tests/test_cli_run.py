@@ -105,3 +105,19 @@ def test_the_report_of_a_run_with_no_samples_is_drawn(tmp_path) -> None:
     summary = summarize(empty, paper(), "realtime")
     write_report(empty, summary, paper().controller.period_s, tmp_path / "report.png")
     assert (tmp_path / "report.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_a_report_in_the_run_s_own_folder_keeps_what_the_runner_knew(tmp_path) -> None:
+    run = tmp_path / "run"
+    assert main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.2", "--out", str(run),
+                 "--quiet", "--no-report"]) == 0
+    # As a real-time run that lost a process writes it: the recording cannot know why the run failed.
+    summary = json.loads((run / "summary.json").read_text())
+    summary["failure"] = "the slave died (exit code -9)"
+    (run / "summary.json").write_text(json.dumps(summary))
+    recording = str(run / "recording.mcap")
+    assert main(["report", recording, "--quiet", "--no-report"]) == 0
+    assert json.loads((run / "summary.json").read_text())["failure"] == "the slave died (exit code -9)"
+    elsewhere = tmp_path / "elsewhere"
+    assert main(["report", recording, "--out", str(elsewhere), "--quiet", "--no-report"]) == 0
+    assert "failure" not in json.loads((elsewhere / "summary.json").read_text())

@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import copy
+import json
+import math
+import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
+import msgspec
 import pytest
 
-from common.scenario_file import ConfigError, load_scenario, parse_override
+from common.config import Scenario, SineForce, Timing, non_finite_errors
+from common.scenario_file import ConfigError, load_scenario, parse_override, scenario_from_document
 from scenarios.cli import main
+from scenarios.offline import run_offline
+from scenarios.recording import McapSink
 from tests.conftest import PAPER
 
 PAPER_TEXT = PAPER.read_text()
@@ -125,3 +134,205 @@ def test_bad_command_line_exits_2(capsys) -> None:
     with pytest.raises(SystemExit) as exit_info:
         main(["run", str(PAPER), "--mode", "warp"])
     assert exit_info.value.code == 2
+
+
+# -- non-finite and out-of-range numbers --------------------------------------------------------------------
+
+NUMBER_CASES = [
+    ("environment.phase_rad=inf", "environment.phase_rad", "must be finite"),
+    ("environment.offset_N=nan", "environment.offset_N", "must be finite"),
+    ("operator.reference.final_m=nan", "operator.reference.final_m", "must be finite"),
+    ('operator.reference={kind="waypoints", points=[[0, nan]]}', "operator.reference.points[0][1]",
+     "must be finite"),
+    ('environment={kind="wall", position_m=nan}', "environment.position_m", "must be finite"),
+    ('environment={kind="wall", position_m=inf}', "environment.position_m", "must be finite"),
+    ('environment={kind="sum", terms=[{kind="wall"}, {kind="constant", force_N=-inf}]}',
+     "environment.terms[1].force_N", "must be finite"),
+    ('operator.reference={kind="sine", frequency_hz=1e308}', "operator.reference.frequency_hz",
+     "1e+308 Hz is not below the Nyquist rate timing.rate_hz / 2 = 500.0 Hz"),
+    ('environment={kind="sine", frequency_hz=1e308}', "environment.frequency_hz",
+     "1e+308 Hz is not below the Nyquist rate timing.rate_hz / 2 = 500.0 Hz"),
+    ("link.master_to_slave.outages=[[0.05, 1e308]]", "link.master_to_slave.outages[0][1]",
+     "must be at most 1e+09 s"),
+    ("link.master_to_slave.outages=[[1e308, 0.01]]", "link.master_to_slave.outages[0][0]",
+     "must be at most 1e+09 s"),
+    ("link.slave_to_master.schedule=[{at_s=1e308, delay_ms=1}]", "link.slave_to_master.schedule[0].at_s",
+     "must be at most 1e+09 s"),
+    ("link.master_to_slave.delay_ms=1e308", "link.master_to_slave.delay_ms", "must be at most 1e+12 ms"),
+]
+
+
+@pytest.mark.parametrize(("override", "key", "reason"), NUMBER_CASES, ids=[c[0] for c in NUMBER_CASES])
+def test_non_finite_and_unrepresentable_numbers_exit_2(tmp_path, capsys, override, key, reason) -> None:
+    # Offline and short, so that before the fix the run that used to start is quick.
+    argv = ["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--set", override,
+            "--out", str(tmp_path), "--quiet", "--no-report"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"--set {override}): {key}: {reason}" in err, err
+    assert "Traceback" not in err
+    assert not (tmp_path / "summary.json").exists()
+
+
+def _float_leaves(node: object, key: str = "") -> list[str]:
+    """The dotted key of every float in a plain document (as ``ConfigError.key`` spells keys)."""
+    if isinstance(node, float):
+        return [key]
+    if isinstance(node, dict):
+        return [k for name, v in node.items() for k in _float_leaves(v, f"{key}.{name}" if key else name)]
+    if isinstance(node, list):
+        return [k for i, v in enumerate(node) for k in _float_leaves(v, f"{key}[{i}]")]
+    return []
+
+
+def _set_key(document: object, key: str, value: object) -> None:
+    *parents, last = re.findall(r"[^.\[\]]+", key)
+    node: Any = document
+    for part in parents:
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    node[int(last) if isinstance(node, list) else last] = value
+
+
+#: Scenarios that between them hold every kind of table, so that every float field appears in one.
+RICH = [
+    ["plant.slave_force_limit_N=50", "safety.hold_damping_Ns_per_m=30",
+     'operator.reference={kind="ramp", initial_m=0.1, final_m=0.3, start_s=0.5, duration_s=1}',
+     'environment={kind="sum", terms=[{kind="constant", force_N=0.2}, {kind="step", force_N=1, at_s=0.5, '
+     'initial_N=0.1}, {kind="sine", amplitude_N=0.3, frequency_hz=2, offset_N=0.1, phase_rad=0.5}, '
+     '{kind="wall", position_m=0.3, stiffness_N_per_m=500, damping_Ns_per_m=2}]}',
+     "link.master_to_slave={delay_ms=5, jitter_ms=1, loss=0.01, duplicate=0.01, reorder=0.01, "
+     "outages=[[1, 0.5]], gilbert_elliott={p=0.01, r=0.5, h=0.1, k=0.9}, "
+     "schedule=[{at_s=2, delay_ms=6, jitter_ms=2, loss=0.02, duplicate=0.02, reorder=0.02, "
+     "gilbert_elliott={p=0.02}}]}"],
+    ['operator.reference={kind="sine", amplitude_m=0.1, frequency_hz=0.5, offset_m=0.1, phase_rad=1}'],
+    ['operator.reference={kind="waypoints", points=[[0, 0], [1, 0.2]]}'],
+    ['operator.reference={kind="step", initial_m=0.05, final_m=0.2, at_s=0.5}'],
+]
+
+
+@pytest.mark.parametrize("overrides", RICH, ids=["sum-link", "sine", "waypoints", "step"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+def test_every_float_field_refuses_a_non_finite_value_naming_its_key(overrides, bad) -> None:
+    document = msgspec.to_builtins(load_scenario(PAPER, overrides))
+    keys = _float_leaves(document)
+    assert len(keys) > 20  # the walk found the tables, not just the top level
+    for key in keys:
+        broken = copy.deepcopy(document)
+        _set_key(broken, key, bad)
+        with pytest.raises(ConfigError) as raised:
+            scenario_from_document(broken, "rich.toml")
+        assert raised.value.key == key, (key, str(raised.value))
+
+
+def test_the_walk_reports_every_non_finite_number_with_its_path() -> None:
+    valid = load_scenario(PAPER, ['environment={kind="sum", terms=[{kind="wall"}, {kind="constant"}]}',
+                                  "link.master_to_slave.outages=[[1, 0.5]]"])
+    # Built without validation, as a damaged recording's metadata would be.
+    terms = [msgspec.structs.replace(valid.environment.terms[0], position_m=math.nan),
+             msgspec.structs.replace(valid.environment.terms[1], force_N=-math.inf)]
+    link = msgspec.structs.replace(valid.link.master_to_slave, outages=[(1.0, math.inf)])
+    broken = msgspec.structs.replace(
+        valid, environment=msgspec.structs.replace(valid.environment, terms=terms),
+        link=msgspec.structs.replace(valid.link, master_to_slave=link))
+    assert non_finite_errors(valid) == []
+    assert non_finite_errors(broken) == [
+        ("environment.terms[0].position_m", "must be finite, not nan"),
+        ("environment.terms[1].force_N", "must be finite, not -inf"),
+        ("link.master_to_slave.outages[0][1]", "must be finite, not inf"),
+    ]
+
+
+def test_a_sine_must_be_below_the_nyquist_rate() -> None:
+    # At 1 kHz ticks 499 Hz is still a sampled sine; at 500 Hz every sample falls on the same two phases.
+    assert load_scenario(PAPER, ["environment.frequency_hz=499"]).environment.frequency_hz == 499.0
+    with pytest.raises(ConfigError, match=r"500\.0 Hz is not below the Nyquist rate") as raised:
+        load_scenario(PAPER, ["environment.frequency_hz=500"])
+    assert raised.value.key == "environment.frequency_hz"
+    # The bound follows the tick rate: 100 Hz is fine at 1 kHz, not at 200 Hz (where T and T0 are 2 and 1
+    # ticks, so that the Nyquist rule is the only one broken).
+    sine = 'operator.reference={kind="sine", frequency_hz=100}'
+    assert load_scenario(PAPER, [sine]).operator.reference.frequency_hz == 100.0
+    with pytest.raises(ConfigError, match=re.escape("timing.rate_hz / 2 = 100.0 Hz")) as raised:
+        load_scenario(PAPER, [sine, "timing.rate_hz=200"])
+    assert raised.value.key == "operator.reference.frequency_hz"
+
+
+# -- the scenario name is a directory name -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["../../escaped", "ABSOLUTE", "", ".", "..", "back\\slash", "nul\x00byte"],
+                         ids=["parent", "absolute", "empty", "dot", "dotdot", "backslash", "nul"])
+def test_a_name_that_is_not_a_plain_directory_name_exits_2(tmp_path, monkeypatch, capsys, name) -> None:
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)  # without --out the run would write under runs/<name> from here
+    if name == "ABSOLUTE":
+        name = str(tmp_path / "absolute")
+    override = f"name={json.dumps(name)}"
+    argv = ["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--set", override, "--quiet",
+            "--no-report"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "): name: " in err and "Traceback" not in err, err
+    assert not list(tmp_path.rglob("summary.json")) and not list(tmp_path.rglob("recording.mcap"))
+
+
+@pytest.mark.parametrize("name", ["paper_example", "v1.2", "run 3", "..hidden", "été"])
+def test_plain_names_are_accepted(name: str) -> None:
+    assert load_scenario(PAPER, [f"name={json.dumps(name)}"]).name == name
+
+
+# -- missing keys ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("text", "key"), [
+    ("", "duration_s"),
+    ("# only a comment\n", "duration_s"),
+    ('duration_s = 1.0\n[operator]\nreference = {kind = "waypoints"}\n', "operator.reference.points"),
+    ("duration_s = 1.0\n[link.master_to_slave.gilbert_elliott]\nr = 0.5\n",
+     "link.master_to_slave.gilbert_elliott.p"),
+    ("duration_s = 1.0\n[[link.slave_to_master.schedule]]\ndelay_ms = 1.0\n",
+     "link.slave_to_master.schedule[0].at_s"),
+], ids=["empty", "comment", "waypoints", "gilbert-elliott", "schedule"])
+def test_a_missing_required_key_is_named_like_any_other(tmp_path, capsys, text, key) -> None:
+    path = tmp_path / "missing.toml"
+    path.write_text(text)
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"teleop-scenario: error: {path}: {key}: missing (required)\n", err
+
+
+# -- a recording's scenario is input too ---------------------------------------------------------------------
+
+
+def _recording_with_metadata(path: Path, stored: Scenario) -> None:
+    """Record a valid run, but store ``stored`` in its scenario metadata (as a damaged file could)."""
+    valid = load_scenario(PAPER, ["duration_s=0.1"])
+    with McapSink(path, stored, mode="offline", pair="offline") as sink:
+        run_offline(valid, sinks=[sink], pair="offline")
+
+
+@pytest.mark.parametrize(("change", "key", "reason"), [
+    ({"timing": Timing(rate_hz=1e-300)}, "duration_s", "not a whole number of ticks"),
+    ({"duration_s": 0.0001}, "duration_s", "not a whole number of ticks"),
+    ({"environment": SineForce(frequency_hz=1e308)}, "environment.frequency_hz", "Nyquist"),
+    ({"name": "../elsewhere"}, "name", "contains '/'"),
+], ids=["tiny-rate", "sub-tick-duration", "aliased-sine", "path-name"])
+def test_report_revalidates_the_scenario_of_a_recording(tmp_path, capsys, change, key, reason) -> None:
+    recording = tmp_path / "recording.mcap"
+    valid = load_scenario(PAPER, ["duration_s=0.1"])
+    _recording_with_metadata(recording, msgspec.structs.replace(valid, **change))
+    out = tmp_path / "report"
+    assert main(["report", str(recording), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{recording}: scenario metadata: {key}: " in err and reason in err, err
+    assert "Traceback" not in err
+    assert not (out / "summary.json").exists() and not (out / "report.png").exists()
+
+
+def test_report_accepts_the_recording_of_a_valid_scenario(tmp_path) -> None:
+    # The control for the test above: the same recording with its own scenario reports as run.
+    recording = tmp_path / "recording.mcap"
+    _recording_with_metadata(recording, load_scenario(PAPER, ["duration_s=0.1"]))
+    assert main(["report", str(recording), "--out", str(tmp_path), "--quiet", "--no-report"]) == 0
+    assert json.loads((tmp_path / "summary.json").read_text())["stable"] is True
