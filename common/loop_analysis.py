@@ -1450,6 +1450,7 @@ def delay_margin(
     feedback: str | None = None,
     slave_mass_kg: float | None = None,
     max_ticks: int = DEFAULT_MAX_DELAY_TICKS,
+    deadline: float | None = None,
 ) -> DelayMargin:
     """Scan constant delays of 0, 1, 2, ... ticks in one direction until the loop is unstable.
 
@@ -1465,6 +1466,9 @@ def delay_margin(
         The slave's mass; default the scenario's.
     max_ticks : int
         The longest delay checked.
+    deadline : float, optional
+        A ``time.perf_counter()`` instant after which no further delay is started (the cost of a delay
+        grows with its cube); the margin then covers the delays checked, ``checked_ticks``.
 
     Returns
     -------
@@ -1482,7 +1486,7 @@ def delay_margin(
         radii = [base.spectral_radius]
         margin = None if base.spectral_radius < 1.0 else -1
         for d in range(1, max_ticks + 1):
-            if margin is not None:
+            if margin is not None or (deadline is not None and time.perf_counter() > deadline):
                 break
             delays = {"master_to_slave_ticks": d if direction == "master_to_slave" else 0,
                       "slave_to_master_ticks": d if direction == "slave_to_master" else 0}
@@ -1508,6 +1512,7 @@ def delay_margins(
     feedback: str | None = None,
     slave_mass_kg: float | None = None,
     max_ticks: int = DEFAULT_MAX_DELAY_TICKS,
+    deadline: float | None = None,
 ) -> dict[str, DelayMargin]:
     """The delay margin in both directions, scanning one and spot-checking the other.
 
@@ -1516,7 +1521,8 @@ def delay_margins(
     two directions have the same nonzero spectrum for every d. The slave-to-master realisation is the
     smaller one (one delayed scalar instead of two), so it is scanned at every delay; the other direction
     is recomputed at a few delays (0, the margin and one above, the end of the scan, and some between) and
-    must agree, else it is scanned in full too.
+    must agree, else it is scanned in full too. Past ``deadline`` the scans stop (see
+    :func:`delay_margin`) and only the essential spot checks (the ends and the margin) are made.
 
     Parameters
     ----------
@@ -1528,6 +1534,8 @@ def delay_margins(
         The slave's mass; default the scenario's.
     max_ticks : int
         The longest delay checked.
+    deadline : float, optional
+        A ``time.perf_counter()`` instant after which no further delay or optional spot check is started.
 
     Returns
     -------
@@ -1535,17 +1543,23 @@ def delay_margins(
         ``{"master_to_slave": DelayMargin, "slave_to_master": DelayMargin}``.
     """
     scanned = delay_margin(scenario, "slave_to_master", feedback=feedback, slave_mass_kg=slave_mass_kg,
-                           max_ticks=max_ticks)
+                           max_ticks=max_ticks, deadline=deadline)
     last = len(scanned.spectral_radii) - 1
-    spots = {0, last, scanned.checked_ticks, *np.linspace(0, last, 5).round().astype(int).tolist()}
+    essential = {0, last, scanned.checked_ticks}
     if scanned.margin_ticks is not None and scanned.margin_ticks >= 0:
-        spots |= {scanned.margin_ticks, scanned.margin_ticks + 1}
-    spots = sorted(d for d in spots if 0 <= d <= last)
+        essential |= {scanned.margin_ticks, scanned.margin_ticks + 1}
+    between = set(np.linspace(0, last, 5).round().astype(int).tolist()) - essential
+    checked: list[int] = []
     with single_threaded_blas():
         base = LinearLoop(scenario, feedback=scanned.feedback, slave_mass_kg=scanned.slave_mass_kg,
                           master_to_slave_ticks=0, slave_to_master_ticks=0)
         agree = True
-        for d in spots:
+        for d in [*sorted(essential), *sorted(between)]:
+            if not 0 <= d <= last:
+                continue
+            if d in between and deadline is not None and time.perf_counter() > deadline:
+                break
+            checked.append(d)
             rho = LinearLoop(scenario, feedback=scanned.feedback, slave_mass_kg=scanned.slave_mass_kg,
                              master_to_slave_ticks=d, slave_to_master_ticks=0, master_map=base.master_map,
                              slave_blocks=base.slave_blocks).spectral_radius
@@ -1555,11 +1569,12 @@ def delay_margins(
         derived = DelayMargin(
             feedback=scanned.feedback, direction="master_to_slave", slave_mass_kg=scanned.slave_mass_kg,
             margin_ticks=scanned.margin_ticks, checked_ticks=scanned.checked_ticks, tick_s=scanned.tick_s,
-            spectral_radii=scanned.spectral_radii, derived_from="slave_to_master", spot_checks=tuple(spots),
+            spectral_radii=scanned.spectral_radii, derived_from="slave_to_master",
+            spot_checks=tuple(sorted(checked)),
         )
     else:
         derived = delay_margin(scenario, "master_to_slave", feedback=scanned.feedback,
-                               slave_mass_kg=scanned.slave_mass_kg, max_ticks=max_ticks)
+                               slave_mass_kg=scanned.slave_mass_kg, max_ticks=max_ticks, deadline=deadline)
     return {"master_to_slave": derived, "slave_to_master": scanned}
 
 

@@ -13,7 +13,8 @@ and, with ``--json FILE``, as a JSON document:
 
 Exit codes: 0, the configured variant is certified linearly stable on the whole mass interval (with the
 scenario's constant link delays); 1, it is not (unstable at some mass, or not proven); 2, bad command line
-or scenario (the message names the file, the key and the reason).
+or scenario (the message names the file, the key and the reason), or a ``--json`` file that cannot be
+written (the text report is still printed); 130, interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -52,6 +56,19 @@ from scenarios.summary import summarize
 
 PROG = "teleop-scenario certify"
 EXIT_CERTIFIED, EXIT_NOT_CERTIFIED = 0, 1
+#: As a shell reports a process ended by SIGINT, and as ``run`` and ``sweep`` exit on Ctrl-C.
+EXIT_INTERRUPTED = 130
+
+#: Most initial masses of the sharper analysis: its whole budget of masses (``DEFAULT_MAX_POINTS``), so a
+#: larger grid would leave none for the refinement. Each mass costs about 16 ms and 60 kB per variant
+#: without link delays (about 0.3 s and 16 MB with 100 ticks of delay), so 3000 already take about 50 s,
+#: the order of the default time budget; 10^8 would need gigabytes just to list the masses.
+MAX_GRID = DEFAULT_MAX_POINTS
+
+#: Longest delay scan. Every tick of delay adds a state to the loop's map (two master->slave), and the scan
+#: computes the spectral radius at every delay up to it: measured on the paper's example, scanning to
+#: 400 ticks takes about 20 s, and one delay of 1000 ticks alone about 10 s and 0.5 GB (2000: 40 s, 1.7 GB).
+MAX_DELAY_TICKS = 1000
 
 VARIANTS = ("held", "continuous")
 DIRECTIONS = ("master_to_slave", "slave_to_master")
@@ -140,10 +157,13 @@ def _interval_doc(result: IntervalAnalysis) -> dict[str, Any]:
     }
 
 
-def _margin_doc(result: DelayMargin) -> dict[str, Any]:
+def _margin_doc(result: DelayMargin, timed_out: bool = False, requested_ticks: int | None = None
+                ) -> dict[str, Any]:
     return {
         "slave_mass_kg": result.slave_mass_kg, "margin_ticks": result.margin_ticks,
         "margin_s": result.margin_s, "checked_ticks": result.checked_ticks, "tick_s": result.tick_s,
+        "timed_out": timed_out,
+        "requested_ticks": result.checked_ticks if requested_ticks is None else requested_ticks,
         "spectral_radius_at_zero": result.spectral_radii[0],
         "spectral_radius_at_margin": (
             None if result.margin_ticks is None or result.margin_ticks < 0
@@ -186,12 +206,45 @@ def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: in
     from scenarios.offline import run_offline  # the analysis alone needs no simulation
 
     run = run_offline(run_scenario)
+    if run.interrupted:
+        # run_offline keeps a run stopped by Ctrl-C as a shorter one; here it must stop the command.
+        raise KeyboardInterrupt
     summary = summarize(run.trace, run_scenario, "offline")
     return {
         "direction": direction, "delay_ticks": ticks, "delay_ms": delay_ms, "slave_mass_kg": mass_kg,
         "stable": summary["stable"], "diverged_at_s": summary["diverged_at_s"],
         "tracking_max_abs_m": summary["tracking_max_abs_m"], "wall_s": time.perf_counter() - start,
     }
+
+
+def delay_margins_within(
+    scenario: Scenario, *, feedback: str, slave_mass_kg: float, max_ticks: int, time_budget_s: float
+) -> tuple[dict[str, DelayMargin], dict[str, bool]]:
+    """:func:`common.loop_analysis.delay_margins` within a wall-time budget, and which scans it cut short.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (its own link delays are ignored).
+    feedback : str
+        The variant.
+    slave_mass_kg : float
+        The slave's mass.
+    max_ticks : int
+        The longest delay checked, budget permitting.
+    time_budget_s : float
+        Wall time after which no further delay (nor optional spot check) is started.
+
+    Returns
+    -------
+    (dict, dict)
+        ``{"master_to_slave": DelayMargin, "slave_to_master": DelayMargin}``, and per direction whether
+        the budget stopped its scan short of ``max_ticks`` (no instability found, fewer delays checked).
+    """
+    margins = delay_margins(scenario, feedback=feedback, slave_mass_kg=slave_mass_kg, max_ticks=max_ticks,
+                            deadline=time.perf_counter() + time_budget_s)
+    return margins, {direction: m.margin_ticks is None and m.checked_ticks < max_ticks
+                     for direction, m in margins.items()}
 
 
 def certify(
@@ -228,7 +281,8 @@ def certify(
     max_points : int
         Budget of masses for the sharper analysis.
     time_budget_s : float
-        Wall-time budget of the sharper analysis, per feedback variant.
+        Wall-time budget of the sharper analysis, and of the delay scan, per feedback variant; what was
+        established when it runs out is reported (an inconclusive verdict, a shorter scan).
 
     Returns
     -------
@@ -257,10 +311,12 @@ def certify(
                                          delays_ticks=delays, time_budget_s=time_budget_s)
         timing[f"loop_{variant}_s"] = time.perf_counter() - clock
     margins: dict[str, dict[str, DelayMargin]] = {}
+    scans_timed_out: dict[str, dict[str, bool]] = {}
     clock = time.perf_counter()
     for variant in VARIANTS:
-        margins[variant] = delay_margins(
-            scenario, feedback=variant, slave_mass_kg=loop[variant].worst_mass_kg, max_ticks=max_delay_ticks)
+        margins[variant], scans_timed_out[variant] = delay_margins_within(
+            scenario, feedback=variant, slave_mass_kg=loop[variant].worst_mass_kg, max_ticks=max_delay_ticks,
+            time_budget_s=time_budget_s)
     timing["delay_margin_s"] = time.perf_counter() - clock
     offline: list[dict[str, Any]] = []
     if simulate:
@@ -297,7 +353,8 @@ def certify(
         "paper": {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)},
         "loop": {variant: _interval_doc(result) for variant, result in loop.items()},
         "delay_margin": {
-            variant: {d: _margin_doc(m) for d, m in per.items()} for variant, per in margins.items()},
+            variant: {d: _margin_doc(m, scans_timed_out[variant][d], max_delay_ticks) for d, m in per.items()}
+            for variant, per in margins.items()},
         "offline_delay_runs": offline,
         "gain_suggestion": _suggestion_doc(suggestion, scenario),
         "verdict": {
@@ -454,6 +511,9 @@ def _delay_lines(margins: dict[str, Any], runs: list[dict[str, Any]], cfg: dict[
             if m["margin_ticks"] is None:
                 text = (f"no instability for any delay 0 ... {m['checked_ticks']} ticks "
                         f"({m['checked_ticks'] * tick_ms:g} ms)")
+                if m.get("timed_out"):
+                    text += (f"; the time budget ran out before {m['requested_ticks']} ticks "
+                             "(see --time-budget)")
             elif m["margin_ticks"] < 0:
                 text = "unstable already without delay"
             else:
@@ -502,6 +562,31 @@ def _suggestion_lines(s: dict[str, Any]) -> list[str]:
 # ---------------------------------------------------------------------------------------------------------
 
 
+def _unwritable(name: str) -> str | None:
+    """Why the file ``name`` cannot be written, or None.
+
+    Checked before the analysis, which takes seconds, and without changing anything: an existing file
+    is opened for writing without truncating it, a new one is tried as an unnamed file in its directory.
+    """
+    if not name:
+        return "the path is empty"
+    path = Path(name)
+    if name.endswith(os.sep) or path.is_dir():
+        return "it is a directory"
+    parent = path.parent
+    if not parent.is_dir():
+        return f"{parent} is not a directory" if parent.exists() else f"no directory {parent}"
+    try:
+        if path.is_file():
+            os.close(os.open(path, os.O_WRONLY))
+        elif not path.exists():
+            with tempfile.TemporaryFile(dir=parent):
+                pass
+    except OSError as error:
+        return error.strerror or str(error)
+    return None
+
+
 def command_certify(args: argparse.Namespace) -> int:
     """Run ``certify`` from parsed arguments.
 
@@ -513,7 +598,8 @@ def command_certify(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        The exit code.
+        The exit code: 0 certified, 1 not, 2 bad input (or the JSON file could not be written), 130
+        interrupted.
     """
     try:
         scenario = load_scenario(args.file, args.set)
@@ -521,13 +607,35 @@ def command_certify(args: argparse.Namespace) -> int:
         return bad_input(PROG, str(error))
     if args.grid < 2:
         return bad_input(PROG, f"--grid {args.grid}: need at least 2 masses (both ends of mass_range_kg)")
+    if args.grid > MAX_GRID:
+        return bad_input(PROG, f"--grid {args.grid}: at most {MAX_GRID}, the analysis's whole budget of "
+                               "masses (each costs time and memory: about 16 ms and 60 kB per variant, far "
+                               "more with link delays); a small grid suffices, as cells are split further "
+                               "where the proof needs it")
     if args.max_delay_ticks < 0:
         return bad_input(PROG, f"--max-delay-ticks {args.max_delay_ticks}: must be >= 0")
+    if args.max_delay_ticks > MAX_DELAY_TICKS:
+        return bad_input(PROG, f"--max-delay-ticks {args.max_delay_ticks}: at most {MAX_DELAY_TICKS} (every "
+                               "delay up to it is analysed, and a delay of 1000 ticks alone takes about "
+                               "10 s and 0.5 GB; the cost grows with the cube of the delay)")
     if not args.time_budget > 0:
         return bad_input(PROG, f"--time-budget {args.time_budget}: must be a positive number of seconds")
     if args.mu is not None and args.theta is not None:
         return bad_input(PROG, "give --mu or --theta, not both (they determine each other through "
                                "lambda_max)")
+    if args.json is not None:
+        problem = _unwritable(args.json)
+        if problem:
+            return bad_input(PROG, f"--json {args.json}: cannot write: {problem}")
+    try:
+        return _certify_and_report(args, scenario)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _certify_and_report(args: argparse.Namespace, scenario: Scenario) -> int:
+    """The analysis, its JSON file and its text report, for :func:`command_certify`."""
     try:
         doc = certify(
             scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
@@ -536,13 +644,17 @@ def command_certify(args: argparse.Namespace) -> int:
         )
     except ValueError as error:
         return bad_input(PROG, f"{args.file}: {error}")
-    if args.json:
+    problem = None
+    if args.json is not None:
         try:
             Path(args.json).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
         except OSError as error:
-            return bad_input(PROG, f"--json {args.json}: cannot write: {error.strerror}")
+            # Checked before the analysis, yet it can still fail (a full disk): keep the results on screen.
+            problem = f"--json {args.json}: cannot write: {error.strerror or error}"
     if not args.quiet:
         print(format_report(doc))
+    if problem:
+        return bad_input(PROG, problem)
     return int(doc["verdict"]["exit_code"])
 
 
@@ -560,8 +672,8 @@ def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
         description=(
             "The paper's certificate (Theorems 1-2), a sharper analysis of the loop that is simulated (both "
             "feedback variants, the whole mass interval), delay margins and a gain suggestion. Exit 0 if the "
-            "configured variant is certified linearly stable, 1 if not, 2 on bad input. See "
-            "docs/stability.md."
+            "configured variant is certified linearly stable, 1 if not, 2 on bad input, 130 if interrupted. "
+            "See docs/stability.md."
         ),
     )
     certify_parser.add_argument("file", metavar="FILE", help="the scenario (TOML)")
@@ -570,17 +682,20 @@ def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
     certify_parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     certify_parser.add_argument("--grid", type=int, default=DEFAULT_GRID, metavar="N",
                                 help="initial log-spaced masses of the sharper analysis (default "
-                                     f"{DEFAULT_GRID}); cells are split further where the proof needs it")
+                                     f"{DEFAULT_GRID}, at most {MAX_GRID}); cells are split further where "
+                                     "the proof needs it")
     certify_parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
     certify_parser.add_argument("--mu", type=float, help="Theorem 1's rate mu in (0, 1) (default 0.5)")
     certify_parser.add_argument("--theta", type=float,
                                 help="Theorem 1's vartheta (> lambda_max), instead of --mu")
     certify_parser.add_argument("--max-delay-ticks", type=int, default=DEFAULT_MAX_DELAY_TICKS, metavar="N",
-                                help=f"longest delay scanned (default {DEFAULT_MAX_DELAY_TICKS} ticks)")
+                                help=f"longest delay scanned (default {DEFAULT_MAX_DELAY_TICKS} ticks, at "
+                                     f"most {MAX_DELAY_TICKS})")
     certify_parser.add_argument("--time-budget", type=float, default=DEFAULT_TIME_BUDGET_S, metavar="S",
-                                help="wall-time budget of the sharper analysis per feedback variant (default "
-                                     f"{DEFAULT_TIME_BUDGET_S:g} s); cells still unproven then make it "
-                                     "inconclusive")
+                                help="wall-time budget of the sharper analysis, and of the delay scan, per "
+                                     f"feedback variant (default {DEFAULT_TIME_BUDGET_S:g} s); cells still "
+                                     "unproven then make it inconclusive, and the delay scan reports the "
+                                     "delays it reached")
     certify_parser.add_argument("--no-simulate", action="store_true",
                                 help="skip the offline runs that the delay margin is compared with")
     certify_parser.add_argument("--suggest-k1", action="store_true",

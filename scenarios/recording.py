@@ -29,6 +29,7 @@ therefore allow ``null`` for every float field, and the reader turns ``null`` ba
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import platform
@@ -878,11 +879,32 @@ def salvage(src: Path | str, dst: Path | str) -> int:
     RecordingError
         When ``src`` cannot be read or is not MCAP, or ``dst`` is ``src`` or cannot be written.
     """
+    if not os.fspath(dst):
+        # Path("") is ".", which would be reported as a directory the user never named.
+        raise RecordingError("OUT.mcap: the path is empty; give the file to write")
+    if os.fspath(dst).endswith(os.sep):
+        raise RecordingError(f"{dst}: names a directory (it ends with {os.sep}); give the file to write")
     src, dst = Path(src), Path(dst)
+    if dst.is_dir():
+        raise RecordingError(f"{dst}: cannot write: it is a directory; give the file to write")
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
         raise RecordingError(f"{dst}: the output must not be the recording being salvaged")
-    stream = _open_mcap(src)
     partial = dst.with_name(dst.name + ".partial")
+    # Checked here, as the errors of open() would name the temporary file rather than the user's.
+    if partial.is_dir():
+        raise RecordingError(f"{dst}: cannot write: {partial}, where it is written first, is a directory")
+    if partial.exists() and src.exists() and os.path.samefile(src, partial):
+        # Opening the temporary file for writing would empty the recording being read.
+        raise RecordingError(f"{dst}: cannot write: {partial}, where it is written first, is the recording "
+                             "being salvaged")
+    stream = _open_mcap(src)
+
+    def discard_partial() -> None:
+        # The error being handled is the one to report; a failed clean-up (the file was never created,
+        # its directory is not one) must not replace it.
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+
     try:
         with stream, open(partial, "wb") as out:
             walk = _LinearWalk(stream)
@@ -929,9 +951,13 @@ def salvage(src: Path | str, dst: Path | str) -> int:
             writer.finish()
         os.replace(partial, dst)
     except OSError as error:
-        partial.unlink(missing_ok=True)
-        raise RecordingError(f"{error.filename or dst}: cannot write: {error.strerror or error}") from None
-    except BaseException:
-        partial.unlink(missing_ok=True)
+        discard_partial()
+        reason = error.strerror or str(error)
+        if isinstance(error, FileNotFoundError) and not dst.parent.exists():
+            reason = f"no directory {dst.parent}"
+        # Named by the user's path: the temporary file next to it is an implementation detail.
+        raise RecordingError(f"{dst}: cannot write: {reason}") from None
+    except BaseException:  # KeyboardInterrupt included: no temporary file is left behind
+        discard_partial()
         raise
     return messages

@@ -5,15 +5,24 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import scenarios.certify as certify_module
+from common.loop_analysis import delay_margins
+from scenarios.certify import delay_margins_within
 from scenarios.cli import main
-from tests.conftest import PAPER
+from tests.conftest import PAPER, paper
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "stability.md"
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs" / "stability.md"
 
 #: A configuration for which Theorem 2 holds: heavily damped, a long phase 2, a narrow mass range, so that
 #: e^P is strongly contractive and even 3 alpha E1 is (100 ms ticks keep the period at 11 ticks).
@@ -160,3 +169,156 @@ def test_docs_explain_every_verdict() -> None:
     for word in ("certified", "unstable", "inconclusive", "does not claim", "Theorem 2", "delay margin",
                  "saturat"):
         assert word in text
+
+
+# -- bounds, the time budget, the JSON file, Ctrl-C -------------------------------------------------------
+
+#: A quick analysis: a narrow mass range, few masses and delays, no offline runs.
+QUICK = ["--set", "controller.mass_range_kg=[0.9, 1.1]", "--grid", "3", "--max-delay-ticks", "1",
+         "--no-simulate"]
+
+
+@pytest.fixture
+def no_analysis(monkeypatch):
+    """Fail the test if the analysis starts: bad input must be refused before its seconds of work."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the analysis started")
+
+    monkeypatch.setattr(certify_module, "certify", refuse)
+
+
+@pytest.mark.parametrize(("argv", "fragments"), [
+    (["--grid", "100000000"], ["--grid 100000000", "at most 3000", "memory"]),
+    (["--grid", "3001"], ["--grid 3001", "at most 3000"]),
+    (["--max-delay-ticks", "100000000"], ["--max-delay-ticks 100000000", "at most 1000", "GB"]),
+    (["--max-delay-ticks", "1001"], ["--max-delay-ticks 1001", "at most 1000"]),
+])
+def test_grid_and_delay_scan_are_bounded(argv, fragments, no_analysis, capsys) -> None:
+    assert main(["certify", str(PAPER), "--no-simulate", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in err
+    # The largest allowed values are accepted (the analysis is reached).
+    with pytest.raises(AssertionError, match="the analysis started"):
+        main(["certify", str(PAPER), "--grid", "3000", "--max-delay-ticks", "1000"])
+
+
+def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
+    # Without the budget checked between delays, scanning 1000 ticks takes many minutes.
+    out = tmp_path / "budget.json"
+    started = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "certify", str(PAPER), "--no-simulate",
+                             "--grid", "3000", "--max-delay-ticks", "1000", "--time-budget", "0.5",
+                             "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        text, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1, err  # inconclusive: not certified
+    doc = json.loads(out.read_text())
+    for variant in ("held", "continuous"):
+        assert doc["loop"][variant]["timed_out"] is True and doc["loop"][variant]["verdict"] == "inconclusive"
+        for direction in ("master_to_slave", "slave_to_master"):
+            margin = doc["delay_margin"][variant][direction]
+            # What was established: every delay up to checked_ticks is stable, and no more is claimed.
+            assert margin["timed_out"] is True and margin["margin_ticks"] is None
+            assert 0 < margin["checked_ticks"] < margin["requested_ticks"] == 1000
+    assert "the time budget ran out before 1000 ticks" in " ".join(text.split())  # the report wraps lines
+    assert time.monotonic() - started < 60
+
+
+def test_a_budgeted_scan_is_the_library_scan_when_time_suffices() -> None:
+    # One with a margin (unstable from 18 ticks) and one stable throughout.
+    margin_case = paper("controller.feedback=continuous", "plant.master_mass_kg=0.1",
+                        "plant.slave_mass_kg=0.1", "controller.K0=100000", "controller.K2=3.5")
+    for scenario, feedback, mass in ((margin_case, "continuous", 0.1), (paper(), "held", 10.0)):
+        expected = delay_margins(scenario, feedback=feedback, slave_mass_kg=mass, max_ticks=30)
+        got, timed_out = delay_margins_within(scenario, feedback=feedback, slave_mass_kg=mass, max_ticks=30,
+                                              time_budget_s=600.0)
+        assert got == expected and not any(timed_out.values())
+    assert got["slave_to_master"].margin_ticks is None
+    cut, timed_out = delay_margins_within(paper(), feedback="held", slave_mass_kg=10.0, max_ticks=30,
+                                          time_budget_s=1e-9)
+    assert all(timed_out.values()) and cut["slave_to_master"].checked_ticks < 30
+
+
+def _file_in_the_way(tmp_path: Path) -> str:
+    (tmp_path / "file").write_text("")
+    return str(tmp_path / "file" / "out.json")
+
+
+@pytest.mark.parametrize(("make_path", "reason"), [
+    (_file_in_the_way, "is not a directory"),
+    (lambda tmp_path: str(tmp_path / "no" / "out.json"), "no directory"),
+    (lambda tmp_path: str(tmp_path), "is a directory"),
+    (lambda tmp_path: "", "empty"),
+], ids=["parent-is-a-file", "no-directory", "a-directory", "empty"])
+def test_an_unwritable_json_file_is_refused_before_the_analysis(tmp_path, no_analysis, capsys, make_path,
+                                                                reason) -> None:
+    path = make_path(tmp_path)
+    before = sorted(tmp_path.rglob("*"))
+    assert main(["certify", str(PAPER), "--json", path]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and f"--json {path}: cannot write: " in err and reason in err, err
+    assert sorted(tmp_path.rglob("*")) == before  # the check wrote nothing
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (a device that is always full)")
+def test_when_the_json_file_fails_at_the_end_the_results_are_still_printed(capsys) -> None:
+    # /dev/full opens for writing, so it passes the early check, and then every write fails (ENOSPC).
+    assert main(["certify", str(PAPER), *QUICK, "--json", "/dev/full"]) == 2
+    captured = capsys.readouterr()
+    assert "Verdict: CERTIFIED" in captured.out
+    assert "--json /dev/full: cannot write: " in captured.err and "Traceback" not in captured.err
+
+
+def _cpu_s(pid: int) -> float:
+    """User plus system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
+    out = tmp_path / "c.json"
+    # --grid 3000 with the default budget analyses for minutes: the signal comes in the middle of it.
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "certify", str(PAPER), "--grid", "3000",
+                             "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        # Start-up and imports take about 0.7 s of CPU; past 1.5 s the analysis is running.
+        while _cpu_s(proc.pid) < 1.5:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "certify never got going"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        text, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert "Traceback" not in err and err.strip().splitlines() == ["teleop-scenario certify: interrupted"]
+        assert text == "" and not out.exists()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def test_ctrl_c_during_an_offline_run_stops_the_command(monkeypatch, tmp_path, capsys) -> None:
+    # run_offline keeps a run stopped by Ctrl-C as a shorter one; certify must not go on and report it.
+    import scenarios.offline
+
+    real = scenarios.offline.run_offline
+
+    def pressed(fraction: float) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scenarios.offline, "run_offline", lambda scenario: real(scenario, progress=pressed))
+    out = tmp_path / "c.json"
+    argv = ["certify", str(PAPER), "--set", "controller.mass_range_kg=[0.9, 1.1]", "--grid", "3",
+            "--max-delay-ticks", "1", "--set", "duration_s=1", "--json", str(out)]
+    assert main(argv) == 130
+    captured = capsys.readouterr()
+    assert captured.out == "" and "interrupted" in captured.err and not out.exists()
