@@ -407,7 +407,7 @@ BAD_LINKS = [
     ([f"{M2S}.delay_ms=5", f"{M2S}.reorder=0.1", f"{M2S}.schedule=[{{at_s=1.0, delay_ms=0.0}}]"],
      f"{M2S}.schedule[0].reorder", "needs delay_ms > 0"),
     ([f"{M2S}.gilbert_elliott.p=1.2"], f"{M2S}.gilbert_elliott.p", "<= 1.0"),
-    ([f"{M2S}.gilbert_elliott.r=0.5"], f"{M2S}.gilbert_elliott", "missing required field `p`"),
+    ([f"{M2S}.gilbert_elliott.r=0.5"], f"{M2S}.gilbert_elliott.p", "missing (required)"),
     ([f"{M2S}.gilbert_elliott.q=0.5"], f"{M2S}.gilbert_elliott.q", "unknown key"),
     ([f"{M2S}.outages=[[1.0, 0.5], [1.2, 0.5]]"], f"{M2S}.outages", "must not overlap"),
     ([f"{M2S}.outages=[[2.0, 0.5], [1.0, 0.5]]"], f"{M2S}.outages", "increasing start_s order"),
@@ -419,7 +419,7 @@ BAD_LINKS = [
      "strictly increasing at_s"),
     ([f"{M2S}.schedule=[{{at_s=1.0, loss=1.1}}]"], f"{M2S}.schedule[0].loss", "<= 1.0"),
     ([f"{M2S}.schedule=[{{at_s=1.0, outages=[]}}]"], f"{M2S}.schedule[0].outages", "unknown key"),
-    ([f"{M2S}.schedule=[{{loss=0.1}}]"], f"{M2S}.schedule[0]", "missing required field `at_s`"),
+    ([f"{M2S}.schedule=[{{loss=0.1}}]"], f"{M2S}.schedule[0].at_s", "missing (required)"),
     ([f"{M2S}.schedule=[{{at_s=10.0, loss=0.1}}]"], f"{M2S}.schedule[0].at_s", "never apply"),
     (["link.slave_to_master.keep_order=maybe"], "link.slave_to_master.keep_order", "Expected `bool`"),
 ]
