@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -90,8 +92,15 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
+#: What :func:`write_summary` writes first, next to the summary, before renaming it into place.
+PARTIAL_SUFFIX = ".partial"
+
+
 def write_summary(summary: dict[str, Any], path: Path) -> None:
-    """Write the summary as JSON, with non-finite numbers as null.
+    """Write the summary as JSON, with non-finite numbers as null, in one step.
+
+    It is written beside ``path`` first and renamed into place, so that a process ended while writing
+    (a sweep's worker stopped by Ctrl-C) leaves no half-written summary to be read as a result.
 
     Parameters
     ----------
@@ -99,5 +108,17 @@ def write_summary(summary: dict[str, Any], path: Path) -> None:
         From :func:`summarize`.
     path : Path
         The file to write.
+
+    Raises
+    ------
+    OSError
+        When it cannot be written; ``filename`` is ``path`` (not the partial file).
     """
-    path.write_text(json.dumps(_finite_or_none(summary), indent=2) + "\n", encoding="utf-8")
+    partial = path.with_name(path.name + PARTIAL_SUFFIX)
+    try:
+        partial.write_text(json.dumps(_finite_or_none(summary), indent=2) + "\n", encoding="utf-8")
+        os.replace(partial, path)
+    except OSError as error:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+        raise OSError(error.errno, error.strerror, str(path)) from error

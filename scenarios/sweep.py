@@ -23,7 +23,6 @@ import multiprocessing
 import os
 import signal
 import sys
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -31,8 +30,11 @@ from typing import Any
 
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
+from runtime.signals import interrupt_once
 from scenarios.progress import Progress
+from scenarios.summary import PARTIAL_SUFFIX, write_summary
 
+PROG = "teleop-scenario"
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
     "stable", "completed", "diverged_at_s", "tracking_rmse_m", "tracking_max_abs_m",
@@ -153,30 +155,9 @@ def _sigint_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Ignore a further Ctrl-C while the sweep stops and writes its table.
-
-    That takes a second at most; an impatient second Ctrl-C would otherwise lose the table.
-    """
-    if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _write_summary_whole(summary: dict[str, Any], out: Path) -> None:
-    """Write out/summary.json in one step, so that a run ended while writing leaves none rather than half."""
-    from scenarios.summary import write_summary
-
+def _write_run_summary(summary: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    partial = out / "summary.json.partial"
-    write_summary(summary, partial)
-    os.replace(partial, out / "summary.json")
+    write_summary(summary, out / "summary.json")
 
 
 def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
@@ -201,7 +182,7 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
         if run.interrupted:  # run_offline keeps a partial trace; a sweep row is a finished run or none
             raise KeyboardInterrupt
         summary = summarize(run.trace, scenario, "offline")
-        _write_summary_whole(summary, Path(out))
+        _write_run_summary(summary, Path(out))
         return summary
     except Exception as error:  # a failing run becomes a row, whatever it raised
         return {"error": f"{type(error).__name__}: {error}"}
@@ -224,7 +205,7 @@ def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, An
         _, summary = realtime_run_summary(run)
     except RecordingError as error:
         return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}
-    _write_summary_whole(summary, Path(out))
+    _write_run_summary(summary, Path(out))
     if run.failure:
         summary["error"] = run.failure.splitlines()[0]
     return summary
@@ -282,8 +263,7 @@ def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
             if progress is not None:
                 progress(done / len(runs))
     except KeyboardInterrupt:
-        with _sigint_ignored():
-            _stop_pool(pool)
+        _stop_pool(pool)
         raise
     pool.shutdown()
 
@@ -339,24 +319,25 @@ def run_sweep(
     for i in range(len(runs)):
         (out / "runs" / str(i) / "summary.json").unlink(missing_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(runs)
-    try:
-        if run_one is _run_one and jobs > 1 and len(runs) > 1:
-            _run_in_pool(path, runs, out, jobs, results, progress)
-        else:
-            for i, overrides in enumerate(runs):
-                results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
-                if progress is not None:
-                    progress((i + 1) / len(runs))
-    except KeyboardInterrupt:
-        with _sigint_ignored():
+    with interrupt_once(PROG):  # a second Ctrl-C must not cut the table's writing short
+        try:
+            if run_one is _run_one and jobs > 1 and len(runs) > 1:
+                _run_in_pool(path, runs, out, jobs, results, progress)
+            else:
+                for i, overrides in enumerate(runs):
+                    results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
+                    if progress is not None:
+                        progress((i + 1) / len(runs))
+        except KeyboardInterrupt:
+            # Further Ctrl-Cs no longer raise (interrupt_once): the table is written whatever is pressed.
             for i, result in enumerate(results):
                 if result is None:
                     results[i] = _finished_summary(out / "runs" / str(i)) or {"error": INTERRUPTED}
-                    (out / "runs" / str(i) / "summary.json.partial").unlink(missing_ok=True)
+                    (out / "runs" / str(i) / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
             rows = [_row(overrides, swept, result or {})
                     for overrides, result in zip(runs, results, strict=True)]
             _write_table(out, swept, rows)
-        raise SweepInterrupted(rows) from None
+            raise SweepInterrupted(rows) from None
     rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
     _write_table(out, swept, rows)
     if len(swept) == 2:
@@ -421,10 +402,6 @@ def command_sweep(args: argparse.Namespace) -> int:
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one)
     except SweepInterrupted as interrupted:
-        # The sweep is over and its table written: a further Ctrl-C would only kill the process on its way
-        # out, turning exit code 130 into a death by signal.
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
         print(f"teleop-scenario: interrupted; wrote {out / 'sweep.csv'} with the "
