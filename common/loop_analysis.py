@@ -1545,7 +1545,7 @@ def delay_margins(
     scanned = delay_margin(scenario, "slave_to_master", feedback=feedback, slave_mass_kg=slave_mass_kg,
                            max_ticks=max_ticks, deadline=deadline)
     last = len(scanned.spectral_radii) - 1
-    essential = {0, last, scanned.checked_ticks}
+    essential = {0, last}  # last is checked_ticks
     if scanned.margin_ticks is not None and scanned.margin_ticks >= 0:
         essential |= {scanned.margin_ticks, scanned.margin_ticks + 1}
     between = set(np.linspace(0, last, 5).round().astype(int).tolist()) - essential
@@ -1555,8 +1555,6 @@ def delay_margins(
                           master_to_slave_ticks=0, slave_to_master_ticks=0)
         agree = True
         for d in [*sorted(essential), *sorted(between)]:
-            if not 0 <= d <= last:
-                continue
             if d in between and deadline is not None and time.perf_counter() > deadline:
                 break
             checked.append(d)

@@ -7,6 +7,25 @@ import sys
 EXIT_BAD_INPUT = 2
 
 
+def help_from_docstring(docstring: str) -> tuple[str, str]:
+    """A command's --help description and epilog: its module docstring's first paragraph and the rest.
+
+    The docstrings are reStructuredText; --help is read as plain text, so the literal markup goes.
+
+    Parameters
+    ----------
+    docstring : str
+        The module's ``__doc__``.
+
+    Returns
+    -------
+    (str, str)
+        The description and the epilog.
+    """
+    first, _, rest = docstring.replace("``", "").partition("\n\n")
+    return first, rest.strip()
+
+
 def bad_input(prog: str, message: str) -> int:
     """Print ``prog: error: message`` on standard error.
 

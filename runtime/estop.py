@@ -17,7 +17,7 @@ import zenoh
 from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.scenario_file import ConfigError
 from common.wire import encode
-from runtime.bad_input import bad_input
+from runtime.bad_input import bad_input, help_from_docstring
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.transport import (
     StreamClass,
@@ -34,13 +34,6 @@ DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S = 2.0, 60.0
 #: How often the session's connections are looked at while waiting.
 POLL_S = 0.02
 EXIT_SENT, EXIT_UNREACHED = 0, 1
-
-
-def _help_text() -> tuple[str, str]:
-    """The description and epilog of --help: the module docstring's paragraphs, without its markup."""
-    # The docstring is reStructuredText; --help is read as plain text.
-    first, rest = __doc__.replace("``", "").split("\n\n", 1)
-    return first, rest.strip()
 
 
 def wait_for_connection(session: zenoh.Session, timeout_s: float) -> int:
@@ -80,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         0 when the command was sent, 1 when no peer or router could be reached within --timeout (nothing
         was sent), 2 for bad input or a session that cannot be opened.
     """
-    description, epilog = _help_text()
+    description, epilog = help_from_docstring(__doc__)
     parser = argparse.ArgumentParser(prog="teleop-estop", description=description, epilog=epilog)
     parser.add_argument("action", choices=("engage", "rearm"), help="engage the stop, or re-arm (release) it")
     parser.add_argument("--pair", type=pair_id, default="default", metavar="ID", help=PAIR_HELP)

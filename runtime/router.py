@@ -10,16 +10,9 @@ import argparse
 import sys
 
 from common.scenario_file import ConfigError
-from runtime.bad_input import bad_input
+from runtime.bad_input import bad_input, help_from_docstring
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
-
-
-def _help_text() -> tuple[str, str]:
-    """The description and epilog of --help: the module docstring's paragraphs, without its markup."""
-    # The docstring is reStructuredText; --help is read as plain text.
-    first, rest = __doc__.replace("``", "").split("\n\n", 1)
-    return first, rest.strip()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     int
         0 after a clean stop, 2 for bad input or a session that cannot be opened.
     """
-    description, epilog = _help_text()
+    description, epilog = help_from_docstring(__doc__)
     parser = argparse.ArgumentParser(prog="teleop-router", description=description, epilog=epilog)
     add_zenoh_arguments(parser, default_mode="router")
     args = parser.parse_args(argv)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -38,19 +39,24 @@ def interrupt_once(prog: str) -> Iterator[None]:
     only say that the command is still stopping; SIGQUIT (Ctrl-backslash) or SIGTERM still end it at once.
     The previous handler is restored at the end of the block unless a SIGINT came: the command is then
     on its way out, and one more Ctrl-C would only turn its exit status 130 into a death by SIGINT.
-    Outside the main thread, where Python delivers no signals, it does nothing.
+    Outside the main thread, where Python delivers no signals, and in a process started with SIGINT
+    ignored, it does nothing.
 
     Parameters
     ----------
     prog : str
         The command's name, for the message.
     """
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, cmd &)
         yield
         return
+    message = f"{prog}: still stopping and saving what was done (Ctrl-\\ abandons it)\n".encode()
 
     def later(signum: int, frame: FrameType | None) -> None:
-        print(f"{prog}: still stopping and saving what was done (Ctrl-\\ abandons it)", file=sys.stderr)
+        # os.write, not print: the signal may land while the main thread is inside a print to stderr,
+        # and a reentrant print raises RuntimeError there.
+        os.write(sys.stderr.fileno(), message)
 
     def first(signum: int, frame: FrameType | None) -> None:
         signal.signal(signal.SIGINT, later)

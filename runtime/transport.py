@@ -185,7 +185,11 @@ def connect_endpoint_problem(endpoint: str) -> str | None:
         return None
     try:
         socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
-    except OSError as error:  # socket.gaierror: no such name, no resolver reachable
+    except socket.gaierror as error:
+        if error.errno == socket.EAI_AGAIN:
+            return None  # the resolver could not answer now: zenoh retries, as for a peer not yet up
+        return f"host {host!r} does not resolve ({error.strerror or error})"
+    except OSError as error:
         return f"host {host!r} does not resolve ({error.strerror or error})"
     except ValueError as error:  # a NUL in the name; idna's UnicodeError for a label over 63 characters
         return f"{host!r} is not a host name ({error})"

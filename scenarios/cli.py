@@ -107,11 +107,14 @@ def command_run(args: argparse.Namespace) -> int:
         from scenarios.offline import run_offline  # a real-time run does not need the simulator
 
         run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
-    except OSError as error:
-        # The recording could not be written (a full disk): what reached the file stays readable.
+    except BaseException as error:
+        # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
+        # footer too, and then the complete chunks are what is left.
         progress.finish()
-        with contextlib.suppress(OSError):  # the disk is still full; its complete chunks stay readable
+        with contextlib.suppress(OSError):
             recorder.close()
+        if not isinstance(error, OSError):
+            raise
         print(f"{PROG}: error: {out / 'recording.mcap'}: cannot write: {error.strerror or error}; the "
               "messages written before it are readable with 'teleop-scenario report'", file=sys.stderr)
         return EXIT_UNSTABLE

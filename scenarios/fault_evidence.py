@@ -150,10 +150,11 @@ class Evidence:
         stretches: list[Excursion] = []
         start, worst, ran = None, "", False
         epoch: int | None = None
+        heard = self.epochs_heard(station)
         for change in self.transitions[station]:
             if change.epoch != epoch:
                 if start is not None and epoch is not None:
-                    died_ns = self.epochs_heard(station).get(epoch, (start, start))[1]
+                    died_ns = heard.get(epoch, (start, start))[1]
                     stretches.append(Excursion(station, worst, start, max(start, died_ns)))
                     start = None
                 epoch = change.epoch

@@ -30,7 +30,6 @@ from typing import Any
 
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
-from runtime.signals import interrupt_once
 from scenarios.progress import Progress
 from scenarios.summary import PARTIAL_SUFFIX, write_summary
 
@@ -265,7 +264,8 @@ def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
     except KeyboardInterrupt:
         _stop_pool(pool)
         raise
-    pool.shutdown()
+    finally:
+        pool.shutdown()  # after _stop_pool too: it then only returns
 
 
 def _write_table(out: Path, swept: list[str], rows: list[dict[str, Any]]) -> None:
@@ -319,25 +319,24 @@ def run_sweep(
     for i in range(len(runs)):
         (out / "runs" / str(i) / "summary.json").unlink(missing_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(runs)
-    with interrupt_once(PROG):  # a second Ctrl-C must not cut the table's writing short
-        try:
-            if run_one is _run_one and jobs > 1 and len(runs) > 1:
-                _run_in_pool(path, runs, out, jobs, results, progress)
-            else:
-                for i, overrides in enumerate(runs):
-                    results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
-                    if progress is not None:
-                        progress((i + 1) / len(runs))
-        except KeyboardInterrupt:
-            # Further Ctrl-Cs no longer raise (interrupt_once): the table is written whatever is pressed.
-            for i, result in enumerate(results):
-                if result is None:
-                    results[i] = _finished_summary(out / "runs" / str(i)) or {"error": INTERRUPTED}
-                    (out / "runs" / str(i) / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
-            rows = [_row(overrides, swept, result or {})
-                    for overrides, result in zip(runs, results, strict=True)]
-            _write_table(out, swept, rows)
-            raise SweepInterrupted(rows) from None
+    try:
+        if run_one is _run_one and jobs > 1 and len(runs) > 1:
+            _run_in_pool(path, runs, out, jobs, results, progress)
+        else:
+            for i, overrides in enumerate(runs):
+                results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
+                if progress is not None:
+                    progress((i + 1) / len(runs))
+    except KeyboardInterrupt:
+        # Under teleop-scenario further Ctrl-Cs no longer raise (runtime.signals.interrupt_once).
+        for i, result in enumerate(results):
+            if result is None:
+                results[i] = _finished_summary(out / "runs" / str(i)) or {"error": INTERRUPTED}
+                (out / "runs" / str(i) / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
+        rows = [_row(overrides, swept, result or {})
+                for overrides, result in zip(runs, results, strict=True)]
+        _write_table(out, swept, rows)
+        raise SweepInterrupted(rows) from None
     rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
     _write_table(out, swept, rows)
     if len(swept) == 2:

@@ -95,3 +95,35 @@ def _alive(pid: int) -> bool:
     # A child the runner has not reaped yet is a zombie, not a running process.
     stat = Path(f"/proc/{pid}/stat")
     return stat.exists() and stat.read_text().rsplit(")", 1)[-1].split()[0] != "Z"
+
+
+_INTERRUPT_ONCE = """
+import os, signal, sys, time
+from runtime.signals import interrupt_once
+if sys.argv[1] == "ignored":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+with interrupt_once("prog"):
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)
+        print("not interrupted")
+    except KeyboardInterrupt:
+        print("interrupted")
+        os.kill(os.getpid(), signal.SIGINT)  # the second: it must not raise
+        time.sleep(0.5)
+        print("the second did not raise")
+"""
+
+
+@pytest.mark.parametrize(("inherited", "expected"), [
+    ("default", ["interrupted", "the second did not raise"]),
+    # A process started with Ctrl-C ignored (nohup, `cmd &` in a script) must stay that way.
+    ("ignored", ["not interrupted"]),
+])
+def test_interrupt_once_raises_once_and_keeps_an_inherited_ignore(inherited: str,
+                                                                  expected: list[str]) -> None:
+    done = subprocess.run([sys.executable, "-c", _INTERRUPT_ONCE, inherited], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[:-1] == expected
+    assert ("still stopping" in done.stderr) is (inherited == "default"), done.stderr
