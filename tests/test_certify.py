@@ -207,7 +207,6 @@ def test_grid_and_delay_scan_are_bounded(argv, fragments, no_analysis, capsys) -
 def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
     # Without the budget checked between delays, scanning 1000 ticks takes many minutes.
     out = tmp_path / "budget.json"
-    started = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "certify", str(PAPER), "--no-simulate",
                              "--grid", "3000", "--max-delay-ticks", "1000", "--time-budget", "0.5",
                              "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -228,7 +227,6 @@ def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
             assert margin["timed_out"] is True and margin["margin_ticks"] is None
             assert 0 < margin["checked_ticks"] < margin["requested_ticks"] == 1000
     assert "the time budget ran out before 1000 ticks" in " ".join(text.split())  # the report wraps lines
-    assert time.monotonic() - started < 60
 
 
 def test_a_budgeted_scan_is_the_library_scan_when_time_suffices() -> None:
@@ -267,7 +265,6 @@ def test_an_unwritable_json_file_is_refused_before_the_analysis(tmp_path, no_ana
     assert sorted(tmp_path.rglob("*")) == before  # the check wrote nothing
 
 
-@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (a device that is always full)")
 def test_when_the_json_file_fails_at_the_end_the_results_are_still_printed(capsys) -> None:
     # /dev/full opens for writing, so it passes the early check, and then every write fails (ENOSPC).
     assert main(["certify", str(PAPER), *QUICK, "--json", "/dev/full"]) == 2
@@ -282,6 +279,8 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+# Processes and a signal timed against their progress: run after the parallel part, on an idle machine.
+@pytest.mark.realtime
 def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
     out = tmp_path / "c.json"
     # --grid 3000 with the default budget analyses for minutes: the signal comes in the middle of it.

@@ -297,7 +297,8 @@ def test_plain_names_are_accepted(name: str) -> None:
 def test_a_missing_required_key_is_named_like_any_other(tmp_path, capsys, text, key) -> None:
     path = tmp_path / "missing.toml"
     path.write_text(text)
-    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert main(["run", str(path), "--mode", "offline", "--quiet", "--no-report",
+                 "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err == f"teleop-scenario: error: {path}: {key}: missing (required)\n", err
 

@@ -7,6 +7,7 @@ orphan processes, an unfinished recording and no summary).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -57,6 +58,7 @@ def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: 
     return err
 
 
+@pytest.mark.realtime  # two signals 20 ms apart: under load they may merge into one
 def test_a_second_ctrl_c_does_not_break_an_offline_run_that_is_stopping(tmp_path: Path) -> None:
     proc = _start(tmp_path, "--mode", "offline", "--set", "duration_s=120")
     try:
@@ -81,7 +83,10 @@ def test_a_second_ctrl_c_does_not_orphan_the_processes_of_a_realtime_run(tmp_pat
         alive = [name for name, pid in pids.items() if _alive(pid)]
         assert not alive, f"still running after the run stopped: {alive}"
     finally:
-        for pid in [proc.pid, *pids.values()]:
+        # The children are in the runner's session and process group, whatever was read of them.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in pids.values():
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
         proc.wait()

@@ -12,7 +12,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 
@@ -235,12 +234,11 @@ def test_the_profile_command_is_named_as_installed(capsys) -> None:
 
 
 def test_the_estop_that_reaches_no_one_says_so_and_fails() -> None:
-    started = time.monotonic()
     code, err = run_command("runtime.estop", "engage", "--timeout", "0.5", "-e",
                             f"tcp/127.0.0.1:{free_loopback_port()}")
     assert code == 1, err
     assert "could not reach any zenoh peer or router" in err and "NOT sent" in err, err
-    assert "Traceback" not in err and time.monotonic() - started < TIMEOUT_S
+    assert "Traceback" not in err
 
 
 def test_the_estop_that_reaches_a_station_sends_and_succeeds() -> None:

@@ -89,6 +89,8 @@ def _group_gone(pgid: int, within_s: float) -> bool:
     return False
 
 
+# Processes and a signal timed against their progress: run after the parallel part, on an idle machine.
+@pytest.mark.realtime
 def test_ctrl_c_stops_an_offline_sweep_at_once_and_still_writes_the_table(tmp_path: Path) -> None:
     # Three runs of 0.05 s, then three of 300 s (at about 40x real time, several seconds of wall time
     # each): on two workers the short ones finish, long ones are in progress or waiting when Ctrl-C comes.
@@ -114,8 +116,9 @@ def test_ctrl_c_stops_an_offline_sweep_at_once_and_still_writes_the_table(tmp_pa
             os.killpg(sweep.pid, signal.SIGKILL)
         sweep.wait()
     assert sweep.returncode == 130, log
-    # Not the seconds the long runs take: the pending ones are cancelled, those in progress stopped.
-    assert after_s < 1.5, f"exited {after_s:.2f} s after Ctrl-C\n{log}"
+    # Not the time the long runs take (one 300 s run alone takes some 8 s of wall time here): the pending
+    # ones are cancelled, those in progress stopped.
+    assert after_s < 5.0, f"exited {after_s:.2f} s after Ctrl-C\n{log}"
     assert gone, "a worker outlived the sweep"
     assert "Traceback" not in log and "interrupted" in log and "sweep.csv" in log, log
     rows = _rows(out)
