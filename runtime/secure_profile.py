@@ -65,6 +65,7 @@ from common.messages import (
     clock_key,
 )
 from runtime.bad_input import bad_input
+from runtime.endpoint import parse_host_port
 from runtime.pair import PAIR_HELP, PairIdError, pair_id
 
 ROLES = ("master", "slave", "estop", "recorder")
@@ -433,33 +434,17 @@ def endpoint_host(endpoint: str) -> str:
         When the endpoint is not a ``tls/`` endpoint with a port from 1 to 65535 and, as host, an IP
         address (IPv6 in brackets) or an ASCII host name.
     """
-    protocol, _, address = endpoint.partition("/")
-    address = re.split(r"[?#]", address)[0]
-    host, _, port = address.rpartition(":")
-    if protocol != "tls" or not host or not re.fullmatch(r"[0-9]{1,5}", port) or not 0 < int(port) < 65536:
-        raise ProfileError(f"{endpoint!r} is not a tls/HOST:PORT endpoint with a port from 1 to 65535 (the "
-                           "profile uses TLS only)")
-    bracketed = host.startswith("[") and host.endswith("]")
-    host = host[1:-1] if bracketed else host
-    try:
-        ip = ipaddress.ip_address(host)
-    except ValueError:
-        if bracketed:
-            raise ProfileError(f"{endpoint!r}: [{host}] is not an IPv6 address") from None
-        if re.fullmatch(r"[0-9.]+", host):
-            raise ProfileError(f"{endpoint!r}: {host!r} is not an IPv4 address (four numbers from 0 to 255, "
-                               "without leading zeros)") from None
-        # The host goes into a certificate's subject alternative names, which hold ASCII host names only
-        # (a Unicode name must be given in its xn-- form).
-        if not _HOST_NAME.fullmatch(host):
-            raise ProfileError(f"{endpoint!r}: {host!r} is neither an IP address nor a host name (ASCII "
-                               "letters, digits and '-', in dot-separated labels)") from None
-    else:
-        # zenoh reads HOST:PORT as a socket address: an IPv6 one needs its brackets.
-        if (ip.version == 6) != bracketed:
-            raise ProfileError(f"{endpoint!r}: an IPv6 address, and only one, is written in brackets, "
-                               "as in tls/[2001:db8::1]:7447")
-    return host
+    parsed = parse_host_port(endpoint)
+    if isinstance(parsed, str):
+        raise ProfileError(f"{endpoint!r}: {parsed}")
+    if parsed.protocol != "tls":
+        raise ProfileError(f"{endpoint!r} is not a tls/HOST:PORT endpoint (the profile uses TLS only)")
+    # The host goes into a certificate's subject alternative names, which hold ASCII host names only (a
+    # Unicode name must be given in its xn-- form).
+    if not parsed.literal and not _HOST_NAME.fullmatch(parsed.host):
+        raise ProfileError(f"{endpoint!r}: {parsed.host!r} is neither an IP address nor a host name (ASCII "
+                           "letters, digits and '-', in dot-separated labels)")
+    return parsed.host
 
 
 def _write(path: Path, data: bytes, mode: int) -> None:

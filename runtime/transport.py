@@ -21,9 +21,7 @@ ends of a link must then use it.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
-import re
 import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,6 +30,7 @@ from enum import Enum
 import zenoh
 
 from common.scenario_file import ConfigError
+from runtime.endpoint import parse_host_port
 
 
 class StreamClass(Enum):
@@ -156,35 +155,17 @@ def connect_endpoint_problem(endpoint: str) -> str | None:
         The reason, in words; None for an address that parses and whose host resolves (or whose
         protocol zenoh alone understands).
     """
-    protocol, slash, rest = endpoint.partition("/")
-    if not slash or not protocol:
-        return "expected PROTOCOL/ADDRESS, e.g. tcp/192.0.2.10:7447"
-    if protocol not in _HOST_PORT_PROTOCOLS:
+    protocol, slash, _ = endpoint.partition("/")
+    if slash and protocol and protocol not in _HOST_PORT_PROTOCOLS:
         return None
-    address = re.split(r"[?#]", rest, maxsplit=1)[0]
-    host, colon, port = address.rpartition(":")
-    if not colon or not re.fullmatch(r"[0-9]{1,5}", port) or not 1 <= int(port) <= 65535:
-        return f"{address!r} needs a port from 1 to 65535, as in {protocol}/HOST:PORT"
-    if not host:
-        return f"{address!r} has no host"
-    if host.startswith("[") and host.endswith("]"):
-        try:
-            ipaddress.IPv6Address(host[1:-1])
-        except ValueError:
-            return f"{host} is not an IPv6 address"
+    parsed = parse_host_port(endpoint)
+    if isinstance(parsed, str):
+        return parsed
+    if parsed.literal:
         return None
-    if ":" in host:
-        return f"an IPv6 address must be in brackets, as in {protocol}/[{host}]:{port}"
-    if re.fullmatch(r"[0-9.]+", host):
-        # A name of digits and dots is meant as an IPv4 address; the C resolver would read "1.2.3" as
-        # 1.2.0.3, and zenoh's (Rust's) parser would not resolve it at all.
-        try:
-            ipaddress.IPv4Address(host)
-        except ValueError:
-            return f"{host!r} is not an IPv4 address (four numbers from 0 to 255, without leading zeros)"
-        return None
+    host = parsed.host
     try:
-        socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
+        socket.getaddrinfo(host, parsed.port, type=socket.SOCK_STREAM)
     except socket.gaierror as error:
         if error.errno == socket.EAI_AGAIN:
             return None  # the resolver could not answer now: zenoh retries, as for a peer not yet up
