@@ -1,7 +1,14 @@
-"""Shared helpers: the bundled scenarios and a way to load them with overrides."""
+"""Shared helpers: the bundled scenarios, a way to load them with overrides, and command processes."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -9,7 +16,8 @@ import pytest
 from common.config import Scenario
 from common.scenario_file import load_scenario
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
 PAPER = SCENARIOS / "paper_example.toml"
 
 
@@ -33,3 +41,30 @@ def processes():
         yield procs
     finally:
         procs.stop_all()
+
+
+@contextlib.contextmanager
+def cli_process(*args: str) -> Iterator[subprocess.Popen[str]]:
+    """``teleop-scenario ARGS`` as a process leading a session of its own, text pipes on stdout and stderr.
+
+    A signal can then go to its whole process group, as a terminal's Ctrl-C does; the group (the command
+    and every child it started) is killed when the block ends, whatever happened in it.
+    """
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def wait_while_running(proc: subprocess.Popen[str], done: Callable[[], bool], timeout_s: float,
+                       what: str) -> None:
+    """Poll until ``done()``; fail, naming ``what``, if the process exits first or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"{what} did not happen within {timeout_s:g} s"
+        time.sleep(0.01)

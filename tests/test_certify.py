@@ -7,9 +7,6 @@ import io
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +16,8 @@ import scenarios.certify as certify_module
 from common.loop_analysis import delay_margins
 from scenarios.certify import delay_margins_within
 from scenarios.cli import main
-from tests.conftest import PAPER, paper
+from tests.conftest import PAPER, ROOT, cli_process, paper, wait_while_running
 
-ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs" / "stability.md"
 
 #: A configuration for which Theorem 2 holds: heavily damped, a long phase 2, a narrow mass range, so that
@@ -207,16 +203,9 @@ def test_grid_and_delay_scan_are_bounded(argv, fragments, no_analysis, capsys) -
 def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
     # Without the budget checked between delays, scanning 1000 ticks takes many minutes.
     out = tmp_path / "budget.json"
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "certify", str(PAPER), "--no-simulate",
-                             "--grid", "3000", "--max-delay-ticks", "1000", "--time-budget", "0.5",
-                             "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
+    with cli_process("certify", str(PAPER), "--no-simulate", "--grid", "3000", "--max-delay-ticks", "1000",
+                     "--time-budget", "0.5", "--json", str(out)) as proc:
         text, err = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 1, err  # inconclusive: not certified
     doc = json.loads(out.read_text())
     for variant in ("held", "continuous"):
@@ -284,25 +273,14 @@ def _cpu_s(pid: int) -> float:
 def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
     out = tmp_path / "c.json"
     # --grid 3000 with the default budget analyses for minutes: the signal comes in the middle of it.
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "certify", str(PAPER), "--grid", "3000",
-                             "--json", str(out)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
+    with cli_process("certify", str(PAPER), "--grid", "3000", "--json", str(out)) as proc:
         # Start-up and imports take about 0.7 s of CPU; past 1.5 s the analysis is running.
-        while _cpu_s(proc.pid) < 1.5:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "certify never got going"
-            time.sleep(0.05)
+        wait_while_running(proc, lambda: _cpu_s(proc.pid) >= 1.5, 60, "certify getting going")
         os.killpg(proc.pid, signal.SIGINT)
         text, err = proc.communicate(timeout=30)
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err and err.strip().splitlines() == ["teleop-scenario certify: interrupted"]
-        assert text == "" and not out.exists()
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines() == ["teleop-scenario certify: interrupted"]
+    assert text == "" and not out.exists()
 
 
 def test_ctrl_c_during_an_offline_run_stops_the_command(monkeypatch, tmp_path, capsys) -> None:

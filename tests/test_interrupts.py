@@ -19,27 +19,21 @@ from pathlib import Path
 import pytest
 
 from scenarios.recording import read_recording
-from tests.conftest import PAPER
+from tests.conftest import PAPER, ROOT, cli_process, wait_while_running
 
-ROOT = Path(__file__).resolve().parents[1]
 #: The second Ctrl-C comes this long after the first: while the run is stopping (which the run's message
 #: about it confirms; an offline run of a few simulated seconds takes longer than this to write its files).
 SECOND_AFTER_S = 0.02
 
 
-def _start(out: Path, *args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", str(PAPER), "--out", str(out),
-                             "--no-report", *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+def _run(out: Path, *args: str) -> contextlib.AbstractContextManager[subprocess.Popen[str]]:
+    return cli_process("run", str(PAPER), "--out", str(out), "--no-report", *args)
 
 
 def _interrupt_twice_once_recording(proc: subprocess.Popen[str], recording: Path, least_bytes: int,
                                     timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not (recording.exists() and recording.stat().st_size >= least_bytes):
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "the run never got going"
-        time.sleep(0.05)
+    wait_while_running(proc, lambda: recording.exists() and recording.stat().st_size >= least_bytes,
+                       timeout_s, "the run getting going")
     proc.send_signal(signal.SIGINT)
     time.sleep(SECOND_AFTER_S)
     proc.send_signal(signal.SIGINT)
@@ -60,36 +54,22 @@ def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: 
 
 @pytest.mark.realtime  # two signals 20 ms apart: under load they may merge into one
 def test_a_second_ctrl_c_does_not_break_an_offline_run_that_is_stopping(tmp_path: Path) -> None:
-    proc = _start(tmp_path, "--mode", "offline", "--set", "duration_s=120")
-    try:
+    with _run(tmp_path, "--mode", "offline", "--set", "duration_s=120") as proc:
         _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 2_000_000, 60)
         _assert_stopped_and_kept(proc, tmp_path, 60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 @pytest.mark.realtime
 def test_a_second_ctrl_c_does_not_orphan_the_processes_of_a_realtime_run(tmp_path: Path) -> None:
-    proc = _start(tmp_path, "--mode", "realtime", "--set", "duration_s=30")
-    pids: dict[str, int] = {}
-    try:
-        # Only the runner is signalled (as `kill -INT` would), not its children.
+    # Only the runner is signalled (as `kill -INT` would), not its children; cli_process kills the
+    # whole group (the runner's children are in it) whatever happens.
+    with _run(tmp_path, "--mode", "realtime", "--set", "duration_s=30") as proc:
         _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 100_000, 60)
         pids = json.loads((tmp_path / "logs" / "processes.json").read_text())
         assert {"recorder", "link emulator", "master", "slave"} <= pids.keys()
         _assert_stopped_and_kept(proc, tmp_path, 60)
         alive = [name for name, pid in pids.items() if _alive(pid)]
-        assert not alive, f"still running after the run stopped: {alive}"
-    finally:
-        # The children are in the runner's session and process group, whatever was read of them.
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        for pid in pids.values():
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
-        proc.wait()
+    assert not alive, f"still running after the run stopped: {alive}"
 
 
 def _alive(pid: int) -> bool:

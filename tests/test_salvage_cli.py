@@ -10,9 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,9 +17,7 @@ import pytest
 from scenarios.cli import main
 from scenarios.offline import run_offline
 from scenarios.recording import McapSink, read_recording
-from tests.conftest import paper
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import cli_process, paper, wait_while_running
 
 
 @pytest.fixture(scope="module")
@@ -96,23 +91,12 @@ def test_salvage_still_writes_a_valid_file_and_no_temporary_one(tmp_path, cut_re
 def test_ctrl_c_exits_130_and_leaves_no_file(tmp_path, cut_recording) -> None:
     out = tmp_path / "fixed.mcap"
     partial = tmp_path / "fixed.mcap.partial"
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "salvage", str(cut_recording), str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
+    with cli_process("salvage", str(cut_recording), str(out)) as proc:
         # The temporary file exists from the first record written to the last: salvage is at work.
-        while not partial.exists():
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "salvage never started writing"
-            time.sleep(0.005)
+        wait_while_running(proc, partial.exists, 60, "salvage starting to write")
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=30)
-        assert proc.returncode == 130, err
-        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-        assert "interrupted" in err and str(out) in err
-        assert not partial.exists() and not out.exists()
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted" in err and str(out) in err
+    assert not partial.exists() and not out.exists()

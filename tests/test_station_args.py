@@ -22,12 +22,11 @@ from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.wire import WireDecoder
 from runtime import estop, router, secure_profile
 from runtime.transport import free_loopback_port, peer_config
-from tests.conftest import PAPER
+from tests.conftest import PAPER, ROOT
 
 # runtime.pair and runtime.transport's endpoint check are imported by the tests that use them, so that
 # every other test here still runs (and fails for its own reason) on a tree without them.
 
-ROOT = Path(__file__).resolve().parents[1]
 #: runtime.pair.MAX_PAIR_LENGTH (checked by test_plain_pair_ids_are_accepted).
 MAX_PAIR_LENGTH = 40
 #: Long enough for an interpreter to start and refuse its arguments on a loaded machine; a command that

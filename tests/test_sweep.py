@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +14,7 @@ import pytest
 
 from scenarios.cli import main
 from scenarios.sweep import SweepInterrupted, grid, run_sweep, split_values
-from tests.conftest import PAPER
+from tests.conftest import PAPER, cli_process, wait_while_running
 
 
 def _rows(out: Path) -> list[dict[str, str]]:
@@ -95,26 +92,17 @@ def test_ctrl_c_stops_an_offline_sweep_at_once_and_still_writes_the_table(tmp_pa
     # Three runs of 0.05 s, then three of 300 s (at about 40x real time, several seconds of wall time
     # each): on two workers the short ones finish, long ones are in progress or waiting when Ctrl-C comes.
     out = tmp_path / "sweep"
-    sweep = subprocess.Popen(
-        [sys.executable, "-m", "scenarios.cli", "sweep", str(PAPER), "--set", "duration_s=0.05,300",
-         "--set", "controller.K2=1,2,3", "--jobs", "2", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0)
-    try:
-        deadline = time.monotonic() + 120
-        short = [out / "runs" / str(i) / "summary.json" for i in range(3)]
-        while not all(summary.exists() for summary in short):
-            assert sweep.poll() is None and time.monotonic() < deadline, "the short runs did not finish"
-            time.sleep(0.02)
+    short = [out / "runs" / str(i) / "summary.json" for i in range(3)]
+    with cli_process("sweep", str(PAPER), "--set", "duration_s=0.05,300", "--set", "controller.K2=1,2,3",
+                     "--jobs", "2", "--out", str(out)) as sweep:
+        wait_while_running(sweep, lambda: all(summary.exists() for summary in short), 120,
+                           "the short runs finishing")
         # The whole group, as the terminal's Ctrl-C does: the workers get SIGINT too.
         os.killpg(sweep.pid, signal.SIGINT)
         signalled = time.monotonic()
         _, log = sweep.communicate(timeout=30)
         after_s = time.monotonic() - signalled
         gone = _group_gone(sweep.pid, 5.0)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(sweep.pid, signal.SIGKILL)
-        sweep.wait()
     assert sweep.returncode == 130, log
     # Not the time the long runs take (one 300 s run alone takes some 8 s of wall time here): the pending
     # ones are cancelled, those in progress stopped.
