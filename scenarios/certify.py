@@ -157,13 +157,13 @@ def _interval_doc(result: IntervalAnalysis) -> dict[str, Any]:
     }
 
 
-def _margin_doc(result: DelayMargin, timed_out: bool = False, requested_ticks: int | None = None
-                ) -> dict[str, Any]:
+def _margin_doc(result: DelayMargin, requested_ticks: int) -> dict[str, Any]:
     return {
         "slave_mass_kg": result.slave_mass_kg, "margin_ticks": result.margin_ticks,
         "margin_s": result.margin_s, "checked_ticks": result.checked_ticks, "tick_s": result.tick_s,
-        "timed_out": timed_out,
-        "requested_ticks": result.checked_ticks if requested_ticks is None else requested_ticks,
+        # No instability found, and fewer delays checked than asked for: the time budget ran out.
+        "timed_out": result.margin_ticks is None and result.checked_ticks < requested_ticks,
+        "requested_ticks": requested_ticks,
         "spectral_radius_at_zero": result.spectral_radii[0],
         "spectral_radius_at_margin": (
             None if result.margin_ticks is None or result.margin_ticks < 0
@@ -215,36 +215,6 @@ def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: in
         "stable": summary["stable"], "diverged_at_s": summary["diverged_at_s"],
         "tracking_max_abs_m": summary["tracking_max_abs_m"], "wall_s": time.perf_counter() - start,
     }
-
-
-def delay_margins_within(
-    scenario: Scenario, *, feedback: str, slave_mass_kg: float, max_ticks: int, time_budget_s: float
-) -> tuple[dict[str, DelayMargin], dict[str, bool]]:
-    """:func:`common.loop_analysis.delay_margins` within a wall-time budget, and which scans it cut short.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The validated scenario (its own link delays are ignored).
-    feedback : str
-        The variant.
-    slave_mass_kg : float
-        The slave's mass.
-    max_ticks : int
-        The longest delay checked, budget permitting.
-    time_budget_s : float
-        Wall time after which no further delay (nor optional spot check) is started.
-
-    Returns
-    -------
-    (dict, dict)
-        ``{"master_to_slave": DelayMargin, "slave_to_master": DelayMargin}``, and per direction whether
-        the budget stopped its scan short of ``max_ticks`` (no instability found, fewer delays checked).
-    """
-    margins = delay_margins(scenario, feedback=feedback, slave_mass_kg=slave_mass_kg, max_ticks=max_ticks,
-                            deadline=time.perf_counter() + time_budget_s)
-    return margins, {direction: m.margin_ticks is None and m.checked_ticks < max_ticks
-                     for direction, m in margins.items()}
 
 
 def certify(
@@ -311,12 +281,11 @@ def certify(
                                          delays_ticks=delays, time_budget_s=time_budget_s)
         timing[f"loop_{variant}_s"] = time.perf_counter() - clock
     margins: dict[str, dict[str, DelayMargin]] = {}
-    scans_timed_out: dict[str, dict[str, bool]] = {}
     clock = time.perf_counter()
     for variant in VARIANTS:
-        margins[variant], scans_timed_out[variant] = delay_margins_within(
+        margins[variant] = delay_margins(
             scenario, feedback=variant, slave_mass_kg=loop[variant].worst_mass_kg, max_ticks=max_delay_ticks,
-            time_budget_s=time_budget_s)
+            deadline=time.perf_counter() + time_budget_s)
     timing["delay_margin_s"] = time.perf_counter() - clock
     offline: list[dict[str, Any]] = []
     if simulate:
@@ -353,7 +322,7 @@ def certify(
         "paper": {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)},
         "loop": {variant: _interval_doc(result) for variant, result in loop.items()},
         "delay_margin": {
-            variant: {d: _margin_doc(m, scans_timed_out[variant][d], max_delay_ticks) for d, m in per.items()}
+            variant: {d: _margin_doc(m, max_delay_ticks) for d, m in per.items()}
             for variant, per in margins.items()},
         "offline_delay_runs": offline,
         "gain_suggestion": _suggestion_doc(suggestion, scenario),

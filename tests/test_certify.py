@@ -7,6 +7,7 @@ import io
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,6 @@ import pytest
 
 import scenarios.certify as certify_module
 from common.loop_analysis import delay_margins
-from scenarios.certify import delay_margins_within
 from scenarios.cli import main
 from tests.conftest import PAPER, ROOT, cli_process, paper, wait_while_running
 
@@ -218,19 +218,26 @@ def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
     assert "the time budget ran out before 1000 ticks" in " ".join(text.split())  # the report wraps lines
 
 
-def test_a_budgeted_scan_is_the_library_scan_when_time_suffices() -> None:
-    # One with a margin (unstable from 18 ticks) and one stable throughout.
+def test_a_deadline_that_is_not_reached_leaves_the_delay_scan_as_it_was() -> None:
+    # One with a margin within the scan and one stable throughout.
     margin_case = paper("controller.feedback=continuous", "plant.master_mass_kg=0.1",
                         "plant.slave_mass_kg=0.1", "controller.K0=100000", "controller.K2=3.5")
-    for scenario, feedback, mass in ((margin_case, "continuous", 0.1), (paper(), "held", 10.0)):
+    for scenario, feedback, mass, has_margin in ((margin_case, "continuous", 0.1, True),
+                                                 (paper(), "held", 10.0, False)):
         expected = delay_margins(scenario, feedback=feedback, slave_mass_kg=mass, max_ticks=30)
-        got, timed_out = delay_margins_within(scenario, feedback=feedback, slave_mass_kg=mass, max_ticks=30,
-                                              time_budget_s=600.0)
-        assert got == expected and not any(timed_out.values())
-    assert got["slave_to_master"].margin_ticks is None
-    cut, timed_out = delay_margins_within(paper(), feedback="held", slave_mass_kg=10.0, max_ticks=30,
-                                          time_budget_s=1e-9)
-    assert all(timed_out.values()) and cut["slave_to_master"].checked_ticks < 30
+        got = delay_margins(scenario, feedback=feedback, slave_mass_kg=mass, max_ticks=30,
+                            deadline=time.perf_counter() + 600.0)
+        assert got == expected
+        assert (got["slave_to_master"].margin_ticks is not None) is has_margin
+        if not has_margin:
+            assert got["slave_to_master"].checked_ticks == 30
+
+
+def test_a_deadline_already_past_stops_the_delay_scan_at_the_first_delay() -> None:
+    cut = delay_margins(paper(), feedback="held", slave_mass_kg=10.0, max_ticks=30, deadline=0.0)
+    for margin in cut.values():
+        # Only the loop without delay was evaluated, and no instability is claimed beyond it.
+        assert margin.checked_ticks == 0 and margin.margin_ticks is None
 
 
 def _file_in_the_way(tmp_path: Path) -> str:
