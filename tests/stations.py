@@ -51,10 +51,17 @@ class Processes:
         return proc
 
     def stop_all(self) -> None:
-        for proc in self.procs.values():
+        """Kill every process, and echo what each wrote to standard error (pytest shows it on a failure)."""
+        for name, proc in self.procs.items():
             if proc.poll() is None:
                 proc.kill()
             proc.wait(timeout=30)
+            if proc.stderr is not None and not proc.stderr.closed:
+                err = proc.stderr.read()
+                proc.stderr.close()
+                if err:
+                    print(f"--- {name} (exit code {proc.returncode}), its standard error:\n{err}",
+                          file=sys.stderr)
 
     def output(self, name: str, timeout_s: float = 30.0) -> tuple[int, str]:
         """Wait for a process to end; its exit code and standard error."""
@@ -98,7 +105,20 @@ class Collector:
             if predicate(self):
                 return
             time.sleep(0.05)
-        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; {self.describe()}")
+
+    def describe(self) -> str:
+        """What was received: messages per stream and each station's newest Status (for a failure)."""
+        with self.lock:
+            counts = {name: len(messages) for name, messages in self.messages.items() if messages}
+        parts = [f"received {counts or 'nothing'}"]
+        for station in ("master", "slave"):
+            status = self.latest_status(station)
+            if status is not None:
+                parts.append(f"{station}: {status.state}, round trip {status.round_trip_ns} ns, latency p50 "
+                             f"{status.latency_p50_ms} ms, rejected {dict(status.rejected)}, "
+                             f"transitions {status.transitions}")
+        return "; ".join(parts)
 
     def latest_status(self, station: str) -> Status | None:
         statuses = self.get(MASTER_STATUS if station == "master" else SLAVE_STATUS)
