@@ -57,8 +57,15 @@ _QOS = {
 }
 
 
+#: The ports :func:`free_loopback_port` has handed out in this process.
+_HANDED_OUT: set[int] = set()
+
+
 def free_loopback_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on at the moment of the call.
+
+    Never the same port twice in one process: callers ask for several before binding any (the runner's
+    three, a test's listeners), and the kernel may offer a probed port again as soon as the probe closes.
 
     Returns
     -------
@@ -66,9 +73,13 @@ def free_loopback_port() -> int:
         The port; another process could still take it before it is used, which the callers survive by
         failing with a clear "address in use" error.
     """
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+    while True:
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        if port not in _HANDED_OUT:
+            _HANDED_OUT.add(port)
+            return port
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:

@@ -323,3 +323,28 @@ def test_help_has_no_rst_markup(command, capsys) -> None:
     out = capsys.readouterr().out
     assert "``" not in out and ":data:" not in out, out
     assert "teleop-" in out
+
+
+def test_free_loopback_ports_asked_for_together_are_distinct(monkeypatch) -> None:
+    # A station, its peer and a collector each bind one of several ports asked for before any is bound;
+    # the kernel may offer a probed port again once the probe is closed. Here it offers 40001 twice.
+    import runtime.transport as transport
+
+    offered = iter([40001, 40001, 40002])
+
+    class Probe:
+        def __enter__(self) -> Probe:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            pass
+
+        def bind(self, address: tuple[str, int]) -> None:
+            assert address == ("127.0.0.1", 0)
+
+        def getsockname(self) -> tuple[str, int]:
+            return "127.0.0.1", next(offered)
+
+    monkeypatch.setattr(transport, "_HANDED_OUT", set())
+    monkeypatch.setattr(transport.socket, "socket", Probe)
+    assert [transport.free_loopback_port(), transport.free_loopback_port()] == [40001, 40002]
