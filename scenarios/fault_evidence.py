@@ -50,6 +50,8 @@ _DECISION_STREAMS = {"master_to_slave": LINK_MASTER_TO_SLAVE, "slave_to_master":
 #: is looked for: the two subscribers receive a message within a millisecond of each other, and a
 #: restarted sender's new epoch begins far more than this after its old one ended.
 ATTRIBUTION_MARGIN_NS = 100_000_000
+#: How many runs of absent sequence numbers a stream's description places in time.
+HOLES_SHOWN = 3
 
 
 @dataclass(frozen=True)
@@ -224,8 +226,29 @@ class Evidence:
             missing, dropped, repeated = missing + lost, dropped + unsent, repeated + twice
             if lost or twice or unsent:
                 where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated, "
-                             f"{unsent} dropped by the sender, of {int(distinct[-1] - distinct[0]) + 1}")
+                             f"{unsent} dropped by the sender, of {int(distinct[-1] - distinct[0]) + 1}"
+                             + self._holes(seen, received_ns[before], absent))
         return Gaps(missing, dropped, repeated, where)
+
+    def _holes(self, seen: np.ndarray, received_ns: np.ndarray, absent: np.ndarray) -> str:
+        """Where the first :data:`HOLES_SHOWN` runs of ``absent`` sequence numbers lie.
+
+        Each run is placed by the receive time of the message just before it, in seconds from the
+        recording's first message, so that it can be found in the file and set beside the run's events.
+        """
+        if not absent.size:
+            return ""
+        breaks = np.flatnonzero(np.diff(absent) != 1) + 1
+        runs = np.split(absent, breaks)
+        origin_ns = self.first_ns or 0
+        shown = []
+        for run in runs[:HOLES_SHOWN]:
+            previous = received_ns[seen == run[0] - 1]
+            at = f" after {(int(previous.min()) - origin_ns) / 1e9:.3f} s" if previous.size else ""
+            span = f"seq {int(run[0])}" if run.size == 1 else f"seqs {int(run[0])}-{int(run[-1])}"
+            shown.append(span + at)
+        more = f" and {len(runs) - HOLES_SHOWN} more" if len(runs) > HOLES_SHOWN else ""
+        return f" ({', '.join(shown)}{more})"
 
     def _unseen_by_link(self, direction: str, absent: np.ndarray, from_ns: int, to_ns: int) -> int:
         """How many of the ``absent`` sequence numbers the link emulator did not receive either.

@@ -370,6 +370,10 @@ def test_a_message_whose_link_decision_was_lost_too_counts_against_the_recording
     run = MadeUpRun(lost_master_seq=100, lost_its_decision=True)
     gaps = gather(run.write(tmp_path / "recording.mcap")).gaps(FAULT_START_NS)
     assert (gaps.missing, gaps.sender_dropped) == (1, 0)
+    # Placed by the message before it: seq 99, received 99 periods after the recording's first message.
+    assert gaps.where == [f"master/state (epoch {EPOCHS['master']:x}): 1 missing, 0 repeated, 0 dropped by "
+                          f"the sender, of {FAULT_START_NS // PERIOD_NS - ORIGIN_NS // PERIOD_NS} "
+                          f"(seq 100 after {99 * PERIOD_NS / 1e9:.3f} s)"]
     assert not run.verdict(tmp_path / "judged")["recording"]
 
 
