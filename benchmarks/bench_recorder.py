@@ -9,9 +9,11 @@
    steady operation, the messages it recorded per second, the gaps in the sequence numbers of the
    three 1 kHz streams (the loss), and its CPU time (user + system, from ``/proc/<pid>/stat``) as a
    share of one core. Target: below 20 % of one core.
-3. In the same window, a bare zenoh subscriber process connected to the same stations, whose callback
-   only reads the key, the payload and the clock: the CPU share that receiving the same samples costs
-   in Python before any decoding or writing, the floor under the recorder's figure.
+3. In the same window, two bare zenoh subscriber processes connected to the same stations, whose
+   callbacks only read the key, the payload and the clock: the CPU share that receiving the same samples
+   costs in Python before any decoding or writing. One receives as the recorder does (zenoh-python's
+   callback thread, :data:`scenarios.recorder.INDIRECT`), the floor under the recorder's figure; the
+   other has zenoh's network thread call the callback directly, for comparison.
 
 The stations publish their control streams with congestion control DROP, by design; on a loaded 2-vCPU
 machine their zenoh threads are sometimes starved long enough for zenoh to drop a sample before it
@@ -40,6 +42,7 @@ from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH
 from common.scenario_file import load_scenario
 from runtime.transport import free_loopback_port
 from scenarios.offline import run_offline
+from scenarios.recorder import INDIRECT
 from scenarios.recording import McapSink, RecordingScan
 from tests.stations import Processes, station_args
 
@@ -54,12 +57,14 @@ count = [0]
 def on_sample(sample):
     time.monotonic_ns(); str(sample.key_expr); sample.payload.to_bytes(); count[0] += 1
 with zenoh.open(c) as session:
-    session.declare_subscriber("teleop/%s/**", zenoh.handlers.Callback(on_sample, indirect=False))
+    session.declare_subscriber("teleop/%s/**", zenoh.handlers.Callback(on_sample, indirect=%s))
     print("ready", flush=True)
     while not stop.wait(0.01):
         pass
 print(count[0], flush=True)
 """
+#: The bare subscribers, by their callback's ``indirect``.
+BARE_STYLES = {True: "on zenoh-python's callback thread", False: "called by zenoh's network thread"}
 #: How long the stations run before the measured window opens.
 WARM_UP_S = 1.0
 #: About what the recorder takes from its queue at each drain (every 10 ms at 3 kHz).
@@ -107,7 +112,8 @@ def cpu_seconds(pid: int) -> float:
 def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
     """Run the recorder with both stations; its rate, loss and CPU share over the steady window."""
     pair = f"bench-{os.getpid()}"
-    record_port, bare_port, slave_port, master_port = (free_loopback_port() for _ in range(4))
+    record_port, slave_port, master_port = (free_loopback_port() for _ in range(3))
+    bare_ports = {indirect: free_loopback_port() for indirect in BARE_STYLES}
     recording = folder / "recording.mcap"
     zenoh_file = folder / "stations.json5"
     zenoh_file.write_text(BLOCKING_QOS)
@@ -116,16 +122,20 @@ def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
     try:
         recorder = processes.start("recorder", "scenarios.recorder", "--pair", pair, "--out", str(recording),
                                    "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{record_port}")
-        bare = processes.procs["bare"] = subprocess.Popen(
-            [sys.executable, "-c", BARE_SUBSCRIBER % (bare_port, pair)], stdout=subprocess.PIPE, text=True)
-        for name, proc in (("recorder", recorder), ("bare subscriber", bare)):
+        bares = {indirect: subprocess.Popen([sys.executable, "-c", BARE_SUBSCRIBER % (port, pair, indirect)],
+                                            stdout=subprocess.PIPE, text=True)
+                 for indirect, port in bare_ports.items()}
+        processes.procs.update({f"bare {BARE_STYLES[indirect]}": proc for indirect, proc in bares.items()})
+        for name, proc in (("recorder", recorder), *((f"bare subscriber ({BARE_STYLES[i]})", p)
+                                                      for i, p in bares.items())):
             readable, _, _ = select.select([proc.stdout], [], [], 30)
             if not readable or proc.stdout.readline().strip() != "ready":
                 raise RuntimeError(f"the {name} did not start")
+        listeners = [record_port, *bare_ports.values()]
         processes.start("slave", "slave_station.station",
-                        *station_args(PAPER, pair, slave_port, [record_port, bare_port], *extra))
+                        *station_args(PAPER, pair, slave_port, listeners, *extra))
         processes.start("master", "master_station.station",
-                        *station_args(PAPER, pair, master_port, [slave_port, record_port, bare_port], *extra))
+                        *station_args(PAPER, pair, master_port, [slave_port, *listeners], *extra))
         deadline = time.monotonic() + 30
         while recording.stat().st_size < 50_000:  # the stations take a second or two to start
             if time.monotonic() > deadline:
@@ -133,10 +143,12 @@ def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
             time.sleep(0.05)
         time.sleep(WARM_UP_S)
         start_ns = time.monotonic_ns()
-        cpu_start, bare_start = cpu_seconds(recorder.pid), cpu_seconds(bare.pid)
+        measured = {"cpu": recorder, **{f"bare_cpu {indirect}": proc for indirect, proc in bares.items()}}
+        cpu_start = {name: cpu_seconds(proc.pid) for name, proc in measured.items()}
         time.sleep(seconds)
-        end_ns, cpu_end, bare_end = time.monotonic_ns(), cpu_seconds(recorder.pid), cpu_seconds(bare.pid)
-        for proc in (recorder, bare):
+        end_ns = time.monotonic_ns()
+        cpu = {name: cpu_seconds(proc.pid) - cpu_start[name] for name, proc in measured.items()}
+        for proc in measured.values():
             proc.send_signal(signal.SIGTERM)
             proc.communicate(timeout=30)
     finally:
@@ -149,8 +161,8 @@ def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
     gaps = {name: sum(b - a - 1 for a, b in itertools.pairwise(seqs[name]) if b > a)
             for name in (MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH)}
     window_s = (end_ns - start_ns) / 1e9
-    return {"rate": in_window / window_s, "cpu": (cpu_end - cpu_start) / window_s, "window_s": window_s,
-            "bare_cpu": (bare_end - bare_start) / window_s,
+    return {"rate": in_window / window_s, "window_s": window_s,
+            **{name: seconds / window_s for name, seconds in cpu.items()},
             **{f"lost {name}": float(count) for name, count in gaps.items()}}
 
 
@@ -172,10 +184,14 @@ def main() -> None:
           f"{verdict}; CPU {100 * figures['cpu']:.1f} % of one core (target < 20 %), "
           f"i.e. {1e6 * figures['cpu'] / figures['rate']:.0f} us of CPU per message; "
           f"that rate is {100 * figures['rate'] / rate:.1f} % of the bare write loop's")
-    print(f"bare zenoh subscriber on the same stations, same window: CPU {100 * figures['bare_cpu']:.1f} % "
-          f"of one core (receiving alone); the recorder's own work: "
-          f"{100 * (figures['cpu'] - figures['bare_cpu']):.1f} % "
-          f"({1e6 * (figures['cpu'] - figures['bare_cpu']) / figures['rate']:.0f} us per message)")
+    floor = figures[f"bare_cpu {INDIRECT}"]
+    print(f"bare zenoh subscriber on the same stations, same window, receiving as the recorder does: CPU "
+          f"{100 * floor:.1f} % of one core (receiving alone); the recorder's own work: "
+          f"{100 * (figures['cpu'] - floor):.1f} % "
+          f"({1e6 * (figures['cpu'] - floor) / figures['rate']:.0f} us per message)")
+    direct = figures[f"bare_cpu {not INDIRECT}"]
+    print(f"bare zenoh subscriber, {BARE_STYLES[not INDIRECT]}: CPU {100 * direct:.1f} % of one core "
+          f"({direct / floor:.2f} x the recorder's way)")
 
 
 if __name__ == "__main__":

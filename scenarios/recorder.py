@@ -10,10 +10,11 @@ unknown key, garbage, another schema version) is counted by key and reason, not 
 a non-finite number is recorded (it is data, not an attack: a station's status has NaN latencies before
 its first input).
 
-Zenoh's callback only queues the key, the payload and the arrival time; the main thread decodes and
-writes what has queued every :data:`scenarios.recording.FLUSH_POLL_NS` (10 ms), in one batch. Decoding
-and writing in the callback, one sample at a time on a zenoh thread, cost 35–40 µs of CPU a sample at
-3 kHz (``benchmarks.bench_recorder``), several times what the same work costs in a loop.
+Zenoh's callback (on zenoh-python's own callback thread, see :data:`INDIRECT`) only queues the key, the
+payload and the arrival time; the main thread decodes and writes what has queued every
+:data:`scenarios.recording.FLUSH_POLL_NS` (10 ms), in one batch. Decoding and writing in the callback,
+one sample at a time, cost 35–40 µs of CPU a sample at 3 kHz (``benchmarks.bench_recorder``), several
+times what the same work costs in a loop.
 
 It prints ``ready`` on standard output once subscribed. Chunks are closed at most 100 ms after their
 oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
@@ -52,6 +53,11 @@ UNKNOWN_KEY = "unknown_key"
 TOO_MANY_KEYS = "too_many_keys"
 #: Most samples waiting for the writer: 30 s of a pair's 3 kHz, some 10 MB.
 MAX_QUEUED = 100_000
+#: Zenoh's network thread hands each sample to a channel (256 deep) that one Python thread empties
+#: into :meth:`Recorder.on_sample`, instead of taking the GIL itself: the sockets are read while the main
+#: thread holds the GIL, and it costs less CPU than a direct callback at 3 kHz, for the same arrival
+#: times (``benchmarks.bench_recorder``).
+INDIRECT = True
 
 
 class Recorder:
@@ -209,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
             return bad_input(name, f"cannot open the zenoh session: {error}")
         with session:
             session.declare_subscriber(f"teleop/{args.pair}/**",
-                                       zenoh.handlers.Callback(recorder.on_sample, indirect=False))
+                                       zenoh.handlers.Callback(recorder.on_sample, indirect=INDIRECT))
             print("ready", flush=True)
             deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
             while not stop.wait(FLUSH_POLL_NS / 1e9):
