@@ -1,0 +1,69 @@
+"""The console commands' entry points: each imports its command first, where a Ctrl-C can be answered.
+
+A console script imports the module of its entry point before it calls it, and ``teleop-scenario`` and
+the stations import numpy, scipy, zenoh and the rest for about half a second. A Ctrl-C in that time, or
+before a command has set up its own handling, printed a KeyboardInterrupt traceback. Here the command's
+module is imported inside the entry point, and an interrupt that reaches this level ends the command
+with one line and exit status 130, like every command's own handling of Ctrl-C. This module imports
+nothing heavy itself.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: Exit status after Ctrl-C (128 + SIGINT), as the commands' own handling returns.
+EXIT_INTERRUPTED = 130
+
+
+def run_command(module: str, prog: str) -> int:
+    """Import a command's module and run its ``main``, turning a stray Ctrl-C into exit status 130.
+
+    Parameters
+    ----------
+    module : str
+        The module holding ``main() -> int``.
+    prog : str
+        The command's name, for the message.
+
+    Returns
+    -------
+    int
+        What ``main`` returned, or :data:`EXIT_INTERRUPTED`.
+    """
+    try:
+        return importlib.import_module(module).main()
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def teleop_scenario() -> int:
+    """``teleop-scenario`` (:mod:`scenarios.cli`)."""
+    return run_command("scenarios.cli", "teleop-scenario")
+
+
+def teleop_master() -> int:
+    """``teleop-master`` (:mod:`master_station.station`)."""
+    return run_command("master_station.station", "teleop-master")
+
+
+def teleop_slave() -> int:
+    """``teleop-slave`` (:mod:`slave_station.station`)."""
+    return run_command("slave_station.station", "teleop-slave")
+
+
+def teleop_router() -> int:
+    """``teleop-router`` (:mod:`runtime.router`)."""
+    return run_command("runtime.router", "teleop-router")
+
+
+def teleop_estop() -> int:
+    """``teleop-estop`` (:mod:`runtime.estop`)."""
+    return run_command("runtime.estop", "teleop-estop")
+
+
+def teleop_secure_profile() -> int:
+    """``teleop-secure-profile`` (:mod:`runtime.secure_profile`)."""
+    return run_command("runtime.secure_profile", "teleop-secure-profile")
