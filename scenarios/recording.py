@@ -33,6 +33,7 @@ import contextlib
 import math
 import os
 import platform
+import stat
 import struct
 import threading
 import time
@@ -659,8 +660,15 @@ def _describe_damage(error: BaseException) -> str:
 
 
 def _open_mcap(path: Path) -> IO[bytes]:
-    """Open a file for reading, checking that it starts like an MCAP file."""
+    """Open a file for reading, checking that it is a regular file that starts like an MCAP file.
+
+    A pipe (``<(cat rec.mcap)``) or a FIFO is refused before it is opened: a recording is read with
+    seeks, and opening a FIFO that nothing writes to would wait for ever.
+    """
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise RecordingError(f"{path}: not a regular file (a recording is read with seeks: give the "
+                                 "file itself, not a pipe or a device)")
         stream = open(path, "rb")  # noqa: SIM115 (the caller closes it)
     except OSError as error:
         raise RecordingError(f"{path}: cannot open: {error.strerror or error}") from None

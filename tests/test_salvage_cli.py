@@ -3,7 +3,8 @@
 Whatever is wrong with OUT.mcap (its directory is a file or missing, it is a directory, its temporary
 file ``OUT.mcap.partial`` is in the way, it is empty), the command exits 2 with one line that names the
 path the user gave and the reason, never a traceback; Ctrl-C exits 130 with one line and leaves neither
-the temporary file nor a half-written OUT.mcap.
+the temporary file nor a half-written OUT.mcap. A FIFO or a pipe given as the recording, to salvage or
+to report, exits 2 at once instead of waiting for a writer.
 """
 
 from __future__ import annotations
@@ -100,3 +101,16 @@ def test_ctrl_c_exits_130_and_leaves_no_file(tmp_path, cut_recording) -> None:
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "interrupted" in err and str(out) in err
     assert not partial.exists() and not out.exists()
+
+
+@pytest.mark.parametrize("command", ["report", "salvage"])
+def test_a_fifo_given_as_the_recording_exits_2_at_once(tmp_path: Path, command: str) -> None:
+    # Opening a FIFO that nothing writes to waits for ever, and a pipe cannot be read with seeks.
+    fifo = tmp_path / "recording.mcap"
+    os.mkfifo(fifo)
+    args = [str(fifo), str(tmp_path / "out.mcap")] if command == "salvage" else [str(fifo)]
+    with cli_process(command, *args) as proc:
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2, err
+    assert err == f"teleop-scenario: error: {fifo}: not a regular file (a recording is read with seeks: " \
+                  "give the file itself, not a pipe or a device)\n"
