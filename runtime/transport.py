@@ -208,6 +208,20 @@ def check_connect_endpoints(endpoints: Sequence[str]) -> None:
             raise ConfigError(f"--connect {endpoint}", "", problem)
 
 
+def _check_file_endpoints(config: zenoh.Config, path: str) -> None:
+    """Refuse a configuration file's connect endpoints that zenoh could never connect to.
+
+    zenoh takes ``connect/endpoints`` as a list, or as an object with one list per session mode.
+    """
+    value = json.loads(config.get_json("connect/endpoints"))
+    lists = value.values() if isinstance(value, dict) else [value]
+    for endpoints in lists:
+        for endpoint in endpoints if isinstance(endpoints, list) else ():
+            problem = connect_endpoint_problem(str(endpoint))
+            if problem is not None:
+                raise ConfigError(path, "connect/endpoints", f"{endpoint}: {problem}")
+
+
 #: Deepest nesting of brackets and braces accepted in a zenoh configuration file. zenoh's JSON5 parser
 #: recurses once per level and overflows the stack (a segmentation fault, not an error) at some 30 000
 #: levels; real configurations use fewer than ten.
@@ -318,8 +332,9 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     ------
     ConfigError
         When the configuration file cannot be read or a value is refused (naming the file and key), or a
-        ``--connect`` endpoint could never be dialled (:func:`check_connect_endpoints`: zenoh would
-        accept it and retry it for ever while the process waits for its peer).
+        ``--connect`` endpoint, or without ``--connect`` one of the file's, could never be dialled
+        (:func:`connect_endpoint_problem`: zenoh would accept it and retry it for ever while the process
+        waits for its peer).
     """
     check_connect_endpoints(args.connect)
     if args.zenoh_config:
@@ -335,6 +350,8 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
                 raise
             raise ConfigError(args.zenoh_config, "", f"zenoh cannot parse the file: {error}") from None
         _CONFIG_FILES[id(config)] = (config, args.zenoh_config)
+        if not args.connect:  # the flags replace the file's endpoints
+            _check_file_endpoints(config, args.zenoh_config)
     else:
         config = zenoh.Config()
     _insert(config, "mode", args.mode, "--mode")

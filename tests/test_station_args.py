@@ -8,6 +8,8 @@ scouting off (the commands' default).
 
 from __future__ import annotations
 
+import argparse
+import json
 import socket
 import subprocess
 import sys
@@ -21,7 +23,7 @@ import zenoh
 from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.wire import WireDecoder
 from runtime import estop, router, secure_profile
-from runtime.transport import free_loopback_port, peer_config
+from runtime.transport import add_zenoh_arguments, free_loopback_port, peer_config, zenoh_config
 from tests.conftest import PAPER, ROOT
 
 # runtime.pair and runtime.transport's endpoint check are imported by the tests that use them, so that
@@ -274,6 +276,27 @@ def test_an_invalid_ipv4_connect_endpoint_is_refused(module: str, args: list[str
     # The master waited forever "for the slave" on this address.
     code, err = run_command(module, *args, "-e", "tcp/999.1.1.1:1")
     assert_refused(code, err, "error: --connect tcp/999.1.1.1:1:", "not an IPv4 address")
+
+
+@pytest.mark.parametrize("endpoints", ['["tcp/999.1.1.1:1"]',
+                                       '{peer: ["tcp/127.0.0.1:7447", "tcp/999.1.1.1:1"]}'])
+def test_an_invalid_connect_endpoint_in_a_zenoh_file_is_refused_naming_the_file(tmp_path: Path,
+                                                                                endpoints: str) -> None:
+    # zenoh takes a list, or one list per session mode; either way the master waited forever.
+    config = tmp_path / "zenoh.json5"
+    config.write_text(f"{{connect: {{endpoints: {endpoints}}}}}")
+    code, err = run_command("master_station.station", "--config", str(PAPER), "--no-sched-fifo", "--quiet",
+                            "-c", str(config))
+    assert_refused(code, err, f"error: {config}: connect/endpoints: tcp/999.1.1.1:1:", "not an IPv4 address")
+
+
+def test_connect_flags_replace_the_zenoh_file_s_endpoints(tmp_path: Path) -> None:
+    config = tmp_path / "zenoh.json5"
+    config.write_text('{connect: {endpoints: ["tcp/999.1.1.1:1"]}}')
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    args = parser.parse_args(["-c", str(config), "-e", "tcp/127.0.0.1:7447"])
+    assert json.loads(zenoh_config(args).get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
 def test_a_connect_host_that_does_not_resolve_is_refused(monkeypatch) -> None:
