@@ -666,7 +666,10 @@ def _open_mcap(path: Path) -> IO[bytes]:
     seeks, and opening a FIFO that nothing writes to would wait for ever.
     """
     try:
-        if not stat.S_ISREG(os.stat(path).st_mode):
+        mode = os.stat(path).st_mode
+        if stat.S_ISDIR(mode):
+            raise RecordingError(f"{path}: a directory, not a recording")
+        if not stat.S_ISREG(mode):
             raise RecordingError(f"{path}: not a regular file (a recording is read with seeks: give the "
                                  "file itself, not a pipe or a device)")
         stream = open(path, "rb")  # noqa: SIM115 (the caller closes it)

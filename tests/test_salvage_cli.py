@@ -114,3 +114,8 @@ def test_a_fifo_given_as_the_recording_exits_2_at_once(tmp_path: Path, command: 
     assert proc.returncode == 2, err
     assert err == f"teleop-scenario: error: {fifo}: not a regular file (a recording is read with seeks: " \
                   "give the file itself, not a pipe or a device)\n"
+
+
+def test_a_directory_given_as_the_recording_is_named_as_one(tmp_path: Path, capsys) -> None:
+    assert main(["report", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"teleop-scenario: error: {tmp_path}: a directory, not a recording\n"
