@@ -46,16 +46,10 @@ class _Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=
     """Base of every configuration table: unknown keys are errors, values are immutable."""
 
 
-#: The fastest tick rate: 10 µs a tick, about what one tick of both cores costs in the offline runtime
-#: and a third of a station's tick with its messages. A faster rate is a slip of the keyboard (1e6 for
-#: 1e3) that would build a trace a thousand times too long, or a station that cannot keep time.
-MAX_RATE_HZ = 100_000.0
-
-
 class Timing(_Section):
     """Tick rate of both stations."""
 
-    rate_hz: Annotated[float, Meta(gt=0.0, le=MAX_RATE_HZ)] = 1000.0
+    rate_hz: Positive = 1000.0
 
 
 class Plant(_Section):

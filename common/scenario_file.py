@@ -9,7 +9,7 @@ from typing import Any
 
 import msgspec
 
-from common.config import MAX_RATE_HZ, MAX_TIME_S, Scenario, semantic_errors
+from common.config import MAX_TIME_S, Scenario, semantic_errors
 
 
 class ConfigError(Exception):
@@ -40,13 +40,11 @@ _MISSING_FIELD = re.compile(r"^Object missing required field `(?P<name>[^`]+)`$"
 _FIELD_PREFIX = re.compile(r"^(?P<name>[A-Za-z_]\w*): (?P<reason>.*)$", re.DOTALL)
 
 
-#: msgspec's words for the bounds of common.config that are not plain physics, and what they mean.
+#: msgspec's words for the time bounds of common.config, and what they mean.
 _TIME_BOUND_WHY = "(about 31.7 years), so that every time of the run fits in integer nanoseconds"
-_BOUNDS = {
+_TIME_BOUNDS = {
     f"Expected `float` <= {MAX_TIME_S!r}": f"must be at most {MAX_TIME_S:g} s {_TIME_BOUND_WHY}",
     f"Expected `float` <= {MAX_TIME_S * 1e3!r}": f"must be at most {MAX_TIME_S * 1e3:g} ms {_TIME_BOUND_WHY}",
-    f"Expected `float` <= {MAX_RATE_HZ!r}": f"must be at most {MAX_RATE_HZ:g} Hz (a tick of 10 us, about "
-                                             "what one tick costs offline; no station keeps a faster rate)",
 }
 
 
@@ -71,8 +69,8 @@ def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
         name, reason = missing["name"], "missing (required)"
     elif prefixed:
         name, reason = prefixed["name"], prefixed["reason"]
-    elif reason in _BOUNDS:
-        return key, _BOUNDS[reason]
+    elif reason in _TIME_BOUNDS:
+        return key, _TIME_BOUNDS[reason]
     else:
         return key, reason
     return (f"{key}.{name}" if key else name), reason

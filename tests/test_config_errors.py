@@ -159,7 +159,6 @@ NUMBER_CASES = [
     ("link.slave_to_master.schedule=[{at_s=1e308, delay_ms=1}]", "link.slave_to_master.schedule[0].at_s",
      "must be at most 1e+09 s"),
     ("link.master_to_slave.delay_ms=1e308", "link.master_to_slave.delay_ms", "must be at most 1e+12 ms"),
-    ("timing.rate_hz=1e6", "timing.rate_hz", "must be at most 100000 Hz"),
 ]
 
 
