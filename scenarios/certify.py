@@ -52,12 +52,12 @@ from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, t
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
 from runtime.bad_input import bad_input
+from runtime.signals import EXIT_INTERRUPTED
 from scenarios.summary import summarize
 
 PROG = "teleop-scenario certify"
 EXIT_CERTIFIED, EXIT_NOT_CERTIFIED = 0, 1
 #: As a shell reports a process ended by SIGINT, and as ``run`` and ``sweep`` exit on Ctrl-C.
-EXIT_INTERRUPTED = 130
 
 #: Most initial masses of the sharper analysis: its whole budget of masses (``DEFAULT_MAX_POINTS``), so a
 #: larger grid would leave none for the refinement. Each mass costs about 16 ms and 60 kB per variant

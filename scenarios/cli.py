@@ -19,7 +19,7 @@ from typing import Any
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
-from runtime.signals import interrupt_once
+from runtime.signals import EXIT_INTERRUPTED, interrupt_once
 from scenarios.certify import add_certify_parser
 from scenarios.faults import add_faults_parser
 from scenarios.progress import Progress
@@ -32,7 +32,7 @@ from scenarios.sweep import add_sweep_parser
 from scenarios.trace import Trace
 
 PROG = "teleop-scenario"
-EXIT_STABLE, EXIT_UNSTABLE, EXIT_INTERRUPTED, EXIT_BROKEN_PIPE = 0, 1, 130, 141
+EXIT_STABLE, EXIT_UNSTABLE, EXIT_BROKEN_PIPE = 0, 1, 141
 
 
 def _describe(summary: dict[str, Any], wall_s: float) -> str:

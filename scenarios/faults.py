@@ -45,6 +45,7 @@ from mcap.reader import make_reader
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario, parse_override
 from runtime.bad_input import bad_input
+from runtime.signals import EXIT_INTERRUPTED
 from scenarios.fault_evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun, TimedAction, run_realtime
 from scenarios.recording import RecordingError, salvage
@@ -74,7 +75,7 @@ RESTART_RECOVERY_S = 5.0
 DEFAULT_SCENARIO = Path(__file__).resolve().parent / "paper_example.toml"
 
 PROG = "teleop-scenario"
-EXIT_PASSED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+EXIT_PASSED, EXIT_FAILED = 0, 1
 
 
 def _both(setting: str) -> tuple[str, ...]:

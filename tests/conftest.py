@@ -44,14 +44,18 @@ def processes():
 
 
 @contextlib.contextmanager
-def cli_process(*args: str) -> Iterator[subprocess.Popen[str]]:
+def cli_process(*args: str, console_script: bool = False) -> Iterator[subprocess.Popen[str]]:
     """``teleop-scenario ARGS`` as a process leading a session of its own, text pipes on stdout and stderr.
 
     A signal can then go to its whole process group, as a terminal's Ctrl-C does; the group (the command
-    and every child it started) is killed when the block ends, whatever happened in it.
+    and every child it started) is killed when the block ends, whatever happened in it. It runs as
+    ``python -m scenarios.cli``, or with ``console_script`` as the installed ``teleop-scenario`` (whose
+    entry point, :mod:`runtime.entry`, is what imports the command).
     """
-    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    command = [str(Path(sys.executable).with_name("teleop-scenario"))] if console_script else \
+        [sys.executable, "-m", "scenarios.cli"]
+    proc = subprocess.Popen([*command, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
     try:
         yield proc
     finally:

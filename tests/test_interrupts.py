@@ -117,20 +117,12 @@ def test_interrupt_once_raises_once_and_keeps_an_inherited_ignore(inherited: str
 @pytest.mark.realtime  # timed against the command's imports, which a loaded machine slows down
 def test_a_ctrl_c_while_a_command_still_imports_ends_it_with_one_line_and_status_130(tmp_path: Path) -> None:
     # The console script, not `python -m`: its entry point is what imports the command's modules.
-    command = Path(sys.executable).with_name("teleop-scenario")
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(command), "run", str(PAPER), "--mode", "offline", "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
+    with cli_process("run", str(PAPER), "--mode", "offline", "--out", str(out), console_script=True) as proc:
         # numpy is among the first modules it loads and zenoh among the last: signal in between.
         maps = Path(f"/proc/{proc.pid}/maps")
         wait_while_running(proc, lambda: "numpy" in maps.read_text(), 30, "numpy being loaded")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
     assert not out.exists(), "the signal came after the command had started: nothing was tested"
     assert (proc.returncode, err) == (130, "teleop-scenario: interrupted\n")
