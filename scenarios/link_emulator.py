@@ -124,11 +124,18 @@ class _Stream:
                                        sent_ns=decision.sent_ns + origin, delivered_ns=delivered)
 
     def release(self, now_ns: int) -> None:
+        """Publish what is due by ``now_ns``, in the link model's order.
+
+        Called from zenoh's callback thread (on each arrival) and from the main loop (when something
+        held is due). The messages are published under the lock they are taken under: published after
+        it, a thread could take message k, lose the CPU, and publish it after the other thread had
+        published k + 1, reordering a link that the model keeps in order (a soak saw it 3 to 6 times in
+        600,000 messages each way, counted by the receiving station as ``out_of_order``).
+        """
         with self._lock:
-            due = self._model.deliver(self._origin.since(now_ns))
-        for carried in due:
-            self._out.put(carried.payload)  # type: ignore[attr-defined]
-            self.forwarded += 1
+            for carried in self._model.deliver(self._origin.since(now_ns)):
+                self._out.put(carried.payload)  # type: ignore[attr-defined]
+                self.forwarded += 1
 
     def next_due_ns(self) -> int | None:
         with self._lock:
