@@ -57,7 +57,6 @@ from scenarios.summary import summarize
 
 PROG = "teleop-scenario certify"
 EXIT_CERTIFIED, EXIT_NOT_CERTIFIED = 0, 1
-#: As a shell reports a process ended by SIGINT, and as ``run`` and ``sweep`` exit on Ctrl-C.
 
 #: Most initial masses of the sharper analysis: its whole budget of masses (``DEFAULT_MAX_POINTS``), so a
 #: larger grid would leave none for the refinement. Each mass costs about 16 ms and 60 kB per variant

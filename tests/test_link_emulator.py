@@ -37,7 +37,7 @@ class _SlowFirstPut:
         self.overtaken = threading.Event()
 
     def put(self, payload: bytes) -> None:
-        if not self.payloads and not self.inside.is_set():
+        if not self.inside.is_set():
             self.inside.set()
             self.overtaken.wait(OVERTAKE_WAIT_S)
         else:
