@@ -7,9 +7,19 @@ exchanges the same structs, so recordings of both runtimes have the same channel
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import msgspec
 
 SCHEMA_VERSION = 1
+
+
+class Stamper(Protocol):
+    """What a runtime gives a station's tick protocol to stamp the messages it builds."""
+
+    def __call__(self, stream: str) -> dict[str, int]:
+        """The envelope of the next message on ``stream``: ``epoch``, ``seq``, ``mono_ns`` and ``wall_ns``."""
+        ...
 
 
 class Message(msgspec.Struct, kw_only=True):

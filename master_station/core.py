@@ -11,15 +11,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from common.config import Scenario
-from common.exact_flow import CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, TickPieces
-from common.models import (
-    MASTER_LINEAR,
-    MASTER_SATURATED_HIGH,
-    MASTER_SATURATED_LOW,
-    OperatorModel,
-    master_systems,
-)
+from common.exact_flow import CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, TickPieces, feature_builder
+from common.plant import MASTER_INPUTS, OperatorModel, Saturation, master_loop, saturation_of
 from common.signals import reference_signal
+
+#: The exact integrator's input channels, :data:`common.plant.MASTER_INPUTS` with their kinds: x_ref is
+#: fitted by a cubic, the displayed force is held over the tick, and the constant channel is constant.
+MASTER_CHANNELS = tuple(zip(MASTER_INPUTS, (CUBIC, CONSTANT, CONSTANT), strict=True))
 
 
 class MasterCore:
@@ -38,23 +36,19 @@ class MasterCore:
         self._operator = OperatorModel.from_config(scenario.operator)
         self._reference = reference_signal(scenario.operator.reference)
         self._flow = ModalFlow(
-            master_systems(scenario.plant.master_mass_kg, self._operator),
-            (CUBIC, CONSTANT, CONSTANT),
+            [master_loop(scenario.plant.master_mass_kg, self._operator, mode) for mode in Saturation],
+            [kind for _, kind in MASTER_CHANNELS],
             self._tick_s,
             levels,
         )
+        self._features = feature_builder(MASTER_CHANNELS)
         self._pieces = TickPieces(self._reference.breakpoints, self._tick_s, self._flow.units)
         self._state: tuple[float, ...] = (0.0, 0.0, 0.0)
         self.tick = 0
 
     def _mode_of(self, state: Sequence[float], inputs: Sequence[float]) -> int:
-        force = self._operator.linear_force_N(inputs[0] - state[0], state[2])
-        limit = self._operator.force_limit_N
-        if force > limit:
-            return MASTER_SATURATED_HIGH
-        if force < -limit:
-            return MASTER_SATURATED_LOW
-        return MASTER_LINEAR
+        operator = self._operator
+        return saturation_of(operator.linear_force_N(inputs[0] - state[0], state[2]), operator.force_limit_N)
 
     def step(self, feedback_force_N: float) -> None:
         """Advance one tick with the given feedback force applied to the master.
@@ -64,24 +58,22 @@ class MasterCore:
         feedback_force_N : float
             The force displayed to the operator over this tick.
         """
-        reference = self._reference
+        reference, features = self._reference, self._features
         segments = []
         for units, t_a, t_b in self._pieces.pieces(self.tick):
             span = t_b - t_a
-            segments.append((units, (
-                reference.value(t_a),
-                reference.value(t_a + NODES[1] * span),
-                reference.value(t_a + NODES[2] * span),
-                reference.left_value(t_b),
-                feedback_force_N,
-                1.0,
+            segments.append((units, features(
+                reference_m=(reference.value(t_a), reference.value(t_a + NODES[1] * span),
+                             reference.value(t_a + NODES[2] * span), reference.left_value(t_b)),
+                feedback_force_N=feedback_force_N,
+                one=1.0,
             )))
         self._state = self._flow.advance(self._state, segments, self._mode_of)
         self.tick += 1
 
     @property
     def flow(self) -> ModalFlow:
-        """The exact integrator; its inputs are :data:`common.models.MASTER_INPUTS`."""
+        """The exact integrator; its inputs are :data:`common.plant.MASTER_INPUTS`."""
         return self._flow
 
     @property

@@ -1,9 +1,10 @@
 """What both station processes share: flags, session, clock sync, emergency stop, status, the loop.
 
-A station subclass provides :meth:`Station.tick` (one tick of its core and its messages) and the names
-of its states; this class runs the deadline loop around it, answers and sends clock pings, listens to
-the emergency stop, publishes Status at 10 Hz, logs every state change, and stops cleanly on SIGINT or
-SIGTERM with a final statistics line.
+A station subclass drives its tick protocol (:mod:`master_station.protocol`, :mod:`slave_station.protocol`)
+in :meth:`Station.tick`; this class stamps and sends its messages, runs the deadline loop around it,
+answers and sends clock pings, listens to the emergency stop, publishes Status at 10 Hz, logs every state
+change, and stops cleanly on SIGINT or SIGTERM with a final statistics line. The command line is read in
+:func:`main_for` only: the station itself takes typed options (:class:`StationOptions`).
 """
 
 from __future__ import annotations
@@ -16,14 +17,13 @@ import sys
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import FrameType
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
-from common.clock_sync import ClockSync
 from common.config import Scenario
-from common.latest_input import LatestInput
 from common.messages import (
     EMERGENCY_STOP,
     ClockPing,
@@ -34,9 +34,12 @@ from common.messages import (
     clock_key,
     key,
 )
+from common.safety import RUNNING, SafetyState
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
 from runtime.bad_input import bad_input
+from runtime.clock_sync import ClockSync
+from runtime.latest_input import LatestInput
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import (
@@ -113,6 +116,70 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
     return parser
 
 
+@dataclass(frozen=True)
+class StationOptions:
+    """How a station runs, from its command line (see :func:`station_parser`).
+
+    Attributes
+    ----------
+    pair : str
+        The pair id: keys live under ``teleop/<pair>/``.
+    duration_s : float
+        Stop after this much operation with the peer; 0: run until stopped.
+    sched_fifo : bool
+        Ask for SCHED_FIFO.
+    spin_us : float
+        How long before each deadline the loop spins instead of sleeping.
+    clock_offset_ms : float
+        Added to the station's clocks (to test unsynchronised hosts).
+    clock_step_ms : float
+        Step of the clocks on SIGUSR1 (0: off).
+    quiet : bool
+        Log only warnings and errors.
+    """
+
+    pair: str = "default"
+    duration_s: float = 0.0
+    sched_fifo: bool = True
+    spin_us: float = DEFAULT_SPIN_US
+    clock_offset_ms: float = 0.0
+    clock_step_ms: float = 0.0
+    quiet: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, rate_hz: float) -> StationOptions:
+        """The options of a parsed command line, for a station ticking at ``rate_hz``.
+
+        Parameters
+        ----------
+        args : argparse.Namespace
+            From :func:`station_parser`.
+        rate_hz : float
+            The scenario's tick rate: ``--spin-us`` defaults to :data:`DEFAULT_SPIN_US` or one tick,
+            whichever is shorter.
+
+        Returns
+        -------
+        StationOptions
+            The options.
+        """
+        spin_us = args.spin_us if args.spin_us is not None else min(DEFAULT_SPIN_US, 1e6 / rate_hz)
+        return cls(pair=args.pair, duration_s=args.duration_s, sched_fifo=not args.no_sched_fifo,
+                   spin_us=spin_us, clock_offset_ms=args.clock_offset_ms, clock_step_ms=args.clock_step_ms,
+                   quiet=args.quiet)
+
+
+class TickProtocol(Protocol):
+    """What the scaffold reads of a station's tick protocol."""
+
+    safety: SafetyState
+
+    @property
+    def operating(self) -> bool:
+        """Whether the station operates with its peer (for --duration-s)."""
+        ...
+
+
 class Station:
     """The scaffold of a station process (see the module docstring).
 
@@ -122,25 +189,31 @@ class Station:
         ``"master"`` or ``"slave"``.
     peer : str
         The other station's name.
-    args : argparse.Namespace
-        Parsed command line.
+    options : StationOptions
+        How it runs.
     scenario : Scenario
         The validated scenario.
     session : zenoh.Session
         The open session.
+
+    Attributes
+    ----------
+    protocol : TickProtocol
+        The station's tick protocol, which the subclass builds with :meth:`stamp`.
     """
 
+    protocol: TickProtocol
+
     def __init__(
-        self, name: str, peer: str, args: argparse.Namespace, scenario: Scenario, session: zenoh.Session
+        self, name: str, peer: str, options: StationOptions, scenario: Scenario, session: zenoh.Session
     ) -> None:
         self.name, self.peer = name, peer
-        self.args, self.scenario, self.session = args, scenario, session
-        self.pair = args.pair
+        self.options, self.scenario, self.session = options, scenario, session
+        self.pair = options.pair
         self.epoch = int.from_bytes(os.urandom(8), "big") >> 1
-        self._offset_ns = round(args.clock_offset_ms * 1e6)
+        self._offset_ns = round(options.clock_offset_ms * 1e6)
         self.clock = ClockSync()
         self.estop_engaged = False
-        self.state = "waiting"
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
@@ -157,7 +230,7 @@ class Station:
         self._side_rejected: Counter[str] = Counter()
         #: t1 of the pings still awaiting their pong (the last few only: a lost pong is forgotten).
         self._pings_sent: set[int] = set()
-        if args.clock_step_ms:
+        if options.clock_step_ms:
             signal.signal(signal.SIGUSR1, self._step_clock)
         self.subscribe(EMERGENCY_STOP, self._on_estop)
         self.subscribe(clock_key(peer, "ping"), self._on_ping)
@@ -167,10 +240,10 @@ class Station:
 
     def _step_clock(self, signum: int, frame: FrameType | None) -> None:
         """SIGUSR1 with --clock-step-ms: the station's clock steps, as a host's might."""
-        self._offset_ns += round(self.args.clock_step_ms * 1e6)
+        self._offset_ns += round(self.options.clock_step_ms * 1e6)
         # A raw write: a buffered print could be interrupted by this very handler mid-write.
         os.write(sys.stderr.fileno(), f"teleop-{self.name}[{self.pair}]: clock stepped by "
-                                      f"{self.args.clock_step_ms:+g} ms\n".encode())
+                                      f"{self.options.clock_step_ms:+g} ms\n".encode())
 
     def now_ns(self) -> int:
         """Read the station's monotonic clock (with the configured test offset)."""
@@ -180,17 +253,51 @@ class Station:
         """Read the station's wall clock (with the configured test offset)."""
         return time.time_ns() + self._offset_ns
 
-    def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
-        """Stamp a message with this station's epoch, the stream's next sequence number and the clocks.
+    def stamp(self, name: str) -> dict[str, int]:
+        """The envelope of the next message on a stream: epoch, the stream's next number, the clocks now.
 
         Parameters
         ----------
         name : str
             The stream, e.g. ``"master/state"`` (under ``teleop/<pair>/``).
+
+        Returns
+        -------
+        dict
+            ``epoch``, ``seq``, ``mono_ns`` and ``wall_ns``.
+        """
+        seq = self._seq.get(name, 0)
+        self._seq[name] = seq + 1
+        return {"epoch": self.epoch, "seq": seq, "mono_ns": self.now_ns(), "wall_ns": self.wall_ns()}
+
+    def send(self, name: str, message: Message, stream: StreamClass) -> None:
+        """Put a stamped message on its stream.
+
+        Parameters
+        ----------
+        name : str
+            The stream, under ``teleop/<pair>/``.
+        message : Message
+            The message, stamped by :meth:`stamp`.
+        stream : StreamClass
+            Its QoS class (used when the publisher is first declared).
+        """
+        publisher = self._publishers.get(name)
+        if publisher is None:
+            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream)
+        publisher.put(encode(message))
+
+    def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
+        """Stamp a message with :meth:`stamp` and send it.
+
+        Parameters
+        ----------
+        name : str
+            The stream, under ``teleop/<pair>/``.
         kind : type
             The message struct.
         stream : StreamClass
-            Its QoS class (used when the publisher is first declared).
+            Its QoS class.
         **fields
             The payload.
 
@@ -199,13 +306,8 @@ class Station:
         Message
             What was sent.
         """
-        publisher = self._publishers.get(name)
-        if publisher is None:
-            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream)
-        seq = self._seq.get(name, 0)
-        self._seq[name] = seq + 1
-        message = kind(epoch=self.epoch, seq=seq, mono_ns=self.now_ns(), wall_ns=self.wall_ns(), **fields)
-        publisher.put(encode(message))
+        message = kind(**self.stamp(name), **fields)
+        self.send(name, message, stream)
         return message
 
     def subscribe(self, name: str, handle: Callable[[bytes, int], None]) -> None:
@@ -315,39 +417,28 @@ class Station:
         warning : bool
             Print even with --quiet.
         """
-        if warning or not self.args.quiet:
+        if warning or not self.options.quiet:
             print(f"teleop-{self.name}[{self.pair}]: {text}", file=sys.stderr, flush=True)
 
-    def set_state(self, state: str, why: str) -> None:
-        """Change state, logging and remembering the change for Status.
+    @property
+    def state(self) -> str:
+        """The station's safety state, as its tick protocol has it."""
+        return self.protocol.safety.state
 
-        Parameters
-        ----------
-        state : str
-            The new state.
-        why : str
-            The reason, in words.
-        """
-        if state == self.state:
-            return
-        entry = f"{self.state} -> {state}: {why}"
-        self.transitions.append(f"{self.now_ns()} {entry}")
-        self.log(entry, warning=state not in ("running",))
-        self.state = state
+    def report_changes(self) -> None:
+        """Log the tick protocol's state changes and remember them for Status."""
+        for change in self.protocol.safety.take_changes():
+            self.transitions.append(f"{self.now_ns()} {change}")
+            self.log(str(change), warning=change.after != RUNNING)
 
     # -- the loop ----------------------------------------------------------------------------------
 
-    def tick(self, lateness_ns: int) -> None:
-        """One tick of the station: read inputs, publish, advance the core."""
+    def tick(self) -> None:
+        """One tick of the station: publish, take the newest input, advance (see the subclasses)."""
         raise NotImplementedError
 
     def finish(self) -> None:
         """Publish what belongs at the end of the run, after --duration-s (nothing by default)."""
-
-    @property
-    def operating(self) -> bool:
-        """Whether the station is operating with its peer (for --duration-s)."""
-        return self.state == "running"
 
     def _status(self, ticker: DeadlineTicker, fifo: bool) -> None:
         p50, p99, worst = ticker.window_quantiles_us()
@@ -391,7 +482,7 @@ class Station:
         signal.signal(signal.SIGINT, stop)
         signal.signal(signal.SIGTERM, stop)
         fifo = False
-        if not self.args.no_sched_fifo:
+        if self.options.sched_fifo:
             problem = enable_sched_fifo()
             fifo = problem is None
             if problem:
@@ -401,21 +492,19 @@ class Station:
         # holds it when a deadline comes makes the tick that late.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         rate = self.scenario.timing.rate_hz
-        spin_us = self.args.spin_us
-        if spin_us is None:  # not given: the default, unless a tick is shorter (main_for checked a given one)
-            spin_us = min(DEFAULT_SPIN_US, 1e6 / rate)
-        ticker = DeadlineTicker(rate, spin_us)
+        ticker = DeadlineTicker(rate, self.options.spin_us)
         status_every = max(1, round(rate / STATUS_RATE_HZ))
-        operating_ticks, limit_ticks = 0, round(self.args.duration_s * rate)
+        operating_ticks, limit_ticks = 0, round(self.options.duration_s * rate)
         self.log(f"started: epoch {self.epoch:x}, {rate:g} Hz, waiting for the {self.peer} "
                  f"on teleop/{self.pair}/")
         while not self.stopping:
-            lateness = ticker.wait()
-            self.tick(lateness)
+            ticker.wait()
+            self.tick()
+            self.report_changes()
             if ticker.tick % status_every == 0:
                 self._status(ticker, fifo)
             ticker.done()
-            if self.operating:
+            if self.protocol.operating:
                 operating_ticks += 1
                 if limit_ticks and operating_ticks >= limit_ticks:
                     self.finish()
@@ -475,4 +564,4 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
     except ConnectionError as error:
         return bad_input(name, f"cannot open the zenoh session: {error}")
     with session:
-        return station_class(args, scenario, session).run()
+        return station_class(StationOptions.from_args(args, scenario.timing.rate_hz), scenario, session).run()

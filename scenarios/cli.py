@@ -20,13 +20,13 @@ from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.signals import EXIT_INTERRUPTED, interrupt_once
-from scenarios.certify import add_certify_parser
 from scenarios.faults import add_faults_parser
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
 from scenarios.recording import McapSink, RecordingError
 from scenarios.recording_commands import add_recording_parsers, realtime_run_summary
 from scenarios.report_plot import write_report
+from scenarios.stability.certify import add_certify_parser
 from scenarios.summary import summarize, write_summary
 from scenarios.sweep import add_sweep_parser
 from scenarios.trace import Trace

@@ -1,6 +1,8 @@
-"""The offline runtime: both station cores and the link model in one process, in virtual time.
+"""The offline runtime: both stations' tick protocols and the link model in one process, in virtual time.
 
-Deterministic: the same scenario gives the same messages, bit for bit. At every tick boundary t_k:
+Deterministic: the same scenario gives the same messages, bit for bit. The stations are the same tick
+protocols the real-time stations run (:mod:`master_station.protocol`, :mod:`slave_station.protocol`), here
+without their watchdogs. At every tick boundary t_k:
 
 1. the slave publishes its feedback (held estimate, force to display) and its ground truth;
 2. the slave-to-master link hands the master what has arrived by t_k; the master picks the newest
@@ -8,7 +10,7 @@ Deterministic: the same scenario gives the same messages, bit for bit. At every 
    over the tick, and publishes its state with that force;
 3. the master-to-slave link hands the slave what has arrived by t_k; the slave tracks the newest sample
    (the master's initial rest state before the first one arrives);
-4. both cores advance one tick.
+4. both advance one tick.
 
 With zero delay the slave thus tracks the master's sample of the same instant, and the master displays
 the feedback of the same instant. Every message goes to the sinks (the in-memory trace, and a recorder),
@@ -28,16 +30,14 @@ from common.messages import (
     MASTER_STATE,
     SLAVE_FEEDBACK,
     SLAVE_TRUTH,
-    MasterState,
-    SlaveFeedback,
-    SlaveTruth,
+    Message,
     key,
 )
-from master_station.core import MasterCore
-from scenarios.link import link_from_config
+from master_station.protocol import MasterProtocol
+from scenarios.link import LinkModel, link_from_config
 from scenarios.sink import MessageSink
 from scenarios.trace import Trace, TraceBuilder
-from slave_station.core import SlaveCore
+from slave_station.protocol import SlaveProtocol
 
 #: How often (in ticks) the progress callback is called.
 PROGRESS_EVERY_TICKS = 1000
@@ -49,6 +49,36 @@ class OfflineRun:
 
     trace: Trace
     interrupted: bool
+
+
+class _VirtualStamp:
+    """Stamps every message of tick k with sequence number k and the virtual time t_k, epoch 0."""
+
+    def __init__(self) -> None:
+        self.envelope = {"seq": 0, "mono_ns": 0, "wall_ns": 0}
+
+    def at(self, tick: int, now_ns: int) -> None:
+        self.envelope = {"seq": tick, "mono_ns": now_ns, "wall_ns": now_ns}
+
+    def __call__(self, stream: str) -> dict[str, int]:
+        return self.envelope
+
+
+class _Receiver:
+    """One station's end of a link: the newest message delivered, by sequence number, and when it came."""
+
+    def __init__(self, link: LinkModel) -> None:
+        self.link = link
+        self.latest: Message | None = None
+        self.arrived_ns: int | None = None
+
+    def receive(self, now_ns: int) -> None:
+        for arrived in self.link.deliver(now_ns):
+            if self.latest is None or arrived.seq > self.latest.seq:
+                self.latest, self.arrived_ns = arrived, now_ns
+
+    def silent_ns(self, now_ns: int) -> int | None:
+        return None if self.arrived_ns is None else now_ns - self.arrived_ns
 
 
 def run_offline(
@@ -78,69 +108,47 @@ def run_offline(
     OfflineRun
         The trace and whether the run was interrupted.
     """
-    master, slave = MasterCore(scenario), SlaveCore(scenario)
-    to_slave = link_from_config("master_to_slave", scenario.link.master_to_slave, scenario.seed)
-    to_master = link_from_config("slave_to_master", scenario.link.slave_to_master, scenario.seed)
+    stamp = _VirtualStamp()
+    master = MasterProtocol(scenario, stamp, watchdog=False)
+    slave = SlaveProtocol(scenario, stamp, watchdog=False)
+    at_slave = _Receiver(link_from_config("master_to_slave", scenario.link.master_to_slave, scenario.seed))
+    at_master = _Receiver(link_from_config("slave_to_master", scenario.link.slave_to_master, scenario.seed))
     builder = TraceBuilder()
     outputs: list[MessageSink] = [builder, *sinks]
     keys = {name: key(pair, name) for name in
             (MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH, LINK_MASTER_TO_SLAVE, LINK_SLAVE_TO_MASTER)}
 
-    def publish(name: str, message: MasterState | SlaveFeedback | SlaveTruth, now_ns: int) -> None:
+    def publish(name: str, message: Message, now_ns: int) -> None:
         for sink in outputs:
             sink.write(keys[name], message, now_ns)
 
+    def send(name: str, message: Message, receiver: _Receiver, decisions: str, now_ns: int) -> None:
+        publish(name, message, now_ns)
+        for decision in receiver.link.send(message, now_ns):
+            publish(decisions, decision, now_ns)
+
     ticks = scenario.ticks
     bound = scenario.limits.position_bound_m
-    latest_feedback: SlaveFeedback | None = None
-    latest_master: MasterState | None = None
     interrupted = False
     try:
         for tick in range(ticks + 1):
             now_ns = round(tick * 1e9 / scenario.timing.rate_hz)
-            x_s, v_s = slave.state
-            held = slave.held_estimate_N
-            feedback = SlaveFeedback(
-                seq=tick, mono_ns=now_ns, wall_ns=now_ns, held_estimate_N=held,
-                display_force_N=slave.display_force_N, phase=slave.phase, cycle=slave.cycle,
-                slave_position_m=x_s,
-                master_seq=latest_master.seq if latest_master else -1,
-                master_mono_ns=latest_master.mono_ns if latest_master else -1,
-            )
-            publish(SLAVE_FEEDBACK, feedback, now_ns)
-            publish(SLAVE_TRUTH, SlaveTruth(
-                seq=tick, mono_ns=now_ns, wall_ns=now_ns, environment_force_N=slave.environment_force_N,
-                slave_position_m=x_s, slave_velocity_m_per_s=v_s,
-                instantaneous_estimate_N=slave.instantaneous_estimate_N, held_estimate_N=held,
-                phase=slave.phase,
-            ), now_ns)
-            for decision in to_master.send(feedback, now_ns):
-                publish(LINK_SLAVE_TO_MASTER, decision, now_ns)
-            for arrived in to_master.deliver(now_ns):
-                if latest_feedback is None or arrived.seq > latest_feedback.seq:
-                    latest_feedback = arrived  # type: ignore[assignment]
-            applied = latest_feedback.display_force_N if latest_feedback else 0.0
-            x_m, v_m, _ = master.state
-            state = MasterState(
-                seq=tick, mono_ns=now_ns, wall_ns=now_ns, position_m=x_m, velocity_m_per_s=v_m,
-                operator_force_N=master.operator_force_N, feedback_force_N=applied,
-                reference_m=master.reference_m, tick=master.tick,
-            )
-            publish(MASTER_STATE, state, now_ns)
-            for decision in to_slave.send(state, now_ns):
-                publish(LINK_MASTER_TO_SLAVE, decision, now_ns)
-            for arrived in to_slave.deliver(now_ns):
-                if latest_master is None or arrived.seq > latest_master.seq:
-                    latest_master = arrived  # type: ignore[assignment]
-            if not (abs(x_m) < bound and abs(x_s) < bound and math.isfinite(v_m + v_s + held + applied)):
+            stamp.at(tick, now_ns)
+            feedback, truth = slave.publish()
+            send(SLAVE_FEEDBACK, feedback, at_master, LINK_SLAVE_TO_MASTER, now_ns)
+            publish(SLAVE_TRUTH, truth, now_ns)
+            at_master.receive(now_ns)
+            state = master.publish(now_ns, at_master.latest, at_master.silent_ns(now_ns))  # type: ignore[arg-type]
+            send(MASTER_STATE, state, at_slave, LINK_MASTER_TO_SLAVE, now_ns)
+            at_slave.receive(now_ns)
+            if not (abs(state.position_m) < bound and abs(truth.slave_position_m) < bound and math.isfinite(
+                    state.velocity_m_per_s + truth.slave_velocity_m_per_s + feedback.held_estimate_N
+                    + state.feedback_force_N)):
                 break
             if tick == ticks:
                 break
-            master.step(applied)
-            if latest_master is None:
-                slave.step(0.0, 0.0)
-            else:
-                slave.step(latest_master.position_m, latest_master.velocity_m_per_s)
+            master.advance()
+            slave.advance(at_slave.latest, at_slave.silent_ns(now_ns))  # type: ignore[arg-type]
             if progress is not None and tick % PROGRESS_EVERY_TICKS == 0:
                 progress(tick / ticks)
     except KeyboardInterrupt:

@@ -165,8 +165,8 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the sweep's own process:
     workers ignore SIGINT), writing no summary for it.
     """
-    from common.loop_analysis import single_threaded_blas
     from scenarios.offline import run_offline
+    from scenarios.stability.blas import single_threaded_blas
     from scenarios.summary import summarize
 
     try:

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import scenarios.certify as certify_module
-from common.loop_analysis import delay_margins
+import scenarios.stability.certify as certify_module
 from scenarios.cli import main
+from scenarios.stability.margins import delay_margins
 from tests.conftest import PAPER, ROOT, cli_process, paper, wait_while_running
 
 DOCS = ROOT / "docs" / "stability.md"

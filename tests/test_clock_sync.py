@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from common.clock_sync import STEP_TOLERANCE_NS, WINDOW, ClockSync
-from common.latest_input import LatestInput
 from common.messages import MasterState
+from runtime.clock_sync import STEP_TOLERANCE_NS, WINDOW, ClockSync
+from runtime.latest_input import LatestInput
 
 MS = 1_000_000
 

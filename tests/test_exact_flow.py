@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from common.exact_flow import AFFINE, CONSTANT, CUBIC, ModalFlow, TickPieces
-from common.models import rigid_mass
+
+
+def rigid_mass(mass_kg: float) -> tuple[np.ndarray, np.ndarray]:
+    """A free mass, m x'' = F, on the state (x, v) and the input F."""
+    return np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0 / mass_kg]])
 
 
 def test_constant_force_on_free_mass_gives_parabola() -> None:

@@ -316,7 +316,7 @@ def step_logged(case: FaultCase, capfd: pytest.CaptureFixture[str]) -> str:
     The station is given ``--clock-step-ms`` as the runner formats it (``run_case``).
     """
     station = SimpleNamespace(name=case.step, pair="test", _offset_ns=0,
-                              args=SimpleNamespace(clock_step_ms=float(f"{case.step_ms:g}")))
+                              options=SimpleNamespace(clock_step_ms=float(f"{case.step_ms:g}")))
     Station._step_clock(cast(Station, station), signal.SIGUSR1, None)
     assert station._offset_ns == round(case.step_ms * MS)  # the step it logs is the one it takes
     return capfd.readouterr().err

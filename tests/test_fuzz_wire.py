@@ -36,15 +36,12 @@ import struct
 import typing
 from collections import Counter
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import msgspec
 import pytest
 from hypothesis import given, note, settings
 from hypothesis import strategies as st
 
-from common.clock_sync import ClockSync
-from common.latest_input import LatestInput
 from common.messages import (
     EMERGENCY_STOP,
     MASTER_STATE,
@@ -76,10 +73,13 @@ from common.wire import (
     WireDecoder,
 )
 from master_station.station import MasterStation
-from runtime.station import station_parser
+from runtime.clock_sync import ClockSync
+from runtime.latest_input import LatestInput
+from runtime.station import StationOptions
 from runtime.ticker import DeadlineTicker
 from slave_station.station import SlaveStation
 from tests.conftest import PAPER
+from tests.stand_in import StandInSession
 
 #: Every message type a station or the recorder decodes from the network.
 KINDS = [MasterState, SlaveFeedback, ClockPing, ClockPong, EmergencyStop, Status, SlaveTruth]
@@ -732,43 +732,14 @@ def test_latest_only_moves_forward_and_every_message_is_counted_once(kind: type[
 # -- the stations' own callbacks, on a stand-in session ------------------------------------------------------
 
 
-class _Publisher:
-    def __init__(self, key_expr: str, sent: list[tuple[str, bytes]]) -> None:
-        self.key_expr, self.sent = key_expr, sent
-
-    def put(self, payload: bytes) -> None:
-        self.sent.append((self.key_expr, bytes(payload)))
-
-
-class StandInSession:
-    """What a Station uses of a zenoh session: it keeps the subscribers' callbacks and what is put."""
-
-    def __init__(self) -> None:
-        self.callbacks: dict[str, typing.Callable[[object], None]] = {}
-        self.sent: list[tuple[str, bytes]] = []
-
-    def declare_subscriber(self, key_expr: str, handler: typing.Callable[[object], None]) -> object:
-        self.callbacks[key_expr] = handler
-        return handler
-
-    def declare_publisher(self, key_expr: str, **qos: object) -> _Publisher:
-        return _Publisher(key_expr, self.sent)
-
-    def deliver(self, key_expr: str, payload: bytes) -> None:
-        """A sample arriving: zenoh calls the subscriber's callback with it."""
-        sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: payload), key_expr=key_expr)
-        self.callbacks[key_expr](sample)
-
-
 PAIR = "fuzz"
 
 
 def new_station(role: str) -> tuple[typing.Any, StandInSession]:
     """A real SlaveStation or MasterStation on a stand-in session."""
-    args = station_parser("fuzz", "").parse_args(["--config", str(PAPER), "--pair", PAIR, "--quiet"])
     session = StandInSession()
     kind = SlaveStation if role == "slave" else MasterStation
-    return kind(args, load_scenario(PAPER), session), session  # type: ignore[arg-type]
+    return kind(StationOptions(pair=PAIR, quiet=True), load_scenario(PAPER), session), session  # type: ignore[arg-type]
 
 
 #: One station of each role for the tests that only add to its counters (the cores take a while to build).

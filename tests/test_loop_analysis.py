@@ -1,4 +1,4 @@
-"""The linear loop analysis (common.loop_analysis) against the cores, long offline runs and physics."""
+"""The linear loop analysis (scenarios.stability) against the cores, long offline runs and physics."""
 
 from __future__ import annotations
 
@@ -8,16 +8,13 @@ import numpy as np
 import pytest
 
 from common.config import Scenario
-from common.loop_analysis import (
-    LinearLoop,
-    _Evaluator,
-    analyse_interval,
-    delay_margin,
-    delay_ticks,
-    single_threaded_blas,
-    suggest_gains,
-)
 from scenarios.offline import run_offline
+from scenarios.stability.blas import single_threaded_blas
+from scenarios.stability.cells import Evaluator
+from scenarios.stability.gains import suggest_gains
+from scenarios.stability.interval import analyse_interval
+from scenarios.stability.loop import LinearLoop, delay_ticks
+from scenarios.stability.margins import delay_margin
 from scenarios.summary import summarize
 from tests.conftest import paper
 
@@ -209,7 +206,7 @@ def test_remainder_bound_dominates_the_true_remainder_off_the_grid() -> None:
              (paper(), "continuous", (4, 3))]
     with single_threaded_blas():
         for scenario, feedback, delays in cases:
-            evaluator = _Evaluator(scenario, feedback, delays)
+            evaluator = Evaluator(scenario, feedback, delays)
             for mass in (0.1, 0.7, 10.0):
                 point = evaluator.point(1.0 / mass)
                 g = point.gamma
@@ -298,3 +295,26 @@ def test_gain_suggestion_respects_the_actuator_limit_and_improves_the_margin() -
     assert suggestion.margin > 1.2 * (1.0 - suggestion.current_worst_spectral_radius)
     assert suggestion.actuator_limit_N == 100.0
     assert scenario.controller.K1 == 200.0  # a suggestion, never applied
+
+
+def _metric_norm(point, loop: LinearLoop) -> float:
+    """||M(gamma)|| in the grid point's metric 0, the norm that cell_margin bounds."""
+    scaled = (1.0 / point.scale)[:, None] * loop.period_map * point.scale[None, :]
+    return float(np.linalg.norm(point.factor0.T @ scaled @ np.linalg.inv(point.factor0).T, 2))
+
+
+@pytest.mark.parametrize(("feedback", "mass_kg", "width"), [("held", 0.5, 2.0), ("continuous", 0.1, 4.0)])
+def test_the_cell_margin_bounds_the_period_maps_norm_only_with_its_remainder_term(
+        feedback: str, mass_kg: float, width: float) -> None:
+    # A cell from the grid mass to width times it, wide enough for the curvature in 1/m to matter.
+    evaluator = Evaluator(paper(), feedback, (0, 0))
+    gamma = 1.0 / mass_kg
+    point = evaluator.point(gamma)
+    low, high = gamma / width, gamma
+    true = max(_metric_norm(point, evaluator.loop(1.0 / g)) for g in np.geomspace(low, high, 17)) - 1.0
+    assert point.cell_margin(low, high) >= true
+    # The first-order part alone, ||M_j + delta M'_j|| at the cell's ends, falls short of the true norm:
+    # without the remainder term the bound would fail (for the continuous variant it would even certify a
+    # cell on which the map does not contract in this metric).
+    linear = max(float(np.linalg.norm(point.m_hat + (g - gamma) * point.m_prime_hat, 2)) for g in (low, high))
+    assert linear - 1.0 < true

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from common.paper_certificate import (
+from scenarios.stability.paper import (
     Theorem1Result,
     Theorem2Result,
     exponential_coefficients,

@@ -4,10 +4,10 @@ Four analyses of the scenario's gains over its mass range (``controller.mass_ran
 and, with ``--json FILE``, as a JSON document:
 
 1. the paper's Sec. 3.2 as stated: Theorem 1 (truncation bound) and Theorem 2 (LMIs 36 on the eight vertex
-   matrices), from :mod:`common.paper_certificate`;
+   matrices), from :mod:`scenarios.stability.paper`;
 2. the spectral radius of the exact period map of the loop the cores simulate, for both feedback
    variants, over the whole slave-mass interval (grid plus a rigorous cell argument), with a quadratic
-   Lyapunov certificate (:func:`common.loop_analysis.analyse_interval`);
+   Lyapunov certificate (:func:`scenarios.stability.interval.analyse_interval`);
 3. the delay margin per direction at each variant's worst mass, compared with offline runs;
 4. a gain suggestion (never applied).
 
@@ -34,25 +34,21 @@ import msgspec
 import numpy as np
 
 from common.config import LinkDirection, Scenario
-from common.loop_analysis import (
-    DEFAULT_GRID,
-    DEFAULT_MAX_DELAY_TICKS,
-    DEFAULT_MAX_POINTS,
-    DEFAULT_TIME_BUDGET_S,
-    DelayMargin,
-    GainSuggestion,
-    IntervalAnalysis,
-    analyse_interval,
-    delay_margins,
-    delay_ticks,
-    suggest_gains,
-    with_changes,
-)
-from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, theorem2
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
 from runtime.bad_input import bad_input
 from runtime.signals import EXIT_INTERRUPTED
+from scenarios.stability.gains import GainSuggestion, suggest_gains
+from scenarios.stability.interval import (
+    DEFAULT_GRID,
+    DEFAULT_MAX_POINTS,
+    DEFAULT_TIME_BUDGET_S,
+    IntervalAnalysis,
+    analyse_interval,
+)
+from scenarios.stability.loop import delay_ticks, with_changes
+from scenarios.stability.margins import DEFAULT_MAX_DELAY_TICKS, DelayMargin, delay_margins
+from scenarios.stability.paper import Theorem1Result, Theorem2Result, theorem1, theorem2
 from scenarios.summary import summarize
 
 PROG = "teleop-scenario certify"

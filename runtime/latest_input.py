@@ -19,9 +19,9 @@ from __future__ import annotations
 from collections import Counter
 from typing import Generic, TypeVar
 
-from common.clock_sync import ClockSync
 from common.messages import Message
 from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
+from runtime.clock_sync import ClockSync
 
 M = TypeVar("M", bound=Message)
 

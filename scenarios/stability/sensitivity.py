@@ -1,0 +1,152 @@
+"""How the slave's tick map varies with its mass: the exact derivative and a bound on the second one.
+
+With gamma = 1 / m_S the slave's closed loop is ``A = A_0 + gamma A_1``
+(:func:`common.plant.slave_loop_parts`), so the generator of its exact tick map is affine in gamma,
+``X(gamma) = X_0 + gamma X_1`` (:func:`common.exact_flow.augmented_generator`), and the map is
+``e^{X(gamma)}``. The first derivative is one Frechet derivative of the matrix exponential; the second is
+bounded entrywise over a cell of masses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from common.controller import ControlLaw
+from common.exact_flow import CHAIN_FACTORIALS, augmented_generator
+from common.plant import SLAVE_INPUTS, Saturation, slave_loop_parts
+from scenarios.stability.loop import slave_columns
+
+
+class MassSensitivity:
+    """The slave's augmented system for one mode of the law, ``X(gamma) = X_0 + gamma X_1``.
+
+    Parameters
+    ----------
+    law : ControlLaw
+        The control law.
+    mode : int
+        One of its modes.
+    tick_s : float
+        The tick h.
+    """
+
+    def __init__(self, law: ControlLaw, mode: int, tick_s: float) -> None:
+        control = law.control(mode)
+        a0, b0, a1, b1 = slave_loop_parts((), 0, control, Saturation.LINEAR, None)
+        self.h = tick_s
+        self.n = control.size
+        self.x0 = augmented_generator(a0, b0, tick_s)
+        self.x1 = augmented_generator(a1, b1, tick_s, chain=False)
+        p = len(SLAVE_INPUTS)
+        # Columns of [Phi | G_0 .. G_3] used by the loop, with the factorials of the chain's start values.
+        scale = np.concatenate([np.ones(self.n), np.repeat(CHAIN_FACTORIALS, p)])
+        self.columns = np.array(slave_columns(self.n))
+        self.column_scale = scale[self.columns]
+        # A pure brake u = -c v_S with no input and no state of the law's own (the switching controller's
+        # phase 1): its tick map is [[1, h g(c gamma)], [0, exp(-c gamma)]], c = K0 h, g(x) = (1 - e^-x)/x,
+        # with analytic bounds.
+        gains = np.asarray(control.force_state, dtype=float)
+        self.brake = (self.n == 2 and gains[0] == 0.0 and gains[1] < 0.0
+                      and not np.any(np.asarray(control.force_input, dtype=float)[:2]))
+        self.brake_rate = -float(gains[1]) * tick_s  # c
+
+    def block_and_derivative(self, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+        """The used block S(gamma) and dS/dgamma, from one Frechet derivative of expm.
+
+        Parameters
+        ----------
+        gamma : float
+            1 / m_S.
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            Both of shape (n, n + 3), on :func:`scenarios.stability.loop.slave_columns`.
+        """
+        x = self.x0 + gamma * self.x1
+        e, d = scipy.linalg.expm_frechet(x, self.x1, compute_expm=True)
+        take = np.ix_(range(self.n), self.columns)
+        return e[take] * self.column_scale, d[take] * self.column_scale
+
+    def _log_norm(self, gamma: float, weights: np.ndarray) -> float:
+        y = (self.x0 + gamma * self.x1) * (weights[None, :] / weights[:, None])
+        return float(np.linalg.eigvalsh(0.5 * (y + y.T))[-1])
+
+    def balance_weights(self, gamma: float) -> np.ndarray:
+        """Diagonal weights W (as a vector) that balance X(gamma), for :meth:`second_derivative_bound`.
+
+        Parameters
+        ----------
+        gamma : float
+            1 / m_S.
+
+        Returns
+        -------
+        ndarray
+            Positive weights, one per row of X.
+        """
+        x = self.x0 + gamma * self.x1
+        _, (w, _) = scipy.linalg.matrix_balance(np.abs(x) + np.abs(self.x1), permute=False, separate=True)
+        return np.asarray(w, dtype=float)
+
+    def second_derivative_bound(self, gamma_low: float, gamma_high: float, w: np.ndarray) -> np.ndarray:
+        """Entrywise bound B, ``|d^2 S / d gamma^2| <= B`` on [gamma_low, gamma_high].
+
+        The general bound: ``d^2/dgamma^2 e^X = 2 int_simplex e^{s1 X} X1 e^{s2 X} X1 e^{s3 X}``, so in the
+        coordinates ``Y = W^-1 X W`` (W diagonal) its norm is at most ``||W^-1 X1 W||^2 exp(max(mu(Y), 0))``,
+        and the logarithmic norm mu is convex in gamma, so its maximum over the cell is at an end. An entry
+        of a matrix is at most its norm; any positive weights W are valid (see :meth:`balance_weights`).
+
+        Parameters
+        ----------
+        gamma_low, gamma_high : float
+            The cell.
+        w : ndarray
+            The weights.
+
+        Returns
+        -------
+        ndarray, shape (n, n + 3)
+            The bound.
+        """
+        y1 = self.x1 * (w[None, :] / w[:, None])
+        mu = max(self._log_norm(gamma_low, w), self._log_norm(gamma_high, w), 0.0)
+        norm_sq = float(np.linalg.norm(y1, 2)) ** 2 * math.exp(mu)
+        rows = w[: self.n]
+        cols = w[self.columns]
+        bound = norm_sq * np.outer(rows, 1.0 / cols) * self.column_scale[None, :]
+        if self.brake:
+            bound = np.minimum(bound, self._brake_bound(gamma_low))
+        return bound
+
+    def _brake_bound(self, gamma_low: float) -> np.ndarray:
+        """Analytic bound for the pure brake: psi = e^{-c gamma}, phi = h g(c gamma).
+
+        psi'' = c^2 e^{-c gamma} and phi'' = h c^2 g''(c gamma) with g''(x) = int_0^1 t^2 e^{-x t} dt;
+        both are positive and decreasing in gamma, so their largest value on the cell is at its low end.
+        The other used entries do not depend on gamma (x_S' has coefficient 1, and no input enters).
+        """
+        c = self.brake_rate
+        x = c * gamma_low
+        bound = np.zeros((self.n, len(self.columns)))
+        bound[0, 1] = self.h * c * c * _g2(x)
+        bound[1, 1] = c * c * math.exp(-x)
+        return bound
+
+
+def _g2(x: float) -> float:
+    """int_0^1 t^2 e^{-x t} dt for x >= 0, without cancellation."""
+    if x < 0.5:
+        # Alternating series with terms decreasing in magnitude: sum_k (-x)^k / (k! (k + 3)).
+        total, term, k = 0.0, 1.0, 0
+        while True:
+            add = term / (k + 3)
+            total += add
+            if abs(add) < 1e-18 * abs(total):
+                return total
+            k += 1
+            term *= -x / k
+    return (2.0 - math.exp(-x) * (x * x + 2.0 * x + 2.0)) / x**3

@@ -1,0 +1,163 @@
+"""The slave robot as its controller drives it: one tick of the robot and its environment under a force law.
+
+A drive takes, for each tick, the force law in force (a mode of the control law, or the safe state's hold)
+and the master sample, and advances the robot to the next tick boundary. :class:`IdealDrive` closes the
+law around the robot in continuous time, exactly, as the paper's analysis does: it is the simulated robot
+of a drive whose control loop is infinitely fast. Its state is the slave loop's X = (x_S, v_S, c), c the
+law's own states; it also simulates the environment (:mod:`common.plant`), so it knows the true F_E.
+
+Within a tick the master sample (x_M, v_M) is extrapolated as ``x_M + v_M (t - t_k)``, v_M held: the PD
+law then sees a position that moves with the master instead of a staircase.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from common.config import Scenario
+from common.exact_flow import (
+    AFFINE,
+    CONSTANT,
+    CUBIC,
+    DEFAULT_LEVELS,
+    NODES,
+    ModalFlow,
+    ModeFunction,
+    TickPieces,
+    feature_builder,
+)
+from common.plant import SLAVE_INPUTS, LinearControl, Saturation, WallModel, saturation_of, slave_loop
+from common.signals import environment_time_signal, environment_walls
+
+#: The exact integrator's input channels, :data:`common.plant.SLAVE_INPUTS` with their kinds: x_M moves
+#: linearly over the tick, v_M is held, F_t is fitted by a cubic, and the constant channel is constant.
+SLAVE_CHANNELS = tuple(zip(SLAVE_INPUTS, (AFFINE, CONSTANT, CUBIC, CONSTANT), strict=True))
+
+
+@dataclass(frozen=True)
+class ForceLaw:
+    """A linear force law and the actuator limit that bounds it (None: unbounded)."""
+
+    control: LinearControl
+    limit_N: float | None
+
+
+class IdealDrive:
+    """The slave robot and its environment, with the force law closed in continuous time.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (mass, environment, tick).
+    laws : mapping of int to ForceLaw
+        The force law of each mode the drive will be asked to run.
+    levels : int
+        Binary subdivisions of a tick for locating contact and saturation changes.
+    """
+
+    def __init__(
+        self, scenario: Scenario, laws: Mapping[int, ForceLaw], levels: int = DEFAULT_LEVELS
+    ) -> None:
+        self._tick_s = scenario.tick_s
+        self._force = environment_time_signal(scenario.environment)
+        self.walls = tuple(WallModel.from_config(w) for w in environment_walls(scenario.environment))
+        mass = scenario.plant.slave_mass_kg
+        systems = []
+        self._modes: dict[tuple[int, int, Saturation], int] = {}
+        for mode, law in laws.items():
+            saturations = (Saturation.LINEAR,) if law.limit_N is None else tuple(Saturation)
+            for contacts in range(1 << len(self.walls)):
+                for saturation in saturations:
+                    self._modes[mode, contacts, saturation] = len(systems)
+                    systems.append(
+                        slave_loop(mass, self.walls, contacts, law.control, saturation, law.limit_N))
+        self.flow = ModalFlow(systems, [kind for _, kind in SLAVE_CHANNELS], self._tick_s, levels)
+        self._features = feature_builder(SLAVE_CHANNELS)
+        self._pieces = TickPieces(self._force.breakpoints, self._tick_s, self.flow.units)
+        self._mode_functions = {mode: self._mode_function(mode, law) for mode, law in laws.items()}
+        self._state_dependent = {
+            mode: bool(self.walls) or law.limit_N is not None for mode, law in laws.items()}
+        self.state: tuple[float, ...] = (0.0,) * next(iter(laws.values())).control.size
+
+    def _mode_function(self, mode: int, law: ForceLaw) -> ModeFunction:
+        walls, modes, control, limit = self.walls, self._modes, law.control, law.limit_N
+
+        def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
+            x, v = state[0], state[1]
+            contacts = 0
+            for i, wall in enumerate(walls):
+                if wall.in_contact(x, v):
+                    contacts |= 1 << i
+            saturation = (Saturation.LINEAR if limit is None
+                          else saturation_of(control.force_N(state, inputs), limit))
+            return modes[mode, contacts, saturation]
+
+        return mode_of
+
+    def flow_mode(self, mode: int, contacts: int = 0, saturation: Saturation = Saturation.LINEAR) -> int:
+        """The exact integrator's mode index for a force law, a set of walls in contact and a saturation.
+
+        Parameters
+        ----------
+        mode : int
+            The force law's mode.
+        contacts : int
+            Bit mask of the walls in contact.
+        saturation : Saturation
+            The actuator's saturation (only for laws with a limit).
+
+        Returns
+        -------
+        int
+            Index into ``flow.maps``.
+        """
+        return self._modes[mode, contacts, saturation]
+
+    def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
+        """Advance one tick under one force law, tracking the given master sample.
+
+        Parameters
+        ----------
+        tick : int
+            The tick about to run (ticks come in increasing order).
+        mode : int
+            The force law in force.
+        master_position_m, master_velocity_m_per_s : float
+            The master sample at the tick's start.
+        """
+        t_start = tick * self._tick_s
+        force, features = self._force, self._features
+        segments = []
+        for units, t_a, t_b in self._pieces.pieces(tick):
+            span = t_b - t_a
+            segments.append((units, features(
+                master_position_m=(master_position_m + master_velocity_m_per_s * (t_a - t_start),
+                                   master_position_m + master_velocity_m_per_s * (t_b - t_start)),
+                master_velocity_m_per_s=master_velocity_m_per_s,
+                environment_time_force_N=(force.value(t_a), force.value(t_a + NODES[1] * span),
+                                          force.value(t_a + NODES[2] * span), force.left_value(t_b)),
+                one=1.0,
+            )))
+        mode_of = self._mode_functions[mode]
+        if self._state_dependent[mode] or len(segments) > 1:
+            self.state = self.flow.advance(self.state, segments, mode_of)
+        else:
+            features = segments[0][1]
+            self.state = self.flow.step(mode_of(self.state, features), self.state, features)
+
+    def environment_force_N(self, tick: int) -> float:
+        """The true F_E at boundary ``tick`` (ground truth, for the recording and the metrics).
+
+        Parameters
+        ----------
+        tick : int
+            The boundary index.
+
+        Returns
+        -------
+        float
+            F_E in newtons.
+        """
+        x, v = self.state[0], self.state[1]
+        return self._force.value(tick * self._tick_s) + sum(w.force_N(x, v) for w in self.walls)

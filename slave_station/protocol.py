@@ -1,0 +1,131 @@
+"""The slave's tick protocol: what it publishes at a tick boundary, and how it takes its newest input.
+
+One object, pure (the runtime passes the time, the input and the stamps), driven the same way by the
+offline runtime and the real-time station. At each boundary t_k the runtime calls
+:meth:`SlaveProtocol.publish` (the feedback and the ground truth at t_k), then
+:meth:`SlaveProtocol.advance` with the newest master state it has; the slave decides its state and runs
+the tick. States (:mod:`common.safety`):
+
+``waiting``
+    no master state yet: the slave's scenario has not started (its core does not advance, as the master's
+    does not before it meets the slave, so that both start the scenario's clock together); it publishes
+    its rest state with its feedback flagged invalid.
+``running``
+    fresh master states: the control law tracks them.
+``safe``
+    no valid master state for ``safety.watchdog_ms``: the slave holds the position it had, with its force
+    bounded by ``safety.hold_force_limit_N``, and flags its feedback invalid; it resumes by itself when the
+    stream returns (a restarted master, under a new epoch, included).
+``estop``
+    the emergency stop is engaged: the same hold, until it is re-armed.
+
+Without a watchdog (``watchdog=False``) the slave is ``running`` from the start and tracks the master's
+rest state (0, 0) until the first master state arrives.
+"""
+
+from __future__ import annotations
+
+from common.config import Scenario
+from common.messages import SLAVE_FEEDBACK, SLAVE_TRUTH, MasterState, SlaveFeedback, SlaveTruth, Stamper
+from common.safety import ESTOP, RUNNING, SAFE, WAITING, SafetyState
+from slave_station.core import SlaveCore
+
+
+class SlaveProtocol:
+    """The slave's tick: its core, its safety states, and the messages it builds.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    stamp : Stamper
+        Gives each message its envelope (epoch, sequence number, clocks).
+    watchdog : bool
+        Run the safety states; without, the slave runs from the start and never holds.
+    """
+
+    def __init__(self, scenario: Scenario, stamp: Stamper, watchdog: bool = True) -> None:
+        self.core = SlaveCore(scenario)
+        self._stamp = stamp
+        self._watchdog = watchdog
+        self._watchdog_ns = round(scenario.safety.watchdog_ms * 1e6)
+        self._silence = f"no master state for {scenario.safety.watchdog_ms:g} ms"
+        self.safety = SafetyState(WAITING if watchdog else RUNNING)
+        self._hold_m = 0.0
+        #: The master state the last tick tracked, echoed in the feedback.
+        self._used: MasterState | None = None
+
+    @property
+    def state(self) -> str:
+        """The safety state."""
+        return self.safety.state
+
+    @property
+    def operating(self) -> bool:
+        """Whether the slave operates with the master (for a run of limited length)."""
+        return self.safety.state == RUNNING
+
+    def publish(self) -> tuple[SlaveFeedback, SlaveTruth]:
+        """The messages of the current tick boundary.
+
+        Returns
+        -------
+        (SlaveFeedback, SlaveTruth)
+            The feedback for the master (the held estimate, the force to display, the master state it
+            used), and the ground truth for the recording.
+        """
+        core = self.core
+        x_s, v_s = core.state
+        held, phase = core.held_estimate_N, core.phase
+        used = self._used
+        feedback = SlaveFeedback(
+            **self._stamp(SLAVE_FEEDBACK), held_estimate_N=held, display_force_N=core.display_force_N,
+            phase=phase, cycle=core.cycle, slave_position_m=x_s,
+            master_seq=used.seq if used else -1, master_mono_ns=used.mono_ns if used else -1,
+            valid=self.safety.state == RUNNING,
+        )
+        truth = SlaveTruth(
+            **self._stamp(SLAVE_TRUTH), environment_force_N=core.environment_force_N, slave_position_m=x_s,
+            slave_velocity_m_per_s=v_s, instantaneous_estimate_N=core.instantaneous_estimate_N,
+            held_estimate_N=held, phase=phase,
+        )
+        return feedback, truth
+
+    def advance(self, master: MasterState | None, silent_ns: int | None, estop: bool = False) -> None:
+        """Decide the state from the newest input, and run the tick.
+
+        Parameters
+        ----------
+        master : MasterState or None
+            The newest valid master state the station has (None before the first).
+        silent_ns : int or None
+            How long ago the newest accepted master state arrived (None before the first).
+        estop : bool
+            Whether the emergency stop is engaged.
+        """
+        if self._watchdog:
+            self._decide(master, silent_ns, estop)
+        state = self.safety.state
+        if state == RUNNING:
+            self._used = master
+            if master is None:
+                self.core.step(0.0, 0.0)
+            else:
+                self.core.step(master.position_m, master.velocity_m_per_s)
+        elif state != WAITING:
+            self.core.step(self._hold_m, 0.0, safe=True)
+
+    def _decide(self, master: MasterState | None, silent_ns: int | None, estop: bool) -> None:
+        fresh = master is not None and silent_ns is not None and silent_ns < self._watchdog_ns
+        if estop:
+            self._hold(ESTOP, "emergency stop engaged")
+        elif fresh:
+            self.safety.enter(RUNNING, "master state received" if self.safety.state == WAITING
+                              else "master state stream is back")
+        elif self.safety.state != WAITING:
+            self._hold(SAFE, self._silence)
+
+    def _hold(self, state: str, why: str) -> None:
+        position = self.core.state[0]
+        if self.safety.enter(state, why):
+            self._hold_m = position
