@@ -1,4 +1,4 @@
-"""Scenario configuration: the validated structure of a scenario file (DESIGN 3.1).
+"""Scenario configuration: the validated structure of a scenario file.
 
 Every struct forbids unknown fields, so a misspelt key is an error rather than a silently ignored setting.
 Field-level ranges are declared with ``msgspec.Meta`` and checked while decoding; relations between fields

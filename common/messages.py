@@ -1,4 +1,4 @@
-"""Wire messages between the stations, and the keys they travel on (DESIGN 3.4).
+"""Wire messages between the stations, and the keys they travel on.
 
 Every message is a msgspec Struct encoded as MessagePack, with a schema version, the sender's epoch and
 sequence number, and its monotonic and wall-clock timestamps in nanoseconds. The offline runtime
@@ -112,10 +112,29 @@ class Status(Message, kw_only=True):
 
 
 class EmergencyStop(Message, kw_only=True):
-    """Engage (or re-arm) the emergency stop of a pair: both stations hold their safe state meanwhile."""
+    """Engage (or re-arm) the emergency stop of a pair: both stations hold their safe state meanwhile.
+
+    It is sent as the payload of a query on :data:`EMERGENCY_STOP`; every station that receives it
+    answers with an :class:`EmergencyStopAck`, and passes it on to its peer (:func:`estop_relay_key`), whose
+    acknowledgement it forwards, so that a command that reaches one station reaches both.
+    """
 
     engaged: bool
     reason: str = ""
+
+
+class EmergencyStopAck(Message, kw_only=True):
+    """A station's answer to an emergency-stop command: who it is, and its state once the command holds.
+
+    ``command_epoch`` and ``command_seq`` are those of the command answered; ``engaged`` is the
+    emergency stop as the station holds it now, ``state`` its state after its next tick.
+    """
+
+    station: str
+    state: str
+    engaged: bool
+    command_epoch: int
+    command_seq: int
 
 
 class ClockPing(Message, kw_only=True):
@@ -158,6 +177,22 @@ SLAVE_STATUS = "slave/status"
 EMERGENCY_STOP = "estop"
 LINK_MASTER_TO_SLAVE = "link/master_to_slave"
 LINK_SLAVE_TO_MASTER = "link/slave_to_master"
+
+
+def estop_relay_key(station: str) -> str:
+    """The stream name on which a station takes an emergency-stop command passed on by its peer.
+
+    Parameters
+    ----------
+    station : str
+        ``"master"`` or ``"slave"``: the station that answers there.
+
+    Returns
+    -------
+    str
+        ``<station>/estop/relay``.
+    """
+    return f"{station}/estop/relay"
 
 
 def clock_key(station: str, half: str) -> str:

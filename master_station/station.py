@@ -21,9 +21,11 @@ from runtime.transport import StreamClass
 class MasterStation(Station):
     """The master's real-time loop around its tick protocol."""
 
+    protocol: MasterProtocol
+
     def __init__(self, options: StationOptions, scenario: Scenario, session: zenoh.Session) -> None:
-        super().__init__("master", "slave", options, scenario, session)
-        self.protocol = MasterProtocol(scenario, self.stamp)
+        super().__init__("master", "slave", options, scenario, session,
+                         lambda stamp: MasterProtocol(scenario, stamp))
         self.feedback = self.input_stream(SLAVE_FEEDBACK, SlaveFeedback)
 
     def tick(self) -> None:

@@ -25,10 +25,8 @@ import zenoh
 
 from common.config import Scenario
 from common.messages import (
-    EMERGENCY_STOP,
     ClockPing,
     ClockPong,
-    EmergencyStop,
     Message,
     Status,
     clock_key,
@@ -39,6 +37,7 @@ from common.scenario_file import ConfigError, load_scenario
 from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
 from runtime.bad_input import bad_input
 from runtime.clock_sync import ClockSync
+from runtime.emergency_stop import EmergencyStopResponder
 from runtime.latest_input import LatestInput
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
@@ -195,17 +194,15 @@ class Station:
         The validated scenario.
     session : zenoh.Session
         The open session.
-
-    Attributes
-    ----------
-    protocol : TickProtocol
-        The station's tick protocol, which the subclass builds with :meth:`stamp`.
+    make_protocol : callable
+        Builds the station's tick protocol, given :meth:`stamp` to stamp its messages with.
     """
 
     protocol: TickProtocol
 
     def __init__(
-        self, name: str, peer: str, options: StationOptions, scenario: Scenario, session: zenoh.Session
+        self, name: str, peer: str, options: StationOptions, scenario: Scenario, session: zenoh.Session,
+        make_protocol: Callable[[Callable[[str], dict[str, int]]], TickProtocol],
     ) -> None:
         self.name, self.peer = name, peer
         self.options, self.scenario, self.session = options, scenario, session
@@ -213,7 +210,6 @@ class Station:
         self.epoch = int.from_bytes(os.urandom(8), "big") >> 1
         self._offset_ns = round(options.clock_offset_ms * 1e6)
         self.clock = ClockSync()
-        self.estop_engaged = False
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
@@ -225,14 +221,17 @@ class Station:
         self._stale_ns = round(safety.stale_ms * 1e6)
         self._pong_decoder = WireDecoder(ClockPong)
         self._ping_decoder = WireDecoder(ClockPing)
-        self._estop_decoder = WireDecoder(EmergencyStop)
         #: Rejections on the clock and emergency-stop keys (the control streams count their own).
         self._side_rejected: Counter[str] = Counter()
         #: t1 of the pings still awaiting their pong (the last few only: a lost pong is forgotten).
         self._pings_sent: set[int] = set()
         if options.clock_step_ms:
             signal.signal(signal.SIGUSR1, self._step_clock)
-        self.subscribe(EMERGENCY_STOP, self._on_estop)
+        # Before anything that answers the network: a command may come in at once.
+        self.protocol = make_protocol(self.stamp)
+        self._estop = EmergencyStopResponder(
+            session, self.pair, name, peer, lambda: self.state, self.stamp,
+            lambda stream, ack: self.send(stream, ack, StreamClass.BULK), self.log)
         self.subscribe(clock_key(peer, "ping"), self._on_ping)
         self.subscribe(clock_key(peer, "pong"), self._on_pong)
 
@@ -396,15 +395,6 @@ class Station:
             self.log(f"the {self.peer}'s clock and ours disagree by a step: offset now "
                      f"{estimate.peer_ahead_ns / 1e6:+.3f} ms", warning=True)
 
-    def _on_estop(self, payload: bytes, arrival_ns: int) -> None:
-        command = self._estop_decoder.decode(payload)
-        if isinstance(command, str):
-            self._side_rejected[command] += 1
-        elif command.engaged != self.estop_engaged:
-            self.estop_engaged = command.engaged
-            self.log(f"emergency stop {'ENGAGED' if command.engaged else 're-armed'}"
-                     + (f": {command.reason}" if command.reason else ""))
-
     # -- states and logging ------------------------------------------------------------------------
 
     def log(self, text: str, warning: bool = False) -> None:
@@ -424,6 +414,11 @@ class Station:
     def state(self) -> str:
         """The station's safety state, as its tick protocol has it."""
         return self.protocol.safety.state
+
+    @property
+    def estop_engaged(self) -> bool:
+        """Whether the emergency stop is engaged."""
+        return self._estop.engaged
 
     def report_changes(self) -> None:
         """Log the tick protocol's state changes and remember them for Status."""
@@ -445,7 +440,7 @@ class Station:
         rejected = {reason: 0 for reason in REJECTIONS}
         latencies: list[int] = []
         accepted = 0
-        for reason, count in self._side_rejected.items():
+        for reason, count in (self._side_rejected + self._estop.rejected).items():
             rejected[reason] += count
         for stream in self.inputs:
             accepted += stream.accepted
@@ -513,6 +508,7 @@ class Station:
         # Give zenoh a moment to send what was just published before the session closes.
         time.sleep(LINGER_S)
         self.stopping = True
+        self._estop.close()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 from common.config import Scenario
 from common.controller import ControlLaw, control_law
-from common.exact_flow import DEFAULT_LEVELS, ModalFlow
+from common.exact_flow import DEFAULT_LEVELS
 from common.plant import LinearControl
-from slave_station.drive import ForceLaw, IdealDrive
+from slave_station.drive import Drive, ForceLaw, IdealDrive
 
 #: The mode of the safe state's hold (no law uses it).
 SAFE_HOLD = 0
@@ -71,7 +71,7 @@ class SlaveCore:
         hold = hold_control(controller.K1, safety.hold_damping(controller.K1, controller.mass_range_kg[1]),
                             law_states)
         laws[SAFE_HOLD] = ForceLaw(hold, min(hold_limit, actuator or hold_limit))
-        self.drive = IdealDrive(scenario, laws, levels)
+        self.drive: Drive = IdealDrive(scenario, laws, levels)
         self.registers: tuple[float, ...] = (0.0,) * len(self.law.registers)
         self.tick = 0
 
@@ -93,11 +93,6 @@ class SlaveCore:
         if not safe:
             self.registers = self.law.update(tick, before, self.drive.state, self.registers)
         self.tick = tick + 1
-
-    @property
-    def flow(self) -> ModalFlow:
-        """The exact integrator; its inputs are :data:`common.plant.SLAVE_INPUTS`."""
-        return self.drive.flow
 
     @property
     def state(self) -> tuple[float, float]:

@@ -1,10 +1,11 @@
 """The slave robot as its controller drives it: one tick of the robot and its environment under a force law.
 
-A drive takes, for each tick, the force law in force (a mode of the control law, or the safe state's hold)
-and the master sample, and advances the robot to the next tick boundary. :class:`IdealDrive` closes the
-law around the robot in continuous time, exactly, as the paper's analysis does: it is the simulated robot
-of a drive whose control loop is infinitely fast. Its state is the slave loop's X = (x_S, v_S, c), c the
-law's own states; it also simulates the environment (:mod:`common.plant`), so it knows the true F_E.
+A drive (:class:`Drive`) takes, for each tick, the force law in force (a mode of the control law, or the
+safe state's hold) and the master sample, and advances the robot to the next tick boundary.
+:class:`IdealDrive` closes the law around the robot in continuous time, exactly, as the paper's analysis
+does: it is the simulated robot of a drive whose control loop is infinitely fast. Its state is the slave
+loop's X = (x_S, v_S, c), c the law's own states; it also simulates the environment (:mod:`common.plant`),
+so it knows the true F_E.
 
 Within a tick the master sample (x_M, v_M) is extrapolated as ``x_M + v_M (t - t_k)``, v_M held: the PD
 law then sees a position that moves with the master instead of a staircase.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 from common.config import Scenario
 from common.exact_flow import (
@@ -33,6 +35,20 @@ from common.signals import environment_time_signal, environment_walls
 #: The exact integrator's input channels, :data:`common.plant.SLAVE_INPUTS` with their kinds: x_M moves
 #: linearly over the tick, v_M is held, F_t is fitted by a cubic, and the constant channel is constant.
 SLAVE_CHANNELS = tuple(zip(SLAVE_INPUTS, (AFFINE, CONSTANT, CUBIC, CONSTANT), strict=True))
+
+
+class Drive(Protocol):
+    """What the slave core asks of its robot: run a tick under a force law; the state; the true F_E."""
+
+    state: tuple[float, ...]
+
+    def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
+        """Advance one tick under the force law of ``mode``, tracking the master sample."""
+        ...
+
+    def environment_force_N(self, tick: int) -> float:
+        """The true F_E at boundary ``tick`` (ground truth)."""
+        ...
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,11 @@ from slave_station.protocol import SlaveProtocol
 class SlaveStation(Station):
     """The slave's real-time loop around its tick protocol."""
 
+    protocol: SlaveProtocol
+
     def __init__(self, options: StationOptions, scenario: Scenario, session: zenoh.Session) -> None:
-        super().__init__("slave", "master", options, scenario, session)
-        self.protocol = SlaveProtocol(scenario, self.stamp)
+        super().__init__("slave", "master", options, scenario, session,
+                         lambda stamp: SlaveProtocol(scenario, stamp))
         self.master = self.input_stream(MASTER_STATE, MasterState)
 
     def tick(self) -> None:

@@ -56,6 +56,7 @@ from common.messages import (
     SlaveTruth,
     Status,
     clock_key,
+    estop_relay_key,
     key,
 )
 from common.scenario_file import load_scenario
@@ -756,7 +757,9 @@ def station_keys(role: str) -> dict[str, type[Message]]:
 def test_the_stand_in_session_sees_every_subscription_of_a_station() -> None:
     for role in ("slave", "master"):
         _, session = station(role)
-        assert set(session.callbacks) == {key(PAIR, name) for name in station_keys(role)}
+        assert set(session.callbacks) | set(session.queryables) == {
+            *(key(PAIR, name) for name in station_keys(role)), key(PAIR, estop_relay_key(role))}
+        assert set(session.queryables) == {key(PAIR, EMERGENCY_STOP), key(PAIR, estop_relay_key(role))}
 
 
 def _status_of(role: str, session: StandInSession, live: typing.Any) -> Status:
@@ -779,13 +782,20 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
     for _ in range(count):
         name = fuzz.rng.choice(sorted(keys))
         kind = keys[name]
-        payload = hostile(kind, fuzz.rng.choice(CATEGORIES), fuzz).payload
+        case = hostile(kind, fuzz.rng.choice(CATEGORIES), fuzz)
+        payload = case.payload
         decoded = decoder(kind).decode(payload)
+        # Nesting near the recursion limit decodes or not with the depth of the stack it is decoded on,
+        # which here and on the station's callback differ by a few frames.
+        depth_dependent = case.label.startswith("nested")
         if kind is ClockPong and not isinstance(decoded, str) and decoded.origin == role:
             # A forged answer to this station's own pings: see the xfail test below; not sent here.
             continue
         engaged, estimate, sent = live.estop_engaged, live.clock.estimate, len(session.sent)
-        session.deliver(key(PAIR, name), payload)  # zenoh's thread: must never raise
+        if kind is EmergencyStop:  # a command is a query
+            session.query(key(PAIR, name), payload)  # zenoh's thread: must never raise
+        else:
+            session.deliver(key(PAIR, name), payload)
         replies = session.sent[sent:]
         if name == control:
             offered += 1
@@ -794,21 +804,25 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
             assert live.estop_engaged == (engaged if isinstance(decoded, str) else decoded.engaged)
         elif kind is ClockPing:
             # A ping that decodes is answered with exactly one pong that echoes it; nothing else is.
-            if isinstance(decoded, str):
+            if depth_dependent and not replies:
+                pass  # too deep for the station's callback, a few frames deeper than this test
+            elif isinstance(decoded, str) and not depth_dependent:
                 assert replies == []
             else:
+                ping = decoded if not isinstance(decoded, str) else ClockPing(**case.original)
                 [(reply_key, reply)] = replies
                 pong = msgspec.msgpack.decode(reply, type=ClockPong)
                 assert reply_key == key(PAIR, clock_key(role, "pong"))
-                assert (pong.origin, pong.ping_mono_ns) == (decoded.origin, decoded.mono_ns)
+                assert (pong.origin, pong.ping_mono_ns) == (ping.origin, ping.mono_ns)
         else:
             assert live.clock.estimate is estimate and replies == []
     assert stream.accepted + sum(stream.rejected.values()) == offered
     # Status shows every one of those counts, by reason, with those of the clock and e-stop keys.
     status = _status_of(role, session, live)
     assert status.accepted == stream.accepted
-    assert status.rejected == {reason: stream.rejected[reason] + live._side_rejected[reason]
-                               for reason in REJECTIONS}
+    assert status.rejected == {
+        reason: stream.rejected[reason] + live._side_rejected[reason] + live._estop.rejected[reason]
+        for reason in REJECTIONS}
 
 
 def test_a_forged_pong_neither_poisons_the_clock_nor_crashes_the_station() -> None:
@@ -828,5 +842,8 @@ def test_a_forged_pong_neither_poisons_the_clock_nor_crashes_the_station() -> No
 def test_rejections_on_the_clock_and_emergency_stop_keys_are_shown_in_status(name: str) -> None:
     live, session = station("slave")
     before = _status_of("slave", session, live).rejected[MALFORMED]
-    session.deliver(key(PAIR, name), b"\x00garbage")
+    if name == EMERGENCY_STOP:
+        session.query(key(PAIR, name), b"\x00garbage")
+    else:
+        session.deliver(key(PAIR, name), b"\x00garbage")
     assert _status_of("slave", session, live).rejected[MALFORMED] == before + 1

@@ -14,16 +14,12 @@ import socket
 import subprocess
 import sys
 import threading
-import uuid
 from pathlib import Path
 
 import pytest
-import zenoh
 
-from common.messages import EMERGENCY_STOP, EmergencyStop, key
-from common.wire import WireDecoder
 from runtime import estop, router, secure_profile
-from runtime.transport import add_zenoh_arguments, free_loopback_port, peer_config, zenoh_config
+from runtime.transport import add_zenoh_arguments, free_loopback_port, zenoh_config
 from tests.conftest import PAPER, ROOT
 
 # runtime.pair and runtime.transport's endpoint check are imported by the tests that use them, so that
@@ -240,20 +236,6 @@ def test_the_estop_that_reaches_no_one_says_so_and_fails() -> None:
     assert code == 1, err
     assert "could not reach any zenoh peer or router" in err and "NOT sent" in err, err
     assert "Traceback" not in err
-
-
-def test_the_estop_that_reaches_a_station_sends_and_succeeds() -> None:
-    pair, port = f"args-{uuid.uuid4().hex[:6]}", free_loopback_port()
-    decoder, received = WireDecoder(EmergencyStop), []
-    with zenoh.open(peer_config(listen=[f"tcp/127.0.0.1:{port}"])) as session:
-        def on_sample(sample: zenoh.Sample) -> None:
-            received.append(decoder.decode(sample.payload.to_bytes()))
-
-        subscriber = session.declare_subscriber(key(pair, EMERGENCY_STOP), on_sample)
-        code, err = run_command("runtime.estop", "engage", "--pair", pair, "-e", f"tcp/127.0.0.1:{port}")
-        subscriber.undeclare()
-    assert code == 0 and f"engage sent to pair {pair}" in err, err
-    assert received and all(isinstance(m, EmergencyStop) and m.engaged for m in received), received
 
 
 def test_the_estop_timeout_is_checked(capsys) -> None:

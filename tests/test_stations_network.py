@@ -67,27 +67,80 @@ def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
     assert status.rejected["stale"] == 0 and status.rejected["from_future"] == 0
 
 
-def test_emergency_stop_holds_both_until_rearmed(processes) -> None:
+def _estop(action: str, pair: str, *flags: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    command = [*prefix, sys.executable, "-m", "runtime.estop", action, "--pair", pair, *flags]
+    return subprocess.run(command, capture_output=True, text=True, timeout=60, check=False)
+
+
+def _both(state: str):
+    def check(sink) -> bool:
+        m, sl = sink.latest_status("master"), sink.latest_status("slave")
+        return bool(m and sl and m.state == state and sl.state == state)
+    return check
+
+
+def test_emergency_stop_through_the_slave_holds_both_until_rearmed(processes) -> None:
+    # The README's two-host setup on loopback: the master connects to the listening slave, and the e-stop
+    # reaches the slave only; the slave passes the command on, and both acknowledge it.
     pair = f"estop-{uuid.uuid4().hex[:6]}"
     slave_port, master_port, sink_port = free_port(), free_port(), free_port()
     with collector(pair, sink_port) as sink:
         processes.start("slave", "slave_station.station", *station_args(PAPER, pair, slave_port, [sink_port]))
         processes.start("master", "master_station.station",
                         *station_args(PAPER, pair, master_port, [slave_port, sink_port]))
-
-        def both(state: str):
-            def check(s) -> bool:
-                m, sl = s.latest_status("master"), s.latest_status("slave")
-                return bool(m and sl and m.state == state and sl.state == state)
-            return check
-
-        sink.wait_for(both("running"), 30, "both running")
-        estop = ["-e", f"tcp/127.0.0.1:{slave_port}", "-e", f"tcp/127.0.0.1:{master_port}", "--pair", pair]
-        assert subprocess.run([sys.executable, "-m", "runtime.estop", "engage", *estop],
-                              capture_output=True, timeout=60, check=False).returncode == 0
-        sink.wait_for(both("estop"), 10, "both in the emergency stop")
+        sink.wait_for(_both("running"), 30, "both running")
+        engaged = _estop("engage", pair, "-e", f"tcp/127.0.0.1:{slave_port}", "--reason", "test")
+        assert engaged.returncode == 0, engaged.stderr
+        assert "acknowledged by master" in engaged.stderr and "now estop) and slave" in engaged.stderr, \
+            engaged.stderr
+        sink.wait_for(_both("estop"), 10, "both in the emergency stop")
         time.sleep(0.5)
         assert sink.latest_status("slave").state == "estop", "the stop must hold until re-armed"
-        assert subprocess.run([sys.executable, "-m", "runtime.estop", "rearm", *estop],
-                              capture_output=True, timeout=60, check=False).returncode == 0
-        sink.wait_for(both("running"), 10, "both running again")
+        wrong = _estop("engage", "lab2", "-e", f"tcp/127.0.0.1:{slave_port}", "--timeout", "1")
+        assert wrong.returncode == 1 and "no station of pair lab2" in wrong.stderr, wrong.stderr
+        rearmed = _estop("rearm", pair, "-e", f"tcp/127.0.0.1:{slave_port}")
+        assert rearmed.returncode == 0, rearmed.stderr
+        sink.wait_for(_both("running"), 10, "both running again")
+
+
+def test_emergency_stop_through_a_router_reaches_both(processes) -> None:
+    pair = f"estop-{uuid.uuid4().hex[:6]}"
+    router_port = free_port()
+    router = ["--mode", "client", "-e", f"tcp/127.0.0.1:{router_port}"]
+    processes.start("router", "runtime.router", "-l", f"tcp/127.0.0.1:{router_port}")
+    common = ["--config", str(PAPER), "--pair", pair, "--quiet", *router]
+    processes.start("slave", "slave_station.station", *common)
+    processes.start("master", "master_station.station", *common)
+    deadline = time.monotonic() + 30
+    while True:  # the stations need a moment to start and meet through the router
+        engaged = _estop("engage", pair, *router, "--timeout", "2")
+        if engaged.returncode == 0 or time.monotonic() > deadline:
+            break
+    assert engaged.returncode == 0, engaged.stderr
+    assert "acknowledged by master" in engaged.stderr and "and slave" in engaged.stderr, engaged.stderr
+
+
+def test_emergency_stop_across_two_network_namespaces_reaches_both(processes) -> None:
+    reason = netns_unavailable()
+    if reason:
+        pytest.skip(reason)
+    with two_hosts(214) as hosts:
+        try:
+            pair = "netns-estop"
+            common = ["--config", str(PAPER), "--pair", pair, "--quiet"]
+            slave_endpoint = f"tcp/{hosts.addr_a}:7447"
+            processes.start("slave", "slave_station.station", *common, "-l", slave_endpoint,
+                            prefix=hosts.prefix_a)
+            processes.start("master", "master_station.station", *common, "-e", slave_endpoint,
+                            prefix=hosts.prefix_b)
+            deadline = time.monotonic() + 30
+            while True:  # until both stations run and answer; from the master's host, through the slave
+                engaged = _estop("engage", pair, "-e", slave_endpoint, "--timeout", "2",
+                                 prefix=hosts.prefix_b)
+                if engaged.returncode == 0 or time.monotonic() > deadline:
+                    break
+            assert engaged.returncode == 0, engaged.stderr
+            assert "now estop) and slave" in engaged.stderr and "now estop) of pair" in engaged.stderr, \
+                engaged.stderr
+        finally:
+            processes.stop_all()

@@ -335,10 +335,6 @@ def certify(
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _g(value: float | None, digits: int = 4) -> str:
-    return "n/a" if value is None else f"{value:.{digits}g}"
-
-
 def _decay_time(rho: float, period_s: float) -> str:
     """How fast the slowest mode decays (or grows), in words."""
     if rho <= 0:
