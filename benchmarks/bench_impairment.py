@@ -1,4 +1,4 @@
-"""Per-message cost of the link-impairment model (issue 4), for a 1 kHz real-time emulator.
+"""Per-message cost of the link-impairment model, for a 1 kHz real-time emulator.
 
 Prints, for this machine and this run, the cost of one ``send`` plus one ``deliver`` (messages 1 ms apart,
 delivered as they fall due) for:
@@ -22,7 +22,7 @@ from collections import deque
 
 from common.config import GilbertElliott, LinkChange, LinkDirection
 from common.messages import MasterState
-from scenarios.impairment import ImpairedLink
+from scenarios.link.impairment import ImpairedLink
 
 PERIOD_NS = 1_000_000
 

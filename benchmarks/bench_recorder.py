@@ -1,18 +1,18 @@
 """The recorder's speed: the rate it sustains with zero loss, and its CPU share, with both stations at 1 kHz.
 
-1. A bare :class:`scenarios.recording.McapSink` write loop in this process (the messages of an offline
+1. A bare :class:`scenarios.recording.sink.McapSink` write loop in this process (the messages of an offline
    run of the paper example: master states, feedback, truth and link decisions): messages per second
    and microseconds per message, one ``write`` at a time and in batches of :data:`BATCH` through
    ``write_many`` (what the recorder's main thread does), the ceiling of what the recorder can write.
-2. The recorder process (``python -m scenarios.recorder``) with the two station processes at 1 kHz on
-   loopback (three 1 kHz streams plus status and clock pings, about 3 kHz): over ``--seconds`` of
+2. The recorder process (``python -m scenarios.recording.recorder``) with the two station processes at
+   1 kHz on loopback (three 1 kHz streams plus status and clock pings, about 3 kHz): over ``--seconds`` of
    steady operation, the messages it recorded per second, the gaps in the sequence numbers of the
    three 1 kHz streams (the loss), and its CPU time (user + system, from ``/proc/<pid>/stat``) as a
    share of one core. Target: below 20 % of one core.
 3. In the same window, two bare zenoh subscriber processes connected to the same stations, whose
    callbacks only read the key, the payload and the clock: the CPU share that receiving the same samples
    costs in Python before any decoding or writing. One receives as the recorder does (zenoh-python's
-   callback thread, :data:`scenarios.recorder.INDIRECT`), the floor under the recorder's figure; the
+   callback thread, :data:`scenarios.recording.recorder.INDIRECT`), the floor under the recorder's figure; the
    other has zenoh's network thread call the callback directly, for comparison.
 
 The stations publish their control streams with congestion control DROP, by design; on a loaded 2-vCPU
@@ -42,8 +42,9 @@ from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SLAVE_TRUTH
 from common.scenario_file import load_scenario
 from runtime.transport import free_loopback_port
 from scenarios.offline import run_offline
-from scenarios.recorder import INDIRECT
-from scenarios.recording import McapSink, RecordingScan
+from scenarios.recording.reader import RecordingScan
+from scenarios.recording.recorder import INDIRECT
+from scenarios.recording.sink import McapSink
 from tests.stations import Processes, station_args
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
@@ -120,8 +121,9 @@ def recorder_run(folder: Path, seconds: float, drop: bool) -> dict[str, float]:
     extra = () if drop else ("-c", str(zenoh_file))
     processes = Processes()
     try:
-        recorder = processes.start("recorder", "scenarios.recorder", "--pair", pair, "--out", str(recording),
-                                   "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{record_port}")
+        recorder = processes.start("recorder", "scenarios.recording.recorder", "--pair", pair,
+                                   "--out", str(recording), "--config", str(PAPER),
+                                   "-l", f"tcp/127.0.0.1:{record_port}")
         bares = {indirect: subprocess.Popen([sys.executable, "-c", BARE_SUBSCRIBER % (port, pair, indirect)],
                                             stdout=subprocess.PIPE, text=True)
                  for indirect, port in bare_ports.items()}

@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from common.scenario_file import load_scenario
-from scenarios.fault_evidence import STATIONS, gather
+from scenarios.faults.evidence import STATIONS, gather
 from scenarios.realtime import run_realtime
-from scenarios.recording import read_recording
-from scenarios.recording_commands import recording_summary
+from scenarios.recording.commands import recording_summary
+from scenarios.recording.reader import read_recording
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
 #: How often the processes' memory is sampled.

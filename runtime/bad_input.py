@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-EXIT_BAD_INPUT = 2
+from runtime.exit_codes import EXIT_BAD_INPUT
 
 
 def help_from_docstring(docstring: str) -> tuple[str, str]:

@@ -5,7 +5,7 @@ the stations import numpy, scipy, zenoh and the rest for about half a second. A 
 before a command has set up its own handling, printed a KeyboardInterrupt traceback. Here the command's
 module is imported inside the entry point, and an interrupt that reaches this level ends the command
 with one line and exit status 130, like every command's own handling of Ctrl-C. This module imports
-nothing heavy itself (:mod:`runtime.signals` is the standard library's).
+nothing heavy itself (:mod:`runtime.exit_codes` is constants only).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-from runtime.signals import EXIT_INTERRUPTED
+from runtime.exit_codes import EXIT_INTERRUPTED
 
 
 def run_command(module: str, prog: str) -> int:

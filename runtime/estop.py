@@ -18,6 +18,7 @@ from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.scenario_file import ConfigError
 from common.wire import encode
 from runtime.bad_input import bad_input, help_from_docstring
+from runtime.exit_codes import EXIT_FAILED, EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.transport import (
     StreamClass,
@@ -33,7 +34,6 @@ REPEATS, SPACING_S = 10, 0.05
 DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S = 2.0, 60.0
 #: How often the session's connections are looked at while waiting.
 POLL_S = 0.02
-EXIT_SENT, EXIT_UNREACHED = 0, 1
 
 
 def wait_for_connection(session: zenoh.Session, timeout_s: float) -> int:
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             where = ", ".join(args.connect) or "the configured endpoints"
             print(f"teleop-estop: error: could not reach any zenoh peer or router ({where}) within "
                   f"{args.timeout:g} s: the {args.action} was NOT sent to pair {args.pair}", file=sys.stderr)
-            return EXIT_UNREACHED
+            return EXIT_FAILED
         publisher = declare_publisher(session, key(args.pair, EMERGENCY_STOP), StreamClass.SAFETY)
         for seq in range(REPEATS):
             now = time.monotonic_ns()
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(SPACING_S)
     print(f"teleop-estop: {args.action} sent to pair {args.pair} ({connected} zenoh "
           f"{'peer or router' if connected == 1 else 'peers or routers'} connected)", file=sys.stderr)
-    return EXIT_SENT
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import sys
 
 from common.scenario_file import ConfigError
 from runtime.bad_input import bad_input, help_from_docstring
+from runtime.exit_codes import EXIT_OK
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
 
@@ -44,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"teleop-router: routing on {', '.join(args.listen) or 'the configured endpoints'}",
               file=sys.stderr, flush=True)
         stop.wait()
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

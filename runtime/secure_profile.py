@@ -66,6 +66,7 @@ from common.messages import (
 )
 from runtime.bad_input import bad_input
 from runtime.endpoint import parse_host_port
+from runtime.exit_codes import EXIT_OK
 from runtime.pair import PAIR_HELP, PairIdError, pair_id
 
 ROLES = ("master", "slave", "estop", "recorder")
@@ -93,7 +94,6 @@ _HOST_NAME = re.compile(rf"{_LABEL}(?:\.{_LABEL})*\.?")
 _SECRET_MODE = 0o600
 _PUBLIC_MODE = 0o644
 
-EXIT_OK = 0
 PROG = "teleop-secure-profile"
 #: Longest validity of test certificates: ten years, far beyond any trial (and X.509's year 9999).
 MAX_TEST_DAYS = 3650.0
@@ -827,7 +827,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  slave host:   teleop-slave  --config SCENARIO --pair {args.pair} -c {on_host('slave')}")
     print(f"  master host:  teleop-master --config SCENARIO --pair {args.pair} -c {on_host('master')}")
     print(f"  e-stop:       teleop-estop engage --pair {args.pair} -c {on_host('estop')}")
-    print(f"  recorder:     python -m scenarios.recorder --pair {args.pair} --config SCENARIO "
+    print(f"  recorder:     python -m scenarios.recording.recorder --pair {args.pair} --config SCENARIO "
           f"--out FILE.mcap -c {on_host('recorder')}")
     if not topology.master_endpoint:
         print("  (the master does not listen: the e-stop and the recorder reach the slave only)")

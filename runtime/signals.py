@@ -10,9 +10,6 @@ import threading
 from collections.abc import Iterator
 from types import FrameType
 
-#: Every command's exit status after Ctrl-C (128 + SIGINT, as a shell reports a death by it).
-EXIT_INTERRUPTED = 130
-
 
 def stop_on_signals() -> threading.Event:
     """An event that SIGINT and SIGTERM set, for a process whose main thread waits on it.

@@ -37,6 +37,7 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
 from runtime.bad_input import bad_input
+from runtime.exit_codes import EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import (
@@ -60,8 +61,6 @@ LINGER_S = 0.1
 TRANSITIONS_KEPT = 8
 #: Slack on the largest sequence step a live stream may take, for tick-rate rounding and bursts.
 SEQ_JUMP_SLACK = 16
-
-EXIT_OK = 0
 
 #: How long before each deadline a station spins by default (a sleeping thread wakes ~90 us late).
 DEFAULT_SPIN_US = 150.0

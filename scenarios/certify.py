@@ -52,11 +52,11 @@ from common.paper_certificate import Theorem1Result, Theorem2Result, theorem1, t
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
 from runtime.bad_input import bad_input
-from runtime.signals import EXIT_INTERRUPTED
-from scenarios.summary import summarize
-
-PROG = "teleop-scenario certify"
-EXIT_CERTIFIED, EXIT_NOT_CERTIFIED = 0, 1
+from runtime.exit_codes import EXIT_FAILED as EXIT_NOT_CERTIFIED
+from runtime.exit_codes import EXIT_INTERRUPTED
+from runtime.exit_codes import EXIT_OK as EXIT_CERTIFIED
+from scenarios.prog import CERTIFY_PROG as PROG
+from scenarios.report.summary import summarize
 
 #: Most initial masses of the sharper analysis: its whole budget of masses (``DEFAULT_MAX_POINTS``), so a
 #: larger grid would leave none for the refinement. Each mass costs about 16 ms and 60 kB per variant

@@ -34,9 +34,9 @@ from common.messages import (
     key,
 )
 from master_station.core import MasterCore
-from scenarios.link import link_from_config
-from scenarios.sink import MessageSink
-from scenarios.trace import Trace, TraceBuilder
+from scenarios.link.model import link_from_config
+from scenarios.recording.sink import MessageSink
+from scenarios.report.trace import Trace, TraceBuilder
 from slave_station.core import SlaveCore
 
 #: How often (in ticks) the progress callback is called.

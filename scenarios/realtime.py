@@ -3,7 +3,7 @@
 It starts, as separate processes and in this order, the recorder, the link emulator, the slave and the
 master, on ports it chooses; waits until each is ready; lets the stations run for ``duration_s`` of
 operation; then stops the emulator and the recorder, which finishes the recording. The summary and the
-report are computed from the recording alone (:mod:`scenarios.recording`).
+report are computed from the recording alone (:mod:`scenarios.recording.reader`).
 
 If a process dies or fails to start, the others are stopped, the recording is kept, and the runner says
 which process it was and why (its exit code and the end of its log); the run then counts as failed.
@@ -349,10 +349,10 @@ def run_realtime(
         # The recorder and the emulator start together; the stations only once both are ready, so that
         # the recording misses nothing and the stations' first connection attempt succeeds.
         run.ready([
-            run.spawn("recorder", "scenarios.recorder",
+            run.spawn("recorder", "scenarios.recording.recorder",
                       [*common, "--mode", "realtime", "--out", str(recording), "-l", _endpoint(record_port)],
                       wait_ready=True),
-            run.spawn("link emulator", "scenarios.link_emulator",
+            run.spawn("link emulator", "scenarios.link.emulator",
                       [*common, "--master-side", _endpoint(master_port),
                        "--slave-side", _endpoint(slave_port), "--record", _endpoint(record_port)],
                       wait_ready=True),

@@ -30,10 +30,14 @@ from typing import Any
 
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
+from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from scenarios.prog import PROG
 from scenarios.progress import Progress
-from scenarios.summary import PARTIAL_SUFFIX, write_summary
+from scenarios.realtime import run_realtime
+from scenarios.recording.commands import realtime_run_summary
+from scenarios.recording.reader import RecordingError
+from scenarios.report.summary import PARTIAL_SUFFIX, summarize, write_summary
 
-PROG = "teleop-scenario"
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
     "stable", "completed", "diverged_at_s", "tracking_rmse_m", "tracking_max_abs_m",
@@ -165,9 +169,10 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the sweep's own process:
     workers ignore SIGINT), writing no summary for it.
     """
+    # Imported in the worker only: the parent of an offline sweep, and a real-time one, need neither the
+    # simulator nor the linear algebra, which take a while to import.
     from common.loop_analysis import single_threaded_blas
     from scenarios.offline import run_offline
-    from scenarios.summary import summarize
 
     try:
         scenario = load_scenario(path, overrides)
@@ -189,10 +194,6 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
 
 def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     """One real-time run (as ``run --mode realtime``): its summary, with the failure if one process failed."""
-    from scenarios.realtime import run_realtime
-    from scenarios.recording import RecordingError
-    from scenarios.recording_commands import realtime_run_summary
-
     try:
         scenario = load_scenario(path, overrides)
     except ConfigError as error:
@@ -340,7 +341,7 @@ def run_sweep(
     rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
     _write_table(out, swept, rows)
     if len(swept) == 2:
-        from scenarios.sweep_plot import write_heatmaps
+        from scenarios.report.sweep_plot import write_heatmaps  # matplotlib: only a two-key sweep draws
 
         write_heatmaps(rows, swept, out / "sweep.png")
     return rows
@@ -385,16 +386,16 @@ def command_sweep(args: argparse.Namespace) -> int:
         interrupted (sweep.csv is written all the same).
     """
     if args.jobs < 1:
-        return bad_input("teleop-scenario", f"--jobs must be at least 1, not {args.jobs}")
+        return bad_input(PROG, f"--jobs must be at least 1, not {args.jobs}")
     try:
         swept, runs = grid(args.set)
         load_scenario(args.file)
     except (ValueError, ConfigError) as error:
-        return bad_input("teleop-scenario", str(error))
+        return bad_input(PROG, str(error))
     out = Path(args.out)
     problem = _check_out(out)
     if problem:
-        return bad_input("teleop-scenario", problem)
+        return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
                         enabled=not args.quiet)
     run_one = _run_one_realtime if args.mode == "realtime" else _run_one
@@ -403,15 +404,15 @@ def command_sweep(args: argparse.Namespace) -> int:
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
-        print(f"teleop-scenario: interrupted; wrote {out / 'sweep.csv'} with the "
+        print(f"{PROG}: interrupted; wrote {out / 'sweep.csv'} with the "
               f"{len(interrupted.rows) - stopped} of {len(interrupted.rows)} runs that finished, the other "
               f"{stopped} marked interrupted" + (" (no sweep.png)" if len(swept) == 2 else "")
               + f"; each run's files are in {out / 'runs'}", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:  # outside the runs: before the first, or while sweep.png is drawn
         progress.finish()
-        print(f"teleop-scenario: interrupted; what was written so far is in {out}", file=sys.stderr)
-        return 130
+        print(f"{PROG}: interrupted; what was written so far is in {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     progress.finish()
     failed = [r for r in rows if r["error"]]
     unstable = [r for r in rows if not r["error"] and r["stable"] is not True]
@@ -422,7 +423,7 @@ def command_sweep(args: argparse.Namespace) -> int:
               + (f" and {out / 'sweep.png'}" if len(swept) == 2 else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
-    return 1 if failed or unstable else 0
+    return EXIT_FAILED if failed or unstable else EXIT_OK
 
 
 def add_sweep_parser(verbs: argparse._SubParsersAction) -> None:

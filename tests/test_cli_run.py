@@ -76,7 +76,8 @@ def test_an_unwritable_summary_is_a_clear_error_not_a_traceback(tmp_path, capsys
 
 def test_a_full_disk_while_recording_is_reported_and_keeps_what_was_written(tmp_path, capsys,
                                                                            monkeypatch) -> None:
-    from scenarios.recording import McapSink, read_recording
+    from scenarios.recording.reader import read_recording
+    from scenarios.recording.sink import McapSink
 
     written = McapSink.write
     calls = {"n": 0}
@@ -96,9 +97,9 @@ def test_a_full_disk_while_recording_is_reported_and_keeps_what_was_written(tmp_
 
 
 def test_the_report_of_a_run_with_no_samples_is_drawn(tmp_path) -> None:
-    from scenarios.report_plot import write_report
-    from scenarios.summary import summarize
-    from scenarios.trace import TraceBuilder
+    from scenarios.report.plot import write_report
+    from scenarios.report.summary import summarize
+    from scenarios.report.trace import TraceBuilder
     from tests.conftest import paper
 
     empty = TraceBuilder().trace()

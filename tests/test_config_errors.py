@@ -18,7 +18,7 @@ from common.config import Scenario, SineForce, Timing, non_finite_errors
 from common.scenario_file import ConfigError, load_scenario, parse_override, scenario_from_document
 from scenarios.cli import main
 from scenarios.offline import run_offline
-from scenarios.recording import McapSink
+from scenarios.recording.sink import McapSink
 from tests.conftest import PAPER
 
 PAPER_TEXT = PAPER.read_text()
@@ -164,7 +164,7 @@ NUMBER_CASES = [
 
 @pytest.mark.parametrize(("override", "key", "reason"), NUMBER_CASES, ids=[c[0] for c in NUMBER_CASES])
 def test_non_finite_and_unrepresentable_numbers_exit_2(tmp_path, capsys, override, key, reason) -> None:
-    # Offline and short, so that before the fix the run that used to start is quick.
+    # Offline and short, so that a run started by a number that should have been refused ends quickly.
     argv = ["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--set", override,
             "--out", str(tmp_path), "--quiet", "--no-report"]
     assert main(argv) == 2

@@ -26,18 +26,12 @@ from mcap.reader import make_reader
 
 from common.messages import LinkDecision, MasterState, SlaveTruth, Status
 from runtime.station import Station
-from scenarios.fault_evidence import STATIONS, gather
-from scenarios.faults import (
-    CASES,
-    ENTRY_SLACK_MS,
-    FLUSH_LOSS_S,
-    PROCESS_FAULT_AT_S,
-    STALL_S,
-    FaultCase,
-    judge,
-)
+from scenarios.faults.cases import CASES, PROCESS_FAULT_AT_S, STALL_S, FaultCase
+from scenarios.faults.evidence import STATIONS, gather
+from scenarios.faults.judging import ENTRY_SLACK_MS, FLUSH_LOSS_S, judge
 from scenarios.realtime import RealtimeRun, RunProcesses
-from scenarios.recording import FLUSH_INTERVAL_NS, McapSink, RecordingScan
+from scenarios.recording.reader import RecordingScan
+from scenarios.recording.sink import FLUSH_INTERVAL_NS, McapSink
 from tests.conftest import paper
 
 MS = 1_000_000

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from scenarios.faults import QUICK
+from scenarios.faults.cases import QUICK
 
 pytestmark = pytest.mark.realtime
 

@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-import scenarios.faults as faults
+import scenarios.faults.command as faults
 from scenarios.cli import build_parser, main
-from scenarios.faults import FAULT_RUN_S, QUICK, CaseResult, Check, FaultCase
+from scenarios.faults.cases import FAULT_RUN_S, QUICK, FaultCase
+from scenarios.faults.judging import CaseResult, Check
 from tests.conftest import PAPER
 
 #: The outage case's own override of one direction, as a user might also type it.

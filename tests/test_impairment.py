@@ -1,4 +1,4 @@
-"""The link-impairment model (issue 4): statistics, determinism, configuration, and the offline runtime.
+"""The link-impairment model: statistics, determinism, configuration, and the offline runtime.
 
 Statistical checks compare measured rates with the configured probability within three standard errors
 (about a 0.3 % chance of a false alarm each, for a seed drawn at random; the seeds here are fixed, so the
@@ -19,9 +19,9 @@ from scipy import stats
 from common.config import GilbertElliott, LinkChange, LinkDirection
 from common.messages import LinkDecision, MasterState, Message
 from common.scenario_file import ConfigError, load_scenario
-from scenarios.impairment import ImpairedLink
+from scenarios.link.impairment import ImpairedLink
 from scenarios.offline import run_offline
-from scenarios.summary import summarize
+from scenarios.report.summary import summarize
 from tests.conftest import PAPER, paper
 
 PERIOD_NS = 1_000_000  # messages 1 ms apart, as the stations send them at 1 kHz

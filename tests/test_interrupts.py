@@ -1,8 +1,8 @@
 """Ctrl-C, pressed twice: the runs still stop cleanly, keep their recording and write their summary.
 
 The first SIGINT stops a run; a second one that comes while it stops its processes and writes its files
-must not interrupt that (it used to raise in the middle of a ``wait`` or of building the trace, leaving
-orphan processes, an unfinished recording and no summary).
+must not interrupt that: raised in the middle of a ``wait`` or of building the trace, it would leave
+orphan processes, an unfinished recording and no summary.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from scenarios.recording import read_recording
+from scenarios.recording.reader import read_recording
 from tests.conftest import PAPER, ROOT, cli_process, wait_while_running
 
 #: The second Ctrl-C comes this long after the first: while the run is stopping (which the run's message

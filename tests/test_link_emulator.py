@@ -12,8 +12,8 @@ import threading
 from common.config import LinkDirection
 from common.messages import MASTER_STATE, MasterState
 from common.wire import encode
-from scenarios.link import link_from_config
-from scenarios.link_emulator import _Origin, _Stream
+from scenarios.link.emulator import _Origin, _Stream
+from scenarios.link.model import link_from_config
 
 MS = 1_000_000
 #: How long the publish of the first message waits to be overtaken (it is not, once the fix holds).

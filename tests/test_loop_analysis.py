@@ -18,7 +18,7 @@ from common.loop_analysis import (
     suggest_gains,
 )
 from scenarios.offline import run_offline
-from scenarios.summary import summarize
+from scenarios.report.summary import summarize
 from tests.conftest import paper
 
 #: A reference step this small keeps the operator's force (5000 N/m times the error) far from its 100 N
@@ -161,7 +161,7 @@ def test_held_is_stable_for_every_damping(mass_kg: float) -> None:
 
 
 def test_continuous_linear_boundary_at_light_mass_lies_between_5_and_6() -> None:
-    # DESIGN 2 says "about 3 N s/m"; linearised, the boundary with m = 0.1 kg (both robots) is 5 ... 6.
+    # Linearised, the boundary with m = 0.1 kg (both robots) is 5 ... 6 (the README's 5.4 N s/m).
     with single_threaded_blas():
         rho = {k2: LinearLoop(paper("controller.feedback=continuous", "plant.master_mass_kg=0.1",
                                     "plant.slave_mass_kg=0.1", f"controller.K2={k2}")).spectral_radius
@@ -170,7 +170,7 @@ def test_continuous_linear_boundary_at_light_mass_lies_between_5_and_6() -> None
 
 
 def test_paper_step_saturates_the_operator_and_diverges_where_the_linear_loop_is_stable() -> None:
-    # The "about 3" of the design notes is what the paper's 0.25 m step shows: the operator saturates at
+    # The README's "about 3" is what the paper's 0.25 m step shows: the operator saturates at
     # 100 N, its restoring action is lost, and the tick-mean spikes take over. The linear verdict does not
     # cover that (docs/stability.md says so).
     scenario = paper("controller.feedback=continuous", "plant.master_mass_kg=0.1", "plant.slave_mass_kg=0.1",
@@ -184,7 +184,7 @@ def test_paper_step_saturates_the_operator_and_diverges_where_the_linear_loop_is
 def test_the_slowest_mode_is_the_heavy_slave_creeping_after_the_master() -> None:
     # Each period the slave starts from rest (the brake stopped it), is pulled by K1 e for tau = T - T0,
     # covering K1 e tau^2 / (2 m), then coasts K1 e tau / K0 while the brake stops it again. The error
-    # therefore shrinks by 1 - K1 tau^2 / (2 m) - K1 tau / K0 per period: DESIGN 2 item 4, "heavy loads
+    # therefore shrinks by 1 - K1 tau^2 / (2 m) - K1 tau / K0 per period: the README's "heavy loads
     # track slowly". The operator-master pole (e^{-T/1 s}, H's zero at -1/s) is faster.
     scenario = paper()
     ctrl = scenario.controller

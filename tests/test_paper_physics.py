@@ -9,7 +9,7 @@ import pytest
 
 from common.config import Scenario
 from scenarios.offline import run_offline
-from scenarios.summary import summarize
+from scenarios.report.summary import summarize
 from slave_station.core import SlaveCore
 from tests.conftest import identical_masses, paper
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from scenarios.cli import main
-from scenarios.recording import RecordingScan, read_recording
+from scenarios.recording.reader import RecordingScan, read_recording
 from tests.conftest import PAPER
 
 pytestmark = pytest.mark.realtime

@@ -1,4 +1,4 @@
-"""The MCAP recording (issue 4): schemas, completeness, report = run, cut-off files, salvage, the recorder.
+"""The MCAP recording: schemas, completeness, report = run, cut-off files, salvage, the recorder.
 
 A recording must hold every message the runtime delivered to it, exactly once, with its sequence number;
 every channel's schema must be a valid JSON Schema with an object at the top (Foxglove) and every message
@@ -50,20 +50,15 @@ from common.messages import (
 )
 from common.wire import MALFORMED, WRONG_VERSION, encode
 from runtime.transport import free_loopback_port
-from scenarios import recorder as recorder_module
 from scenarios.cli import main
 from scenarios.offline import run_offline
-from scenarios.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
-from scenarios.recording import (
-    MESSAGE_TYPES,
-    SEQUENCE_MODULUS,
-    McapSink,
-    RecordingScan,
-    json_schema,
-    read_recording,
-    salvage,
-)
-from scenarios.summary import summarize
+from scenarios.recording import recorder as recorder_module
+from scenarios.recording.reader import RecordingScan, read_recording
+from scenarios.recording.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
+from scenarios.recording.salvage import salvage
+from scenarios.recording.schemas import MESSAGE_TYPES, SEQUENCE_MODULUS, json_schema
+from scenarios.recording.sink import McapSink
+from scenarios.report.summary import summarize
 from tests.conftest import PAPER, SCENARIOS, paper
 from tests.stations import Processes, station_args
 
@@ -490,8 +485,8 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
         for name, port, out in (("killed", killed_port, killed_file),
                                 ("stopped", stopped_port, stopped_file)):
             recorders[name] = processes.start(
-                name, "scenarios.recorder", "--pair", pair, "--out", str(out), "--config", str(PAPER),
-                "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
+                name, "scenarios.recording.recorder", "--pair", pair, "--out", str(out),
+                "--config", str(PAPER), "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
         for proc in recorders.values():
             _wait_ready(proc)
         zenoh_file = ("-c", str(blocking))

@@ -17,7 +17,8 @@ import pytest
 
 from scenarios.cli import main
 from scenarios.offline import run_offline
-from scenarios.recording import McapSink, read_recording
+from scenarios.recording.reader import read_recording
+from scenarios.recording.sink import McapSink
 from tests.conftest import cli_process, paper, wait_while_running
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from common.messages import MasterState, SlaveTruth
-from scenarios.summary import summarize
-from scenarios.trace import TraceBuilder
+from scenarios.report.summary import summarize
+from scenarios.report.trace import TraceBuilder
 from tests.conftest import paper
 
 MS = 1_000_000

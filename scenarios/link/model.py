@@ -3,7 +3,7 @@
 A link model decides, for every message sent, when it is delivered, or that it is dropped, or that it is
 duplicated. :class:`LinkModel` is the seam: the offline runtime talks to any object of that shape, and
 records every decision it makes as a :class:`common.messages.LinkDecision`. The model the scenarios use is
-:class:`scenarios.impairment.ImpairedLink`.
+:class:`scenarios.link.impairment.ImpairedLink`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Protocol
 
 from common.config import LinkDirection
 from common.messages import LinkDecision, Message
-from scenarios.impairment import ImpairedLink
+from scenarios.link.impairment import ImpairedLink
 
 
 class LinkModel(Protocol):

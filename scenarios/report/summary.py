@@ -1,4 +1,4 @@
-"""summary.json (DESIGN 3.3): the figures of a run, computed from its trace alone."""
+"""summary.json: the figures of a run, computed from its trace alone, and their description in words."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from common.config import Scenario
-from common.metrics import error_statistics, first_unstable_index, latency_quantiles_ms
-from scenarios.trace import DIRECTIONS, Trace
+from scenarios.report.metrics import error_statistics, first_unstable_index, latency_quantiles_ms
+from scenarios.report.trace import DIRECTIONS, Trace
 
 
 def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
@@ -81,6 +81,39 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
             "latency_ms": latency_quantiles_ms(record.latency_ns),
         }
     return summary
+
+
+def describe(summary: dict[str, Any], wall_s: float) -> str:
+    """A summary in words: the verdict, the speed, and the tracking, estimate and displayed errors.
+
+    Parameters
+    ----------
+    summary : dict
+        From :func:`summarize`.
+    wall_s : float
+        How long the run took in wall time; 0 leaves the speed out (a report from a recording).
+
+    Returns
+    -------
+    str
+        Four lines, as ``teleop-scenario run`` and ``report`` print them.
+    """
+    verdict = "stable" if summary["stable"] else f"UNSTABLE, diverged at t = {summary['diverged_at_s']} s"
+    if not summary["completed"]:
+        verdict += " (run not completed)"
+    if summary.get("master_restarts"):
+        verdict += (f"; the master restarted {summary['master_restarts']} time(s): the figures are its "
+                    "longest run's")
+    speed = f", {summary['duration_s'] / wall_s:.0f}x real time" if wall_s > 0 else ""
+    return "\n".join([
+        f"{summary['scenario']} ({summary['mode']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"
+        f"{speed}): {verdict}",
+        f"  tracking   RMSE {summary['tracking_rmse_m']:.4g} m, max {summary['tracking_max_abs_m']:.4g} m; "
+        f"final x_M = {summary['final_master_position_m']:.4g} m, "
+        f"x_S = {summary['final_slave_position_m']:.4g} m",
+        f"  estimate   RMSE {summary['estimate_rmse_N']:.4g} N, max {summary['estimate_max_abs_N']:.4g} N",
+        f"  displayed  RMSE {summary['displayed_rmse_N']:.4g} N, max {summary['displayed_max_abs_N']:.4g} N",
+    ])
 
 
 def _finite_or_none(value: Any) -> Any:

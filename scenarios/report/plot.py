@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.trace import Trace
+from scenarios.report.trace import Trace
 
 #: Periods shown in the zoomed panel.
 ZOOM_PERIODS = 5

@@ -1,6 +1,6 @@
 """What a real-time recording shows about a fault: state changes, gaps, link decisions, bounds.
 
-One pass over a recording (:class:`scenarios.recording.RecordingScan`) collects what the fault suite
+One pass over a recording (:class:`scenarios.recording.reader.RecordingScan`) collects what the fault suite
 (:mod:`scenarios.faults`) judges by, all on the recorder's clock (its ``CLOCK_MONOTONIC`` receive times,
 the clock the runner's events and the link emulator's decisions are on too):
 
@@ -27,9 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from common.messages import (
-    LINK_MASTER_TO_SLAVE,
     LINK_PREFIX,
-    LINK_SLAVE_TO_MASTER,
     MASTER_STATE,
     SLAVE_FEEDBACK,
     LinkDecision,
@@ -37,15 +35,14 @@ from common.messages import (
     SlaveTruth,
     Status,
 )
-from scenarios.recording import RecordingScan
+from scenarios.recording.reader import RecordingScan
 
 STATIONS = ("master", "slave")
 _INT64_MAX = 2**63 - 1
 #: The state of a station that is operating normally; every other state after it is an excursion.
 RUNNING = "running"
-#: The control streams the link emulator decides on, and the direction (and decision stream) of each.
+#: The control streams the link emulator decides on, and the direction of each.
 CONTROL_DIRECTIONS = {MASTER_STATE: "master_to_slave", SLAVE_FEEDBACK: "slave_to_master"}
-_DECISION_STREAMS = {"master_to_slave": LINK_MASTER_TO_SLAVE, "slave_to_master": LINK_SLAVE_TO_MASTER}
 #: How far outside an epoch's first and last receive times the emulator's receipt of one of its messages
 #: is looked for: the two subscribers receive a message within a millisecond of each other, and a
 #: restarted sender's new epoch begins far more than this after its old one ended.

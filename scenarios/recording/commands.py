@@ -12,19 +12,17 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from common.scenario_file import ConfigError, revalidate_scenario
 from runtime.bad_input import bad_input
-from scenarios.recording import Recording, RecordingError, read_recording, salvage
-from scenarios.report_plot import write_report
-from scenarios.summary import summarize, write_summary
-
-if TYPE_CHECKING:
-    from scenarios.realtime import RealtimeRun
-
-PROG = "teleop-scenario"
-EXIT_STABLE, EXIT_UNSTABLE = 0, 1
+from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from scenarios.prog import PROG
+from scenarios.realtime import RealtimeRun
+from scenarios.recording.reader import Recording, RecordingError, read_recording
+from scenarios.recording.salvage import salvage
+from scenarios.report.plot import write_report
+from scenarios.report.summary import describe, summarize, write_summary
 
 
 def recording_summary(recording: Recording) -> dict[str, Any]:
@@ -37,12 +35,12 @@ def recording_summary(recording: Recording) -> dict[str, Any]:
     Parameters
     ----------
     recording : Recording
-        From :func:`scenarios.recording.read_recording`.
+        From :func:`scenarios.recording.reader.read_recording`.
 
     Returns
     -------
     dict
-        The summary (DESIGN 3.3).
+        The summary, as :func:`scenarios.report.summary.summarize` computes it.
     """
     summary = summarize(recording.trace, recording.scenario, recording.mode)
     summary["interrupted"] = bool(summary["stable"] and not summary["completed"])
@@ -124,14 +122,14 @@ def command_report(args: argparse.Namespace) -> int:
     except OSError as error:
         return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
     if recording.truncated:
-        print(f"teleop-scenario: warning: {args.recording} was cut off ({recording.problem}); read the "
+        print(f"{PROG}: warning: {args.recording} was cut off ({recording.problem}); read the "
               f"{recording.messages_read} messages of its complete chunks. 'teleop-scenario salvage' "
               "rewrites it as a valid file.", file=sys.stderr)
     elif recording.salvaged:
-        print(f"teleop-scenario: note: {args.recording} was salvaged from a recording that was cut off",
+        print(f"{PROG}: note: {args.recording} was salvaged from a recording that was cut off",
               file=sys.stderr)
     if recording.undecodable:
-        print(f"teleop-scenario: warning: {recording.undecodable} messages of {args.recording} could not "
+        print(f"{PROG}: warning: {recording.undecodable} messages of {args.recording} could not "
               "be decoded and were left out", file=sys.stderr)
     summary = recording_summary(recording)
     summary.update(_runner_keys(out / "summary.json", Path(args.recording)))
@@ -145,12 +143,9 @@ def command_report(args: argparse.Namespace) -> int:
     except OSError as error:
         return bad_input(PROG, f"{error.filename or out}: cannot write: {error.strerror or error}")
     if not args.quiet:
-        # A lazy import: scenarios.cli imports this module to build its parser.
-        from scenarios.cli import _describe
-
-        print(_describe(summary, 0.0))
+        print(describe(summary, 0.0))
         print(f"  from {recording.messages_read} recorded messages; wrote {', '.join(map(str, written))}")
-    return EXIT_STABLE if summary["stable"] else EXIT_UNSTABLE
+    return EXIT_OK if summary["stable"] else EXIT_FAILED
 
 
 def command_salvage(args: argparse.Namespace) -> int:
@@ -173,10 +168,10 @@ def command_salvage(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         # salvage() has removed its temporary file, and OUT.mcap is only ever renamed into place whole.
         print(f"{PROG}: interrupted; {args.output} was not written", file=sys.stderr)
-        return 130  # what a shell reports for SIGINT, as for run and sweep
+        return EXIT_INTERRUPTED
     if not args.quiet:
         print(f"salvaged {messages} messages from {args.recording} into {args.output}")
-    return EXIT_STABLE
+    return EXIT_OK
 
 
 def add_recording_parsers(verbs: argparse._SubParsersAction) -> None:

@@ -3,8 +3,8 @@
 It holds two zenoh sessions, one the master connects to and one the slave connects to. The stations are
 not connected to each other, and zenoh peers do not route for one another, so everything between them
 passes through here: what the master publishes arrives on the master-side session and is republished,
-with its impairment (:mod:`scenarios.impairment`, the same seeded code as the offline runtime), on the
-slave-side session, and back. Neither station knows the emulator is there: the keys are the same.
+with its impairment (:mod:`scenarios.link.impairment`, the same seeded code as the offline runtime), on
+the slave-side session, and back. Neither station knows the emulator is there: the keys are the same.
 
 Each forwarded stream has its own model, seeded from the scenario seed, so the control streams
 (``master/state``, ``slave/feedback``) meet exactly the decisions the offline runtime would make for the
@@ -45,10 +45,11 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder, encode
 from runtime.bad_input import bad_input
+from runtime.exit_codes import EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.signals import stop_on_signals
 from runtime.transport import StreamClass, declare_publisher, open_session, peer_config
-from scenarios.link import LinkModel, link_from_config
+from scenarios.link.model import LinkModel, link_from_config
 
 #: The streams each direction carries, with their message type and QoS class; the first is the control
 #: stream whose decisions go on ``link/<direction>``.
@@ -129,8 +130,8 @@ class _Stream:
         Called from zenoh's callback thread (on each arrival) and from the main loop (when something
         held is due). The messages are published under the lock they are taken under: published after
         it, a thread could take message k, lose the CPU, and publish it after the other thread had
-        published k + 1, reordering a link that the model keeps in order (a soak saw it 3 to 6 times in
-        600,000 messages each way, counted by the receiving station as ``out_of_order``).
+        published k + 1, reordering a link that the model keeps in order (the receiving station counts
+        that as ``out_of_order``).
         """
         with self._lock:
             for carried in self._model.deliver(self._origin.since(now_ns)):
@@ -219,7 +220,7 @@ def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, l
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the link emulator (``python -m scenarios.link_emulator``).
+    """Entry point of the link emulator (``python -m scenarios.link.emulator``).
 
     Parameters
     ----------
@@ -252,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         return bad_input("teleop-link-emulator", f"cannot open a zenoh session: {error}")
     print("teleop-link-emulator: forwarded " + ", ".join(f"{n} {k}" for k, n in forwarded.items()),
           file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

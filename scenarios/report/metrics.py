@@ -50,7 +50,7 @@ def latency_quantiles_ms(latencies_ns: np.ndarray) -> dict[str, float]:
 def first_unstable_index(
     bound_m: float, positions: Sequence[np.ndarray], others: Sequence[np.ndarray] = ()
 ) -> int | None:
-    """The first sample at which the run is unstable (DESIGN 3.3).
+    """The first sample at which the run is unstable: a state not finite, or a position out of bounds.
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
 """A run's signals on the tick grid, assembled from its message stream.
 
 The summary and the report are computed from a :class:`Trace` only, and a trace is built only from the
-messages a run published (:class:`TraceBuilder` is a :class:`scenarios.sink.MessageSink`). A report made
-later from a recording of the same messages is therefore the same as the one the run wrote.
+messages a run published (:class:`TraceBuilder` is a :class:`scenarios.recording.sink.MessageSink`). A
+report made later from a recording of the same messages is therefore the same as the one the run wrote.
 
 The grid is the master's: for each master tick k, the last state the master published with that tick
 (the master as it truly was at t_k). A master that was restarted (a new epoch, its ticks from 0 again)
@@ -96,7 +96,7 @@ class TraceBuilder:
     _decisions: dict[str, list[LinkDecision]] = field(default_factory=lambda: {d: [] for d in DIRECTIONS})
 
     def write(self, key: str, message: Message, log_time_ns: int) -> None:
-        """Take one message (see :class:`scenarios.sink.MessageSink`).
+        """Take one message (see :class:`scenarios.recording.sink.MessageSink`).
 
         Parameters
         ----------

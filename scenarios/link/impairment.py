@@ -1,4 +1,4 @@
-"""The network-impairment model of one direction of the link (issue 4), shared by every runtime.
+"""The network-impairment model of one direction of the link, shared by every runtime.
 
 A pure library: :class:`ImpairedLink` decides the fate of every message from the scenario seed, the
 direction, its ``[link.<direction>]`` settings (:class:`common.config.LinkDirection`, which documents each
@@ -112,7 +112,7 @@ def _phases(settings: LinkDirection) -> list[_Phase]:
 
 
 class ImpairedLink:
-    """One direction of the link with netem-like impairments; a :class:`scenarios.link.LinkModel`.
+    """One direction of the link with netem-like impairments; a :class:`scenarios.link.model.LinkModel`.
 
     Send times must not decrease from one ``send`` to the next; they count from the start of the run, in
     which the schedule and the outages are expressed.

@@ -1,10 +1,11 @@
-"""The recorder process: every message of a pair, into one MCAP file (DESIGN 3.5).
+"""The recorder process: every message of a pair, into one MCAP file.
 
-``python -m scenarios.recorder --pair ID --out FILE --config FILE [--set KEY=VALUE]... [zenoh flags]``
+``python -m scenarios.recording.recorder --pair ID --out FILE --config FILE [--set KEY=VALUE]...
+[zenoh flags]``
 
 It subscribes to ``teleop/<pair>/**``, decodes each sample by its stream name (``master/state``,
 ``slave/feedback``, ``slave/truth``, ``<station>/status``, ``estop``, ``<station>/clock/{ping,pong}``, and
-the link emulator's ``link/...`` decisions) and writes it through :class:`scenarios.recording.McapSink`
+the link emulator's ``link/...`` decisions) and writes it through :class:`scenarios.recording.sink.McapSink`
 with its arrival time on this host's ``CLOCK_MONOTONIC`` as the log time. What does not decode (an
 unknown key, garbage, another schema version) is counted by key and reason, not recorded; a message with
 a non-finite number is recorded (it is data, not an attack: a station's status has NaN latencies before
@@ -12,7 +13,7 @@ its first input).
 
 Zenoh's callback (on zenoh-python's own callback thread, see :data:`INDIRECT`) only queues the key, the
 payload and the arrival time; the main thread decodes and writes what has queued every
-:data:`scenarios.recording.FLUSH_POLL_NS` (10 ms), in one batch. Decoding and writing in the callback,
+:data:`scenarios.recording.sink.FLUSH_POLL_NS` (10 ms), in one batch. Decoding and writing in the callback,
 one sample at a time, cost 35–40 µs of CPU a sample at 3 kHz (``benchmarks.bench_recorder``), several
 times what the same work costs in a loop.
 
@@ -40,12 +41,12 @@ from common.messages import (
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
 from runtime.bad_input import bad_input
+from runtime.exit_codes import EXIT_OK
 from runtime.pair import pair_id
 from runtime.signals import stop_on_signals
 from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
-from scenarios.recording import FLUSH_POLL_NS, MAX_CHANNELS, McapSink
-
-EXIT_OK = 0
+from scenarios.recording.mcap_file import MAX_CHANNELS
+from scenarios.recording.sink import FLUSH_POLL_NS, McapSink
 
 #: Why a sample's key is not recorded: no stream of a pair has that name, or the recording already has a
 #: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
@@ -158,7 +159,7 @@ def recorder_parser() -> argparse.ArgumentParser:
         The parser.
     """
     parser = argparse.ArgumentParser(
-        prog="python -m scenarios.recorder", conflict_handler="resolve",
+        prog="python -m scenarios.recording.recorder", conflict_handler="resolve",
         description="Record every message of a master-slave pair into one MCAP file.",
     )
     parser.add_argument("--pair", type=pair_id, default="default", metavar="ID",

@@ -1,0 +1,171 @@
+"""``teleop-scenario run FILE``: one scenario, offline or on real processes, into a run's folder.
+
+It writes ``DIR/recording.mcap``, ``DIR/summary.json`` and ``DIR/report.png``. Offline, both stations run
+in this process (:mod:`scenarios.offline`) and their messages go straight to the recording; in real
+time, the processes of :mod:`scenarios.realtime` run it and the summary is computed from the recording
+alone. Exit codes: 0, ran and stable; 1, ran but unstable (or a process failed); 2, bad command line or
+bad scenario (the message names the file, the key and the reason); 130, interrupted with Ctrl-C (what
+ran until then is still written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from common.config import Scenario
+from common.scenario_file import ConfigError, load_scenario
+from runtime.bad_input import bad_input
+from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from scenarios.prog import PROG
+from scenarios.progress import Progress
+from scenarios.realtime import run_realtime
+from scenarios.recording.commands import realtime_run_summary
+from scenarios.recording.reader import RecordingError
+from scenarios.recording.sink import McapSink
+from scenarios.report.plot import write_report
+from scenarios.report.summary import describe, summarize, write_summary
+from scenarios.report.trace import Trace
+
+
+def _write_outputs(args: argparse.Namespace, scenario: Scenario, out: Path, trace: Trace,
+                   summary: dict[str, Any], wall_s: float, more: str = "") -> str | None:
+    """Write summary.json and report.png of a run, and say what was written (unless --quiet).
+
+    Returns None, or why a file could not be written (a directory in its place, a full disk).
+    """
+    try:
+        write_summary(summary, out / "summary.json")
+        if not args.no_report:
+            write_report(trace, summary, scenario.controller.period_s, out / "report.png")
+    except OSError as error:
+        return f"{error.filename or out}: cannot write: {error.strerror or error}"
+    if not args.quiet:
+        print(describe(summary, wall_s))
+        written = [out / "summary.json", out / "recording.mcap"]
+        written += [] if args.no_report else [out / "report.png"]
+        print(f"  wrote {', '.join(map(str, written))}{more}")
+
+
+def command_run(args: argparse.Namespace) -> int:
+    """Run one scenario and write summary.json and report.png.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed command line of ``run``.
+
+    Returns
+    -------
+    int
+        The exit code.
+    """
+    try:
+        scenario = load_scenario(args.file, args.set)
+    except ConfigError as error:
+        return bad_input(PROG, str(error))
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
+    if args.mode == "realtime":
+        return _command_run_realtime(args, scenario, out)
+    progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
+    start = time.perf_counter()
+    try:
+        recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair="offline")
+    except OSError as error:
+        return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.strerror}")
+    try:
+        # Imported here: a real-time run does not need the simulator, which takes a while to import.
+        from scenarios.offline import run_offline
+
+        run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
+    except BaseException as error:
+        # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
+        # footer too, and then the complete chunks are what is left.
+        progress.finish()
+        with contextlib.suppress(OSError):
+            recorder.close()
+        if not isinstance(error, OSError):
+            raise
+        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot write: {error.strerror or error}; the "
+              "messages written before it are readable with 'teleop-scenario report'", file=sys.stderr)
+        return EXIT_FAILED
+    try:
+        recorder.close()
+    except OSError as error:
+        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot finish the file: {error.strerror or error}; "
+              "'teleop-scenario salvage' recovers its complete chunks", file=sys.stderr)
+        return EXIT_FAILED
+    wall_s = time.perf_counter() - start
+    progress.finish()
+    summary = summarize(run.trace, scenario, "offline")
+    summary["interrupted"] = run.interrupted
+    problem = _write_outputs(args, scenario, out, run.trace, summary, wall_s)
+    if problem:
+        return bad_input(PROG, problem)
+    if run.interrupted:
+        print(f"{PROG}: interrupted; the results so far were written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["stable"] else EXIT_FAILED
+
+
+def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Path) -> int:
+    """``run --mode realtime``: the processes, then the summary and report from the recording."""
+    progress = Progress(f"{scenario.name} (realtime)", enabled=not args.quiet)
+    start = time.perf_counter()
+    run = run_realtime(Path(args.file), args.set, scenario, out, progress)
+    wall_s = time.perf_counter() - start
+    progress.finish()
+    if run.failure:
+        print(f"{PROG}: run failed: {run.failure}", file=sys.stderr)
+    try:
+        recording, summary = realtime_run_summary(run)
+    except RecordingError as error:
+        print(f"{PROG}: no usable recording: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    if recording.truncated:
+        print(f"{PROG}: the recording was cut off ({recording.problem}); "
+              "the summary covers its complete chunks", file=sys.stderr)
+    problem = _write_outputs(args, scenario, out, recording.trace, summary, wall_s,
+                             f"; process logs in {out / 'logs'}")
+    if problem:
+        return bad_input(PROG, problem)
+    if run.interrupted:
+        print(f"{PROG}: interrupted; the recording and the results so far were written",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["stable"] and not run.failure else EXIT_FAILED
+
+
+def add_run_parser(verbs: argparse._SubParsersAction) -> None:
+    """Add the ``run`` sub-command.
+
+    Parameters
+    ----------
+    verbs : argparse._SubParsersAction
+        The sub-command set of ``teleop-scenario``'s parser.
+    """
+    run = verbs.add_parser(
+        "run",
+        help="run one scenario file",
+        description="Run one scenario and write DIR/summary.json and DIR/report.png.",
+    )
+    run.add_argument("file", metavar="FILE", help="the scenario (TOML), e.g. scenarios/paper_example.toml")
+    run.add_argument("--mode", choices=("offline", "realtime"), default="realtime",
+                     help="realtime (default): the stations, the link emulator and the recorder as "
+                          "processes on loopback; offline: both stations in one process, virtual time, "
+                          "deterministic")
+    run.add_argument("--out", metavar="DIR", help="output directory (default: runs/<scenario name>)")
+    run.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                     help="override a key of the file, e.g. --set controller.K2=5 (repeatable; the value is "
+                          "a TOML value, or a bare word taken as a string)")
+    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    run.add_argument("--no-report", action="store_true", help="skip report.png (faster for scripted runs)")
+    run.set_defaults(handler=command_run)
