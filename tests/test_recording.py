@@ -37,6 +37,7 @@ from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from mcap.records import Chunk, ChunkIndex, Footer, MessageIndex, Statistics, SummaryOffset
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
+from mcap.writer import CompressionType, Writer
 
 from common.messages import (
     SCHEMA_VERSION,
@@ -412,6 +413,42 @@ def test_a_file_cut_anywhere_is_read_through_its_complete_chunks_and_salvaged(tm
     salvaged = read_recording(fixed)
     assert not salvaged.truncated and salvaged.salvaged and salvaged.messages_read == expected
     assert salvaged.scenario == recording.scenario and salvaged.mode == "offline"
+
+
+def test_salvage_keeps_the_profile_channel_metadata_and_attachments_of_any_mcap_file(tmp_path) -> None:
+    # Written by the mcap library, with what our recordings never hold; cut off after the attachment.
+    source = tmp_path / "other.mcap"
+    with source.open("wb") as stream:
+        writer = Writer(stream, chunk_size=200, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="another tool")
+        schema = writer.register_schema("Text", "jsonschema", b'{"type": "object"}')
+        channel = writer.register_channel("/chatter", "json", schema, {"qos": "reliable"})
+        for i in range(20):
+            writer.add_message(channel, 1_000 + i, b'{"i": %d}' % i, 500 + i, i)
+        writer.add_attachment(7, 8, "calibration.yaml", "application/yaml", b"k: 1\n")
+        for i in range(20, 40):
+            writer.add_message(channel, 1_000 + i, b'{"i": %d}' % i, 500 + i, i)
+        writer.finish()
+    with source.open("rb") as stream:
+        last_chunk = make_reader(stream).get_summary().chunk_indexes[-1].chunk_start_offset
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(source.read_bytes()[: last_chunk + 20])
+    fixed = tmp_path / "fixed.mcap"
+    copied = salvage(cut, fixed)
+    assert 20 <= copied < 40
+    with fixed.open("rb") as stream:
+        reader = SeekingReader(stream, validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        assert reader.get_header().library == "another tool; salvaged by sensorless-teleop"
+        messages = [(c.topic, dict(c.metadata), m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, c, m in reader.iter_messages(log_time_order=False)]
+        assert messages == [("/chatter", {"qos": "reliable"}, 1_000 + i, 500 + i, i, b'{"i": %d}' % i)
+                            for i in range(copied)]
+        [attachment] = list(reader.iter_attachments())
+        assert (attachment.create_time, attachment.log_time, attachment.name, attachment.media_type,
+                attachment.data) == (7, 8, "calibration.yaml", "application/yaml", b"k: 1\n")
+        statistics = reader.get_summary().statistics
+        assert (statistics.message_count, statistics.attachment_count) == (copied, 1)
 
 
 def test_report_says_when_a_recording_was_cut_off(tmp_path, short_recording, capsys) -> None:

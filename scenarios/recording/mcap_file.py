@@ -3,6 +3,9 @@
 ``Writer.add_message`` costs several microseconds a message (a record object, index and statistics
 updates and several small writes each time); here a message is one ``struct.pack`` appended to the open
 chunk, in a loop over a batch, and everything else is derived once per chunk from its message indexes.
+On a run's messages it writes about twice as many messages a second as the library's writer, zstd
+compression included (``benchmarks/bench_mcap_writer.py``); :mod:`scenarios.recording.sink` and
+:mod:`scenarios.recording.salvage` both write with it.
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
+    Attachment,
+    AttachmentIndex,
     Channel,
     Chunk,
     ChunkIndex,
@@ -42,6 +47,8 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
 _OPCODE_MESSAGE = int(Opcode.MESSAGE)
 #: A Message record's length counts its fields after the opcode and length: 22 bytes, then the data.
 _MESSAGE_FIXED_BYTES = _MESSAGE_HEADER.size - 9
+#: A chunk span no two uint64 log times are apart by: chunks are then closed by size only.
+NO_SPAN_LIMIT_NS = 2**64
 
 
 def _u64(value: int) -> int:
@@ -60,9 +67,10 @@ class McapFile:
 
     The layout is the library's: the header and the metadata records, then zstd chunks (the
     schema and channel records registered since the last chunk, then messages), each followed by one
-    message index record per channel; at the end, the data end record, the summary (schemas, channels,
-    statistics, chunk indexes, metadata indexes, summary offsets) and the footer. Records other than
-    messages and message indexes are built by ``mcap.records``. A chunk closed by either of the rules
+    message index record per channel, with any attachment between chunks; at the end, the data end
+    record, the summary (schemas, channels, statistics, chunk indexes, attachment indexes, metadata
+    indexes, summary offsets) and the footer. Records other than messages and message indexes are
+    built by ``mcap.records``. A chunk closed by either of the rules
     below, or by :meth:`flush`, is handed to the operating system at once.
 
     Parameters
@@ -75,9 +83,12 @@ class McapFile:
         A message this much log time after the open chunk's earliest closes the chunk first.
     chunk_size_bytes : int
         A chunk whose records grow past this size is closed after the batch.
+    profile : str
+        The header's profile field.
     """
 
-    def __init__(self, stream: IO[bytes], library: str, chunk_span_ns: int, chunk_size_bytes: int) -> None:
+    def __init__(self, stream: IO[bytes], library: str, chunk_span_ns: int, chunk_size_bytes: int,
+                 profile: str = "") -> None:
         self._stream = stream
         self._span_ns = chunk_span_ns
         self._size_bytes = chunk_size_bytes
@@ -85,6 +96,7 @@ class McapFile:
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
         # The chunk indexes go to the summary at the end. Kept as the records' bytes: as objects they
         # cost some 2 kB a chunk, 10 MB in a 10 minute recording at 10 chunks a second.
         self._chunk_index_records = bytearray()
@@ -98,7 +110,7 @@ class McapFile:
         self._message_indexes: dict[int, list[int]] = {}
         self._chunk_start_time = 0
         stream.write(MAGIC)
-        stream.write(_record_bytes(Header(profile="", library=library)))
+        stream.write(_record_bytes(Header(profile=profile, library=library)))
 
     @property
     def chunk_open(self) -> bool:
@@ -126,6 +138,17 @@ class McapFile:
         self._stream.write(record)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
 
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        """Write an attachment record, straight to the stream (attachments are never in a chunk)."""
+        offset = self._stream.tell()
+        record = _record_bytes(Attachment(create_time=create_time, log_time=log_time, name=name,
+                                          media_type=media_type, data=data))
+        self._stream.write(record)
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=len(record), create_time=create_time, log_time=log_time,
+            data_size=len(data), name=name, media_type=media_type))
+
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Add a schema record to the open chunk; its id."""
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
@@ -133,12 +156,13 @@ class McapFile:
         self._records += _record_bytes(schema)
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
         """Add a channel record to the open chunk; its id (ValueError past MCAP's 65535 channels)."""
         if len(self._channels) >= MAX_CHANNELS:
             raise ValueError(f"cannot record {topic}: MCAP allows at most {MAX_CHANNELS} channels")
         channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
-                          metadata={}, schema_id=schema_id)
+                          metadata=metadata or {}, schema_id=schema_id)
         self._channels.append(channel)
         self._records += _record_bytes(channel)
         return channel.id
@@ -224,13 +248,14 @@ class McapFile:
         offsets: list[SummaryOffset] = []
         statistics = Statistics(
             message_count=sum(self._message_counts.values()), schema_count=len(self._schemas),
-            channel_count=len(self._channels), attachment_count=0,
+            channel_count=len(self._channels), attachment_count=len(self._attachment_indexes),
             metadata_count=len(self._metadata_indexes), chunk_count=self._chunk_count,
             message_start_time=self._start_time or 0, message_end_time=self._end_time,
             channel_message_counts=dict(self._message_counts))
         groups: list[tuple[Opcode, list[Any] | bytearray]] = [
             (Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_index_records),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes)]
         for opcode, records in groups:
             if records:

@@ -5,13 +5,18 @@ from __future__ import annotations
 import contextlib
 import os
 from pathlib import Path
+from typing import IO
 
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 from mcap.records import Message as McapMessage
-from mcap.writer import CompressionType, Writer
 
+from scenarios.recording.mcap_file import NO_SPAN_LIMIT_NS, McapFile
 from scenarios.recording.reader import LinearWalk, RecordingError, open_mcap
 from scenarios.recording.schemas import METADATA_SALVAGE
+from scenarios.recording.sink import CHUNK_SIZE_BYTES
+
+#: Messages handed to the writer at a time.
+_BATCH = 256
 
 
 def salvage(src: Path | str, dst: Path | str) -> int:
@@ -67,48 +72,7 @@ def salvage(src: Path | str, dst: Path | str) -> int:
 
     try:
         with stream, open(partial, "wb") as out:
-            walk = LinearWalk(stream)
-            writer: Writer | None = None
-            schema_ids: dict[int, int] = {0: 0}
-            channel_ids: dict[int, int] = {}
-            messages = 0
-            for record in walk.records():
-                if isinstance(record, Header):
-                    writer = Writer(out, compression=CompressionType.ZSTD)
-                    writer.start(profile=record.profile,
-                                 library=f"{record.library}; salvaged by sensorless-teleop")
-                    continue
-                if writer is None:  # a valid file starts with its header; the walk yields it first
-                    raise RecordingError(f"{src}: no MCAP header")
-                if isinstance(record, McapMessage):
-                    new_channel = channel_ids.get(record.channel_id)
-                    if new_channel is not None:
-                        writer.add_message(new_channel, record.log_time, record.data, record.publish_time,
-                                           record.sequence)
-                        messages += 1
-                elif isinstance(record, Schema):
-                    if record.id not in schema_ids:
-                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding,
-                                                                       record.data)
-                elif isinstance(record, Channel):
-                    if record.id not in channel_ids and record.schema_id in schema_ids:
-                        channel_ids[record.id] = writer.register_channel(
-                            record.topic, record.message_encoding, schema_ids[record.schema_id],
-                            dict(record.metadata))
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, dict(record.metadata))
-                elif isinstance(record, Attachment):
-                    writer.add_attachment(record.create_time, record.log_time, record.name,
-                                          record.media_type, record.data)
-            if writer is None:
-                raise RecordingError(f"{src}: {walk.problem or 'no MCAP header'}")
-            writer.add_metadata(METADATA_SALVAGE, {
-                "source": str(src),
-                "source_complete": str(walk.complete).lower(),
-                "problem": walk.problem or ("" if walk.complete else "the file ends before its footer"),
-                "messages": str(messages),
-            })
-            writer.finish()
+            messages = _copy(LinearWalk(stream), out, src)
         os.replace(partial, dst)
     except OSError as error:
         discard_partial()
@@ -121,3 +85,66 @@ def salvage(src: Path | str, dst: Path | str) -> int:
         discard_partial()
         raise
     return messages
+
+
+def _copy(walk: LinearWalk, out: IO[bytes], src: Path) -> int:
+    """Write every record of the walk into a new file, then the ``salvage`` metadata; the messages written.
+
+    Schemas and channels are numbered anew as they come; a message whose channel never came is left out.
+    The records keep their order in the file: the messages gathered for a batch are written before any
+    other record.
+    """
+    file: McapFile | None = None
+    schema_ids: dict[int, int] = {0: 0}  # 0: a channel without a schema
+    channel_ids: dict[int, int] = {}
+    batch: list[tuple[int, int, int, int, bytes]] = []
+    messages = 0
+    for record in walk.records():
+        if isinstance(record, Header):
+            file = McapFile(out, f"{record.library}; salvaged by sensorless-teleop",
+                            chunk_span_ns=NO_SPAN_LIMIT_NS, chunk_size_bytes=CHUNK_SIZE_BYTES,
+                            profile=record.profile)
+            continue
+        if file is None:  # a valid file starts with its header; the walk yields it first
+            raise RecordingError(f"{src}: no MCAP header")
+        if isinstance(record, McapMessage):
+            channel = channel_ids.get(record.channel_id)
+            if channel is not None:
+                batch.append((channel, record.sequence, record.log_time, record.publish_time, record.data))
+            if len(batch) >= _BATCH:
+                messages += _write(file, batch)
+            continue
+        messages += _write(file, batch)
+        if isinstance(record, Schema):
+            if record.id not in schema_ids:
+                schema_ids[record.id] = file.register_schema(record.name, record.encoding, record.data)
+        elif isinstance(record, Channel):
+            if record.id not in channel_ids and record.schema_id in schema_ids:
+                channel_ids[record.id] = file.register_channel(record.topic, record.message_encoding,
+                                                               schema_ids[record.schema_id],
+                                                               dict(record.metadata))
+        elif isinstance(record, Metadata):
+            file.add_metadata(record.name, dict(record.metadata))
+        elif isinstance(record, Attachment):
+            file.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
+                                record.data)
+    if file is None:
+        raise RecordingError(f"{src}: {walk.problem or 'no MCAP header'}")
+    messages += _write(file, batch)
+    file.add_metadata(METADATA_SALVAGE, {
+        "source": str(src),
+        "source_complete": str(walk.complete).lower(),
+        "problem": walk.problem or ("" if walk.complete else "the file ends before its footer"),
+        "messages": str(messages),
+    })
+    file.finish()
+    return messages
+
+
+def _write(file: McapFile, batch: list[tuple[int, int, int, int, bytes]]) -> int:
+    """Hand the batch to the file and empty it; how many messages it held."""
+    if batch:
+        file.add_messages(batch)
+    count = len(batch)
+    batch.clear()
+    return count
