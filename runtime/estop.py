@@ -15,18 +15,19 @@ import time
 import zenoh
 
 from common.messages import EMERGENCY_STOP, EmergencyStop, key
-from common.scenario_file import ConfigError
 from common.wire import encode
 from runtime.bad_input import bad_input, help_from_docstring
 from runtime.exit_codes import EXIT_FAILED, EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.transport import (
     StreamClass,
+    ZenohConfigError,
     add_zenoh_arguments,
     declare_publisher,
     number_in,
     open_session,
     zenoh_config,
+    zenoh_options,
 )
 
 REPEATS, SPACING_S = 10, 0.05
@@ -85,14 +86,15 @@ def main(argv: list[str] | None = None) -> int:
                              f"(default {DEFAULT_TIMEOUT_S:g})")
     add_zenoh_arguments(parser)
     args = parser.parse_args(argv)
+    options = zenoh_options(args)
     try:
-        session = open_session(zenoh_config(args))
-    except (ConfigError, ConnectionError) as error:
+        session = open_session(zenoh_config(options), options.config_file)
+    except (ZenohConfigError, ConnectionError) as error:
         return bad_input("teleop-estop", str(error))
     with session:
         connected = wait_for_connection(session, args.timeout)
         if not connected:
-            where = ", ".join(args.connect) or "the configured endpoints"
+            where = ", ".join(options.connect) or "the configured endpoints"
             print(f"teleop-estop: error: could not reach any zenoh peer or router ({where}) within "
                   f"{args.timeout:g} s: the {args.action} was NOT sent to pair {args.pair}", file=sys.stderr)
             return EXIT_FAILED

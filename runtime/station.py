@@ -42,11 +42,13 @@ from runtime.pair import PAIR_HELP, pair_id
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import (
     StreamClass,
+    ZenohConfigError,
     add_zenoh_arguments,
     declare_publisher,
     number_in,
     open_session,
     zenoh_config,
+    zenoh_options,
 )
 
 #: Status messages (and clock pings) per second.
@@ -465,12 +467,13 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
     if args.spin_us is not None and not 0.0 <= args.spin_us <= tick_us:
         return bad_input(name, f"--spin-us {args.spin_us:g}: must be from 0 to one tick, {tick_us:g} us at "
                                f"the scenario's {scenario.timing.rate_hz:g} Hz")
+    options = zenoh_options(args)
     try:
-        config = zenoh_config(args)  # last: its check of the connect endpoints may ask the resolver
-    except ConfigError as error:
+        config = zenoh_config(options)  # last: its check of the connect endpoints may ask the resolver
+    except ZenohConfigError as error:
         return bad_input(name, str(error))
     try:
-        session = open_session(config)
+        session = open_session(config, options.config_file)
     except ConnectionError as error:
         return bad_input(name, f"cannot open the zenoh session: {error}")
     with session:

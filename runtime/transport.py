@@ -1,8 +1,10 @@
 """Zenoh sessions for the stations: command-line flags, configuration, and the QoS of each stream.
 
 Flags follow zenoh's own examples: ``--mode``, ``-e/--connect``, ``-l/--listen``, ``-c/--zenoh-config``
-(a JSON5 file, applied first, so that the flags override it). Multicast scouting and gossip are off
-unless asked for: on a shared network they make unrelated pairs find each other.
+(a JSON5 file, applied first, so that the flags override it; read by :mod:`runtime.zenoh_file`). They
+are read into a :class:`ZenohOptions` at the edge, by :func:`zenoh_options`, and everything past it takes
+that. Multicast scouting and gossip are off unless asked for: on a shared network they make unrelated
+pairs find each other.
 
 QoS, chosen per stream:
 
@@ -29,8 +31,8 @@ from enum import Enum
 
 import zenoh
 
-from common.scenario_file import ConfigError
-from runtime.endpoint import parse_host_port
+from runtime.endpoint import connect_endpoint_problem
+from runtime.zenoh_file import ZenohConfigError, check_file_endpoints, read_config_file, zenoh_reason
 
 
 class StreamClass(Enum):
@@ -111,6 +113,50 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "pe
     parser.set_defaults(multicast_scouting=False)
 
 
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How to configure a zenoh session: the flags of :func:`add_zenoh_arguments`, typed.
+
+    Parameters
+    ----------
+    mode : str
+        ``peer``, ``client`` or ``router``.
+    connect, listen : tuple of str
+        Endpoints to connect to and to listen on, e.g. ``tcp/127.0.0.1:7447``; empty: the file's.
+    config_file : str or None
+        A zenoh JSON5 configuration applied before the rest, or None.
+    multicast_scouting : bool
+        Multicast scouting and gossip on.
+    lowlatency : bool
+        zenoh's low-latency transport (no priorities; both ends must use it).
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    multicast_scouting: bool = False
+    lowlatency: bool = False
+
+
+def zenoh_options(args: argparse.Namespace) -> ZenohOptions:
+    """The zenoh options of a parsed command line.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed by a parser that :func:`add_zenoh_arguments` extended.
+
+    Returns
+    -------
+    ZenohOptions
+        The options.
+    """
+    return ZenohOptions(mode=args.mode, connect=tuple(args.connect), listen=tuple(args.listen),
+                        config_file=args.zenoh_config or None,
+                        multicast_scouting=bool(args.multicast_scouting), lowlatency=bool(args.lowlatency))
+
+
 def number_in(low: float, high: float, unit: str) -> Callable[[str], float]:
     """An argparse ``type`` accepting a finite number from ``low`` to ``high`` (inclusive).
 
@@ -144,50 +190,6 @@ def number_in(low: float, high: float, unit: str) -> Callable[[str], float]:
     return number
 
 
-#: Protocols whose endpoint address is ``HOST:PORT`` (the others, e.g. ``unixsock-stream/PATH``, are
-#: left to zenoh).
-_HOST_PORT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
-
-
-def connect_endpoint_problem(endpoint: str) -> str | None:
-    """Why zenoh could never connect to an endpoint, or None when it might.
-
-    zenoh accepts an endpoint it cannot dial (``tcp/999.1.1.1:1``, a host that does not resolve, a port
-    above 65535) and retries it forever, so that a station waits for its peer without saying why.
-
-    Parameters
-    ----------
-    endpoint : str
-        E.g. ``tcp/192.0.2.10:7447``, ``tcp/[::1]:7447``, ``tls/slave.lab:7447?iface=eth0``.
-
-    Returns
-    -------
-    str or None
-        The reason, in words; None for an address that parses and whose host resolves (or whose
-        protocol zenoh alone understands).
-    """
-    protocol, slash, _ = endpoint.partition("/")
-    if slash and protocol and protocol not in _HOST_PORT_PROTOCOLS:
-        return None
-    parsed = parse_host_port(endpoint)
-    if isinstance(parsed, str):
-        return parsed
-    if parsed.literal:
-        return None
-    host = parsed.host
-    try:
-        socket.getaddrinfo(host, parsed.port, type=socket.SOCK_STREAM)
-    except socket.gaierror as error:
-        if error.errno == socket.EAI_AGAIN:
-            return None  # the resolver could not answer now: zenoh retries, as for a peer not yet up
-        return f"host {host!r} does not resolve ({error.strerror or error})"
-    except OSError as error:
-        return f"host {host!r} does not resolve ({error.strerror or error})"
-    except ValueError as error:  # a NUL in the name; idna's UnicodeError for a label over 63 characters
-        return f"{host!r} is not a host name ({error})"
-    return None
-
-
 def check_connect_endpoints(endpoints: Sequence[str]) -> None:
     """Refuse ``-e/--connect`` endpoints that zenoh could never connect to.
 
@@ -198,40 +200,14 @@ def check_connect_endpoints(endpoints: Sequence[str]) -> None:
 
     Raises
     ------
-    ConfigError
-        For the first endpoint with a problem (see :func:`connect_endpoint_problem`), naming the option,
-        the endpoint and the reason.
+    ZenohConfigError
+        For the first endpoint with a problem (see :func:`runtime.endpoint.connect_endpoint_problem`),
+        naming the option, the endpoint and the reason.
     """
     for endpoint in endpoints:
         problem = connect_endpoint_problem(endpoint)
         if problem is not None:
-            raise ConfigError(f"--connect {endpoint}", "", problem)
-
-
-def _check_file_endpoints(config: zenoh.Config, path: str) -> None:
-    """Refuse a configuration file's connect endpoints that zenoh could never connect to.
-
-    zenoh takes ``connect/endpoints`` as a list, or as an object with one list per session mode.
-    """
-    value = json.loads(config.get_json("connect/endpoints"))
-    lists = value.values() if isinstance(value, dict) else [value]
-    for endpoints in lists:
-        for endpoint in endpoints if isinstance(endpoints, list) else ():
-            problem = connect_endpoint_problem(str(endpoint))
-            if problem is not None:
-                raise ConfigError(path, "connect/endpoints", f"{endpoint}: {problem}")
-
-
-#: Deepest nesting of brackets and braces accepted in a zenoh configuration file. zenoh's JSON5 parser
-#: recurses once per level and overflows the stack (a segmentation fault, not an error) at some 30 000
-#: levels; real configurations use fewer than ten.
-MAX_CONFIG_NESTING = 128
-_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
-
-#: The file each configuration built by :func:`zenoh_config` was read from, so that
-#: :func:`open_session` can name it. The configuration is kept with its file, so that its id cannot be
-#: taken by another object meanwhile.
-_CONFIG_FILES: dict[int, tuple[zenoh.Config, str]] = {}
+            raise ZenohConfigError(f"--connect {endpoint}", "", problem)
 
 
 #: Batches each transmission queue of a link holds (zenoh's default is 2). Express messages, as the
@@ -289,39 +265,20 @@ def peer_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zeno
     return config
 
 
-def _check_nesting(path: str) -> None:
-    """Refuse a file nested deeper than :data:`MAX_CONFIG_NESTING` (brackets in strings count too)."""
-    try:
-        with open(path, "rb") as file:
-            brackets = file.read().translate(None, _NOT_BRACKETS)
-    except OSError:
-        return  # zenoh says why it cannot read the file, in its own words
-    depth = 0
-    for byte in brackets:
-        depth += 1 if byte in b"[{" else -1
-        if depth > MAX_CONFIG_NESTING:
-            raise ConfigError(path, "", f"nested more than {MAX_CONFIG_NESTING} levels deep")
-
-
-def _is_panic(error: BaseException) -> bool:
-    """Whether an exception is a Rust panic inside zenoh (pyo3's ``PanicException``)."""
-    return type(error).__name__ == "PanicException"
-
-
 def _insert(config: zenoh.Config, key: str, value: object, source: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
     except zenoh.ZError as error:
-        raise ConfigError(source, key, str(error).split(" at /")[0]) from None
+        raise ZenohConfigError(source, key, zenoh_reason(error)) from None
 
 
-def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    """Build the session configuration from the parsed flags.
+def zenoh_config(options: ZenohOptions) -> zenoh.Config:
+    """Build the session configuration from the options.
 
     Parameters
     ----------
-    args : argparse.Namespace
-        Parsed flags from :func:`add_zenoh_arguments`.
+    options : ZenohOptions
+        From :func:`zenoh_options`.
 
     Returns
     -------
@@ -330,51 +287,42 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
 
     Raises
     ------
-    ConfigError
+    ZenohConfigError
         When the configuration file cannot be read or a value is refused (naming the file and key), or a
         ``--connect`` endpoint, or without ``--connect`` one of the file's, could never be dialled
-        (:func:`connect_endpoint_problem`: zenoh would accept it and retry it for ever while the process
-        waits for its peer).
+        (:func:`runtime.endpoint.connect_endpoint_problem`: zenoh would accept it and retry it for ever
+        while the process waits for its peer).
     """
-    check_connect_endpoints(args.connect)
-    if args.zenoh_config:
-        _check_nesting(args.zenoh_config)
-        try:
-            config = zenoh.Config.from_file(args.zenoh_config)
-        except zenoh.ZError as error:
-            raise ConfigError(args.zenoh_config, "", str(error).split(" at /")[0]) from None
-        except BaseException as error:
-            # zenoh's JSON5 parser panics on some values (a string starting with a multi-byte character
-            # where a number belongs); pyo3 raises that as a PanicException, which is no Exception.
-            if not _is_panic(error):
-                raise
-            raise ConfigError(args.zenoh_config, "", f"zenoh cannot parse the file: {error}") from None
-        _CONFIG_FILES[id(config)] = (config, args.zenoh_config)
-        if not args.connect:  # the flags replace the file's endpoints
-            _check_file_endpoints(config, args.zenoh_config)
+    check_connect_endpoints(options.connect)
+    if options.config_file:
+        config = read_config_file(options.config_file)
+        if not options.connect:  # the flags replace the file's endpoints
+            check_file_endpoints(config, options.config_file)
     else:
         config = zenoh.Config()
-    _insert(config, "mode", args.mode, "--mode")
-    if args.connect:
-        _insert(config, "connect/endpoints", args.connect, "--connect")
-    if args.listen:
-        _insert(config, "listen/endpoints", args.listen, "--listen")
-    _insert(config, "scouting/multicast/enabled", bool(args.multicast_scouting), "--multicast-scouting")
-    _insert(config, "scouting/gossip/enabled", bool(args.multicast_scouting), "--multicast-scouting")
-    if args.lowlatency:
+    _insert(config, "mode", options.mode, "--mode")
+    if options.connect:
+        _insert(config, "connect/endpoints", list(options.connect), "--connect")
+    if options.listen:
+        _insert(config, "listen/endpoints", list(options.listen), "--listen")
+    _insert(config, "scouting/multicast/enabled", options.multicast_scouting, "--multicast-scouting")
+    _insert(config, "scouting/gossip/enabled", options.multicast_scouting, "--multicast-scouting")
+    if options.lowlatency:
         _insert(config, "transport/unicast/lowlatency", True, "--lowlatency")
         _insert(config, "transport/unicast/qos/enabled", False, "--lowlatency")
     deepen_tx_queues(config)
     return config
 
 
-def open_session(config: zenoh.Config) -> zenoh.Session:
+def open_session(config: zenoh.Config, config_file: str | None = None) -> zenoh.Session:
     """Open a session, turning zenoh's errors into a readable reason.
 
     Parameters
     ----------
     config : zenoh.Config
         The configuration.
+    config_file : str, optional
+        The file the configuration was read from (:attr:`ZenohOptions.config_file`), for the reason.
 
     Returns
     -------
@@ -386,15 +334,14 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
     ------
     ConnectionError
         When zenoh cannot open the session (a busy port, no router for a client, a bad endpoint); the
-        reason names the configuration file when the configuration came from one.
+        reason names the configuration file when there is one.
     """
-    source = _CONFIG_FILES.pop(id(config), None)
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
-        reason = str(error).split(" at /")[0]
-        if source is not None and source[0] is config:
-            reason += f" (configuration from {source[1]} and the command line)"
+        reason = zenoh_reason(error)
+        if config_file is not None:
+            reason += f" (configuration from {config_file} and the command line)"
         raise ConnectionError(reason) from None
 
 

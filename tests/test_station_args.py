@@ -23,10 +23,16 @@ import zenoh
 from common.messages import EMERGENCY_STOP, EmergencyStop, key
 from common.wire import WireDecoder
 from runtime import estop, router, secure_profile
-from runtime.transport import add_zenoh_arguments, free_loopback_port, peer_config, zenoh_config
+from runtime.transport import (
+    add_zenoh_arguments,
+    free_loopback_port,
+    peer_config,
+    zenoh_config,
+    zenoh_options,
+)
 from tests.conftest import PAPER, ROOT
 
-# runtime.pair and runtime.transport's endpoint check are imported by the tests that use them, so that
+# runtime.pair and runtime.endpoint's endpoint check are imported by the tests that use them, so that
 # every other test here still runs (and fails for its own reason) on a tree without them.
 
 #: runtime.pair.MAX_PAIR_LENGTH (checked by test_plain_pair_ids_are_accepted).
@@ -296,11 +302,12 @@ def test_connect_flags_replace_the_zenoh_file_s_endpoints(tmp_path: Path) -> Non
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)
     args = parser.parse_args(["-c", str(config), "-e", "tcp/127.0.0.1:7447"])
-    assert json.loads(zenoh_config(args).get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+    config = zenoh_config(zenoh_options(args))
+    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
 def test_a_connect_host_that_does_not_resolve_is_refused(monkeypatch) -> None:
-    from runtime.transport import connect_endpoint_problem
+    from runtime.endpoint import connect_endpoint_problem
 
     def no_such_host(*args, **kwargs):
         raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
@@ -321,7 +328,7 @@ def test_a_connect_host_that_does_not_resolve_is_refused(monkeypatch) -> None:
     ("nonsense", "PROTOCOL/ADDRESS"),
 ])
 def test_connect_endpoint_problems(endpoint: str, words: str) -> None:
-    from runtime.transport import connect_endpoint_problem
+    from runtime.endpoint import connect_endpoint_problem
 
     problem = connect_endpoint_problem(endpoint)
     assert problem is not None and words in problem, problem
@@ -330,7 +337,7 @@ def test_connect_endpoint_problems(endpoint: str, words: str) -> None:
 @pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tls/localhost:7447",
                                       "udp/127.0.0.1:7447?iface=lo", "unixsock-stream//tmp/zenoh.sock"])
 def test_connect_endpoints_that_may_work_pass(endpoint: str) -> None:
-    from runtime.transport import connect_endpoint_problem
+    from runtime.endpoint import connect_endpoint_problem
 
     assert connect_endpoint_problem(endpoint) is None
 

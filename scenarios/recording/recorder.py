@@ -44,7 +44,7 @@ from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_OK
 from runtime.pair import pair_id
 from runtime.signals import stop_on_signals
-from runtime.transport import add_zenoh_arguments, open_session, zenoh_config
+from runtime.transport import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_config, zenoh_options
 from scenarios.recording.mcap_file import MAX_CHANNELS
 from scenarios.recording.sink import FLUSH_POLL_NS, McapSink
 
@@ -196,10 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     """
     args = recorder_parser().parse_args(argv)
     name = "teleop-recorder"
+    options = zenoh_options(args)
     try:
         scenario = load_scenario(args.config, args.set)
-        config = zenoh_config(args)
-    except ConfigError as error:
+        config = zenoh_config(options)
+    except (ConfigError, ZenohConfigError) as error:
         return bad_input(name, str(error))
     out = Path(args.out)
     stop = stop_on_signals()
@@ -211,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
     recorder = Recorder(sink, args.pair)
     try:
         try:
-            session = open_session(config)
+            session = open_session(config, options.config_file)
         except ConnectionError as error:
             return bad_input(name, f"cannot open the zenoh session: {error}")
         with session:
