@@ -83,7 +83,7 @@ def read_config_file(path: str) -> zenoh.Config:
     Returns
     -------
     zenoh.Config
-        The configuration.
+        What the file sets, for the command-line flags to override.
 
     Raises
     ------
