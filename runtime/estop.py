@@ -20,11 +20,18 @@ import time
 import zenoh
 
 from common.messages import EMERGENCY_STOP, EmergencyStop, EmergencyStopAck, key
-from common.scenario_file import ConfigError
 from common.wire import WireDecoder, encode
 from runtime.bad_input import bad_input, help_from_docstring
+from runtime.exit_codes import EXIT_FAILED, EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
-from runtime.transport import add_zenoh_arguments, number_in, open_session, zenoh_config
+from runtime.transport import (
+    ZenohConfigError,
+    add_zenoh_arguments,
+    number_in,
+    open_session,
+    zenoh_config,
+    zenoh_options,
+)
 
 #: How long to wait for a peer or router and for the answers by default, and at most.
 DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S = 2.0, 60.0
@@ -32,7 +39,6 @@ DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S = 2.0, 60.0
 POLL_S = 0.02
 #: How long one query waits for answers before the command is sent again to whoever has not answered.
 QUERY_S = 0.5
-EXIT_ACKNOWLEDGED, EXIT_NOT_ACKNOWLEDGED = 0, 1
 STATIONS = ("master", "slave")
 
 
@@ -152,9 +158,10 @@ def main(argv: list[str] | None = None) -> int:
                              f"nothing is sent (default {DEFAULT_TIMEOUT_S:g})")
     add_zenoh_arguments(parser)
     args = parser.parse_args(argv)
+    options = zenoh_options(args)
     try:
-        session = open_session(zenoh_config(args))
-    except (ConfigError, ConnectionError) as error:
+        session = open_session(zenoh_config(options), options.config_file)
+    except (ZenohConfigError, ConnectionError) as error:
         return bad_input("teleop-estop", str(error))
     start = time.monotonic()
     with session:
@@ -162,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             where = ", ".join(args.connect) or "the configured endpoints"
             print(f"teleop-estop: error: could not reach any zenoh peer or router ({where}) within "
                   f"{args.timeout:g} s: the {args.action} was NOT sent to pair {args.pair}", file=sys.stderr)
-            return EXIT_NOT_ACKNOWLEDGED
+            return EXIT_FAILED
         command = EmergencyStop(epoch=int.from_bytes(os.urandom(8), "big") >> 1, seq=0,
                                 mono_ns=time.monotonic_ns(), wall_ns=time.time_ns(),
                                 engaged=args.action == "engage", reason=args.reason)
@@ -172,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     if not missing:
         print(f"teleop-estop: {args.action} acknowledged by {' and '.join(answered)} of pair {args.pair}",
               file=sys.stderr)
-        return EXIT_ACKNOWLEDGED
+        return EXIT_OK
     if not acks:
         print(f"teleop-estop: error: no station of pair {args.pair} acknowledged the {args.action} within "
               f"{args.timeout:g} s (expected {', '.join(args.expect)}): no station runs under that pair, or "
@@ -181,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"teleop-estop: error: the {args.action} was acknowledged by {' and '.join(answered)} but "
               f"NOT by the {' and '.join(missing)} of pair {args.pair} within {args.timeout:g} s",
               file=sys.stderr)
-    return EXIT_NOT_ACKNOWLEDGED
+    return EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -34,9 +34,9 @@ from common.messages import (
     key,
 )
 from master_station.protocol import MasterProtocol
-from scenarios.link import LinkModel, link_from_config
-from scenarios.sink import MessageSink
-from scenarios.trace import Trace, TraceBuilder
+from scenarios.link.model import LinkModel, link_from_config
+from scenarios.recording.sink import MessageSink
+from scenarios.report.trace import Trace, TraceBuilder
 from slave_station.protocol import SlaveProtocol
 
 #: How often (in ticks) the progress callback is called.

@@ -1,4 +1,4 @@
-"""The MCAP recording (issue 4): schemas, completeness, report = run, cut-off files, salvage, the recorder.
+"""The MCAP recording: schemas, completeness, report = run, cut-off files, salvage, the recorder.
 
 A recording must hold every message the runtime delivered to it, exactly once, with its sequence number;
 every channel's schema must be a valid JSON Schema with an object at the top (Foxglove) and every message
@@ -37,6 +37,7 @@ from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from mcap.records import Chunk, ChunkIndex, Footer, MessageIndex, Statistics, SummaryOffset
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import breakup_chunk
+from mcap.writer import CompressionType, Writer
 
 from common.messages import (
     SCHEMA_VERSION,
@@ -50,20 +51,15 @@ from common.messages import (
 )
 from common.wire import MALFORMED, WRONG_VERSION, encode
 from runtime.transport import free_loopback_port
-from scenarios import recorder as recorder_module
 from scenarios.cli import main
 from scenarios.offline import run_offline
-from scenarios.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
-from scenarios.recording import (
-    MESSAGE_TYPES,
-    SEQUENCE_MODULUS,
-    McapSink,
-    RecordingScan,
-    json_schema,
-    read_recording,
-    salvage,
-)
-from scenarios.summary import summarize
+from scenarios.recording import recorder as recorder_module
+from scenarios.recording.reader import RecordingScan, read_recording
+from scenarios.recording.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
+from scenarios.recording.salvage import salvage
+from scenarios.recording.schemas import MESSAGE_TYPES, SEQUENCE_MODULUS, json_schema
+from scenarios.recording.sink import McapSink
+from scenarios.report.summary import summarize
 from tests.conftest import PAPER, SCENARIOS, paper
 from tests.stations import Processes, station_args
 
@@ -419,6 +415,42 @@ def test_a_file_cut_anywhere_is_read_through_its_complete_chunks_and_salvaged(tm
     assert salvaged.scenario == recording.scenario and salvaged.mode == "offline"
 
 
+def test_salvage_keeps_the_profile_channel_metadata_and_attachments_of_any_mcap_file(tmp_path) -> None:
+    # Written by the mcap library, with what our recordings never hold; cut off after the attachment.
+    source = tmp_path / "other.mcap"
+    with source.open("wb") as stream:
+        writer = Writer(stream, chunk_size=200, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="another tool")
+        schema = writer.register_schema("Text", "jsonschema", b'{"type": "object"}')
+        channel = writer.register_channel("/chatter", "json", schema, {"qos": "reliable"})
+        for i in range(20):
+            writer.add_message(channel, 1_000 + i, b'{"i": %d}' % i, 500 + i, i)
+        writer.add_attachment(7, 8, "calibration.yaml", "application/yaml", b"k: 1\n")
+        for i in range(20, 40):
+            writer.add_message(channel, 1_000 + i, b'{"i": %d}' % i, 500 + i, i)
+        writer.finish()
+    with source.open("rb") as stream:
+        last_chunk = make_reader(stream).get_summary().chunk_indexes[-1].chunk_start_offset
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(source.read_bytes()[: last_chunk + 20])
+    fixed = tmp_path / "fixed.mcap"
+    copied = salvage(cut, fixed)
+    assert 20 <= copied < 40
+    with fixed.open("rb") as stream:
+        reader = SeekingReader(stream, validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        assert reader.get_header().library == "another tool; salvaged by sensorless-teleop"
+        messages = [(c.topic, dict(c.metadata), m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, c, m in reader.iter_messages(log_time_order=False)]
+        assert messages == [("/chatter", {"qos": "reliable"}, 1_000 + i, 500 + i, i, b'{"i": %d}' % i)
+                            for i in range(copied)]
+        [attachment] = list(reader.iter_attachments())
+        assert (attachment.create_time, attachment.log_time, attachment.name, attachment.media_type,
+                attachment.data) == (7, 8, "calibration.yaml", "application/yaml", b"k: 1\n")
+        statistics = reader.get_summary().statistics
+        assert (statistics.message_count, statistics.attachment_count) == (copied, 1)
+
+
 def test_report_says_when_a_recording_was_cut_off(tmp_path, short_recording, capsys) -> None:
     path, _ = short_recording
     data = path.read_bytes()
@@ -490,8 +522,8 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
         for name, port, out in (("killed", killed_port, killed_file),
                                 ("stopped", stopped_port, stopped_file)):
             recorders[name] = processes.start(
-                name, "scenarios.recorder", "--pair", pair, "--out", str(out), "--config", str(PAPER),
-                "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
+                name, "scenarios.recording.recorder", "--pair", pair, "--out", str(out),
+                "--config", str(PAPER), "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
         for proc in recorders.values():
             _wait_ready(proc)
         zenoh_file = ("-c", str(blocking))
