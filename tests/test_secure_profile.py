@@ -123,7 +123,6 @@ def _attack(pair: str, epoch: int, seq: int, estop: bool, attacks: list[str]) ->
                 time.sleep(0.05)
             peers = len(list(session.info.peers_zid()))
             state = session.declare_publisher(f"teleop/{pair}/master/state")
-            stop = session.declare_publisher(f"teleop/{pair}/estop")
             # Whether a station declared its master/state subscriber to us, i.e. whether our puts will
             # be sent at all (they are then dropped, if at all, by the station's ingress rule).
             deadline = time.monotonic() + (2.0 if peers else 0.0)
@@ -141,9 +140,13 @@ def _attack(pair: str, epoch: int, seq: int, estop: bool, attacks: list[str]) ->
                                         reference_m=0.0)
             for garbage in (b"\x00garbage", b"", encode(wrong_version)):
                 state.put(garbage)
+            # The e-stop as its operator sends it, and as one station passes it on to the other.
             for i in range(5 if estop else 0):
-                stop.put(encode(EmergencyStop(seq=i, mono_ns=time.monotonic_ns(), wall_ns=time.time_ns(),
-                                              engaged=True, reason=f"attack {name}")))
+                command = encode(EmergencyStop(seq=i, mono_ns=time.monotonic_ns(), wall_ns=time.time_ns(),
+                                               engaged=True, reason=f"attack {name}"))
+                for target in ("estop", "slave/estop/relay", "master/estop/relay"):
+                    for _ in session.get(f"teleop/{pair}/{target}", payload=command, timeout=0.2):
+                        pass
                 time.sleep(0.02)
             time.sleep(0.3)
         return {"name": name, "peers": peers, "matching": matching}

@@ -13,23 +13,65 @@ from common.messages import (
     SLAVE_STATUS,
     SLAVE_TRUTH,
     clock_key,
+    estop_relay_key,
 )
 from runtime.secure_profile.topology import Identity, Topology
 
-#: What each role publishes and subscribes to, as stream names under ``teleop/<pair>/``.
+#: What each role publishes and subscribes to, as stream names under ``teleop/<pair>/``. A station also
+#: publishes its acknowledgements of emergency-stop commands (``<station>/estop``) for the recording.
 PUBLISHES: dict[str, tuple[str, ...]] = {
-    "master": (MASTER_STATE, MASTER_STATUS, clock_key("master", "*"), EMERGENCY_STOP),
-    "slave": (SLAVE_FEEDBACK, SLAVE_TRUTH, SLAVE_STATUS, clock_key("slave", "*")),
-    "estop": (EMERGENCY_STOP,),
+    "master": (MASTER_STATE, MASTER_STATUS, clock_key("master", "*"), "master/estop"),
+    "slave": (SLAVE_FEEDBACK, SLAVE_TRUTH, SLAVE_STATUS, clock_key("slave", "*"), "slave/estop"),
+    "estop": (),
     "recorder": (),
 }
 SUBSCRIBES: dict[str, tuple[str, ...]] = {
-    "master": (SLAVE_FEEDBACK, clock_key("slave", "*"), EMERGENCY_STOP),
-    "slave": (MASTER_STATE, clock_key("master", "*"), EMERGENCY_STOP),
+    "master": (SLAVE_FEEDBACK, clock_key("slave", "*")),
+    "slave": (MASTER_STATE, clock_key("master", "*")),
     "estop": (),
     # The recorder declares one subscriber on the whole pair.
     "recorder": ("**",),
 }
+#: The emergency stop is a query: who asks on which key, and who answers there. The e-stop operator asks
+#: both stations; a station passes a command on to its peer's relay key (see runtime.emergency_stop). The
+#: slave's relay to the master is allowed only where the master does not listen (:func:`queries`).
+QUERIES: dict[str, tuple[str, ...]] = {
+    "master": (estop_relay_key("slave"),),
+    "slave": (estop_relay_key("master"),),
+    "estop": (EMERGENCY_STOP,),
+    "recorder": (),
+}
+ANSWERS: dict[str, tuple[str, ...]] = {
+    "master": (EMERGENCY_STOP, estop_relay_key("master")),
+    "slave": (EMERGENCY_STOP, estop_relay_key("slave")),
+    "estop": (),
+    "recorder": (),
+}
+
+
+def queries(role: str, topology: Topology) -> tuple[str, ...]:
+    """The keys a role may query, in this topology.
+
+    A listening master is reached by the e-stop operator directly, so it needs no relay from the slave;
+    and on its listener it knows the slave by the slave's certificate alone (usrpwd is one-way, and the
+    slave never connects to it), so a relay it accepted there could come from anyone holding that
+    certificate and some role's password.
+
+    Parameters
+    ----------
+    role : str
+        The role.
+    topology : Topology
+        Who listens where.
+
+    Returns
+    -------
+    tuple of str
+        Stream names under ``teleop/<pair>/``.
+    """
+    if role == "slave" and topology.master_endpoint:
+        return ()
+    return QUERIES[role]
 
 
 def key_expr(pair: str, stream: str) -> str:
@@ -77,7 +119,7 @@ def access_control(
     dict
         Default deny, and for every remote role this one exchanges data with: a subject (its username
         and certificate common name when it connects to us, only the common name when we connect to
-        it), and allow rules for the puts and subscriptions it needs, per flow.
+        it), and allow rules for the puts, subscriptions, queries and replies it needs, per flow.
     """
     remotes: dict[str, bool] = {}
     for connector, listener in topology.connections():
@@ -88,6 +130,7 @@ def access_control(
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
+    asked = {name: queries(name, topology) for name in QUERIES}
 
     def rule(rule_id: str, message: str, flow: str, streams: Sequence[str]) -> str | None:
         if not streams:
@@ -110,6 +153,12 @@ def access_control(
                  _readable_by(PUBLISHES[role], SUBSCRIBES[remote])),
             rule(f"{remote}-may-subscribe-at-{role}", "declare_subscriber", "ingress", SUBSCRIBES[remote]),
             rule(f"{role}-subscribes-at-{remote}", "declare_subscriber", "egress", SUBSCRIBES[role]),
+            rule(f"{remote}-may-ask-{role}", "query", "ingress", _readable_by(asked[remote], ANSWERS[role])),
+            rule(f"{role}-asks-{remote}", "query", "egress", _readable_by(asked[role], ANSWERS[remote])),
+            rule(f"{role}-answers-{remote}", "reply", "egress", _readable_by(ANSWERS[role], asked[remote])),
+            rule(f"{remote}-answers-{role}", "reply", "ingress", _readable_by(ANSWERS[remote], asked[role])),
+            rule(f"{remote}-may-answer-at-{role}", "declare_queryable", "ingress", ANSWERS[remote]),
+            rule(f"{role}-answers-at-{remote}", "declare_queryable", "egress", ANSWERS[role]),
         ]
         if any(ids):
             policies.append({"id": f"{remote}-at-{role}", "subjects": [remote],
