@@ -12,6 +12,8 @@ from dataclasses import dataclass
 WAITING, RUNNING, ESTOP = "waiting", "running", "estop"
 #: The slave's and the master's state without valid input.
 SAFE, FADING = "safe", "fading"
+#: How the reason of a change that ends a run begins: it is no safety event.
+SHUTDOWN = "shutdown"
 
 
 @dataclass(frozen=True)
@@ -24,6 +26,47 @@ class StateChange:
 
     def __str__(self) -> str:
         return f"{self.before} -> {self.after}: {self.why}"
+
+    @property
+    def shutdown(self) -> bool:
+        """Whether the change ends the run (the peer finished it) rather than answering a fault."""
+        return self.why.startswith(SHUTDOWN)
+
+    def entry(self, at_ns: int) -> str:
+        """The change as a Status message lists it: ``"<ns> <before> -> <after>: <why>"``.
+
+        Parameters
+        ----------
+        at_ns : int
+            When it happened, on the station's monotonic clock.
+
+        Returns
+        -------
+        str
+            The entry; :func:`parse_entry` reads it back.
+        """
+        return f"{at_ns} {self}"
+
+
+def parse_entry(entry: str) -> tuple[int, StateChange] | None:
+    """Read a Status message's entry (:meth:`StateChange.entry`) back.
+
+    Parameters
+    ----------
+    entry : str
+        ``"<ns> <before> -> <after>: <why>"``.
+
+    Returns
+    -------
+    (int, StateChange) or None
+        When, and the change; None for an entry of another form.
+    """
+    stamp, _, rest = entry.partition(" ")
+    change, _, why = rest.partition(": ")
+    before, arrow, after = change.partition(" -> ")
+    if not arrow or not stamp.lstrip("-").isdigit():
+        return None
+    return int(stamp), StateChange(before, after, why)
 
 
 class SafetyState:

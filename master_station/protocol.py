@@ -17,8 +17,9 @@ the force it applies over the tick, and returns its state at t_k with that force
 ``estop``
     the emergency stop is engaged: no force is displayed until it is re-armed.
 
-Without a watchdog (``watchdog=False``) the master runs from the start and applies the newest feedback's
-display force whatever its age or validity (zero before the first).
+A runtime in which both stations start together (the offline one: they meet at t = 0) starts the master
+``running``; until the first feedback arrives it applies no force. A station that has received nothing
+yet stays in the state it started in: its watchdog is armed by the first input.
 """
 
 from __future__ import annotations
@@ -39,18 +40,17 @@ class MasterProtocol:
         The validated scenario.
     stamp : Stamper
         Gives each message its envelope (epoch, sequence number, clocks).
-    watchdog : bool
-        Run the safety states; without, the master runs from the start and never fades.
+    start : str
+        ``waiting`` (a real-time station, until it meets the slave) or ``running``.
     """
 
-    def __init__(self, scenario: Scenario, stamp: Stamper, watchdog: bool = True) -> None:
+    def __init__(self, scenario: Scenario, stamp: Stamper, start: str = WAITING) -> None:
         self.core = MasterCore(scenario)
         self._stamp = stamp
-        self._watchdog = watchdog
         self._watchdog_ns = round(scenario.safety.watchdog_ms * 1e6)
         self._silence = f"no feedback for {scenario.safety.watchdog_ms:g} ms"
         self._fader = FeedbackFader(round(scenario.safety.fade_ms * 1e6))
-        self.safety = SafetyState(WAITING if watchdog else RUNNING)
+        self.safety = SafetyState(start)
         #: The force applied over the current tick.
         self.applied_N = 0.0
 
@@ -84,10 +84,7 @@ class MasterProtocol:
         MasterState
             The master at this boundary, with the force it applies over the tick.
         """
-        if self._watchdog:
-            self.applied_N = self._decide(now_ns, feedback, silent_ns, estop)
-        else:
-            self.applied_N = feedback.display_force_N if feedback is not None else 0.0
+        self.applied_N = self._decide(now_ns, feedback, silent_ns, estop)
         return self.state_message()
 
     def advance(self) -> None:
@@ -121,7 +118,7 @@ class MasterProtocol:
         if fresh:
             self.safety.enter(RUNNING, "valid feedback from the slave")
             return self._fader.fresh(feedback.display_force_N)  # type: ignore[union-attr]
-        if self.safety.state == WAITING:
+        if feedback is None or self.safety.state == WAITING:
             return 0.0
         why = "feedback flagged invalid" if feedback is not None and not feedback.valid else self._silence
         self.safety.enter(FADING, why)

@@ -16,17 +16,24 @@ comes.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
-from typing import Generic, TypeVar
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
+from common.config import Scenario
 from common.messages import Message
-from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
+from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, REJECTIONS, SEQ_JUMP, STALE
 from runtime.clock_sync import ClockSync
+from runtime.ticker import quantiles
 
 M = TypeVar("M", bound=Message)
 
 #: Most latencies kept between two reads of :meth:`LatestInput.take_latencies` (1 s at 1 kHz).
 LATENCY_WINDOW = 1000
+#: Slack on the largest sequence step a live stream may take, for tick-rate rounding and bursts.
+SEQ_JUMP_SLACK = 16
 
 
 class LatestInput(Generic[M]):
@@ -150,3 +157,67 @@ class LatestInput(Generic[M]):
             # blind for as long as the step.
             self.arrived_ns = now_ns
         return now_ns - self.arrived_ns
+
+
+def input_for(scenario: Scenario, clock: ClockSync) -> LatestInput[Any]:
+    """The holder of one control stream, with the scenario's safety settings.
+
+    A live stream was accepted less than a watchdog period ago, and both of its ends were then at most
+    ``stale_ms`` old: a genuine sender at the scenario's rate cannot be further ahead than that, doubled
+    for safety, so a larger sequence step is refused.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (``safety.stale_ms``, ``safety.watchdog_ms``, ``timing.rate_hz``).
+    clock : ClockSync
+        The offset to the sender's clock.
+
+    Returns
+    -------
+    LatestInput
+        The holder.
+    """
+    stale_ns, watchdog_ns = round(scenario.safety.stale_ms * 1e6), round(scenario.safety.watchdog_ms * 1e6)
+    window_s = (stale_ns + watchdog_ns) / 1e9
+    max_seq_jump = 2 * math.ceil(scenario.timing.rate_hz * window_s) + SEQ_JUMP_SLACK
+    return LatestInput(stale_ns, watchdog_ns, clock, max_seq_jump)
+
+
+@dataclass(frozen=True)
+class InputFigures:
+    """What a station's Status says of its inputs since the last one."""
+
+    accepted: int
+    rejected: dict[str, int]
+    latency_p50_ms: float
+    latency_p99_ms: float
+
+
+def input_figures(
+    streams: Iterable[LatestInput[Any]], other_rejections: Mapping[str, int]
+) -> InputFigures:
+    """Accepted and rejected messages (all of a station's life) and the latencies since the last call.
+
+    Parameters
+    ----------
+    streams : iterable of LatestInput
+        The station's control streams; their latency windows are emptied.
+    other_rejections : mapping
+        Rejections counted elsewhere (the clock and emergency-stop keys), by reason.
+
+    Returns
+    -------
+    InputFigures
+        Every reason of :data:`common.wire.REJECTIONS` counted; NaN latencies when none were measured.
+    """
+    rejected = {reason: other_rejections.get(reason, 0) for reason in REJECTIONS}
+    latencies: list[int] = []
+    accepted = 0
+    for stream in streams:
+        accepted += stream.accepted
+        for reason, count in stream.rejected.items():
+            rejected[reason] += count
+        latencies.extend(stream.take_latencies())
+    p50, p99, _ = quantiles(latencies) if latencies else (math.nan, math.nan, math.nan)
+    return InputFigures(accepted, rejected, p50 / 1e6, p99 / 1e6)

@@ -10,7 +10,6 @@ change, and stops cleanly on SIGINT or SIGTERM with a final statistics line. The
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import signal
 import sys
@@ -34,14 +33,14 @@ from common.messages import (
 )
 from common.safety import RUNNING, SafetyState
 from common.scenario_file import ConfigError, load_scenario
-from common.wire import REJECTIONS, UNSOLICITED, WireDecoder, encode
+from common.wire import UNSOLICITED, WireDecoder, encode
 from runtime.bad_input import bad_input
 from runtime.clock_sync import ClockSync
 from runtime.emergency_stop import EmergencyStopResponder
 from runtime.exit_codes import EXIT_OK
-from runtime.latest_input import LatestInput
+from runtime.latest_input import LatestInput, input_figures, input_for
 from runtime.pair import PAIR_HELP, pair_id
-from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
+from runtime.ticker import DeadlineTicker, enable_sched_fifo
 from runtime.transport import (
     StreamClass,
     ZenohConfigError,
@@ -63,8 +62,6 @@ PINGS_REMEMBERED = 32
 LINGER_S = 0.1
 #: State changes kept in Status.
 TRANSITIONS_KEPT = 8
-#: Slack on the largest sequence step a live stream may take, for tick-rate rounding and bursts.
-SEQ_JUMP_SLACK = 16
 
 #: How long before each deadline a station spins by default (a sleeping thread wakes ~90 us late).
 DEFAULT_SPIN_US = 150.0
@@ -217,9 +214,6 @@ class Station:
         self._subscribers: list[zenoh.Subscriber] = []
         self._seq: dict[str, int] = {}
         self._publishers: dict[str, zenoh.Publisher] = {}
-        safety = scenario.safety
-        self.watchdog_ns = round(safety.watchdog_ms * 1e6)
-        self._stale_ns = round(safety.stale_ms * 1e6)
         self._pong_decoder = WireDecoder(ClockPong)
         self._ping_decoder = WireDecoder(ClockPing)
         #: Rejections on the clock and emergency-stop keys (the control streams count their own).
@@ -348,12 +342,7 @@ class Station:
         LatestInput
             Holds the newest valid message; counts every rejection by reason.
         """
-        # A live stream was accepted less than a watchdog period ago, and both of its ends were then at
-        # most stale_ms old: a genuine sender at the scenario's rate cannot be further ahead than this,
-        # doubled for safety.
-        window_s = (self._stale_ns + self.watchdog_ns) / 1e9
-        max_seq_jump = 2 * math.ceil(self.scenario.timing.rate_hz * window_s) + SEQ_JUMP_SLACK
-        latest: LatestInput[Any] = LatestInput(self._stale_ns, self.watchdog_ns, self.clock, max_seq_jump)
+        latest: LatestInput[Any] = input_for(self.scenario, self.clock)
         decoder = WireDecoder(kind)
 
         def handle(payload: bytes, arrival_ns: int) -> None:
@@ -424,8 +413,8 @@ class Station:
     def report_changes(self) -> None:
         """Log the tick protocol's state changes and remember them for Status."""
         for change in self.protocol.safety.take_changes():
-            self.transitions.append(f"{self.now_ns()} {change}")
-            self.log(str(change), warning=change.after != RUNNING)
+            self.transitions.append(change.entry(self.now_ns()))
+            self.log(str(change), warning=change.after != RUNNING and not change.shutdown)
 
     # -- the loop ----------------------------------------------------------------------------------
 
@@ -438,24 +427,15 @@ class Station:
 
     def _status(self, ticker: DeadlineTicker, fifo: bool) -> None:
         p50, p99, worst = ticker.window_quantiles_us()
-        rejected = {reason: 0 for reason in REJECTIONS}
-        latencies: list[int] = []
-        accepted = 0
-        for reason, count in (self._side_rejected + self._estop.rejected).items():
-            rejected[reason] += count
-        for stream in self.inputs:
-            accepted += stream.accepted
-            for reason, count in stream.rejected.items():
-                rejected[reason] += count
-            latencies.extend(stream.take_latencies())
-        lat_p50, lat_p99, _ = quantiles(latencies) if latencies else (math.nan, math.nan, math.nan)
+        inputs = input_figures(self.inputs, self._side_rejected + self._estop.rejected)
         estimate = self.clock.estimate
         peer_epoch = next((s.latest.epoch for s in self.inputs if s.latest is not None), 0)
         self.publish(f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
                      sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses,
                      lateness_p50_us=p50, lateness_p99_us=p99, lateness_max_us=worst,
-                     lateness_histogram=list(ticker.histogram), accepted=accepted, rejected=rejected,
-                     latency_p50_ms=lat_p50 / 1e6, latency_p99_ms=lat_p99 / 1e6,
+                     lateness_histogram=list(ticker.histogram), accepted=inputs.accepted,
+                     rejected=inputs.rejected, latency_p50_ms=inputs.latency_p50_ms,
+                     latency_p99_ms=inputs.latency_p99_ms,
                      clock_offset_ns=estimate.peer_ahead_ns if estimate else 0,
                      round_trip_ns=estimate.round_trip_ns if estimate else 0,
                      peer_epoch=peer_epoch, transitions=list(self.transitions))

@@ -19,15 +19,20 @@ the tick. States (:mod:`common.safety`):
 ``estop``
     the emergency stop is engaged: the same hold, until it is re-armed.
 
-Without a watchdog (``watchdog=False``) the slave is ``running`` from the start and tracks the master's
-rest state (0, 0) until the first master state arrives.
+When the master's state of the run's last boundary (tick N) arrives, the run is over: the slave holds
+(``safe``), and says that this is the shutdown.
+
+A runtime in which both stations start together (the offline one: they meet at t = 0) starts the slave
+``running``; until the first master state arrives it tracks the master's rest state (0, 0). A station
+that has received nothing yet stays in the state it started in: its watchdog is armed by the first
+input.
 """
 
 from __future__ import annotations
 
 from common.config import Scenario
 from common.messages import SLAVE_FEEDBACK, SLAVE_TRUTH, MasterState, SlaveFeedback, SlaveTruth, Stamper
-from common.safety import ESTOP, RUNNING, SAFE, WAITING, SafetyState
+from common.safety import ESTOP, RUNNING, SAFE, SHUTDOWN, WAITING, SafetyState
 from slave_station.core import SlaveCore
 
 
@@ -40,17 +45,17 @@ class SlaveProtocol:
         The validated scenario.
     stamp : Stamper
         Gives each message its envelope (epoch, sequence number, clocks).
-    watchdog : bool
-        Run the safety states; without, the slave runs from the start and never holds.
+    start : str
+        ``waiting`` (a real-time station, until it meets the master) or ``running``.
     """
 
-    def __init__(self, scenario: Scenario, stamp: Stamper, watchdog: bool = True) -> None:
+    def __init__(self, scenario: Scenario, stamp: Stamper, start: str = WAITING) -> None:
         self.core = SlaveCore(scenario)
         self._stamp = stamp
-        self._watchdog = watchdog
         self._watchdog_ns = round(scenario.safety.watchdog_ms * 1e6)
         self._silence = f"no master state for {scenario.safety.watchdog_ms:g} ms"
-        self.safety = SafetyState(WAITING if watchdog else RUNNING)
+        self._last_tick = scenario.ticks
+        self.safety = SafetyState(start)
         self._hold_m = 0.0
         #: The master state the last tick tracked, echoed in the feedback.
         self._used: MasterState | None = None
@@ -103,8 +108,7 @@ class SlaveProtocol:
         estop : bool
             Whether the emergency stop is engaged.
         """
-        if self._watchdog:
-            self._decide(master, silent_ns, estop)
+        self._decide(master, silent_ns, estop)
         state = self.safety.state
         if state == RUNNING:
             self._used = master
@@ -119,10 +123,12 @@ class SlaveProtocol:
         fresh = master is not None and silent_ns is not None and silent_ns < self._watchdog_ns
         if estop:
             self._hold(ESTOP, "emergency stop engaged")
+        elif master is not None and master.tick >= self._last_tick:
+            self._hold(SAFE, f"{SHUTDOWN}: the master finished the run")
         elif fresh:
             self.safety.enter(RUNNING, "master state received" if self.safety.state == WAITING
                               else "master state stream is back")
-        elif self.safety.state != WAITING:
+        elif master is not None and self.safety.state != WAITING:
             self._hold(SAFE, self._silence)
 
     def _hold(self, state: str, why: str) -> None:

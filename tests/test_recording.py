@@ -145,7 +145,8 @@ def test_every_channel_schema_is_valid_and_every_message_validates(short_recordi
             validators[channel.id].validate(json.loads(message.data))
             checked[channel.topic] += 1
     assert set(checked) == {f"teleop/offline/{name}" for name in (
-        "master/state", "slave/feedback", "slave/truth", "link/master_to_slave", "link/slave_to_master")}
+        "master/state", "slave/feedback", "slave/truth", "master/status", "slave/status",
+        "link/master_to_slave", "link/slave_to_master")}
 
 
 def test_realtime_message_types_and_non_finite_numbers_validate_and_read_back(tmp_path) -> None:
@@ -188,7 +189,8 @@ def test_every_message_written_is_in_the_file_exactly_once_with_its_sequence_num
     for (topic, log_time, publish_time, sequence, data), (key, message, log_ns) in zip(
             stored, written.written, strict=True):
         assert (topic, log_time, publish_time, sequence) == (key, log_ns, message.mono_ns, message.seq)
-        assert msgspec.json.decode(data, type=type(message)) == message
+        # As JSON has it (a NaN latency in a Status is null).
+        assert json.loads(data) == json.loads(msgspec.json.encode(message))
     assert max(Counter((t, s) for t, _, _, s, _ in stored).values()) == 1
     # The link really did something, so both its decision channels carry dropped and duplicated copies.
     decisions = [m for k, m, _ in written.written if isinstance(m, LinkDecision)]

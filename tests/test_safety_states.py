@@ -184,3 +184,36 @@ def test_a_station_on_a_stand_in_session_feeds_its_protocol_what_arrives_and_pub
         "waiting -> running: master state received",
         f"running -> safe: no master state for {station.scenario.safety.watchdog_ms:g} ms",
     ]
+
+
+def test_an_outage_offline_puts_the_slave_in_its_safe_hold_for_the_outage_less_the_watchdog() -> None:
+    # A d = 5 ms link dark for 500 ms from t = 3 s: the last master state before it was sent one tick h
+    # earlier and arrived d later; the slave holds from a watchdog W after that until the first state
+    # sent after the outage arrives, d after its end: outage + h - W. The master fades from W after the
+    # last feedback's arrival until the first valid feedback arrives, which the slave sends one tick after
+    # it resumed: outage + d + 2 h - W.
+    from scenarios.offline import run_offline
+    from scenarios.report.summary import summarize
+
+    scenario = paper("link.master_to_slave.delay_ms=5", "link.slave_to_master.delay_ms=5",
+                     "link.master_to_slave.outages=[[3.0, 0.5]]",
+                     "link.slave_to_master.outages=[[3.0, 0.5]]")
+    h, d, watchdog, outage = 1e-3, 5e-3, scenario.safety.watchdog_ms / 1e3, 0.5
+    safety = summarize(run_offline(scenario).trace, scenario, "offline")["safety"]
+    assert safety["slave"]["safe_entries"] == 1 and safety["master"]["safe_entries"] == 1
+    assert safety["slave"]["safe_s"] == pytest.approx(outage + h - watchdog, abs=1e-9)
+    assert safety["master"]["safe_s"] == pytest.approx(outage + d + 2 * h - watchdog, abs=1e-9)
+    assert safety["slave"]["estop_s"] == 0.0 and sum(safety["slave"]["rejected"].values()) == 0
+
+
+def test_a_run_without_faults_reports_no_safety_event_even_behind_a_link_slower_than_the_watchdog() -> None:
+    # Behind a 100 ms link the first master state reaches the slave only after twice the 50 ms watchdog;
+    # a station that has received nothing yet does not trip its watchdog.
+    from scenarios.offline import run_offline
+    from scenarios.report.summary import summarize
+
+    for overrides in ((), ("link.master_to_slave.delay_ms=100", "link.slave_to_master.delay_ms=100")):
+        scenario = paper("duration_s=1", *overrides)
+        safety = summarize(run_offline(scenario).trace, scenario, "offline")["safety"]
+        quiet = all(figures["safe_entries"] == 0 and figures["safe_s"] == 0.0 for figures in safety.values())
+        assert quiet, (overrides, safety)

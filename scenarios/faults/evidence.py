@@ -35,6 +35,7 @@ from common.messages import (
     SlaveTruth,
     Status,
 )
+from common.safety import parse_entry
 from scenarios.recording.reader import RecordingScan
 
 STATIONS = ("master", "slave")
@@ -280,16 +281,6 @@ def _stream(key: str) -> str:
     return parts[2] if len(parts) == 3 else key
 
 
-def _parse_transition(entry: str) -> tuple[int, str, str, str] | None:
-    """``"<ns> <old> -> <new>: <why>"`` (see :meth:`runtime.station.Station.set_state`)."""
-    stamp, _, rest = entry.partition(" ")
-    change, _, why = rest.partition(": ")
-    old, arrow, new = change.partition(" -> ")
-    if not arrow or not stamp.lstrip("-").isdigit():
-        return None
-    return int(stamp), old, new, why
-
-
 def gather(path: Path) -> Evidence:
     """Read a recording (complete or cut off) into :class:`Evidence`.
 
@@ -372,10 +363,11 @@ def _take_status(evidence: Evidence, status: Status, at_ns: int, previous_ns: in
         if entry in seen:
             continue
         seen.add(entry)
-        parsed = _parse_transition(entry)
+        parsed = parse_entry(entry)
         if parsed is None:
             continue
-        stamp, old, new, why = parsed
+        stamp, change = parsed
+        old, new, why = change.before, change.after, change.why
         on_recorder_ns = min(at_ns - (status.mono_ns - stamp), at_ns)
         if previous_ns is not None:
             on_recorder_ns = max(on_recorder_ns, previous_ns)

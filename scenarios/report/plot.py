@@ -25,6 +25,25 @@ def _force_limits(trace: Trace, window: np.ndarray | slice = slice(None)) -> tup
     return low - margin, high + margin
 
 
+#: How each station's stretches out of ``running`` are shaded (the slave's above, the master's below).
+SHADES = {"slave": ("tab:red", "slave out of running (safe hold, e-stop)"),
+          "master": ("tab:purple", "master out of running (fading, e-stop)")}
+
+
+def _shade_safety(axes: Any, trace: Trace) -> None:
+    """Shade each station's stretches out of ``running`` on every time panel, with one legend entry each."""
+    end_s = float(trace.time_s[-1]) if len(trace) else 0.0
+    for station, (colour, label) in SHADES.items():
+        record = trace.stations.get(station)
+        stretches = record.stretches(end_s) if record is not None else []
+        for ax in axes:
+            for i, stretch in enumerate(stretches):
+                ax.axvspan(stretch.start_s, stretch.end_s, color=colour, alpha=0.15, lw=0,
+                           label=label if i == 0 and ax is axes[0] else None)
+    if any(trace.stations.get(station) and trace.stations[station].stretches(end_s) for station in SHADES):
+        axes[0].legend(loc="best")
+
+
 def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
     """Draw the report of a run.
 
@@ -107,5 +126,6 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
     ax.set_title(f"last {ZOOM_PERIODS} periods, with the phase", fontsize=10)
     for ax in axes[:4]:
         ax.grid(alpha=0.3)
+    _shade_safety(axes[:4], trace)
     fig.savefig(path, dpi=90)
     plt.close(fig)

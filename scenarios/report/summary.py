@@ -10,8 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from common.config import Scenario
+from common.safety import ESTOP, FADING, SAFE
+from common.wire import REJECTIONS
 from scenarios.report.metrics import error_statistics, first_unstable_index, latency_quantiles_ms
-from scenarios.report.trace import DIRECTIONS, Trace
+from scenarios.report.trace import DIRECTIONS, StationRecord, Trace
 
 
 def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
@@ -69,6 +71,10 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         "estimate_max_abs_N": estimate[1],
         "displayed_rmse_N": displayed[0],
         "displayed_max_abs_N": displayed[1],
+        "final_environment_force_N": float(trace.environment_force_N[final]) if len(trace) else math.nan,
+        "final_held_estimate_N": float(trace.held_estimate_N[final]) if len(trace) else math.nan,
+        "final_displayed_force_N": float(trace.displayed_force_N[final]) if len(trace) else math.nan,
+        "safety": safety(trace),
         "link": {},
     }
     for direction in DIRECTIONS:
@@ -81,6 +87,67 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
             "latency_ms": latency_quantiles_ms(record.latency_ns),
         }
     return summary
+
+
+#: The state each station is in without valid input: the slave holds, the master fades.
+SAFE_STATES = {"master": FADING, "slave": SAFE}
+
+
+def safety(trace: Trace) -> dict[str, dict[str, Any]]:
+    """What each station's safety logic did during the run, from its Status messages.
+
+    The run is the master's span on the trace (its first to its last state); a station's start-up before
+    it first ran, and its shutdown after the master's last state, are not part of it.
+
+    Parameters
+    ----------
+    trace : Trace
+        The run's signals.
+
+    Returns
+    -------
+    dict
+        Per station: ``safe_entries`` (how often it entered its safe state: the slave's hold, the
+        master's fade), ``safe_s`` (time out of ``running``), ``estop_s`` (time in the emergency stop)
+        and ``rejected`` (its inputs refused, by reason).
+    """
+    end_s = float(trace.time_s[-1]) if len(trace) else 0.0
+    figures = {}
+    for station, safe_state in SAFE_STATES.items():
+        record = trace.stations.get(station, StationRecord())
+        stretches = record.stretches(end_s)
+        figures[station] = {
+            "safe_entries": record.entries(safe_state, end_s),
+            "safe_s": sum(s.end_s - s.start_s for s in stretches),
+            "estop_s": sum(s.states_s.get(ESTOP, 0.0) for s in stretches),
+            "rejected": {reason: record.rejected.get(reason, 0) for reason in REJECTIONS},
+        }
+    return figures
+
+
+def safety_line(summary: dict[str, Any]) -> str | None:
+    """The safety events of a run in one line, or None when there were none.
+
+    Parameters
+    ----------
+    summary : dict
+        From :func:`summarize`.
+
+    Returns
+    -------
+    str or None
+        E.g. ``"SAFETY: slave safe 1 time (0.449 s); master fading 1 time (0.449 s)"``.
+    """
+    events = []
+    for station, safe_state in SAFE_STATES.items():
+        figures = summary.get("safety", {}).get(station)
+        if not figures or not (figures["safe_entries"] or figures["safe_s"] > 0):
+            continue
+        text = f"{station} {safe_state} {figures['safe_entries']} time(s)"
+        if figures["estop_s"] > 0:
+            text += f", emergency stop {figures['estop_s']:.3g} s"
+        events.append(f"{text} ({figures['safe_s']:.3g} s out of running)")
+    return "SAFETY: " + "; ".join(events) if events else None
 
 
 def describe(summary: dict[str, Any], wall_s: float) -> str:
@@ -104,6 +171,9 @@ def describe(summary: dict[str, Any], wall_s: float) -> str:
     if summary.get("master_restarts"):
         verdict += (f"; the master restarted {summary['master_restarts']} time(s): the figures are its "
                     "longest run's")
+    events = safety_line(summary)
+    if events:
+        verdict += f"; {events}"
     speed = f", {summary['duration_s'] / wall_s:.0f}x real time" if wall_s > 0 else ""
     return "\n".join([
         f"{summary['scenario']} ({summary['mode']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"

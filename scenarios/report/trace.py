@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.messages import LinkDecision, MasterState, Message, SlaveTruth
+from common.messages import LinkDecision, MasterState, Message, SlaveTruth, Status
+from common.safety import RUNNING, WAITING, StateChange, parse_entry
 
 DIRECTIONS = ("master_to_slave", "slave_to_master")
 #: The fewest master states of one epoch that count as a run of the master (0.1 s at 1 kHz).
@@ -47,6 +48,89 @@ class LinkRecord:
     def delivered(self) -> int:
         """Messages delivered."""
         return int(self.latency_ns.size)
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """A stretch a station spent out of ``running``, on the trace's time axis."""
+
+    start_s: float
+    end_s: float
+    #: Each state it went through (``safe``, ``fading``, ``estop``) and how long it was in it.
+    states_s: dict[str, float]
+
+
+@dataclass(frozen=True)
+class StationRecord:
+    """What one station's Status messages say of its run: its state changes and its rejected inputs."""
+
+    #: (time on the trace's axis, the change), in order; the first ones may precede the run.
+    changes: tuple[tuple[float, StateChange], ...] = ()
+    #: Inputs refused, by reason, summed over the station's processes (each one's newest Status).
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def stretches(self, end_s: float) -> list[Stretch]:
+        """The stretches out of ``running`` between the station's first ``running`` and ``end_s``.
+
+        The start-up (before the station first ran) and what follows ``end_s`` (the master's last state:
+        the end of the run, when the stations shut down) are left out; a stretch still open at ``end_s``
+        ends there.
+
+        Parameters
+        ----------
+        end_s : float
+            The end of the run on the trace's axis.
+
+        Returns
+        -------
+        list of Stretch
+            In order.
+        """
+        stretches: list[Stretch] = []
+        since, states = 0.0, {}
+        # A station that started running (offline, where the stations meet at t = 0) ran from the start.
+        state = self.changes[0][1].before if self.changes else WAITING
+        ran, state_since = state == RUNNING, 0.0
+        for at_s, change in self.changes:
+            at_s = min(at_s, end_s)
+            if ran and state != RUNNING:
+                states[state] = states.get(state, 0.0) + at_s - state_since
+            if change.after == RUNNING:
+                if ran and state != RUNNING:
+                    stretches.append(Stretch(since, at_s, states))
+                ran, states = True, {}
+            elif ran and state == RUNNING:
+                since = at_s
+            state, state_since = change.after, at_s
+            if at_s >= end_s:
+                break
+        if ran and state != RUNNING:
+            states[state] = states.get(state, 0.0) + max(end_s - state_since, 0.0)
+            stretches.append(Stretch(since, end_s, states))
+        return [s for s in stretches if s.end_s > s.start_s or s.states_s]
+
+    def entries(self, state: str, end_s: float) -> int:
+        """How often the station entered ``state`` between its first ``running`` and ``end_s``.
+
+        Parameters
+        ----------
+        state : str
+            E.g. ``safe``.
+        end_s : float
+            The end of the run on the trace's axis.
+
+        Returns
+        -------
+        int
+            The count.
+        """
+        ran, count = bool(self.changes) and self.changes[0][1].before == RUNNING, 0
+        for at_s, change in self.changes:
+            if at_s >= end_s:
+                break
+            count += ran and change.after == state
+            ran = ran or change.after == RUNNING
+        return count
 
 
 @dataclass(frozen=True)
@@ -75,6 +159,8 @@ class Trace:
     links: dict[str, LinkRecord]
     #: How many runs of the master (epochs of at least MIN_RUN_STATES states) the messages came from.
     master_epochs: int = 1
+    #: Each station's state changes and rejected inputs, from its Status messages.
+    stations: dict[str, StationRecord] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.time_s.size)
@@ -94,6 +180,10 @@ class TraceBuilder:
     _master: dict[int, dict[int, MasterState]] = field(default_factory=dict)
     _truth: list[SlaveTruth] = field(default_factory=list)
     _decisions: dict[str, list[LinkDecision]] = field(default_factory=lambda: {d: [] for d in DIRECTIONS})
+    #: Per station, its state changes (by process epoch and entry, since every Status repeats the last
+    #: few) and the newest Status of each of its processes.
+    _changes: dict[str, dict[tuple[int, str], tuple[int, StateChange]]] = field(default_factory=dict)
+    _status: dict[str, dict[int, Status]] = field(default_factory=dict)
 
     def write(self, key: str, message: Message, log_time_ns: int) -> None:
         """Take one message (see :class:`scenarios.recording.sink.MessageSink`).
@@ -114,6 +204,13 @@ class TraceBuilder:
             self._truth.append(message)
         elif isinstance(message, LinkDecision) and key.endswith(f"link/{message.direction}"):
             self._decisions.setdefault(message.direction, []).append(message)
+        elif isinstance(message, Status):
+            self._status.setdefault(message.station, {})[message.epoch] = message
+            changes = self._changes.setdefault(message.station, {})
+            for entry in message.transitions:
+                parsed = parse_entry(entry)
+                if parsed is not None:
+                    changes.setdefault((message.epoch, entry), parsed)
 
     def close(self) -> None:
         """Nothing to release."""
@@ -183,7 +280,21 @@ class TraceBuilder:
             phase=s["phase"],
             links=links,
             master_epochs=max(1, sum(len(run) >= MIN_RUN_STATES for run in runs)),
+            stations=self._stations(int(master_ns[0]) if master else 0),
         )
+
+    def _stations(self, origin_ns: int) -> dict[str, StationRecord]:
+        """Each station's changes on the trace's axis (seconds from ``origin_ns``) and its rejections."""
+        records = {}
+        for station, newest in self._status.items():
+            changes = sorted(self._changes.get(station, {}).values(), key=lambda item: item[0])
+            rejected: dict[str, int] = {}
+            for status in newest.values():
+                for reason, count in status.rejected.items():
+                    rejected[reason] = rejected.get(reason, 0) + count
+            records[station] = StationRecord(
+                tuple(((at_ns - origin_ns) / 1e9, change) for at_ns, change in changes), rejected)
+        return records
 
 
 def _bracket(samples_ns: np.ndarray, at_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
