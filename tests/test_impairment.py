@@ -234,6 +234,76 @@ def test_a_duplicate_meets_loss_on_its_own() -> None:
     assert within_three_standard_errors(sum(d.dropped for d in originals), len(originals), 0.3)
 
 
+def copy_pairs(decisions: list[LinkDecision]) -> list[tuple[LinkDecision, LinkDecision]]:
+    """(original, copy) per message, for a link that duplicates every message (duplicate = 1)."""
+    assert len(decisions) % 2 == 0
+    pairs = list(zip(decisions[::2], decisions[1::2], strict=True))
+    assert all(not o.duplicate and c.duplicate and o.message_seq == c.message_seq for o, c in pairs)
+    return pairs
+
+
+def test_a_duplicate_and_its_original_are_lost_independently() -> None:
+    # Every message is sent twice and each copy meets loss p on its own: both are lost with probability
+    # p^2, exactly one with 2 p (1 - p). A copy that shared its original's draw would be lost with it
+    # (both lost with probability p, exactly one never).
+    p = 0.3
+    pairs = copy_pairs(decide(settings(duplicate=1.0, loss=p)))
+    assert len(pairs) == MESSAGES
+    both = sum(o.dropped and c.dropped for o, c in pairs)
+    one = sum(o.dropped != c.dropped for o, c in pairs)
+    assert within_three_standard_errors(both, MESSAGES, p**2), both / MESSAGES
+    assert within_three_standard_errors(one, MESSAGES, 2 * p * (1 - p)), one / MESSAGES
+
+
+def test_gilbert_elliott_is_stepped_once_per_copy() -> None:
+    # The chain is stepped once per copy, as netem's clone passes its loss model a second time: the
+    # original meets the chain's state, the chain moves, the copy meets the new state, the chain moves
+    # again before the next message. With h = 0 and k = 1 a copy is lost exactly when it meets the bad
+    # state, so the copy of a lost original is lost with P(bad -> bad) = 1 - r, that of a delivered one
+    # with P(good -> bad) = p; and the next message's original follows its predecessor's copy the same
+    # way. (Both copies meeting one state would lose every copy of a lost original.) Each of these
+    # outcomes is decided by a fresh transition draw, selected by what came before, so each count is
+    # binomial (Doob's optional skipping) and three standard errors apply exactly.
+    p, r = 0.1, 0.3
+    pairs = copy_pairs(decide(settings(duplicate=1.0, gilbert_elliott={"p": p, "r": r})))
+    assert {d.reason for pair in pairs for d in pair if d.dropped} == {"gilbert_elliott"}
+    for name, follow in (("the copy after its original", [(o.dropped, c.dropped) for o, c in pairs]),
+                         ("the next original after a copy",
+                          [(c.dropped, o.dropped) for (_, c), (o, _) in itertools.pairwise(pairs)])):
+        after_loss = [lost for before, lost in follow if before]
+        after_delivery = [lost for before, lost in follow if not before]
+        assert len(after_loss) > 1000 and len(after_delivery) > 1000, name
+        assert within_three_standard_errors(sum(after_loss), len(after_loss), 1 - r), \
+            (name, sum(after_loss) / len(after_loss))
+        assert within_three_standard_errors(sum(after_delivery), len(after_delivery), p), \
+            (name, sum(after_delivery) / len(after_delivery))
+
+
+def test_a_duplicate_is_reordered_independently_of_its_original() -> None:
+    # Gap 1: every copy is reordered with probability P on its own draw.
+    probability = 0.3
+    pairs = copy_pairs(decide(settings(delay_ms=10.0, duplicate=1.0, reorder=probability)))
+    reordered = [(o.reason == "reordered", c.reason == "reordered") for o, c in pairs]
+    both = sum(a and b for a, b in reordered)
+    one = sum(a != b for a, b in reordered)
+    assert within_three_standard_errors(both, MESSAGES, probability**2), both / MESSAGES
+    assert within_three_standard_errors(one, MESSAGES, 2 * probability * (1 - probability)), one / MESSAGES
+
+
+def test_a_duplicate_draws_its_own_jitter() -> None:
+    # Uniform jitter, no FIFO: the two copies' latencies are independent draws of delay + U[-j, j), so
+    # their sample correlation is about N(0, 1 / n); a shared draw would make it 1.
+    pairs = copy_pairs(decide(settings(delay_ms=DELAY_MS, jitter_ms=JITTER_MS, keep_order=False,
+                                       duplicate=1.0)))
+    original = latencies_ms([o for o, _ in pairs])
+    copy = latencies_ms([c for _, c in pairs])
+    assert original.size == copy.size == MESSAGES
+    correlation = np.corrcoef(original, copy)[0, 1]
+    assert abs(correlation) < 3.0 / math.sqrt(MESSAGES), correlation
+    # ... and each copy's latency follows the configured law, as the originals' do.
+    assert stats.kstest(copy, JITTER_LAWS["uniform"].cdf).pvalue > KS_ALPHA
+
+
 def test_reordered_messages_go_at_once_at_the_configured_rate() -> None:
     delay_ms = 10.0
     decisions, order = delivery_order(settings(delay_ms=delay_ms, reorder=0.1), count=MESSAGES)
