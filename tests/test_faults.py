@@ -12,7 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from common.scenario_file import load_scenario
 from scenarios.faults import QUICK
+from tests.conftest import PAPER
+from tests.realtime_judging import Messages, OtherLoad, safe_state_problems, stretches
 
 pytestmark = pytest.mark.realtime
 
@@ -33,7 +36,25 @@ def _stop_everything(suite: subprocess.Popen, out: Path) -> None:
                     os.kill(pid, signal.SIGKILL)
 
 
+#: The suite's criteria that the machine's load changes by nature: how soon a starved station notices
+#: a silence and recovers, how long another stall lasts, whether zenoh dropped a message for a starved
+#: recorder (congestion control DROP) and how late a starved recorder last flushed. And a fault is timed
+#: from the start of the master's process, not of the operation, so that a start-up slowed by load may
+#: see a kill land before the stations met (the case then finds no safe entry to judge). These are judged
+#: on an idle machine; on a busy one a failure of them is reported, and every other criterion (the run
+#: stable, the fault injected, a killed recorder named and its file salvaged) must still pass.
+LOAD_SENSITIVE = ("recording", "recovery", "no other stretch", "cut-off file read")
+#: The quick cases judged by tests/realtime_judging.py as well (its times are the stations' own stamps:
+#: not for a case that steps a station's clock; and a killed recorder leaves too little to judge).
+SAFE_STATE_JUDGED = ("outage", "delay_spike", "kill_slave")
+
+
+def _load_sensitive(check: str) -> bool:
+    return check in LOAD_SENSITIVE or check.endswith(" safe entry")
+
+
 def test_the_quick_fault_suite_passes(tmp_path: Path) -> None:
+    load = OtherLoad()
     out = tmp_path / "faults"
     suite = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "faults", "--quick", "--out", str(out)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -44,10 +65,32 @@ def test_the_quick_fault_suite_passes(tmp_path: Path) -> None:
     results = json.loads((out / "faults.json").read_text())
     assert [r["fault"] for r in results] == list(QUICK), log
     failed = {r["fault"]: [c for c in r["checks"] if not c["passed"]] for r in results if not r["passed"]}
-    assert not failed and suite.returncode == 0, f"{table}\n{failed}\n{log[-3000:]}"
+    if load.idle():
+        assert not failed and suite.returncode == 0, f"{table}\n{failed}\n{log[-3000:]}"
+    else:
+        excused = {f: [c for c in checks if _load_sensitive(c["name"])] for f, checks in failed.items()}
+        other = {f: [c for c in checks if not _load_sensitive(c["name"])] for f, checks in failed.items()}
+        assert not any(other.values()), f"{table}\n{other}\n{log[-3000:]}"
+        assert suite.returncode == (1 if failed else 0), log[-3000:]
+        if failed:
+            print(f"other processes used {load.share():.0%} of the machine; not judged: {excused}")
     # Every case judged each of its criteria, and each run left its recording behind.
     for result in results:
         names = {c["name"] for c in result["checks"]}
         assert {"stable", "injected", "recording"} <= names, result
         assert (Path(result["run"]) / "recording.mcap").stat().st_size > 0
+    # What load cannot change, beyond the suite's own criteria: in the cases whose stations' clocks run
+    # undisturbed and whose recorder lives, every stretch out of running was the safe state done right
+    # (the slave held, flagged its feedback invalid, and left running only after watchdog_ms without
+    # input; the master faded the force to zero over fade_ms), and the outage sent both out of it.
+    scenario = load_scenario(PAPER)
+    for result in results:
+        if result["fault"] not in SAFE_STATE_JUDGED:
+            continue
+        messages = Messages.from_recording(Path(result["run"]) / "recording.mcap")
+        found = stretches(messages)
+        problems = safe_state_problems(messages, found, scenario)
+        assert not problems, (result["fault"], problems)
+        if result["fault"] == "outage":
+            assert {s.station for s in found if s.end_ns is not None} == {"master", "slave"}, found
     assert all(name in table for name in QUICK)

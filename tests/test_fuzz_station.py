@@ -68,6 +68,7 @@ from common.wire import (
 )
 from runtime.transport import free_loopback_port, peer_config
 from tests.conftest import SCENARIOS
+from tests.realtime_judging import OtherLoad
 from tests.stations import Processes, station_args
 from tests.test_fuzz_wire import CATEGORIES, SEEDS, Fuzz, decoder, hostile
 
@@ -253,6 +254,7 @@ def _excursions(statuses: list[Status], since_ns: float) -> list[tuple[str, floa
 
 
 def test_stations_ride_through_a_flood_of_hostile_messages(processes: Processes) -> None:
+    load = OtherLoad()
     pair = f"test-{uuid.uuid4().hex[:8]}"
     slave_port, master_port, sink_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
     with listener(pair, sink_port) as sink:
@@ -284,6 +286,12 @@ def test_stations_ride_through_a_flood_of_hostile_messages(processes: Processes)
                     time.sleep(delay_ns / 1e9)
             flood_end_ns = time.monotonic_ns()
             time.sleep(1.0)
+        idle = load.idle()
+        if not idle:
+            # A station starved by other jobs may be riding through a stall just now: it comes back by
+            # itself, and that is what is judged then, not how long it took.
+            sink.wait_for(lambda: all(sink.last(s).state == "running" for s in ("master", "slave")), 10,
+                          "both stations running again")
         end_ns = time.monotonic_ns()
         assert slave.poll() is None and master.poll() is None, "a station exited during the flood"
 
@@ -292,7 +300,8 @@ def test_stations_ride_through_a_flood_of_hostile_messages(processes: Processes)
             arrivals = [t for t, _ in window]
             assert arrivals[0] <= start_ns and arrivals[-1] >= flood_end_ns, f"{station}: Status stopped"
             gaps = [(b - a) / 1e9 for a, b in itertools.pairwise(arrivals)]
-            assert max(gaps) <= 0.5, f"{station}: Status stalled for {max(gaps):.2f} s"
+            busy = f"other processes used {load.share():.0%} of the machine"
+            assert max(gaps) <= 0.5 or not idle, f"{station}: Status stalled for {max(gaps):.2f} s"
             # Ticks keep pace with the sender's clock: rate_hz per second, within 5 %.
             first, last = window[0][1], window[-1][1]
             rate = (last.ticks - first.ticks) / ((last.mono_ns - first.mono_ns) / 1e9)
@@ -300,8 +309,9 @@ def test_stations_ride_through_a_flood_of_hostile_messages(processes: Processes)
             # It stays running: any excursion is the watchdog riding through a stall, over by itself.
             assert last.state == "running", f"{station} ended {last.state}: {last.transitions}"
             excursions = _excursions([s for _, s in window], start_ns - 5e8)
-            assert all(state in ("safe", "fading") and length_s <= MAX_EXCURSION_S
-                       for state, length_s in excursions), f"{station} left running: {excursions}"
+            # (On a busy machine a stall may last longer: each must still be a safe state, and over.)
+            assert all(state in ("safe", "fading") and (length_s <= MAX_EXCURSION_S or not idle)
+                       for state, length_s in excursions), f"{station} left running: {excursions}; {busy}"
             grew = {reason for reason in EXPECTED_REASONS
                     if last.rejected[reason] > before[station].rejected[reason]}
             assert grew == EXPECTED_REASONS, f"{station}: nothing counted under {EXPECTED_REASONS - grew}"

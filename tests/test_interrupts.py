@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -24,6 +25,11 @@ from tests.conftest import PAPER, ROOT, cli_process, wait_while_running
 #: The second Ctrl-C comes this long after the first: while the run is stopping (which the run's message
 #: about it confirms; an offline run of a few simulated seconds takes longer than this to write its files).
 SECOND_AFTER_S = 0.02
+#: Until the command says it is still stopping, further Ctrl-Cs follow at the same interval for at most
+#: this long: two signals that reach a process before it is scheduled again are one (a pending signal is
+#: a flag), which on a busy machine would leave the stopping run without a second Ctrl-C at all.
+MORE_FOR_S = 1.0
+STILL_STOPPING = b"still stopping"
 
 
 def _run(out: Path, *args: str) -> contextlib.AbstractContextManager[subprocess.Popen[str]]:
@@ -31,16 +37,29 @@ def _run(out: Path, *args: str) -> contextlib.AbstractContextManager[subprocess.
 
 
 def _interrupt_twice_once_recording(proc: subprocess.Popen[str], recording: Path, least_bytes: int,
-                                    timeout_s: float) -> None:
+                                    timeout_s: float) -> str:
+    """Ctrl-C once the run is under way, then again while it stops; what it wrote to stderr meanwhile."""
     wait_while_running(proc, lambda: recording.exists() and recording.stat().st_size >= least_bytes,
                        timeout_s, "the run getting going")
     proc.send_signal(signal.SIGINT)
-    time.sleep(SECOND_AFTER_S)
-    proc.send_signal(signal.SIGINT)
+    assert proc.stderr is not None
+    said = bytearray()
+    until = time.monotonic() + MORE_FOR_S
+    while STILL_STOPPING not in said and proc.poll() is None and time.monotonic() < until:
+        time.sleep(SECOND_AFTER_S)
+        while select.select([proc.stderr], [], [], 0)[0]:
+            chunk = os.read(proc.stderr.fileno(), 65536)
+            if not chunk:
+                break
+            said += chunk
+        if STILL_STOPPING not in said:
+            proc.send_signal(signal.SIGINT)
+    return said.decode()
 
 
-def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: float) -> str:
-    _, err = proc.communicate(timeout=timeout_s)
+def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: float, said: str) -> str:
+    _, rest = proc.communicate(timeout=timeout_s)
+    err = said + rest
     assert proc.returncode == 130, err
     assert "Traceback" not in err, err
     assert "still stopping" in err, f"the second Ctrl-C came after the run had stopped: {err}"
@@ -55,8 +74,8 @@ def _assert_stopped_and_kept(proc: subprocess.Popen[str], out: Path, timeout_s: 
 @pytest.mark.realtime  # two signals 20 ms apart: under load they may merge into one
 def test_a_second_ctrl_c_does_not_break_an_offline_run_that_is_stopping(tmp_path: Path) -> None:
     with _run(tmp_path, "--mode", "offline", "--set", "duration_s=120") as proc:
-        _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 2_000_000, 60)
-        _assert_stopped_and_kept(proc, tmp_path, 60)
+        said = _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 2_000_000, 60)
+        _assert_stopped_and_kept(proc, tmp_path, 60, said)
 
 
 @pytest.mark.realtime
@@ -64,10 +83,10 @@ def test_a_second_ctrl_c_does_not_orphan_the_processes_of_a_realtime_run(tmp_pat
     # Only the runner is signalled (as `kill -INT` would), not its children; cli_process kills the
     # whole group (the runner's children are in it) whatever happens.
     with _run(tmp_path, "--mode", "realtime", "--set", "duration_s=30") as proc:
-        _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 100_000, 60)
+        said = _interrupt_twice_once_recording(proc, tmp_path / "recording.mcap", 100_000, 60)
         pids = json.loads((tmp_path / "logs" / "processes.json").read_text())
         assert {"recorder", "link emulator", "master", "slave"} <= pids.keys()
-        _assert_stopped_and_kept(proc, tmp_path, 60)
+        _assert_stopped_and_kept(proc, tmp_path, 60, said)
         alive = [name for name, pid in pids.items() if _alive(pid)]
     assert not alive, f"still running after the run stopped: {alive}"
 
