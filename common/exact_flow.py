@@ -106,7 +106,10 @@ def _unrolled_dot(rows: int, columns: int) -> Callable[[Sequence[Sequence[float]
         results.append(" + ".join(f"{c} * {v}" for c, v in zip(coeffs, names, strict=True)))
     lines.append(f"    return ({', '.join(results)},)")
     namespace: dict[str, Callable] = {}
-    exec("\n".join(lines), namespace)  # the source is built above from integers only
+    # The source is built above from integers only. A code object, not a string: CPython runs an exec'd
+    # string through PyRun_StringFlags, which marks a Ctrl-C that lands in it as unhandled even when a
+    # caller handles it, and the process then exits by SIGINT instead of with the command's status 130.
+    exec(compile("\n".join(lines), "<unrolled dot>", "exec"), namespace)
     return namespace["dot"]
 
 
