@@ -38,11 +38,10 @@ def _stop_everything(suite: subprocess.Popen, out: Path) -> None:
 
 #: The suite's criteria that the machine's load changes by nature: how soon a starved station notices
 #: a silence and recovers, how long another stall lasts, whether zenoh dropped a message for a starved
-#: recorder (congestion control DROP) and how late a starved recorder last flushed. And a fault is timed
-#: from the start of the master's process, not of the operation, so that a start-up slowed by load may
-#: see a kill land before the stations met (the case then finds no safe entry to judge). These are judged
-#: on an idle machine; on a busy one a failure of them is reported, and every other criterion (the run
-#: stable, the fault injected, a killed recorder named and its file salvaged) must still pass.
+#: recorder (congestion control DROP) and how late a starved recorder last flushed. These are judged on
+#: an idle machine; on a busy one a failure of them is reported, and every other criterion (the run
+#: stable, the fault injected, a killed recorder named and its file salvaged) must still pass, unless
+#: the fault came before the stations had run (see _before_operation): a case is then only stable.
 LOAD_SENSITIVE = ("recording", "recovery", "no other stretch", "cut-off file read")
 #: The quick cases judged by tests/realtime_judging.py as well (its times are the stations' own stamps:
 #: not for a case that steps a station's clock; and a killed recorder leaves too little to judge).
@@ -51,6 +50,25 @@ SAFE_STATE_JUDGED = ("outage", "delay_spike", "kill_slave")
 
 def _load_sensitive(check: str) -> bool:
     return check in LOAD_SENSITIVE or check.endswith(" safe entry")
+
+
+def _before_operation(result: dict) -> bool:
+    """Whether the runner's fault (a kill, a signal) came before both stations had run.
+
+    The runner times it from the start of the master's process, and a start-up slowed by load can take
+    longer than that: the case then tested nothing (a SIGUSR1 before the station's handler kills it).
+    """
+    run = Path(result["run"])
+    events = json.loads((run / "logs" / "events.json").read_text()) \
+        if (run / "logs" / "events.json").exists() else []
+    if not events:
+        return False
+    messages = Messages.from_recording(run / "recording.mcap")
+    for statuses in messages.statuses.values():
+        ran = [int(e.split(" ", 1)[0]) for s in statuses for e in s.transitions if "-> running" in e]
+        if not ran or min(ran) > events[0]["mono_ns"]:
+            return True
+    return False
 
 
 def test_the_quick_fault_suite_passes(tmp_path: Path) -> None:
@@ -68,12 +86,16 @@ def test_the_quick_fault_suite_passes(tmp_path: Path) -> None:
     if load.idle():
         assert not failed and suite.returncode == 0, f"{table}\n{failed}\n{log[-3000:]}"
     else:
-        excused = {f: [c for c in checks if _load_sensitive(c["name"])] for f, checks in failed.items()}
-        other = {f: [c for c in checks if not _load_sensitive(c["name"])] for f, checks in failed.items()}
+        early = {r["fault"] for r in results if r["fault"] in failed and _before_operation(r)}
+        excused = {f: [c for c in checks
+                       if _load_sensitive(c["name"]) or (f in early and c["name"] != "stable")]
+                   for f, checks in failed.items()}
+        other = {f: [c for c in checks if c not in excused[f]] for f, checks in failed.items()}
         assert not any(other.values()), f"{table}\n{other}\n{log[-3000:]}"
         assert suite.returncode == (1 if failed else 0), log[-3000:]
         if failed:
-            print(f"other processes used {load.share():.0%} of the machine; not judged: {excused}")
+            print(f"other processes used {load.share():.0%} of the machine; not judged: {excused}; "
+                  f"the fault came before the operation in {sorted(early)}")
     # Every case judged each of its criteria, and each run left its recording behind.
     for result in results:
         names = {c["name"] for c in result["checks"]}

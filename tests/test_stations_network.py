@@ -11,12 +11,14 @@ import pytest
 
 from runtime.transport import free_loopback_port as free_port
 from tests.conftest import SCENARIOS
+from tests.realtime_judging import OtherLoad
 from tests.stations import collector, netns_unavailable, station_args, two_hosts
 
 #: Real-time processes: these tests run after the parallel part of the suite, on an idle machine.
 pytestmark = pytest.mark.realtime
 
 PAPER = SCENARIOS / "paper_example.toml"
+STALE_MS = 200.0  # safety.stale_ms of the paper example
 
 
 def test_two_hosts_in_network_namespaces(processes) -> None:
@@ -39,6 +41,7 @@ def test_two_hosts_in_network_namespaces(processes) -> None:
 
 
 def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
+    load = OtherLoad()
     pair = f"skew-{uuid.uuid4().hex[:6]}"
     slave_port, master_port, sink_port = free_port(), free_port(), free_port()
     skew_ms = 3_600_000.0  # the slave's clock runs an hour ahead
@@ -57,14 +60,21 @@ def test_latency_is_right_with_unsynchronised_clocks(processes) -> None:
         sink.wait_for(synced, 30, "a synchronised, running slave")
         time.sleep(1.0)
         status = sink.latest_status("slave")
-    # The master's clock is an hour behind the slave's: the estimate must say so, to well under a
-    # millisecond (the loopback round trip), and the one-way latency must be loopback-sized. A true
-    # latency is never negative, but an offset taken from a ping exchange is only known to within half
-    # its round trip, so the estimated latency may fall below zero by at most that much.
-    assert status.clock_offset_ns / 1e6 == pytest.approx(-skew_ms, abs=1.0)
+    # The master's clock is an hour behind the slave's: the estimate must say so. An offset taken from
+    # one ping exchange is within half its round trip of the truth (the NTP bound: the two clocks here
+    # differ by exactly the skew), which a busy machine lengthens; on an idle one that is well under a
+    # millisecond. The one-way latency must be loopback-sized (on a busy machine: not stale). A true
+    # latency is never negative, but with an offset known only to within half the round trip the
+    # estimated latency may fall below zero by at most that much.
+    error_ms = abs(status.clock_offset_ns / 1e6 + skew_ms)
     half_round_trip_ms = status.round_trip_ns / 2e6
-    assert -half_round_trip_ms <= status.latency_p50_ms < 5.0
-    assert status.rejected["stale"] == 0 and status.rejected["from_future"] == 0
+    assert error_ms <= half_round_trip_ms + 1e-3, (error_ms, half_round_trip_ms)
+    idle = load.idle()
+    assert error_ms <= 1.0 or not idle, (error_ms, f"other processes used {load.share():.0%}")
+    assert -half_round_trip_ms <= status.latency_p50_ms < (5.0 if idle else STALE_MS)
+    # Nothing stamped ahead of now by the estimate; nothing stale, but for a stall of a busy machine.
+    assert status.rejected["from_future"] == 0
+    assert status.rejected["stale"] == 0 or not idle
 
 
 def test_emergency_stop_holds_both_until_rearmed(processes) -> None:
