@@ -28,13 +28,14 @@ class MasterStation(Station):
                          lambda stamp: MasterProtocol(scenario, stamp))
         self.feedback = self.input_stream(SLAVE_FEEDBACK, SlaveFeedback)
 
-    def tick(self) -> None:
+    def tick(self) -> int:
         """One master tick: choose the force from the newest feedback, publish the state, advance."""
         now = self.now_ns()
         state = self.protocol.publish(now, self.feedback.latest, self.feedback.silent_for_ns(now),
                                       self.estop_engaged)
         self.send(MASTER_STATE, state, StreamClass.CONTROL)
         self.protocol.advance()
+        return now
 
     def finish(self) -> None:
         """Publish the state at t_N = duration_s, the last sample of the run."""

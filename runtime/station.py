@@ -410,16 +410,23 @@ class Station:
         """Whether the emergency stop is engaged."""
         return self._estop.engaged
 
-    def report_changes(self) -> None:
-        """Log the tick protocol's state changes and remember them for Status."""
+    def report_changes(self, decided_ns: int) -> None:
+        """Log the protocol's state changes, stamped when the tick decided them; keep them for Status."""
         for change in self.protocol.safety.take_changes():
-            self.transitions.append(change.entry(self.now_ns()))
+            self.transitions.append(change.entry(decided_ns))
             self.log(str(change), warning=change.after != RUNNING and not change.shutdown)
 
     # -- the loop ----------------------------------------------------------------------------------
 
-    def tick(self) -> None:
-        """One tick of the station: publish, take the newest input, advance (see the subclasses)."""
+    def tick(self) -> int:
+        """One tick of the station: publish, take the newest input, advance (see the subclasses).
+
+        Returns
+        -------
+        int
+            When the tick decided the station's state (its changes are stamped with it, so that they
+            precede the first message that carries them).
+        """
         raise NotImplementedError
 
     def finish(self) -> None:
@@ -475,8 +482,7 @@ class Station:
                  f"on teleop/{self.pair}/")
         while not self.stopping:
             ticker.wait()
-            self.tick()
-            self.report_changes()
+            self.report_changes(self.tick())
             if ticker.tick % status_every == 0:
                 self._status(ticker, fifo)
             ticker.done()

@@ -29,13 +29,14 @@ class SlaveStation(Station):
                          lambda stamp: SlaveProtocol(scenario, stamp))
         self.master = self.input_stream(MASTER_STATE, MasterState)
 
-    def tick(self) -> None:
+    def tick(self) -> int:
         """One slave tick: publish the feedback and the truth, then track the newest master state."""
         feedback, truth = self.protocol.publish()
         self.send(SLAVE_FEEDBACK, feedback, StreamClass.CONTROL)
         self.send(SLAVE_TRUTH, truth, StreamClass.BULK)
-        master = self.master
-        self.protocol.advance(master.latest, master.silent_for_ns(self.now_ns()), self.estop_engaged)
+        master, now = self.master, self.now_ns()
+        self.protocol.advance(master.latest, master.silent_for_ns(now), self.estop_engaged)
+        return now
 
 
 def main(argv: list[str] | None = None) -> int:

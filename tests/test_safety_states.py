@@ -172,8 +172,7 @@ def test_a_station_on_a_stand_in_session_feeds_its_protocol_what_arrives_and_pub
         clock["now"] = k * TICK_NS
         if k < 100:
             session.deliver(key("t", MASTER_STATE), msgspec.msgpack.encode(master_state(k)))
-        station.tick()
-        station.report_changes()
+        station.report_changes(station.tick())
         _, payload = next(item for item in reversed(session.sent) if item[0] == key("t", SLAVE_FEEDBACK))
         valid.append(msgspec.msgpack.decode(payload, type=SlaveFeedback).valid)
     # Feedback published at a boundary carries the state decided in the tick before it.
