@@ -1,13 +1,22 @@
-"""Reading a scenario file: TOML, command-line overrides, and errors that name file, key and reason."""
+"""Reading a scenario file: TOML, command-line overrides, and errors that name file, key and reason.
+
+An error says what the key takes instead, from the scenario's declared types: a number's range and unit
+(the unit from the end of the key's name), the choices of a kind or an option, the key a mistyped one is
+closest to ("did you mean"), and the keys a table has.
+"""
 
 from __future__ import annotations
 
+import difflib
 import re
+import sys
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import msgspec
+from msgspec import inspect as msi
 
 from common.config import MAX_TIME_S, Scenario, semantic_errors
 
@@ -36,16 +45,25 @@ class ConfigError(Exception):
 _MSGSPEC_PATH = re.compile(r"^(?P<reason>.*) - at `\$(?P<path>[^`]*)`$", re.DOTALL)
 _UNKNOWN_FIELD = re.compile(r"^Object contains unknown field `(?P<name>[^`]+)`$")
 _MISSING_FIELD = re.compile(r"^Object missing required field `(?P<name>[^`]+)`$")
+#: msgspec's words for a value that is not one of a Literal's values or of a tagged union's kinds.
+_NOT_A_CHOICE = re.compile(r"^Invalid (enum )?value ")
 #: ``__post_init__`` checks (common.config) start their message with the field they are about.
 _FIELD_PREFIX = re.compile(r"^(?P<name>[A-Za-z_]\w*): (?P<reason>.*)$", re.DOTALL)
+_PATH_SEGMENT = re.compile(r"\.([^.\[]+)|\[(\d+)\]")
 
-
-#: msgspec's words for the time bounds of common.config, and what they mean.
-_TIME_BOUND_WHY = "(about 31.7 years), so that every time of the run fits in integer nanoseconds"
-_TIME_BOUNDS = {
-    f"Expected `float` <= {MAX_TIME_S!r}": f"must be at most {MAX_TIME_S:g} s {_TIME_BOUND_WHY}",
-    f"Expected `float` <= {MAX_TIME_S * 1e3!r}": f"must be at most {MAX_TIME_S * 1e3:g} ms {_TIME_BOUND_WHY}",
-}
+#: The unit of a number, from the end of its key (longest first): every scenario key with a unit ends so.
+_UNIT_SUFFIXES = (("_Ns_per_m", "N·s/m"), ("_N_per_m", "N/m"), ("_m_per_s", "m/s"), ("_rad_s", "rad/s"),
+                  ("_kg", "kg"), ("_ms", "ms"), ("_hz", "Hz"), ("_rad", "rad"), ("_N", "N"), ("_s", "s"),
+                  ("_m", "m"))
+#: The paper's gains keep the paper's names, which carry no unit.
+_GAIN_UNITS = {"K0": "N·s/m", "K1": "N/m", "K2": "N·s/m"}
+#: The upper bounds of common.config's time types, and their units (a list's times have no key of their own).
+_TIME_BOUNDS = {MAX_TIME_S: "s", MAX_TIME_S * 1e3: "ms"}
+_TIME_BOUND_WHY = "about 31.7 years, so that every time of the run fits in integer nanoseconds"
+#: The upper bound that only keeps infinity out.
+_FLOAT_MAX = sys.float_info.max
+#: A value the document does not hold (the path runs past it).
+_ABSENT = object()
 
 
 def _dotted(path: str) -> str:
@@ -53,24 +71,158 @@ def _dotted(path: str) -> str:
     return path[1:] if path.startswith(".") else path
 
 
-def _explain(error: msgspec.ValidationError) -> tuple[str, str]:
-    """Split a msgspec validation error into (dotted key, reason)."""
+def _tag_field(node: msi.Type | None) -> str | None:
+    """The key that names a tagged union's kind (``kind``), or None for any other type."""
+    members = node.types if isinstance(node, msi.UnionType) else ()
+    return next((t.tag_field for t in members if isinstance(t, msi.StructType) and t.tag_field), None)
+
+
+def _kinds(union: msi.UnionType) -> msi.LiteralType:
+    """A tagged union's kinds, as the values its tag field may take."""
+    return msi.LiteralType(tuple(t.tag for t in union.types if isinstance(t, msi.StructType)))
+
+
+def _chosen(node: msi.Type | None, value: Any) -> msi.Type | None:
+    """The member of an optional, or of a tagged union, that ``value`` is; a union it picks none of stays."""
+    if not isinstance(node, msi.UnionType):
+        return node
+    members = [t for t in node.types if not isinstance(t, msi.NoneType)]
+    if len(members) == 1:
+        return members[0]
+    kind = value.get(_tag_field(node)) if isinstance(value, dict) else None
+    by_kind = {t.tag: t for t in members if isinstance(t, msi.StructType)}
+    return by_kind.get(kind, node) if isinstance(kind, str) else node
+
+
+def _at(document: Any, path: str) -> tuple[msi.Type | None, Any, str]:
+    """The declared type at a msgspec path (a tag field's: its kinds), the value there, and the last key."""
+    node: msi.Type | None = msi.type_info(Scenario)
+    value, name = document, ""
+    for key, index in _PATH_SEGMENT.findall(path):
+        node = _chosen(node, value)
+        if key:
+            fields = {f.encode_name: f.type for f in getattr(node, "fields", ())}
+            node = _kinds(node) if key == _tag_field(node) else fields.get(key)
+            name, value = key, value.get(key, _ABSENT) if isinstance(value, dict) else _ABSENT
+            continue
+        position = int(index)
+        if isinstance(node, msi.ListType):
+            node = node.item_type
+        else:
+            items = node.item_types if isinstance(node, msi.TupleType) else ()
+            node = items[position] if position < len(items) else None
+        value = value[position] if isinstance(value, list) and position < len(value) else _ABSENT
+    return node, value, name
+
+
+def _unit(node: msi.FloatType | msi.IntType, name: str) -> str:
+    """A number's unit: from its time bound, from the end of its key, or the paper's gain's."""
+    if node.le in _TIME_BOUNDS:
+        return _TIME_BOUNDS[node.le]
+    return next((unit for suffix, unit in _UNIT_SUFFIXES if name.endswith(suffix)), _GAIN_UNITS.get(name, ""))
+
+
+def _bounds(node: msi.FloatType | msi.IntType) -> str:
+    """A number's range in words (``> 0``, ``in [0, 1e+09]``), or ``""`` when it has none."""
+    low, high = (node.gt if node.gt is not None else node.ge), (node.lt if node.lt is not None else node.le)
+    high = None if high == _FLOAT_MAX else high
+    opening, closing = "(" if node.gt is not None else "[", ")" if node.lt is not None else "]"
+    if low is not None and high is not None:
+        return f"in {opening}{low:g}, {high:g}{closing}"
+    if low is not None:
+        return f"{'>' if node.gt is not None else '>='} {low:g}"
+    return f"{'<' if node.lt is not None else '<='} {high:g}" if high is not None else ""
+
+
+def _expected(node: msi.Type | None, name: str) -> str | None:
+    """What a key takes, in words, with a number's range and unit; None for a type not described here."""
+    node = _chosen(node, _ABSENT)
+    if isinstance(node, msi.FloatType) and node.ge == 0.0 and node.le == 1.0:
+        return "a probability in [0, 1]"
+    if isinstance(node, msi.FloatType | msi.IntType):
+        noun = "a whole number" if isinstance(node, msi.IntType) else "a number"
+        noun = "a finite number" if node.le == _FLOAT_MAX else noun
+        return " ".join(part for part in (noun, _bounds(node), _unit(node, name)) if part)
+    if isinstance(node, msi.LiteralType):
+        return "one of " + ", ".join(map(repr, node.values))
+    if isinstance(node, msi.TupleType):
+        items = {_expected(item, name) for item in node.item_types}
+        each = f", each {items.pop()}" if len(items) == 1 and None not in items else ""
+        return f"a list of {len(node.item_types)} values{each}"
+    if isinstance(node, msi.UnionType) and _tag_field(node):
+        return f"a table with {_tag_field(node)} = " + " | ".join(map(repr, _kinds(node).values))
+    words = {msi.BoolType: "true or false", msi.StrType: "a string", msi.ListType: "a list",
+             msi.StructType: "a table"}
+    return words.get(type(node))
+
+
+def _shown(value: Any) -> str:
+    """A value as a message quotes it, cut short when long."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _did_you_mean(word: str, choices: Sequence[str]) -> str:
+    """``"; did you mean 'K2'?"`` for the choice closest to ``word`` (letter case aside), or ``""``."""
+    folded = {str(choice).lower(): str(choice) for choice in choices}
+    close = difflib.get_close_matches(word.lower(), list(folded), n=1, cutoff=0.6)
+    return f"; did you mean {folded[close[0]]!r}?" if close else ""
+
+
+def _unknown_key(document: Any, path: str, name: str) -> str:
+    """Why ``name`` is not a key of the table at ``path``: the key it is close to and the keys there are."""
+    node, value, _ = _at(document, path)
+    table = _chosen(node, value)
+    if not isinstance(table, msi.StructType):
+        return "unknown key"
+    keys = [f.encode_name for f in table.fields]
+    where = (_dotted(path) or "the top level") + (f" of kind {table.tag!r}" if table.tag_field else "")
+    reason = f"unknown key{_did_you_mean(name, keys)} ({where} takes {', '.join(keys) or 'no other key'})"
+    owners = [t.tag for t in getattr(node, "types", ()) if isinstance(t, msi.StructType)
+              and name in {f.encode_name for f in t.fields}]
+    return reason + (f"; {name} belongs to kind {' or '.join(map(repr, owners))}" if owners else "")
+
+
+def _wrong_value(document: Any, path: str, msgspec_reason: str) -> str:
+    """A value of the wrong type, out of range, or not one of the choices: what the key takes instead."""
+    node, value, name = _at(document, path)
+    expected = _expected(node, name)
+    if expected is None:
+        return msgspec_reason
+    chosen = _chosen(node, value)
+    shown = f", not {_shown(value)}" if value is not _ABSENT else ""
+    if isinstance(chosen, msi.LiteralType) and isinstance(value, str):
+        return f"unknown {name} {value!r}{_did_you_mean(value, chosen.values)} (must be {expected})"
+    reason = f"must be {expected}{shown}"
+    bound = getattr(chosen, "le", None)
+    if bound in _TIME_BOUNDS and isinstance(value, int | float) and value > bound:
+        reason += f" ({bound:g} {_TIME_BOUNDS[bound]} is {_TIME_BOUND_WHY})"
+    return reason
+
+
+def _explain(error: msgspec.ValidationError, document: Any) -> tuple[str, str]:
+    """Split a msgspec validation error into (dotted key, reason), the reason in the scenario's terms."""
     text = str(error)
     match = _MSGSPEC_PATH.match(text)
     # At the top level msgspec names no path.
-    reason, key = (match["reason"], _dotted(match["path"])) if match else (text, "")
+    reason, path = (match["reason"], match["path"]) if match else (text, "")
+    key = _dotted(path)
     unknown = _UNKNOWN_FIELD.match(reason)
     missing = _MISSING_FIELD.match(reason)
     prefixed = _FIELD_PREFIX.match(reason)
     if unknown:
-        name, reason = unknown["name"], "unknown key"
+        name, reason = unknown["name"], _unknown_key(document, path, unknown["name"])
     elif missing:
         # msgspec names the table that lacks the key; the key itself is what the user has to add.
-        name, reason = missing["name"], "missing (required)"
+        name = missing["name"]
+        kinds = _at(document, f"{path}.{name}")[0]
+        reason = "missing (required)"
+        if isinstance(kinds, msi.LiteralType):  # a tagged table without its kind
+            reason += f": {_expected(kinds, name)}"
     elif prefixed:
         name, reason = prefixed["name"], prefixed["reason"]
-    elif reason in _TIME_BOUNDS:
-        return key, _TIME_BOUNDS[reason]
+    elif reason.startswith("Expected ") or _NOT_A_CHOICE.match(reason):
+        return key, _wrong_value(document, path, reason)
     else:
         return key, reason
     return (f"{key}.{name}" if key else name), reason
@@ -177,7 +329,7 @@ def scenario_from_document(document: dict[str, Any], source: str, default_name: 
     try:
         scenario = msgspec.convert(document, Scenario)
     except msgspec.ValidationError as error:
-        key, reason = _explain(error)
+        key, reason = _explain(error, document)
         raise ConfigError(source, key, reason) from None
     problems = semantic_errors(scenario)
     if problems:

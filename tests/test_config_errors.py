@@ -13,6 +13,7 @@ from typing import Any
 
 import msgspec
 import pytest
+from msgspec import inspect as msi
 
 from common.config import Scenario, SineForce, Timing, non_finite_errors
 from common.scenario_file import ConfigError, load_scenario, parse_override, scenario_from_document
@@ -34,13 +35,15 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
 FILE_CASES = [
     ("unknown key", "K2 = 1.0", "K2 = 1.0\nK9 = 3.0", "controller.K9", "unknown key"),
     ("unknown top-level key", "seed = 0", "seed = 0\nsede = 1", "sede", "unknown key"),
-    ("wrong type", "K2 = 1.0", 'K2 = "stiff"', "controller.K2", "Expected `float`, got `str`"),
-    ("zero slave mass", "slave_mass_kg = 1.0", "slave_mass_kg = 0.0", "plant.slave_mass_kg", "> 0.0"),
+    ("wrong type", "K2 = 1.0", 'K2 = "stiff"', "controller.K2",
+     "must be a finite number >= 0 N·s/m, not 'stiff'"),
+    ("zero slave mass", "slave_mass_kg = 1.0", "slave_mass_kg = 0.0", "plant.slave_mass_kg",
+     "> 0 kg, not 0.0"),
     ("negative master mass", "master_mass_kg = 1.0", "master_mass_kg = -1.0", "plant.master_mass_kg",
-     "> 0.0"),
-    ("negative gain", "K0 = 1e5", "K0 = -1e5", "controller.K0", "> 0.0"),
-    ("negative K2", "K2 = 1.0", "K2 = -1.0", "controller.K2", ">= 0.0"),
-    ("zero duration", "duration_s = 10.0", "duration_s = 0.0", "duration_s", "> 0.0"),
+     "> 0 kg, not -1.0"),
+    ("negative gain", "K0 = 1e5", "K0 = -1e5", "controller.K0", "> 0 N·s/m, not -100000.0"),
+    ("negative K2", "K2 = 1.0", "K2 = -1.0", "controller.K2", ">= 0 N·s/m, not -1.0"),
+    ("zero duration", "duration_s = 10.0", "duration_s = 0.0", "duration_s", "in (0, 1e+09] s, not 0.0"),
     ("T0 equal to T", "estimation_s = 0.005", "estimation_s = 0.01", "controller.estimation_s",
      "must be shorter than the period"),
     ("T0 longer than T", "estimation_s = 0.005", "estimation_s = 0.02", "controller.estimation_s",
@@ -52,11 +55,11 @@ FILE_CASES = [
     ("mass outside range", "slave_mass_kg = 1.0", "slave_mass_kg = 20.0", "plant.slave_mass_kg",
      "outside controller.mass_range_kg"),
     ("unknown environment kind", 'kind = "sine"', 'kind = "magnet"', "environment.kind",
-     "Invalid value 'magnet'"),
+     "unknown kind 'magnet' (must be one of 'none', 'constant', 'step', 'sine', 'wall', 'sum')"),
     ("unknown reference kind", 'kind = "step"', 'kind = "teleport"', "operator.reference.kind",
-     "Invalid value 'teleport'"),
+     "unknown kind 'teleport' (must be one of 'step', 'ramp', 'sine', 'waypoints')"),
     ("unknown feedback", 'feedback = "held"', 'feedback = "psychic"', "controller.feedback",
-     "Invalid enum value"),
+     "unknown feedback 'psychic' (must be one of 'continuous', 'held')"),
     ("inverted mass range", "mass_range_kg = [0.1, 10.0]", "mass_range_kg = [10.0, 0.1]",
      "controller.mass_range_kg", "low <= high"),
 ]
@@ -74,12 +77,12 @@ def test_bad_file_is_rejected(tmp_path, capsys, label, old, new, key, reason) ->
 
 SET_CASES = [
     ("controller.K9=3", "controller.K9", "unknown key"),
-    ("controller.K2=stiff", "controller.K2", "Expected `float`, got `str`"),
-    ("plant.slave_mass_kg=0", "plant.slave_mass_kg", "> 0.0"),
+    ("controller.K2=stiff", "controller.K2", "must be a finite number >= 0 N·s/m, not 'stiff'"),
+    ("plant.slave_mass_kg=0", "plant.slave_mass_kg", "must be a finite number > 0 kg, not 0"),
     ("controller.estimation_s=0.01", "controller.estimation_s", "must be shorter than the period"),
     ("timing.rate_hz=150", "controller.period_s", "not a whole number of ticks"),
     ("plant.slave_mass_kg=0.05", "plant.slave_mass_kg", "outside controller.mass_range_kg"),
-    ('environment={kind="magnet"}', "environment.kind", "Invalid value 'magnet'"),
+    ('environment={kind="magnet"}', "environment.kind", "unknown kind 'magnet'"),
 ]
 
 
@@ -136,6 +139,142 @@ def test_bad_command_line_exits_2(capsys) -> None:
     assert exit_info.value.code == 2
 
 
+# -- "did you mean", the kinds there are, and every number's range and unit ----------------------------------
+
+SUGGESTIONS = [
+    # A key in the wrong letter case, misspelt, or without its unit: the key meant, and the table's keys.
+    ("controller.k2=3", "controller.k2", "did you mean 'K2'?",
+     "period_s, estimation_s, K0, K1, K2, feedback"),
+    ("contoller.K2=3", "contoller", "did you mean 'controller'?", "timing, plant, controller, operator"),
+    ("safety.watchdog=30", "safety.watchdog", "did you mean 'watchdog_ms'?",
+     "watchdog_ms, fade_ms, stale_ms"),
+    ('environment={kind="wall", stiffnes_N_per_m=500}', "environment.stiffnes_N_per_m",
+     "did you mean 'stiffness_N_per_m'?", "environment of kind 'wall' takes position_m, stiffness_N_per_m"),
+    # The paper example's environment is a sine: a wall's key belongs to another kind, which is named.
+    ("environment.stiffness_N_per_m=500", "environment.stiffness_N_per_m", "unknown key",
+     "stiffness_N_per_m belongs to kind 'wall'"),
+    # Kinds and choices: the one meant, and all there are.
+    ("environment.kind=wal", "environment.kind", "unknown kind 'wal'; did you mean 'wall'?",
+     "must be one of 'none', 'constant', 'step', 'sine', 'wall', 'sum'"),
+    ("environment.kind=magnet", "environment.kind", "unknown kind 'magnet'",
+     "must be one of 'none', 'constant', 'step', 'sine', 'wall', 'sum'"),
+    ('environment={kind="sum", terms=[{kind="sum", terms=[]}]}', "environment.terms[0].kind",
+     "unknown kind 'sum'",
+     "must be one of 'none', 'constant', 'step', 'sine', 'wall')"),
+    ("operator.reference.kind=rampe", "operator.reference.kind", "did you mean 'ramp'?",
+     "must be one of 'step', 'ramp', 'sine', 'waypoints'"),
+    ("environment={force_N=1}", "environment.kind", "missing (required)",
+     "one of 'none', 'constant', 'step', 'sine', 'wall', 'sum'"),
+    ("controller.feedback=hold", "controller.feedback", "unknown feedback 'hold'; did you mean 'held'?",
+     "'continuous', 'held'"),
+    ("link.master_to_slave.jitter_distribution=gaussian", "link.master_to_slave.jitter_distribution",
+     "unknown jitter_distribution 'gaussian'", "'normal', 'pareto', 'uniform'"),
+    ('environment={kind="wall", side="left"}', "environment.side", "unknown side 'left'", "'above', 'below'"),
+]
+
+
+@pytest.mark.parametrize(("override", "key", "first", "then"), SUGGESTIONS, ids=[c[0] for c in SUGGESTIONS])
+def test_a_mistyped_key_or_kind_gets_what_was_meant_and_the_choices(override, key, first, then) -> None:
+    with pytest.raises(ConfigError) as raised:
+        load_scenario(PAPER, [override])
+    assert raised.value.key == key, raised.value
+    assert first in raised.value.reason and then in raised.value.reason, raised.value.reason
+    assert raised.value.reason.index(first) < raised.value.reason.index(then), raised.value.reason
+
+
+#: Every number with a range, an override outside it, and what the message must say: the range, and the
+#: unit the key is in (probabilities and counts have none).
+BOUNDED = [
+    ("duration_s=-1", "duration_s", "in (0, 1e+09] s"),
+    ("timing.rate_hz=0", "timing.rate_hz", "> 0 Hz"),
+    ("plant.master_mass_kg=0", "plant.master_mass_kg", "> 0 kg"),
+    ("plant.slave_mass_kg=-2", "plant.slave_mass_kg", "> 0 kg"),
+    ("plant.slave_force_limit_N=0", "plant.slave_force_limit_N", "> 0 N"),
+    ("controller.period_s=0", "controller.period_s", "in (0, 1e+09] s"),
+    ("controller.estimation_s=-0.005", "controller.estimation_s", "in (0, 1e+09] s"),
+    ("controller.K0=0", "controller.K0", "> 0 N·s/m"),
+    ("controller.K1=-200", "controller.K1", "> 0 N/m"),
+    ("controller.K2=-1", "controller.K2", ">= 0 N·s/m"),
+    ("controller.mass_range_kg=[0, 10]", "controller.mass_range_kg[0]", "> 0 kg"),
+    ("operator.gain_N_per_m=0", "operator.gain_N_per_m", "> 0 N/m"),
+    ("operator.lead_s=-1", "operator.lead_s", ">= 0 s"),
+    ("operator.lag_s=0", "operator.lag_s", "> 0 s"),
+    ("operator.force_limit_N=0", "operator.force_limit_N", "> 0 N"),
+    ("operator.reference.at_s=-1", "operator.reference.at_s", "in [0, 1e+09] s"),
+    ('operator.reference={kind="ramp", start_s=-1}', "operator.reference.start_s", "in [0, 1e+09] s"),
+    ('operator.reference={kind="ramp", duration_s=0}', "operator.reference.duration_s", "in (0, 1e+09] s"),
+    ('operator.reference={kind="sine", frequency_hz=0}', "operator.reference.frequency_hz", "> 0 Hz"),
+    ('operator.reference={kind="waypoints", points=[[-1, 0]]}', "operator.reference.points[0][0]",
+     "in [0, 1e+09] s"),
+    ("environment.frequency_hz=-1", "environment.frequency_hz", "> 0 Hz"),
+    ('environment={kind="step", at_s=-1}', "environment.at_s", "in [0, 1e+09] s"),
+    ('environment={kind="wall", stiffness_N_per_m=0}', "environment.stiffness_N_per_m", "> 0 N/m"),
+    ('environment={kind="wall", damping_Ns_per_m=-1}', "environment.damping_Ns_per_m", ">= 0 N·s/m"),
+    ("link.master_to_slave.delay_ms=-1", "link.master_to_slave.delay_ms", "in [0, 1e+12] ms"),
+    ("link.slave_to_master.jitter_ms=-1", "link.slave_to_master.jitter_ms", "in [0, 1e+12] ms"),
+    ("link.master_to_slave.loss=2", "link.master_to_slave.loss", "a probability in [0, 1]"),
+    ("link.master_to_slave.duplicate=-0.1", "link.master_to_slave.duplicate", "a probability in [0, 1]"),
+    ("link.master_to_slave.reorder=1.5", "link.master_to_slave.reorder", "a probability in [0, 1]"),
+    ("link.master_to_slave.reorder_gap=0", "link.master_to_slave.reorder_gap", "a whole number >= 1"),
+    ("link.master_to_slave.gilbert_elliott={p=0.1, r=2}", "link.master_to_slave.gilbert_elliott.r",
+     "a probability in [0, 1]"),
+    ("link.master_to_slave.gilbert_elliott={p=-1}", "link.master_to_slave.gilbert_elliott.p",
+     "a probability in [0, 1]"),
+    ("link.master_to_slave.gilbert_elliott={p=0.1, h=2}", "link.master_to_slave.gilbert_elliott.h",
+     "a probability in [0, 1]"),
+    ("link.master_to_slave.gilbert_elliott={p=0.1, k=2}", "link.master_to_slave.gilbert_elliott.k",
+     "a probability in [0, 1]"),
+    ("link.master_to_slave.outages=[[-1, 0.5]]", "link.master_to_slave.outages[0][0]", "in [0, 1e+09] s"),
+    ("link.master_to_slave.outages=[[1, 0]]", "link.master_to_slave.outages[0][1]", "in (0, 1e+09] s"),
+    ("link.master_to_slave.schedule=[{at_s=-1}]", "link.master_to_slave.schedule[0].at_s", "in [0, 1e+09] s"),
+    ("limits.position_bound_m=0", "limits.position_bound_m", "> 0 m"),
+    ("safety.watchdog_ms=0", "safety.watchdog_ms", "in (0, 1e+12] ms"),
+    ("safety.fade_ms=-1", "safety.fade_ms", "in [0, 1e+12] ms"),
+    ("safety.stale_ms=0", "safety.stale_ms", "in (0, 1e+12] ms"),
+    ("safety.hold_force_limit_N=0", "safety.hold_force_limit_N", "> 0 N"),
+    ("safety.hold_damping_Ns_per_m=0", "safety.hold_damping_Ns_per_m", "> 0 N·s/m"),
+]
+
+
+@pytest.mark.parametrize(("override", "key", "expected"), BOUNDED, ids=[c[1] for c in BOUNDED])
+def test_a_number_out_of_range_is_told_its_range_and_unit(override: str, key: str, expected: str) -> None:
+    with pytest.raises(ConfigError) as raised:
+        load_scenario(PAPER, [override])
+    assert raised.value.key == key, raised.value
+    assert raised.value.reason.startswith("must be ") and expected in raised.value.reason, raised.value.reason
+
+
+def _inside(node: msi.Type) -> tuple[msi.Type, ...]:
+    """The types a type holds: an optional's or a union's members, a list's items, a table's fields."""
+    if isinstance(node, msi.UnionType):
+        return node.types
+    if isinstance(node, msi.ListType):
+        return (node.item_type,)
+    if isinstance(node, msi.TupleType):
+        return node.item_types
+    return tuple(f.type for f in node.fields) if isinstance(node, msi.StructType) else ()
+
+
+def _has_range(node: msi.Type) -> bool:
+    """Whether a key's value is, or holds outside any table, a number with a range."""
+    if isinstance(node, msi.FloatType | msi.IntType):
+        return (node.gt, node.ge, node.lt, node.le) != (None, None, None, None)
+    return not isinstance(node, msi.StructType) and any(_has_range(t) for t in _inside(node))
+
+
+def _bounded_names(node: msi.Type) -> set[str]:
+    """The name of every key, in any table of the scenario, whose number has a range."""
+    own = {f.name for f in node.fields if _has_range(f.type)} if isinstance(node, msi.StructType) else set()
+    return own.union(*(_bounded_names(t) for t in _inside(node)))
+
+
+def test_every_number_with_a_range_is_checked_above() -> None:
+    # A new key with a range must come with its range and unit checked by the test above.
+    checked = {re.sub(r"\[\d+\]", "", key).rsplit(".", 1)[-1] for _, key, _ in BOUNDED}
+    assert "mass_range_kg" in _bounded_names(msi.type_info(Scenario))  # pairs and lists are looked into
+    assert _bounded_names(msi.type_info(Scenario)) - checked == set()
+
+
 # -- non-finite and out-of-range numbers --------------------------------------------------------------------
 
 NUMBER_CASES = [
@@ -153,12 +292,13 @@ NUMBER_CASES = [
     ('environment={kind="sine", frequency_hz=1e308}', "environment.frequency_hz",
      "1e+308 Hz is not below the Nyquist rate timing.rate_hz / 2 = 500.0 Hz"),
     ("link.master_to_slave.outages=[[0.05, 1e308]]", "link.master_to_slave.outages[0][1]",
-     "must be at most 1e+09 s"),
+     "must be a number in (0, 1e+09] s, not 1e+308 (1e+09 s is about 31.7 years"),
     ("link.master_to_slave.outages=[[1e308, 0.01]]", "link.master_to_slave.outages[0][0]",
-     "must be at most 1e+09 s"),
+     "must be a number in [0, 1e+09] s, not 1e+308 (1e+09 s is about 31.7 years"),
     ("link.slave_to_master.schedule=[{at_s=1e308, delay_ms=1}]", "link.slave_to_master.schedule[0].at_s",
-     "must be at most 1e+09 s"),
-    ("link.master_to_slave.delay_ms=1e308", "link.master_to_slave.delay_ms", "must be at most 1e+12 ms"),
+     "must be a number in [0, 1e+09] s, not 1e+308 (1e+09 s is about 31.7 years"),
+    ("link.master_to_slave.delay_ms=1e308", "link.master_to_slave.delay_ms",
+     "must be a number in [0, 1e+12] ms, not 1e+308 (1e+12 ms is about 31.7 years"),
 ]
 
 
