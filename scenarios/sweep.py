@@ -1,11 +1,14 @@
 """Parameter sweeps: one run per combination of the swept values, in parallel, into one table.
 
-``--set KEY=V1,V2,...`` sweeps KEY over the values (a single value is a fixed override); the grid is the
-product of all swept keys. Runs are offline by default, spread over ``--jobs`` worker processes (started
-with ``spawn``, never ``fork``); ``--mode realtime`` runs them one after another on real processes. A run
-that fails (a combination that is not a valid scenario, or a crash) becomes a row with its error.
-Results: ``DIR/sweep.csv`` (one row per run: the swept values, the summary's numbers, the error) and,
-for a two-key grid, ``DIR/sweep.png`` (heatmaps of stability, tracking and estimate errors).
+``--set KEY=V1,V2,...`` sweeps KEY over the values (a single value is a fixed override);
+``--zip KEY1,KEY2,...=V1,V2,...`` sets all its keys to each value together (both directions' delay), as
+one axis. The grid is the product of the axes, the ``--set`` ones first. Every combination is validated
+as a scenario before any run, so that a mistyped key or a bad value is refused at once (exit 2). Runs
+are offline by default, spread over ``--jobs`` worker processes (started with ``spawn``, never ``fork``);
+``--mode realtime`` runs them one after another on real processes. A run that fails (a crash, a process
+that died) becomes a row with its error. Results: ``DIR/sweep.csv`` (one row per run: the swept values,
+the summary's numbers, the error) and, for one or two swept axes, ``DIR/sweep.png`` (maps of stability
+and of the tracking, estimate and displayed-force errors, with the values in the cells).
 
 Ctrl-C stops the sweep: the runs not started are cancelled, the offline runs in progress are stopped
 (their workers ignore SIGINT, so that the parent decides and ends them), a real-time run in progress is
@@ -25,6 +28,7 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,13 +68,36 @@ class SweepInterrupted(KeyboardInterrupt):
         self.rows = rows
 
 
-def split_values(text: str) -> tuple[str, list[str]]:
+@dataclass(frozen=True)
+class Axis:
+    """One axis of a sweep's grid: keys that take each of the values together (one key for a ``--set``).
+
+    Parameters
+    ----------
+    keys : tuple of str
+        The dotted keys.
+    values : tuple of str
+        The value texts, each as it would follow ``KEY=`` in ``run --set``.
+    """
+
+    keys: tuple[str, ...]
+    values: tuple[str, ...]
+
+    @property
+    def label(self) -> str:
+        """The keys as one name, e.g. ``link.master_to_slave.delay_ms = link.slave_to_master.delay_ms``."""
+        return " = ".join(self.keys)
+
+
+def split_values(text: str, option: str = "--set") -> tuple[str, list[str]]:
     """Split ``KEY=V1,V2,...`` into the key and its values, ignoring commas inside brackets and quotes.
 
     Parameters
     ----------
     text : str
-        One ``--set`` argument of a sweep.
+        One ``--set`` (or ``--zip``) argument of a sweep.
+    option : str
+        The option it came with, for the error message.
 
     Returns
     -------
@@ -84,7 +111,7 @@ def split_values(text: str) -> tuple[str, list[str]]:
     """
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
-        raise ValueError(f"--set {text!r}: expected KEY=V1,V2,..., for example controller.K2=0,1,10")
+        raise ValueError(f"{option} {text!r}: expected KEY=V1,V2,..., for example controller.K2=0,1,10")
     values, depth, quote, current = [], 0, "", ""
     for char in raw:
         if quote:
@@ -102,37 +129,86 @@ def split_values(text: str) -> tuple[str, list[str]]:
         current += char
     values.append(current.strip())
     if any(not v for v in values):
-        raise ValueError(f"--set {text!r}: empty value in the list")
+        raise ValueError(f"{option} {text!r}: empty value in the list")
     return key.strip(), values
 
 
-def grid(sets: Sequence[str]) -> tuple[list[str], list[list[str]]]:
-    """The swept keys and every combination of their values, as ``KEY=VALUE`` overrides.
+def _zip_axis(text: str) -> Axis:
+    """The axis of one ``--zip KEY1,KEY2,...=V1,V2,...``."""
+    keys, values = split_values(text, "--zip")
+    names = tuple(key.strip() for key in keys.split(","))
+    if not all(names):
+        raise ValueError(f"--zip {text!r}: empty key in {keys!r}: expected KEY1,KEY2,...=V1,V2,...")
+    return Axis(names, tuple(values))
+
+
+def grid(sets: Sequence[str], zips: Sequence[str] = ()) -> tuple[list[Axis], list[list[str]]]:
+    """The swept axes and every combination of their values, as ``KEY=VALUE`` overrides.
 
     Parameters
     ----------
     sets : sequence of str
-        The ``--set`` arguments.
+        The ``--set KEY=V1,V2,...`` arguments: one axis each.
+    zips : sequence of str
+        The ``--zip KEY1,KEY2,...=V1,V2,...`` arguments: one axis each, whose keys all take each value.
 
     Returns
     -------
-    (list of str, list of list of str)
-        The keys swept over more than one value, and one override list per run.
+    (list of Axis, list of list of str)
+        The axes with more than one value (the ``--set`` ones first), and one override list per run, in
+        the order of the product of all axes.
 
     Raises
     ------
     ValueError
         When an argument is malformed, or a key is given twice (the later values would silently win).
     """
-    axes = [split_values(text) for text in sets]
+    axes = [Axis((key,), tuple(values)) for key, values in map(split_values, sets)]
+    axes += [_zip_axis(text) for text in zips]
     seen: set[str] = set()
-    for key, _ in axes:
+    for key in (key for axis in axes for key in axis.keys):
         if key in seen:
-            raise ValueError(f"--set {key} given twice: give all its values in one --set {key}=V1,V2,...")
+            raise ValueError(f"{key} given twice: give all its values once, in one --set {key}=V1,V2,... "
+                             "or one --zip")
         seen.add(key)
-    swept = [key for key, values in axes if len(values) > 1]
-    combinations = itertools.product(*[[f"{key}={v}" for v in values] for key, values in axes])
-    return swept, [list(c) for c in combinations]
+    swept = [axis for axis in axes if len(axis.values) > 1]
+    steps = [[[f"{key}={value}" for key in axis.keys] for value in axis.values] for axis in axes]
+    return swept, [[text for step in run for text in step] for run in itertools.product(*steps)]
+
+
+def _swept_keys(axes: Sequence[Axis]) -> list[str]:
+    """Every key of the swept axes, in order: the columns of sweep.csv that name a run."""
+    return [key for axis in axes for key in axis.keys]
+
+
+def refused_combination(path: Path, runs: Sequence[list[str]]) -> str | None:
+    """Why the grid cannot run, from the first combination that is not a valid scenario (None if all are).
+
+    Every combination is loaded as ``run`` would load it, so that a mistyped key, a value out of range or
+    a combination that breaks a rule between keys is refused before any run, not found in the table after.
+
+    Parameters
+    ----------
+    path : Path
+        The base scenario.
+    runs : sequence of list of str
+        The override list of each run, from :func:`grid`.
+
+    Returns
+    -------
+    str or None
+        The first error (the file, the overrides, the key and the reason), with how many of the
+        combinations are refused; None when every one is valid.
+    """
+    errors = []
+    for overrides in runs:
+        try:
+            load_scenario(path, overrides)
+        except ConfigError as error:
+            errors.append(error)
+    if not errors:
+        return None
+    return f"{errors[0]} ({len(errors)} of the {len(runs)} combinations of the sweep are not valid scenarios)"
 
 
 def _ignore_sigint() -> None:
@@ -276,6 +352,11 @@ def _write_table(out: Path, swept: list[str], rows: list[dict[str, Any]]) -> Non
         writer.writerows(rows)
 
 
+def _draws_maps(axes: Sequence[Axis]) -> bool:
+    """Whether a sweep over these swept axes draws sweep.png: a map has one or two axes."""
+    return 1 <= len(axes) <= 2
+
+
 def run_sweep(
     path: Path,
     sets: Sequence[str],
@@ -283,8 +364,12 @@ def run_sweep(
     jobs: int,
     progress: Callable[[float], None] | None = None,
     run_one: Callable[[str, list[str], str], dict[str, Any]] = _run_one,
+    zips: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
-    """Run the whole grid and write sweep.csv (and sweep.png for two swept keys).
+    """Run the whole grid and write sweep.csv (and sweep.png for one or two swept axes).
+
+    A combination that is not a valid scenario becomes a row with its error here; ``teleop-scenario
+    sweep`` refuses such a grid before it starts (:func:`refused_combination`).
 
     Parameters
     ----------
@@ -301,6 +386,8 @@ def run_sweep(
     run_one : callable
         How to run one combination (the offline worker by default; the realtime mode passes its own,
         and then runs them one at a time).
+    zips : sequence of str
+        The ``--zip`` arguments (keys that take each value together).
 
     Returns
     -------
@@ -313,7 +400,8 @@ def run_sweep(
         On Ctrl-C, once the runs in progress are stopped and sweep.csv is written (without sweep.png,
         which takes too long to draw for a prompt exit).
     """
-    swept, runs = grid(sets)
+    axes, runs = grid(sets, zips)
+    swept = _swept_keys(axes)
     out.mkdir(parents=True, exist_ok=True)
     # What DIR holds from an earlier sweep must not pass for this one's, should this one be interrupted.
     (out / "sweep.png").unlink(missing_ok=True)
@@ -340,10 +428,10 @@ def run_sweep(
         raise SweepInterrupted(rows) from None
     rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
     _write_table(out, swept, rows)
-    if len(swept) == 2:
-        from scenarios.report.sweep_plot import write_heatmaps  # matplotlib: only a two-key sweep draws
+    if _draws_maps(axes):
+        from scenarios.report.sweep_plot import write_heatmaps  # matplotlib: only a sweep that draws
 
-        write_heatmaps(rows, swept, out / "sweep.png")
+        write_heatmaps(rows, [(axis.keys[0], axis.label) for axis in axes], out / "sweep.png")
     return rows
 
 
@@ -387,26 +475,38 @@ def command_sweep(args: argparse.Namespace) -> int:
     """
     if args.jobs < 1:
         return bad_input(PROG, f"--jobs must be at least 1, not {args.jobs}")
+    if not args.set and not args.zip:
+        return bad_input(PROG, "nothing to sweep: give at least one --set KEY=V1,V2,... or --zip "
+                               "KEY1,KEY2=V1,V2,...")
     try:
-        swept, runs = grid(args.set)
+        axes, runs = grid(args.set, args.zip)
         load_scenario(args.file)
     except (ValueError, ConfigError) as error:
         return bad_input(PROG, str(error))
+    refused = refused_combination(Path(args.file), runs)
+    if refused:
+        return bad_input(PROG, refused)
     out = Path(args.out)
     problem = _check_out(out)
     if problem:
         return bad_input(PROG, problem)
-    progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
-                        enabled=not args.quiet)
-    run_one = _run_one_realtime if args.mode == "realtime" else _run_one
+    mode = args.mode or "offline"
+    over = " × ".join(axis.label for axis in axes) or "no key"
+    if not args.quiet:
+        why = "--mode realtime" if args.mode else "sweep's default; --mode realtime runs real processes"
+        print(f"sweep of {len(runs)} {mode} runs over {over} ({why})", flush=True)
+    progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
+    run_one = _run_one_realtime if mode == "realtime" else _run_one
+    swept = _swept_keys(axes)
     try:
-        rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one)
+        rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
+                         zips=args.zip)
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
         print(f"{PROG}: interrupted; wrote {out / 'sweep.csv'} with the "
               f"{len(interrupted.rows) - stopped} of {len(interrupted.rows)} runs that finished, the other "
-              f"{stopped} marked interrupted" + (" (no sweep.png)" if len(swept) == 2 else "")
+              f"{stopped} marked interrupted" + (" (no sweep.png)" if _draws_maps(axes) else "")
               + f"; each run's files are in {out / 'runs'}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except KeyboardInterrupt:  # outside the runs: before the first, or while sweep.png is drawn
@@ -420,7 +520,7 @@ def command_sweep(args: argparse.Namespace) -> int:
         stable = len(rows) - len(failed) - len(unstable)
         print(f"{len(rows)} runs: {stable} stable, {len(unstable)} unstable, {len(failed)} failed; "
               f"wrote {out / 'sweep.csv'}"
-              + (f" and {out / 'sweep.png'}" if len(swept) == 2 else ""))
+              + (f" and {out / 'sweep.png'}" if _draws_maps(axes) else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
     return EXIT_FAILED if failed or unstable else EXIT_OK
@@ -437,15 +537,21 @@ def add_sweep_parser(verbs: argparse._SubParsersAction) -> None:
     sweep = verbs.add_parser(
         "sweep", help="one run per combination of swept values, in a table",
         description="Run a grid of scenarios: --set KEY=V1,V2,... sweeps a key (a single value is a "
-                    "fixed override). Writes DIR/sweep.csv, and DIR/sweep.png for a two-key grid.",
+                    "fixed override), --zip KEY1,KEY2=V1,V2,... sweeps keys together; the grid is the "
+                    "product of the axes. Every combination is checked before any run. Writes "
+                    "DIR/sweep.csv, and DIR/sweep.png for one or two swept axes.",
     )
     sweep.add_argument("file", metavar="FILE", help="the base scenario (TOML)")
-    sweep.add_argument("--set", metavar="KEY=V1,V2,...", action="append", default=[], required=True,
+    sweep.add_argument("--set", metavar="KEY=V1,V2,...", action="append", default=[],
                        help="a key and the values to sweep it over (repeatable)")
+    sweep.add_argument("--zip", metavar="KEY1,KEY2,...=V1,V2,...", action="append", default=[],
+                       help="keys that all take each of the values together, as one axis of the grid, e.g. "
+                            "link.master_to_slave.delay_ms,link.slave_to_master.delay_ms=0,20,50 "
+                            "(repeatable)")
     sweep.add_argument("--jobs", type=int, default=default_jobs(), metavar="N",
                        help=f"worker processes for offline runs (default: one per core, {default_jobs()})")
-    sweep.add_argument("--mode", choices=("offline", "realtime"), default="offline",
-                       help="offline (default; --jobs runs in parallel) or realtime (real processes, as "
+    sweep.add_argument("--mode", choices=("offline", "realtime"),
+                       help="offline (the default; --jobs runs in parallel) or realtime (real processes, as "
                             "run --mode realtime, one run at a time so that runs do not share the cores; "
                             "each run's recording and logs stay in DIR/runs/<i>/)")
     sweep.add_argument("--out", required=True, metavar="DIR", help="output directory")

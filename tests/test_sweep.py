@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from scenarios.cli import main
-from scenarios.sweep import SweepInterrupted, grid, run_sweep, split_values
+from scenarios.report.sweep_plot import heatmap_figure, scale_top
+from scenarios.sweep import Axis, SweepInterrupted, grid, run_sweep, split_values
 from tests.conftest import PAPER, cli_process, wait_while_running
 
 
@@ -35,17 +38,97 @@ def test_values_split_at_top_level_commas_only() -> None:
 
 def test_the_grid_is_the_product_of_the_swept_keys() -> None:
     swept, runs = grid(["controller.K2=1,2,3", "duration_s=1", "plant.slave_mass_kg=0.5,2"])
-    assert swept == ["controller.K2", "plant.slave_mass_kg"]
+    assert swept == [Axis(("controller.K2",), ("1", "2", "3")), Axis(("plant.slave_mass_kg",), ("0.5", "2"))]
     assert len(runs) == 3 * 2 and all("duration_s=1" in run for run in runs)
     assert len({tuple(run) for run in runs}) == 6
 
 
+M2S, S2M = "link.master_to_slave.delay_ms", "link.slave_to_master.delay_ms"
+
+
+def test_a_zip_sets_its_keys_together_as_one_axis_of_the_product() -> None:
+    swept, runs = grid(["controller.K2=1,2"], [f"{M2S},{S2M}=0,20,50"])
+    assert [axis.keys for axis in swept] == [("controller.K2",), (M2S, S2M)]
+    # 2 x 3 runs, not 2 x 3 x 3: both delays take each value together.
+    assert len(runs) == 6
+    for run in runs:
+        values = dict(text.split("=") for text in run)
+        assert values[M2S] == values[S2M] in ("0", "20", "50")
+    assert {(dict(t.split("=") for t in run)["controller.K2"], dict(t.split("=") for t in run)[M2S])
+            for run in runs} == {(k, d) for k in ("1", "2") for d in ("0", "20", "50")}
+
+
+@pytest.mark.parametrize(("sets", "zips"), [
+    (["controller.K2=1,2"], ["controller.K2,controller.K1=1,2"]),
+    ([], [f"{M2S},{S2M}=0,1", f"{S2M}=5"]),
+    ([], [f"{M2S},{M2S}=0,1"]),
+], ids=["set-and-zip", "two-zips", "within-a-zip"])
+def test_a_key_in_two_axes_is_refused(sets: list[str], zips: list[str]) -> None:
+    with pytest.raises(ValueError, match="given twice"):
+        grid(sets, zips)
+
+
+@pytest.mark.parametrize("text", [f"{M2S},=0,1", f",{M2S}=0", f"{M2S},{S2M}"])
+def test_a_malformed_zip_is_refused(text: str) -> None:
+    with pytest.raises(ValueError, match="--zip"):
+        grid([], [text])
+
+
+def test_a_zip_of_both_directions_delays_the_displayed_force_by_the_delay(tmp_path: Path) -> None:
+    # A 1 Hz, 0.5 N sine shown d later differs from itself by sqrt(2) A sin(pi f d) RMS; the held estimate's
+    # own error (estimate RMSE) adds to that or takes from it, at most by its size (triangle inequality).
+    code = main(["sweep", str(PAPER), "--set", "duration_s=2", "--zip", f"{M2S},{S2M}=0,20,50",
+                 "--jobs", "1", "--out", str(tmp_path), "--quiet"])
+    assert code == 0
+    rows = _rows(tmp_path)
+    assert [(r[M2S], r[S2M]) for r in rows] == [("0", "0"), ("20", "20"), ("50", "50")]
+    for i, row in enumerate(rows):
+        delay_s = float(row[M2S]) / 1e3
+        link = json.loads((tmp_path / "runs" / str(i) / "summary.json").read_text())["link"]
+        assert link["master_to_slave"]["latency_ms"]["p50"] == link["slave_to_master"]["latency_ms"]["p50"]
+        assert link["slave_to_master"]["latency_ms"]["p50"] == pytest.approx(float(row[S2M]), abs=1.0)
+        lag_rms_N = 2 ** 0.5 * 0.5 * math.sin(math.pi * 1.0 * delay_s)
+        assert abs(float(row["displayed_rmse_N"]) - lag_rms_N) <= float(row["estimate_rmse_N"]) + 2e-3, row
+    # One swept axis: a one-row map.
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_a_mistyped_key_is_refused_before_any_run_even_when_quiet(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    code = main(["sweep", str(PAPER), "--set", "controller.k2=1,2", "--out", str(out), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert "controller.k2: unknown key; did you mean 'K2'?" in err
+    assert "2 of the 2 combinations" in err
+    assert not out.exists()
+
+
+def test_a_bad_value_in_one_combination_refuses_the_whole_sweep(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    code = main(["sweep", str(PAPER), "--set", "controller.K2=0,1", "--set",
+                 "link.slave_to_master.loss=0.1,2", "--out", str(out), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "link.slave_to_master.loss: must be a probability in [0, 1], not 2" in err
+    assert "2 of the 4 combinations" in err and not out.exists()
+
+
+def test_nothing_to_sweep_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sweep", str(PAPER), "--out", str(tmp_path)]) == 2
+    assert "give at least one --set" in capsys.readouterr().err
+
+
 def test_an_offline_sweep_writes_a_row_per_run_and_an_invalid_combination_becomes_an_error_row(
-        tmp_path: Path) -> None:
-    # 20 kg is outside the paper example's mass_range_kg = [0.1, 10]: not a valid scenario.
-    code = main(["sweep", str(PAPER), "--set", "duration_s=0.2", "--set", "controller.K2=0.5,1",
-                 "--set", "plant.slave_mass_kg=1,20", "--jobs", "2", "--out", str(tmp_path), "--quiet"])
-    assert code == 1
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # 20 kg is outside the paper example's mass_range_kg = [0.1, 10]: not a valid scenario. The command
+    # refuses such a grid before it starts; run_sweep itself runs what it is given.
+    sets = ["duration_s=0.2", "controller.K2=0.5,1", "plant.slave_mass_kg=1,20"]
+    assert main(["sweep", str(PAPER), *[a for s in sets for a in ("--set", s)], "--out", str(tmp_path)]) == 2
+    assert "plant.slave_mass_kg: 20.0 kg is outside controller.mass_range_kg" in capsys.readouterr().err
+    run_sweep(PAPER, sets, tmp_path, jobs=2)
     rows = _rows(tmp_path)
     assert [(r["controller.K2"], r["plant.slave_mass_kg"]) for r in rows] == [
         ("0.5", "1"), ("0.5", "20"), ("1", "1"), ("1", "20")]
@@ -144,12 +227,12 @@ def test_ctrl_c_in_a_run_by_run_sweep_keeps_the_rows_of_the_runs_done(tmp_path: 
 
 
 def test_a_key_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(ValueError, match=r"--set controller\.K2 given twice"):
+    with pytest.raises(ValueError, match=r"controller\.K2 given twice"):
         grid(["controller.K2=1,2", "duration_s=0.05", "controller.K2=3,4"])
     code = main(["sweep", str(PAPER), "--set", "controller.K2=1,2", "--set", "controller.K2=3,4",
                  "--out", str(tmp_path / "sweep")])
     assert code == 2
-    assert "--set controller.K2 given twice" in capsys.readouterr().err
+    assert "controller.K2 given twice" in capsys.readouterr().err
     assert not (tmp_path / "sweep").exists()  # refused before anything ran
 
 
@@ -173,3 +256,54 @@ def test_an_out_that_cannot_be_a_directory_is_refused(tmp_path: Path, capsys: py
     err = capsys.readouterr().err
     assert f"--out {out}: " in err and reason in err and "Traceback" not in err
     assert a_file.read_text() == "not a directory\n"
+
+
+# -- sweep.png -----------------------------------------------------------------------------------------------
+
+
+def _made_up_row(k2: str, delay: str, displayed_N: float, stable: bool = True,
+                 error: str = "") -> dict[str, Any]:
+    return {"controller.K2": k2, M2S: delay, "stable": "" if error else str(stable), "error": error,
+            "tracking_rmse_m": 0.0143, "estimate_rmse_N": 0.0118, "displayed_rmse_N": displayed_N}
+
+
+def _panel(fig: Any, words: str) -> Any:
+    return next(ax for ax in fig.axes if words in ax.get_title())
+
+
+def _cell_texts(ax: Any) -> list[str]:
+    return [text.get_text() for text in ax.texts]
+
+
+@pytest.mark.parametrize(("largest", "top"), [(0.01446, 0.02), (0.2, 0.2), (0.21, 0.5), (3.0, 5.0),
+                                               (7.0, 10.0), (0.0, 1.0)])
+def test_an_error_scale_ends_at_the_largest_value_rounded_up_to_1_2_or_5(largest: float, top: float) -> None:
+    assert scale_top([largest / 2, largest, math.nan]) == pytest.approx(top)
+
+
+def test_the_maps_show_a_small_difference_as_small_and_write_every_value() -> None:
+    # Two delays whose displayed errors differ by 0.4 %, and an unstable run with a huge one.
+    rows = [_made_up_row("1", "0", 0.0500), _made_up_row("1", "20", 0.0502),
+            _made_up_row("5", "0", 0.0501), _made_up_row("5", "20", 1.2e5, stable=False)]
+    fig = heatmap_figure(rows, [("controller.K2", "controller.K2"), (M2S, "delay")])
+    ax = _panel(fig, "displayed-force")
+    norm = ax.images[0].norm
+    # The scale starts at 0 and ends at 0.1 N: the 0.4 % is 0.2 % of the scale, not all of it.
+    assert (norm.vmin, norm.vmax) == (0.0, pytest.approx(0.1))
+    assert norm(0.0502) - norm(0.0500) < 0.01
+    assert norm(1.2e5) > 1.0  # the unstable run is above the scale, not stretching it
+    assert sorted(_cell_texts(ax)) == ["0.05", "0.0501", "0.0502", "1.2e+05\nunstable"]
+    bar_label = ax.images[0].colorbar.ax.get_ylabel()
+    assert "0 (perfect) to 0.1 N" in bar_label and "rounded up" in bar_label, bar_label
+    assert sorted(_cell_texts(_panel(fig, "stability"))) == ["UNSTABLE", "stable", "stable", "stable"]
+    for words in ("tracking", "estimate"):
+        assert sorted(_cell_texts(_panel(fig, words)))[-1].endswith("unstable"), words
+
+
+def test_a_failed_run_is_a_grey_cell_that_says_so() -> None:
+    rows = [_made_up_row("1", "0", 0.05), _made_up_row("1", "20", math.nan, error="RuntimeError: boom")]
+    fig = heatmap_figure(rows, [(M2S, "delay")])
+    for words in ("stability", "tracking", "estimate", "displayed-force"):
+        ax = _panel(fig, words)
+        assert "failed" in _cell_texts(ax), words
+        assert np.ma.getmaskarray(ax.images[0].get_array())[0, 1]  # drawn in the colour of a missing value
