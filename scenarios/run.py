@@ -31,6 +31,9 @@ from scenarios.report.plot import write_report
 from scenarios.report.summary import describe, summarize, write_summary
 from scenarios.report.trace import Trace
 
+#: The mode of a run without --mode: the system as it is deployed, on real processes.
+DEFAULT_MODE = "realtime"
+
 
 def _write_outputs(args: argparse.Namespace, scenario: Scenario, out: Path, trace: Trace,
                    summary: dict[str, Any], wall_s: float, more: str = "") -> str | None:
@@ -73,7 +76,14 @@ def command_run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
-    if args.mode == "realtime":
+    mode = args.mode or DEFAULT_MODE
+    if not args.quiet:
+        # run's default differs from sweep's and from the quick start's --mode offline: say which it is.
+        why = f"--mode {mode}" if args.mode else (
+            "run's default; --mode offline runs the deterministic simulation in one process, as sweep does "
+            "by default")
+        print(f"{scenario.name}: {mode} run ({why})", flush=True)
+    if mode == "realtime":
         return _command_run_realtime(args, scenario, out)
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
@@ -158,8 +168,8 @@ def add_run_parser(verbs: argparse._SubParsersAction) -> None:
         description="Run one scenario and write DIR/summary.json and DIR/report.png.",
     )
     run.add_argument("file", metavar="FILE", help="the scenario (TOML), e.g. scenarios/paper_example.toml")
-    run.add_argument("--mode", choices=("offline", "realtime"), default="realtime",
-                     help="realtime (default): the stations, the link emulator and the recorder as "
+    run.add_argument("--mode", choices=("offline", "realtime"),
+                     help="realtime (the default): the stations, the link emulator and the recorder as "
                           "processes on loopback; offline: both stations in one process, virtual time, "
                           "deterministic")
     run.add_argument("--out", metavar="DIR", help="output directory (default: runs/<scenario name>)")

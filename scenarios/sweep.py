@@ -493,7 +493,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     mode = args.mode or "offline"
     over = " × ".join(axis.label for axis in axes) or "no key"
     if not args.quiet:
-        why = "--mode realtime" if args.mode else "sweep's default; --mode realtime runs real processes"
+        why = f"--mode {mode}" if args.mode else "sweep's default; --mode realtime runs real processes"
         print(f"sweep of {len(runs)} {mode} runs over {over} ({why})", flush=True)
     progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
     run_one = _run_one_realtime if mode == "realtime" else _run_one

@@ -122,3 +122,25 @@ def test_a_report_in_the_run_s_own_folder_keeps_what_the_runner_knew(tmp_path) -
     elsewhere = tmp_path / "elsewhere"
     assert main(["report", recording, "--out", str(elsewhere), "--quiet", "--no-report"]) == 0
     assert "failure" not in json.loads((elsewhere / "summary.json").read_text())
+
+
+def test_the_first_line_says_which_mode_runs_and_why(tmp_path, capsys, monkeypatch) -> None:
+    import scenarios.run
+
+    # run's default is real time (sweep's and the quick start's is offline): the first line says so before
+    # anything starts. The real-time run itself is not what this is about.
+    monkeypatch.setattr(scenarios.run, "_command_run_realtime", lambda args, scenario, out: 0)
+    assert main(["run", str(PAPER), "--out", str(tmp_path), "--no-report"]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == (
+        "paper_example: realtime run (run's default; --mode offline runs the deterministic simulation in one "
+        "process, as sweep does by default)")
+    assert main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--out", str(tmp_path),
+                 "--no-report"]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == "paper_example: offline run (--mode offline)"
+    assert main(["sweep", str(PAPER), "--set", "duration_s=0.1", "--set", "controller.K2=1,2", "--jobs", "1",
+                 "--out", str(tmp_path / "sweep")]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == (
+        "sweep of 2 offline runs over controller.K2 (sweep's default; --mode realtime runs real processes)")
+    assert main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--out", str(tmp_path),
+                 "--no-report", "--quiet"]) == 0
+    assert capsys.readouterr().out == ""
