@@ -8,7 +8,8 @@ report are computed from the recording alone (:mod:`scenarios.recording.reader`)
 If a process dies or fails to start, the others are stopped, the recording is kept, and the runner says
 which process it was and why (its exit code and the end of its log); the run then counts as failed.
 Ctrl-C stops everything in the same order and keeps the recording. Each process's standard error is
-kept in ``DIR/logs/<process>.log``, and their process ids in ``DIR/logs/processes.json``.
+kept in ``DIR/logs/<process>.log`` (``recorder``, ``link_emulator``, ``slave``, ``master``), and their
+process ids in ``DIR/logs/processes.json``.
 
 A run may be given :class:`TimedAction`s, which the fault suite (:mod:`scenarios.faults`) uses to kill,
 restart or signal a process, or to load a core, at given times; what was done when (on
@@ -138,7 +139,8 @@ class RunProcesses:
         """Start a process; one started with ``wait_ready`` must print ``ready`` (see :meth:`ready`)."""
         self._commands[name] = (module, args)
         runs = sum(c.name == name for c in self.children)
-        log_path = self.out / "logs" / (f"{name}.log" if not runs else f"{name}.restart{runs}.log")
+        stem = name.replace(" ", "_")  # a file name without spaces: logs/link_emulator.log
+        log_path = self.out / "logs" / (f"{stem}.log" if not runs else f"{stem}.restart{runs}.log")
         log = log_path.open("w")
         command = [sys.executable, "-m", module, *args] if module else [sys.executable, "-c", *args]
         proc = subprocess.Popen(command, stdout=subprocess.PIPE if wait_ready else subprocess.DEVNULL,
