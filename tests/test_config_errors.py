@@ -8,6 +8,7 @@ import math
 import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ import msgspec
 import pytest
 from msgspec import inspect as msi
 
-from common.config import Scenario, SineForce, Timing, non_finite_errors
+from common.config import Safety, Scenario, SineForce, Timing, non_finite_errors
 from common.scenario_file import ConfigError, load_scenario, parse_override, scenario_from_document
 from scenarios.cli import main
 from scenarios.offline import run_offline
@@ -477,3 +478,25 @@ def test_report_accepts_the_recording_of_a_valid_scenario(tmp_path) -> None:
     _recording_with_metadata(recording, load_scenario(PAPER, ["duration_s=0.1"]))
     assert main(["report", str(recording), "--out", str(tmp_path), "--quiet", "--no-report"]) == 0
     assert json.loads((tmp_path / "summary.json").read_text())["stable"] is True
+
+
+# -- the README's scenario reference -----------------------------------------------------------------------
+
+
+def _readme_reference() -> dict[str, Any]:
+    """The README's annotated scenario file (the first TOML block under "Scenario files"), as TOML."""
+    readme = (PAPER.parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("\n## Scenario files\n", 1)[1]
+    return tomllib.loads(section.split("```toml\n", 1)[1].split("```", 1)[0])
+
+
+def test_the_readme_reference_states_every_safety_key_with_its_default() -> None:
+    reference = _readme_reference()["safety"]
+    defaults = Safety()
+    # Every key is there with the default the stations use; the optional one (no default value: derived
+    # from the gains) is named in a comment.
+    stated = {name: getattr(defaults, name) for name in Safety.__struct_fields__
+              if getattr(defaults, name) is not None}
+    assert reference == stated
+    readme = (PAPER.parents[1] / "README.md").read_text(encoding="utf-8")
+    assert "# hold_damping_Ns_per_m = " in readme
