@@ -112,7 +112,8 @@ def test_an_error_in_the_users_overrides_names_only_them(tmp_path: Path, capsys:
     assert _faults(tmp_path, "--only", "outage", "--set", "nokey=1") == 2
     err = capsys.readouterr().err
     assert f"{PAPER} (with --set nokey=1): nokey: unknown key" in err
-    assert "duration_s" not in err and "outages" not in err
+    # The case's own overrides (its duration_s and outages) are not named; the keys a scenario takes are.
+    assert "--set duration_s" not in err and "outages" not in err
     assert started == []
 
 
