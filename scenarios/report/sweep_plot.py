@@ -108,8 +108,9 @@ def heatmap_figure(rows: list[dict[str, Any]], axes: Sequence[tuple[str, str]]) 
     keys, labels = [key for key, _ in axes], [label for _, label in axes]
     first, second, where = _cells(rows, keys)
     size = max(5.0, min(10.0, 48.0 / max(len(first), len(second))))
-    fig, panels = plt.subplots(2, 2, figsize=(max(11.0, 1.3 * len(second) + 6), max(8.0, len(first) + 6)),
-                               constrained_layout=True)
+    # Room for the written values, up to a size that still opens on a screen (the text shrinks beyond).
+    width_in, height_in = min(30.0, max(11.0, 1.3 * len(second) + 6)), min(24.0, max(8.0, len(first) + 6))
+    fig, panels = plt.subplots(2, 2, figsize=(width_in, height_in), constrained_layout=True)
 
     shape = (len(first), len(second))
     ax = panels.flat[0]
