@@ -42,18 +42,24 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
 
 
 def test_the_slaves_clock_starts_one_slave_to_master_delay_before_the_masters(tmp_path) -> None:
-    # As the README says: the slave starts its scenario clock at the first master state, the master its
-    # own at the first feedback, which is one slave->master delay later. With a 1 Hz, 0.5 N sine for F_E,
-    # the trace's F_E at the master's t = 0 is 0.5 sin(2 pi lead), the lead being that delay (50 ms)
-    # plus the first messages' latency and the stations' ticks: 2-11 ms here, tens of ms on a loaded
-    # machine. The master->slave delay (100 ms) is where a lead of the other delay, or of the round trip
-    # (150 ms), would start.
+    # As the README says: the slave starts its scenario clock (waiting -> running) at the first master
+    # state, the master its own at the first feedback, which is one slave->master delay (50 ms) later,
+    # plus the first messages' latency and the stations' ticks (a few ms, tens on a loaded machine). The
+    # master->slave delay (100 ms) is where a lead of the other delay, or of the round trip, would start.
     delay = ["--set", "link.master_to_slave.delay_ms=100", "--set", "link.slave_to_master.delay_ms=50"]
     assert main(["run", str(PAPER), "--mode", "realtime", "--out", str(tmp_path), "--quiet", "--no-report",
                  "--set", "duration_s=1", *delay]) == 0
-    force_at_zero_N = read_recording(tmp_path / "recording.mcap").trace.environment_force_N[0]
-    lead_s = math.asin(force_at_zero_N / 0.5) / (2 * math.pi)
+    trace = read_recording(tmp_path / "recording.mcap").trace
+
+    def started_s(station: str) -> float:
+        return next(at_s for at_s, change in trace.stations[station].changes if change.after == "running")
+
+    lead_s = started_s("master") - started_s("slave")
     assert 0.050 <= lead_s < 0.100, lead_s
+    # The trace is on the master's time: F_E = 0.5 sin(2 pi t) N is already that far along at its t = 0.
+    slave_time_at_zero_s = trace.time_s[0] - started_s("slave")
+    assert trace.environment_force_N[0] == pytest.approx(0.5 * math.sin(2 * math.pi * slave_time_at_zero_s),
+                                                         abs=0.01)
 
 
 def _start_runner(tmp_path: Path) -> subprocess.Popen:
