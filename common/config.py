@@ -60,9 +60,28 @@ class Plant(_Section):
     slave_force_limit_N: Positive | None = None
 
 
-class Controller(_Section):
-    """The switching controller of the paper (Sec. 3): period T, estimation phase T0, gains."""
+#: The slave's control methods (:mod:`common.controller`): the paper's switching controller; ours, whose
+#: phase 1 holds the slave at the master's velocity instead of stopping it (the velocity held over the
+#: phase, or each tick's sample); a disturbance observer; a force sensor.
+Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor"]
+#: The methods with the paper's two phases, for which ``feedback`` chooses what the master is shown.
+SWITCHING_METHODS = ("switching", "cruise", "cruise_tick")
 
+
+class Controller(_Section):
+    """The slave's controller: the method, and its gains.
+
+    The switching methods (``switching``, ``cruise``, ``cruise_tick``) use the period T, the estimation
+    phase T0, K0, the phase-2 PD gains K1 and K2, and ``feedback``; ``cruise`` also ``cruise_correction``,
+    the share of the position error that its phase 1 closes. ``dob`` and ``force_sensor`` track with a PD
+    that is
+    always on, of stiffness K1 and damping ``tracking_K2`` (default :attr:`tracking_damping_Ns_per_m`);
+    ``dob`` estimates with ``dob_nominal_mass_kg`` and ``dob_cutoff_rad_s``, ``force_sensor`` measures with
+    ``sensor_noise_N`` and ``sensor_cutoff_rad_s``. A key that the configured method does not use is
+    ignored.
+    """
+
+    method: Method = "switching"
     period_s: PositiveSeconds = 0.01
     estimation_s: PositiveSeconds = 0.005
     K0: Positive = 1e5
@@ -70,10 +89,32 @@ class Controller(_Section):
     K2: NonNegative = 1.0
     feedback: Literal["held", "continuous"] = "held"
     mass_range_kg: tuple[Positive, Positive] = (0.1, 10.0)
+    tracking_K2: NonNegative | None = None
+    cruise_correction: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.5
+    dob_nominal_mass_kg: Positive = 1.0
+    dob_cutoff_rad_s: Positive = 500.0
+    sensor_noise_N: NonNegative = 0.0
+    sensor_cutoff_rad_s: Positive | None = None
 
     def __post_init__(self) -> None:
         if self.mass_range_kg[0] > self.mass_range_kg[1]:
             raise ValueError("mass_range_kg: must be [low, high] with low <= high")
+
+    @property
+    def tracking_damping_Ns_per_m(self) -> float:
+        """The damping of the always-on PD of ``dob`` and ``force_sensor``.
+
+        Returns
+        -------
+        float
+            ``tracking_K2`` when set; else critical damping ``2 sqrt(K1 m_c)`` for the geometric centre
+            ``m_c = sqrt(low high)`` of ``mass_range_kg``: the load is unknown within the range, so the PD
+            is designed for its middle (1 kg for the paper's 0.1 ... 10 kg).
+        """
+        if self.tracking_K2 is not None:
+            return self.tracking_K2
+        low, high = self.mass_range_kg
+        return 2.0 * math.sqrt(self.K1 * math.sqrt(low * high))
 
 
 class StepReference(_Section, tag_field="kind", tag="step"):

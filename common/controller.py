@@ -1,14 +1,7 @@
-"""The slave's control laws behind one interface, and the paper's cyclic switching controller (Sec. 3).
+"""The paper's cyclic switching controller (Sec. 3), our cruise variants of it, and the choice of law.
 
-A control law tells the slave, for every tick, which of its *modes* is in force and the linear force
-law of that mode (:class:`common.plant.LinearControl`, which the exact integrator closes around the slave
-robot); and what it does at each tick boundary with the *registers* it keeps (a memory, a tick mean),
-from which the estimate and the displayed force are read. The slave core, the stability analysis and
-the message builder use nothing else of a law.
-
-Every method of a law that takes states or registers is linear in them (for fixed tick and mode). The
-core calls them with floats; the stability analysis reads their matrices by calling them on unit vectors
-(:func:`linear_map`), so each law is written once, as the arithmetic a reader checks against the paper.
+The interface every law follows is :mod:`common.control_law`; the always-on laws (``dob``,
+``force_sensor``) are in :mod:`common.observers`.
 
 **The switching controller.** Every period T the controller first estimates the environmental force
 (phase 1, T0 long: the force observer ``u = -K0 v_S``, eq. (2), whose estimate ``K0 v_S`` converges to
@@ -26,75 +19,41 @@ v_S)``). What the master is shown:
     it carries the same impulse, and reaches the master one tick late. Unstable with the operator in the
     loop for many gains (at m = 0.1 kg: the linearised loop above K2 of about 5.4 N s/m, the paper's
     saturating step already above about 3).
+
+**Cruise** (ours: ``cruise`` and ``cruise_tick``). The switching controller whose phase-1 observer acts on
+the velocity error to a reference velocity r instead of stopping the slave, ``u = -K0 (v_S - r)``, with the
+estimate ``F_hat = K0 (v_S - r)``: the slave keeps moving with the master while the force is estimated.
+For any phase-1 law whose estimate is the force it applies, ``F_hat = -u``, the estimate error is exactly
+``F_hat - F_E = -m x_S''``, the unknown mass times the slave's acceleration. The paper's brake makes that
+acceleration vanish by stopping the slave; cruise, by holding the slave at a constant velocity:
+
+``cruise_tick``
+    r is the master's velocity sample, which is held over each tick. After each tick's step of the
+    sample (``a h`` for a master accelerating at a) the error decays as ``exp(-K0 t / m)``, so over a long
+    phase 1 the memory is biased by ``F_bar - F_E = -m a x / (exp(x) - 1)``, x = K0 h / m (the finite
+    sum is in :class:`CruiseTickLaw`): the mass times the master's acceleration, times a factor that is 1
+    for a reference that moves continuously (h -> 0) and 4.5e-4 for the paper's K0 = 1e5 N s/m, h = 1 ms
+    and m = 10 kg, where the operator's 100 m/s^2 then costs 0.45 N.
+``cruise``
+    r is held over the whole phase 1: a law state c follows the master's velocity during phase 2, plus a
+    correction of the position error, ``c' = beta (v_M + lambda (x_M - x_S) - c)`` with lambda =
+    ``cruise_correction`` / T0 and beta = :data:`REFERENCE_RATE_PER_TICK` / h (so that c ends each tick
+    on its target to exp(-20)), and stops in phase 1. The estimate error then obeys the paper's eq. (3)
+    over the whole phase, from ``K0 (v_S - c) - F_E`` where the paper's starts from ``K0 v_S - F_E``: the
+    paper's estimate, with the slave still moving, and closing the share ``cruise_correction`` of the
+    position error in each phase 1. The reference must be reached within the phase, K0 T0 / m of
+    several units for the heaviest load, as the estimate needs anyway.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Protocol
-
-import numpy as np
-
 from common.config import Controller, Scenario
+from common.control_law import ESTIMATION, TRACKING, ControlLaw, Values, WithoutSensor
+from common.observers import DisturbanceObserverLaw, ForceSensorLaw
 from common.plant import LinearControl
 
-#: The switching controller's phases: 1 estimates the environmental force, 2 tracks the master.
-ESTIMATION, TRACKING = 1, 2
 
-#: A slave state (x_S, v_S, then the law's own states) or a register vector, as a law reads one.
-Values = Sequence[float]
-
-
-class ControlLaw(Protocol):
-    """What the slave core asks of a control law (see the module docstring).
-
-    Attributes
-    ----------
-    name : str
-        The method, as in ``controller.method``.
-    modes : tuple of int
-        The modes the law uses; each has a :meth:`control`.
-    registers : tuple of str
-        The names of the values it keeps between ticks, all zero at the start, slowest first.
-    period_ticks : int
-        The length of the law's cycle in ticks: its modes and register updates repeat with it.
-    """
-
-    name: str
-    modes: tuple[int, ...]
-    registers: tuple[str, ...]
-    period_ticks: int
-
-    def mode(self, tick: int) -> int:
-        """The mode in force during the tick that starts at ``t_k = tick h``."""
-        ...
-
-    def cycle(self, tick: int) -> int:
-        """The index of the law's cycle that the tick belongs to (0 for a law without cycles)."""
-        ...
-
-    def control(self, mode: int) -> LinearControl:
-        """The linear force law (and the law's own state equations) of one mode."""
-        ...
-
-    def update(self, tick: int, before: Values, after: Values, registers: Values) -> tuple[float, ...]:
-        """The registers at the end of a tick, from the slave state at its start and end."""
-        ...
-
-    def held_estimate_N(self, registers: Values) -> float:
-        """The estimate of F_E the slave holds, the one judged against the true force."""
-        ...
-
-    def display_force_N(self, tick: int, registers: Values) -> float:
-        """The force the master should display from boundary ``tick`` on."""
-        ...
-
-    def instantaneous_estimate_N(self, state: Values) -> float:
-        """The observer's live estimate from the true slave state (ground truth, for the recording)."""
-        ...
-
-
-class SwitchingLaw:
+class SwitchingLaw(WithoutSensor):
     """The paper's cyclic switching controller with the configured feedback variant.
 
     Parameters
@@ -165,7 +124,7 @@ class SwitchingLaw:
         return tick % self.period_ticks == self.estimation_ticks - 1
 
     def control(self, mode: int) -> LinearControl:
-        """Phase 1: the observer ``u = -K0 v_S`` (eq. (2)); phase 2: ``u = K1 (x_M - x_S) + K2 (v_M - v_S)``.
+        """Phase 1: the observer (``u = -K0 v_S``, eq. (2)); phase 2: ``u = K1 (x_M - x_S) + K2 (v_M - v_S)``.
 
         Parameters
         ----------
@@ -175,13 +134,21 @@ class SwitchingLaw:
         Returns
         -------
         LinearControl
-            The gains on (x_S, v_S) and on (x_M, v_M, F_t, 1).
+            The gains on X and on (x_M, v_M, F_t, 1), and the equations of the law's own states.
         """
-        if mode == ESTIMATION:
-            return LinearControl(force_state=(0.0, -self.K0), force_input=(0.0, 0.0, 0.0, 0.0))
+        return self._estimation() if mode == ESTIMATION else self._tracking()
+
+    def _estimation(self) -> LinearControl:
+        """Phase 1's force law: the brake ``u = -K0 v_S``."""
+        return LinearControl(force_state=(0.0, -self.K0), force_input=(0.0, 0.0, 0.0, 0.0))
+
+    def _tracking(self) -> LinearControl:
+        """Phase 2's force law: the PD."""
         return LinearControl(force_state=(-self.K1, -self.K2), force_input=(self.K1, self.K2, 0.0, 0.0))
 
-    def update(self, tick: int, before: Values, after: Values, registers: Values) -> tuple[float, ...]:
+    def update(
+        self, tick: int, before: Values, after: Values, registers: Values, sensed: Values
+    ) -> tuple[float, ...]:
         """At the end of phase 1 the memory takes ``K0 v_S``; a phase-1 tick's mean of ``K0 v_S`` is kept.
 
         Parameters
@@ -192,17 +159,27 @@ class SwitchingLaw:
             (x_S, v_S) at its start and end.
         registers : sequence of float
             :attr:`registers` before it.
+        sensed : sequence of float
+            :data:`common.control_law.SENSED` over the tick.
 
         Returns
         -------
         tuple of float
             The registers after it.
         """
-        memory = self.K0 * after[1] if self.ends_estimation(tick) else registers[0]
+        memory = self._observed_N(after, sensed) if self.ends_estimation(tick) else registers[0]
         if self.feedback != "continuous":
             return (memory,)
-        tick_mean = self.K0 * (after[0] - before[0]) / self.tick_s if self.mode(tick) == ESTIMATION else 0.0
+        tick_mean = self._tick_mean_N(before, after, sensed) if self.mode(tick) == ESTIMATION else 0.0
         return memory, tick_mean
+
+    def _observed_N(self, state: Values, sensed: Values) -> float:
+        """The observer's estimate ``K0 v_S``."""
+        return self.K0 * state[1]
+
+    def _tick_mean_N(self, before: Values, after: Values, sensed: Values) -> float:
+        """A phase-1 tick's mean of ``K0 v_S``."""
+        return self.K0 * (after[0] - before[0]) / self.tick_s
 
     def held_estimate_N(self, registers: Values) -> float:
         """The memory F_bar.
@@ -238,24 +215,120 @@ class SwitchingLaw:
             return registers[1]
         return registers[0]
 
-    def instantaneous_estimate_N(self, state: Values) -> float:
+    def instantaneous_estimate_N(self, state: Values, sensed: Values) -> float:
         """The observer's live estimate ``K0 v_S`` (meaningful in phase 1).
 
         Parameters
         ----------
         state : sequence of float
             (x_S, v_S).
+        sensed : sequence of float
+            :data:`common.control_law.SENSED` of the last tick.
 
         Returns
         -------
         float
             The estimate in newtons.
         """
-        return self.K0 * state[1]
+        return self._observed_N(state, sensed)
 
 
-def control_law(scenario: Scenario) -> SwitchingLaw:
-    """The control law a scenario configures.
+#: How many time constants of the cruise reference's tracking filter fit in a tick (beta h).
+REFERENCE_RATE_PER_TICK = 20.0
+
+
+class CruiseLaw(SwitchingLaw):
+    """The switching controller whose phase 1 holds the slave at the master's velocity (see the module).
+
+    X = (x_S, v_S, c). Phase 1 is ``u = -K0 (v_S - c)``, c held, and its estimate ``K0 (v_S - c)``; phase 2
+    is the paper's PD while c follows ``v_M + lambda (x_M - x_S)``, ``c' = beta (v_M + lambda (x_M - x_S)
+    - c)``. Over phase 1
+    ``e = K0 (v_S - c) - F_E`` obeys eq. (3), ``e' = -(K0 / m) e - F_E'``, so with a constant F_E the
+    memory is
+
+        F_bar - F_E = exp(-K0 T0 / m) (K0 (v_S(kT) - c(kT)) - F_E).
+
+    Parameters
+    ----------
+    controller : Controller
+        The gains, the feedback variant.
+    period_ticks, estimation_ticks : int
+        T and T0 in ticks; ``0 < estimation_ticks < period_ticks``.
+    tick_s : float
+        The tick length h.
+    """
+
+    name = "cruise"
+
+    def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
+                 tick_s: float) -> None:
+        super().__init__(controller, period_ticks, estimation_ticks, tick_s)
+        self.position_gain_per_s = controller.cruise_correction / controller.estimation_s
+
+    def _estimation(self) -> LinearControl:
+        """Phase 1's force law: ``u = -K0 (v_S - c)``, c held."""
+        return LinearControl(
+            force_state=(0.0, -self.K0, self.K0), force_input=(0.0, 0.0, 0.0, 0.0),
+            dynamics_state=((0.0, 0.0, 0.0),), dynamics_input=((0.0, 0.0, 0.0, 0.0),),
+            dynamics_force=(0.0,), dynamics_environment=(0.0,))
+
+    def _tracking(self) -> LinearControl:
+        """Phase 2's force law: the PD, with ``c' = beta (v_M + lambda (x_M - x_S) - c)``."""
+        beta = REFERENCE_RATE_PER_TICK / self.tick_s
+        lam = self.position_gain_per_s
+        return LinearControl(
+            force_state=(-self.K1, -self.K2, 0.0), force_input=(self.K1, self.K2, 0.0, 0.0),
+            dynamics_state=((-beta * lam, 0.0, -beta),), dynamics_input=((beta * lam, beta, 0.0, 0.0),),
+            dynamics_force=(0.0,), dynamics_environment=(0.0,))
+
+    def _observed_N(self, state: Values, sensed: Values) -> float:
+        """The observer's estimate ``K0 (v_S - c)``."""
+        return self.K0 * (state[1] - state[2])
+
+    def _tick_mean_N(self, before: Values, after: Values, sensed: Values) -> float:
+        """A phase-1 tick's mean of ``K0 (v_S - c)`` (c does not move in phase 1)."""
+        return self.K0 * ((after[0] - before[0]) / self.tick_s - after[2])
+
+
+class CruiseTickLaw(SwitchingLaw):
+    """Cruise with the master's velocity sample of each tick as phase 1's reference (see the module).
+
+    Phase 1 is ``u = -K0 (v_S - v_M)`` and its estimate ``K0 (v_S - v_M)``. Within a phase-1 tick v_M is
+    constant and ``e = K0 (v_S - v_M) - F_E`` obeys eq. (3); at each boundary it steps by ``-K0`` times the
+    step of v_M. With a constant F_E, phase-1 ticks i = 0 ... n0 - 1 from t_0 = kT and a master whose
+    velocity steps by ``a h`` each tick, the memory is
+
+        F_bar - F_E = exp(-n0 x) (K0 (v_S(t_0) - v_M(t_0)) - F_E) - K0 a h sum_{j=1}^{n0-1} exp(-j x)
+
+    with x = K0 h / m; the second term tends to ``-m a x / (exp(x) - 1)`` for a long phase.
+
+    Parameters
+    ----------
+    controller : Controller
+        The gains, the feedback variant.
+    period_ticks, estimation_ticks : int
+        T and T0 in ticks; ``0 < estimation_ticks < period_ticks``.
+    tick_s : float
+        The tick length h.
+    """
+
+    name = "cruise_tick"
+
+    def _estimation(self) -> LinearControl:
+        """Phase 1's force law: ``u = -K0 (v_S - v_M)``."""
+        return LinearControl(force_state=(0.0, -self.K0), force_input=(0.0, self.K0, 0.0, 0.0))
+
+    def _observed_N(self, state: Values, sensed: Values) -> float:
+        """The observer's estimate ``K0 (v_S - v_M)``."""
+        return self.K0 * (state[1] - sensed[1])
+
+    def _tick_mean_N(self, before: Values, after: Values, sensed: Values) -> float:
+        """A phase-1 tick's mean of ``K0 (v_S - v_M)``."""
+        return self.K0 * ((after[0] - before[0]) / self.tick_s - sensed[1])
+
+
+def control_law(scenario: Scenario) -> ControlLaw:
+    """The control law a scenario configures (``controller.method``).
 
     Parameters
     ----------
@@ -264,36 +337,13 @@ def control_law(scenario: Scenario) -> SwitchingLaw:
 
     Returns
     -------
-    SwitchingLaw
+    ControlLaw
         The law.
     """
-    return SwitchingLaw(scenario.controller, scenario.period_ticks, scenario.estimation_ticks,
-                        scenario.tick_s)
-
-
-def linear_map(function: Callable[..., tuple[float, ...] | float], *sizes: int) -> np.ndarray:
-    """The matrix of a function that is linear in its vector arguments, read off unit vectors.
-
-    Parameters
-    ----------
-    function : callable
-        ``function(v_1, ..., v_j)`` of vectors of the given sizes, returning a float or a tuple of them.
-    *sizes : int
-        The length of each argument.
-
-    Returns
-    -------
-    ndarray, shape (outputs, sum(sizes))
-        M such that ``function(v_1, ..., v_j) = M @ concatenate(v_1, ..., v_j)``.
-    """
-    total = sum(sizes)
-    columns = []
-    for j in range(total):
-        unit = [0.0] * total
-        unit[j] = 1.0
-        parts, at = [], 0
-        for size in sizes:
-            parts.append(unit[at : at + size])
-            at += size
-        columns.append(np.atleast_1d(np.asarray(function(*parts), dtype=float)))
-    return np.column_stack(columns) + 0.0  # + 0.0: no negative zeros from products with a zero
+    controller = scenario.controller
+    if controller.method == "dob":
+        return DisturbanceObserverLaw(controller)
+    if controller.method == "force_sensor":
+        return ForceSensorLaw(controller, scenario.seed)
+    law = {"cruise": CruiseLaw, "cruise_tick": CruiseTickLaw}.get(controller.method, SwitchingLaw)
+    return law(controller, scenario.period_ticks, scenario.estimation_ticks, scenario.tick_s)

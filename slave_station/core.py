@@ -3,8 +3,9 @@
 Pure and deterministic: no clocks, no I/O. A runtime calls :meth:`SlaveCore.step` once per tick with the
 newest master sample it has, and reads the outputs (the held estimate, the force to display, the true
 F_E for the recording) at each tick boundary. The control law (:mod:`common.controller`) says which of
-its modes runs in each tick and what it keeps at the tick's end; the drive (:mod:`slave_station.drive`)
-moves the robot through the tick under that mode's force law.
+its modes runs in each tick and what it keeps at the tick's end, from the slave's state and what it
+senses over the tick (the master sample, F_E at the tick's end and a force sensor's noise); the drive
+(:mod:`slave_station.drive`) moves the robot through the tick under that mode's force law.
 
 The safe state (``step(..., safe=True)``, used by the station's watchdog and the emergency stop) replaces
 the law by a PD hold at the given position, saturated at ``safety.hold_force_limit_N``; the law's
@@ -15,7 +16,8 @@ says nothing about F_E.
 from __future__ import annotations
 
 from common.config import Scenario
-from common.controller import ControlLaw, control_law
+from common.control_law import ControlLaw
+from common.controller import control_law
 from common.exact_flow import DEFAULT_LEVELS
 from common.plant import LinearControl
 from slave_station.drive import Drive, ForceLaw, IdealDrive
@@ -74,6 +76,9 @@ class SlaveCore:
         self.drive: Drive = IdealDrive(scenario, laws, levels)
         self.registers: tuple[float, ...] = (0.0,) * len(self.law.registers)
         self.tick = 0
+        self._environment_N = self.drive.environment_force_N(0)
+        #: What the law sensed over the last tick (:data:`common.controller.SENSED`); nothing yet.
+        self._sensed: tuple[float, ...] = (0.0, 0.0, self._environment_N, 0.0)
 
     def step(self, master_position_m: float, master_velocity_m_per_s: float, safe: bool = False) -> None:
         """Advance one tick, tracking the given master sample.
@@ -90,8 +95,12 @@ class SlaveCore:
         before = self.drive.state
         self.drive.advance(tick, SAFE_HOLD if safe else self.law.mode(tick), master_position_m,
                            master_velocity_m_per_s)
+        # F_E at the new boundary: what a force sensor reads, and the ground truth published there.
+        self._environment_N = self.drive.environment_force_N(tick + 1)
         if not safe:
-            self.registers = self.law.update(tick, before, self.drive.state, self.registers)
+            self._sensed = (master_position_m, master_velocity_m_per_s, self._environment_N,
+                            self.law.sensor_noise_N(tick + 1))
+            self.registers = self.law.update(tick, before, self.drive.state, self.registers, self._sensed)
         self.tick = tick + 1
 
     @property
@@ -117,7 +126,7 @@ class SlaveCore:
     @property
     def instantaneous_estimate_N(self) -> float:
         """The observer's live estimate from the true state (ground truth)."""
-        return self.law.instantaneous_estimate_N(self.drive.state)
+        return self.law.instantaneous_estimate_N(self.drive.state, self._sensed)
 
     @property
     def display_force_N(self) -> float:
@@ -127,4 +136,4 @@ class SlaveCore:
     @property
     def environment_force_N(self) -> float:
         """The true F_E at the current tick boundary (ground truth, for recording and metrics)."""
-        return self.drive.environment_force_N(self.tick)
+        return self._environment_N

@@ -58,6 +58,7 @@ def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
         "master_restarts": trace.master_epochs - 1,
         "diverged_at_s": None if unstable is None else float(trace.time_s[unstable]),
         "ticks": n,
+        "method": scenario.controller.method,
         "feedback": scenario.controller.feedback,
         "master_mass_kg": scenario.plant.master_mass_kg,
         "slave_mass_kg": scenario.plant.slave_mass_kg,

@@ -216,7 +216,8 @@ class GridPoint:
         b = delta * self.tp_norms
         t = b + r
         total = _elementary_sums(a, t)
-        pairs = _elementary_sums(a, b)[2]
+        # A period of one tick (a law without phases) has no products of two perturbations.
+        pairs = _elementary_sums(a, b)[2] if len(a) > 1 else 0.0
         rest = max(float(np.sum(total[2:])) - pairs, 0.0)
         return min(first + rest, self._recursive_bound(delta, bounds, r))
 

@@ -37,7 +37,8 @@ import msgspec
 import numpy as np
 
 from common.config import Scenario
-from common.controller import ControlLaw, control_law, linear_map
+from common.control_law import SENSED, ControlLaw, linear_map
+from common.controller import control_law
 from common.exact_flow import augmented_map, coefficient_column
 from common.plant import (
     MASTER_INPUTS,
@@ -364,12 +365,15 @@ class LinearLoop:
         v[n + 1] = v_m
         v[n + 2] = h * v_m
         u[slave] = np.eye(n)
-        # The law's registers: new = R_before X_k + R_after X_{k+1} + R_registers r_k.
+        # The law's registers: new = R_before X_k + R_after X_{k+1} + R_registers r_k + R_sensed s_k, where
+        # s_k is the master sample the tick tracked; F_E and a sensor's noise are exogenous and zero.
         law, count = self.law, len(self.law.registers)
-        update = linear_map(lambda b, a, r: law.update(tick, b, a, r), n, n, count)
+        update = linear_map(lambda b, a, r, s: law.update(tick, b, a, r, s), n, n, count, len(SENSED))
         c[registers, slave] = update[:, :n]
         u[registers] = update[:, n : 2 * n]
-        c[registers, registers] = update[:, 2 * n :]
+        c[registers, registers] = update[:, 2 * n : 2 * n + count]
+        sensed = update[:, 2 * n + count :]
+        c[registers] += np.outer(sensed[:, 0], x_m) + np.outer(sensed[:, 1], v_m)
         # Delay lines shift by one tick.
         d_sm, d_ms = self.slave_to_master_ticks, self.master_to_slave_ticks
         for j in range(d_sm):

@@ -14,9 +14,9 @@ import math
 import numpy as np
 import scipy.linalg
 
-from common.controller import ControlLaw
+from common.control_law import ControlLaw
 from common.exact_flow import CHAIN_FACTORIALS, augmented_generator
-from common.plant import SLAVE_INPUTS, Saturation, slave_loop_parts
+from common.plant import SLAVE_INPUTS, LinearControl, Saturation, slave_loop_parts
 from scenarios.stability.loop import slave_columns
 
 
@@ -45,13 +45,11 @@ class MassSensitivity:
         scale = np.concatenate([np.ones(self.n), np.repeat(CHAIN_FACTORIALS, p)])
         self.columns = np.array(slave_columns(self.n))
         self.column_scale = scale[self.columns]
-        # A pure brake u = -c v_S with no input and no state of the law's own (the switching controller's
-        # phase 1): its tick map is [[1, h g(c gamma)], [0, exp(-c gamma)]], c = K0 h, g(x) = (1 - e^-x)/x,
-        # with analytic bounds.
-        gains = np.asarray(control.force_state, dtype=float)
-        self.brake = (self.n == 2 and gains[0] == 0.0 and gains[1] < 0.0
-                      and not np.any(np.asarray(control.force_input, dtype=float)[:2]))
-        self.brake_rate = -float(gains[1]) * tick_s  # c
+        # A brake u = -c (v_S - r) towards a reference r that is constant over the tick (r = 0: the switching
+        # controller's phase 1; r = v_M or a held state of the law's: cruise), with analytic bounds.
+        self.brake_reference = _brake_reference(control)
+        self.brake = self.brake_reference is not None
+        self.brake_rate = -float(control.force_state[1]) * tick_s  # c
 
     def block_and_derivative(self, gamma: float) -> tuple[np.ndarray, np.ndarray]:
         """The used block S(gamma) and dS/dgamma, from one Frechet derivative of expm.
@@ -123,18 +121,49 @@ class MassSensitivity:
         return bound
 
     def _brake_bound(self, gamma_low: float) -> np.ndarray:
-        """Analytic bound for the pure brake: psi = e^{-c gamma}, phi = h g(c gamma).
+        """Analytic bound for the brake: psi = e^{-c gamma}, phi = h g(c gamma).
 
+        The tick map is x_S <- x_S + h r + phi (v_S - r), v_S <- r + psi (v_S - r), the law's states held.
         psi'' = c^2 e^{-c gamma} and phi'' = h c^2 g''(c gamma) with g''(x) = int_0^1 t^2 e^{-x t} dt;
         both are positive and decreasing in gamma, so their largest value on the cell is at its low end.
-        The other used entries do not depend on gamma (x_S' has coefficient 1, and no input enters).
+        The reference's column holds 1 - psi and h - phi, whose second derivatives are their negatives; the
+        other used entries do not depend on gamma (x_S' has coefficient 1, and nothing else enters).
         """
         c = self.brake_rate
         x = c * gamma_low
         bound = np.zeros((self.n, len(self.columns)))
-        bound[0, 1] = self.h * c * c * _g2(x)
-        bound[1, 1] = c * c * math.exp(-x)
+        columns = [1] if self.brake_reference == _NO_REFERENCE else [1, self.brake_reference]
+        for column in columns:
+            bound[0, column] = self.h * c * c * _g2(x)
+            bound[1, column] = c * c * math.exp(-x)
         return bound
+
+
+#: :func:`_brake_reference` of a brake towards zero.
+_NO_REFERENCE = -1
+
+
+def _brake_reference(control: LinearControl) -> int | None:
+    """Whether a mode is a brake ``u = -c (v_S - r)``, r held over the tick: None, or r's used column.
+
+    r is zero (:data:`_NO_REFERENCE`), the master's velocity sample (column n + 1 of
+    :func:`scenarios.stability.loop.slave_columns`) or one of the law's own states, which must all be
+    held (no dynamics).
+    """
+    state, inputs = control.force_state, control.force_input
+    n = control.size
+    held = not any(any(row) for row in (*control.dynamics_state, *control.dynamics_input)) and not any(
+        (*control.dynamics_force, *control.dynamics_environment))
+    if n < 2 or state[0] != 0.0 or not state[1] < 0.0 or any(inputs[i] != 0.0 for i in (0, 2, 3)) or not held:
+        return None
+    gain = -state[1]
+    references = {n + 1: inputs[1], **{j: state[j] for j in range(2, n)}}
+    nonzero = [column for column, value in references.items() if value != 0.0]
+    if not nonzero:
+        return _NO_REFERENCE
+    if len(nonzero) == 1 and references[nonzero[0]] == gain:
+        return nonzero[0]
+    return None
 
 
 def _g2(x: float) -> float:
