@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from runtime.exit_codes import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
 from runtime.signals import interrupt_once
+from scenarios.compare import add_compare_parser
 from scenarios.faults.command import add_faults_parser
 from scenarios.prog import PROG
 from scenarios.recording.commands import add_recording_parsers
@@ -40,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_certify_parser(verbs)
     add_recording_parsers(verbs)
     add_sweep_parser(verbs)
+    add_compare_parser(verbs)
     add_faults_parser(verbs)
     return parser
 

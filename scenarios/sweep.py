@@ -36,7 +36,9 @@ from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
+from scenarios.recording.sink import McapSink
 from scenarios.report.summary import PARTIAL_SUFFIX, summarize, write_summary
+from scenarios.report.trace import Trace
 
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
@@ -44,6 +46,8 @@ COLUMNS = (
     "final_master_position_m", "final_slave_position_m", "estimate_rmse_N", "estimate_max_abs_N",
     "displayed_rmse_N", "displayed_max_abs_N",
 )
+#: How one run of a grid is made: ``(scenario file, overrides, the run's folder) -> summary or error``.
+RunOne = Callable[[str, list[str], str], dict[str, Any]]
 #: The error column of a run that Ctrl-C kept from finishing.
 INTERRUPTED = "interrupted"
 #: How long to wait for a terminated worker to be gone.
@@ -163,11 +167,28 @@ def _write_run_summary(summary: dict[str, Any], out: Path) -> None:
     write_summary(summary, out / "summary.json")
 
 
-def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One offline run in a worker: its summary, or its error.
+def offline_run(path: str, overrides: list[str], out: str, record: bool = False
+                ) -> tuple[dict[str, Any], Trace | None]:
+    """One offline run into its folder: its summary (or its error) and its trace.
 
-    Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the sweep's own process:
+    Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the grid's own process:
     workers ignore SIGINT), writing no summary for it.
+
+    Parameters
+    ----------
+    path : str
+        The scenario file.
+    overrides : list of str
+        ``KEY=VALUE`` overrides.
+    out : str
+        The run's folder: ``summary.json``, and ``recording.mcap`` with ``record``.
+    record : bool
+        Also write the recording.
+
+    Returns
+    -------
+    (dict, Trace or None)
+        The summary, or ``{"error": ...}`` and None.
     """
     # Imported in the worker only: the parent of an offline sweep, and a real-time one, need neither the
     # simulator nor the linear algebra, which take a while to import.
@@ -177,38 +198,76 @@ def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
     try:
         scenario = load_scenario(path, overrides)
     except ConfigError as error:
-        return {"error": str(error)}
+        return {"error": str(error)}, None
     try:
-        # One BLAS thread per worker: with one worker per core, OpenBLAS's own threads only fight over
-        # the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
-        with single_threaded_blas():
-            run = run_offline(scenario)
-        if run.interrupted:  # run_offline keeps a partial trace; a sweep row is a finished run or none
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        sinks = [McapSink(folder / "recording.mcap", scenario, mode="offline", pair="offline")
+                 ] if record else []
+        try:
+            # One BLAS thread per worker: with one worker per core, OpenBLAS's own threads only fight
+            # over the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
+            with single_threaded_blas():
+                run = run_offline(scenario, sinks=sinks)
+        finally:
+            for sink in sinks:
+                sink.close()
+        if run.interrupted:  # run_offline keeps a partial trace; a grid's row is a finished run or none
             raise KeyboardInterrupt
         summary = summarize(run.trace, scenario, "offline")
-        _write_run_summary(summary, Path(out))
-        return summary
+        _write_run_summary(summary, folder)
+        return summary, run.trace
     except Exception as error:  # a failing run becomes a row, whatever it raised
-        return {"error": f"{type(error).__name__}: {error}"}
+        return {"error": f"{type(error).__name__}: {error}"}, None
 
 
-def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One real-time run (as ``run --mode realtime``): its summary, with the failure if one process failed."""
+def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
+    """One offline run of a sweep in a worker: its summary, or its error."""
+    return offline_run(path, overrides, out)[0]
+
+
+def realtime_run(path: str, overrides: list[str], out: str) -> tuple[dict[str, Any], Trace | None]:
+    """One real-time run (as ``run --mode realtime``) into its folder: its summary and its trace.
+
+    Parameters
+    ----------
+    path : str
+        The scenario file.
+    overrides : list of str
+        ``KEY=VALUE`` overrides.
+    out : str
+        The run's folder (recording, logs, ``summary.json``).
+
+    Returns
+    -------
+    (dict, Trace or None)
+        The summary, with the failure as ``error`` if one process failed, or ``{"error": ...}`` and None.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        When Ctrl-C stopped the run.
+    """
     try:
         scenario = load_scenario(path, overrides)
     except ConfigError as error:
-        return {"error": str(error)}
+        return {"error": str(error)}, None
     run = run_realtime(Path(path), overrides, scenario, Path(out))
     if run.interrupted:
         raise KeyboardInterrupt
     try:
-        _, summary = realtime_run_summary(run)
+        recording, summary = realtime_run_summary(run)
     except RecordingError as error:
-        return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}
+        return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}, None
     _write_run_summary(summary, Path(out))
     if run.failure:
         summary["error"] = run.failure.splitlines()[0]
-    return summary
+    return summary, recording.trace
+
+
+def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
+    """One real-time run of a sweep: its summary, with the failure if one process failed."""
+    return realtime_run(path, overrides, out)[0]
 
 
 def _row(overrides: list[str], swept: list[str], result: dict[str, Any]) -> dict[str, Any]:
@@ -245,7 +304,7 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
             worker.kill()
 
 
-def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
+def _run_in_pool(path: Path, runs: list[list[str]], dirs: list[Path], jobs: int, run_one: RunOne,
                  results: list[dict[str, Any] | None], progress: Callable[[float], None] | None) -> None:
     """The offline runs on ``jobs`` spawned workers, each result stored into ``results`` as it comes."""
     context = multiprocessing.get_context("spawn")
@@ -253,7 +312,7 @@ def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
                                initializer=_ignore_sigint)
     try:
         with _sigint_held():  # the workers are started by submit()
-            futures = {pool.submit(_run_one, str(path), overrides, str(out / "runs" / str(i))): i
+            futures = {pool.submit(run_one, str(path), overrides, str(dirs[i])): i
                        for i, overrides in enumerate(runs)}
         for done, future in enumerate(as_completed(futures), start=1):
             try:
@@ -276,13 +335,89 @@ def _write_table(out: Path, swept: list[str], rows: list[dict[str, Any]]) -> Non
         writer.writerows(rows)
 
 
+class GridInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a grid of runs, once the runs in progress were stopped.
+
+    Parameters
+    ----------
+    results : list of dict
+        Every run's result, in grid order; a run that did not finish has ``{"error": "interrupted"}``.
+    """
+
+    def __init__(self, results: list[dict[str, Any]]) -> None:
+        super().__init__("runs interrupted")
+        self.results = results
+
+
+def run_grid(
+    path: Path,
+    runs: list[list[str]],
+    dirs: list[Path],
+    jobs: int,
+    run_one: RunOne,
+    parallel: bool,
+    progress: Callable[[float], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every override list into its own folder, on a pool of workers or one after another.
+
+    Parameters
+    ----------
+    path : Path
+        The base scenario.
+    runs : list of list of str
+        One list of ``KEY=VALUE`` overrides per run.
+    dirs : list of Path
+        Each run's folder. A ``summary.json`` already there is removed first, so that none from an
+        earlier grid passes for this one's should this one be interrupted.
+    jobs : int
+        Worker processes, when ``parallel``.
+    run_one : callable
+        How to make one run, ``run_one(path, overrides, folder) -> summary or {"error": ...}``; with
+        ``parallel`` a module-level function (the workers are spawned).
+    parallel : bool
+        Run on ``jobs`` workers (offline runs); else one at a time in this process (real-time runs,
+        which must not share the cores).
+    progress : callable, optional
+        Called with the fraction of runs done.
+
+    Returns
+    -------
+    list of dict
+        Each run's result, in grid order.
+
+    Raises
+    ------
+    GridInterrupted
+        On Ctrl-C, with the results so far.
+    """
+    for folder in dirs:
+        (folder / "summary.json").unlink(missing_ok=True)
+    results: list[dict[str, Any] | None] = [None] * len(runs)
+    try:
+        if parallel and jobs > 1 and len(runs) > 1:
+            _run_in_pool(path, runs, dirs, jobs, run_one, results, progress)
+        else:
+            for i, overrides in enumerate(runs):
+                results[i] = run_one(str(path), overrides, str(dirs[i]))
+                if progress is not None:
+                    progress((i + 1) / len(runs))
+    except KeyboardInterrupt:
+        # Under teleop-scenario further Ctrl-Cs no longer raise (runtime.signals.interrupt_once).
+        for i, result in enumerate(results):
+            if result is None:
+                results[i] = _finished_summary(dirs[i]) or {"error": INTERRUPTED}
+                (dirs[i] / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
+        raise GridInterrupted([result or {} for result in results]) from None
+    return [result or {} for result in results]
+
+
 def run_sweep(
     path: Path,
     sets: Sequence[str],
     out: Path,
     jobs: int,
     progress: Callable[[float], None] | None = None,
-    run_one: Callable[[str, list[str], str], dict[str, Any]] = _run_one,
+    run_one: RunOne = _run_one,
 ) -> list[dict[str, Any]]:
     """Run the whole grid and write sweep.csv (and sweep.png for two swept keys).
 
@@ -317,28 +452,15 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     # What DIR holds from an earlier sweep must not pass for this one's, should this one be interrupted.
     (out / "sweep.png").unlink(missing_ok=True)
-    for i in range(len(runs)):
-        (out / "runs" / str(i) / "summary.json").unlink(missing_ok=True)
-    results: list[dict[str, Any] | None] = [None] * len(runs)
+    dirs = [out / "runs" / str(i) for i in range(len(runs))]
     try:
-        if run_one is _run_one and jobs > 1 and len(runs) > 1:
-            _run_in_pool(path, runs, out, jobs, results, progress)
-        else:
-            for i, overrides in enumerate(runs):
-                results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
-                if progress is not None:
-                    progress((i + 1) / len(runs))
-    except KeyboardInterrupt:
-        # Under teleop-scenario further Ctrl-Cs no longer raise (runtime.signals.interrupt_once).
-        for i, result in enumerate(results):
-            if result is None:
-                results[i] = _finished_summary(out / "runs" / str(i)) or {"error": INTERRUPTED}
-                (out / "runs" / str(i) / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
-        rows = [_row(overrides, swept, result or {})
-                for overrides, result in zip(runs, results, strict=True)]
+        results = run_grid(path, runs, dirs, jobs, run_one, run_one is _run_one, progress)
+    except GridInterrupted as stopped:
+        rows = [_row(overrides, swept, result)
+                for overrides, result in zip(runs, stopped.results, strict=True)]
         _write_table(out, swept, rows)
         raise SweepInterrupted(rows) from None
-    rows = [_row(overrides, swept, result or {}) for overrides, result in zip(runs, results, strict=True)]
+    rows = [_row(overrides, swept, result) for overrides, result in zip(runs, results, strict=True)]
     _write_table(out, swept, rows)
     if len(swept) == 2:
         from scenarios.report.sweep_plot import write_heatmaps  # matplotlib: only a two-key sweep draws
@@ -358,12 +480,23 @@ def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _check_out(out: Path) -> str | None:
-    """Why ``--out`` cannot hold the sweep (None when it can): checked before any run, not after them."""
+def check_out(out: Path) -> str | None:
+    """Why ``--out`` cannot hold the runs (None when it can): checked before any run, not after them.
+
+    Parameters
+    ----------
+    out : Path
+        The output directory; it is created.
+
+    Returns
+    -------
+    str or None
+        The reason, for :func:`runtime.bad_input.bad_input`.
+    """
     if out.exists() and not out.is_dir():
         return f"--out {out}: exists and is not a directory"
     try:
-        (out / "runs").mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         return f"--out {out}: cannot create the directory: {error.strerror or error}"
     if not os.access(out, os.W_OK):
@@ -393,7 +526,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as error:
         return bad_input(PROG, str(error))
     out = Path(args.out)
-    problem = _check_out(out)
+    problem = check_out(out)
     if problem:
         return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
