@@ -73,9 +73,9 @@ class Controller(_Section):
 
     The switching methods (``switching``, ``cruise``, ``cruise_tick``) use the period T, the estimation
     phase T0, K0, the phase-2 PD gains K1 and K2, and ``feedback``; ``cruise`` also ``cruise_correction``,
-    the share of the position error that its phase 1 closes. ``dob`` and ``force_sensor`` track with a PD
-    that is
-    always on, of stiffness K1 and damping ``tracking_K2`` (default :attr:`tracking_damping_Ns_per_m`);
+    the share of the position error that the velocity it sets in phase 1 closes over a period (0 to 2).
+    ``dob`` and ``force_sensor`` track with a PD that is always on, of stiffness K1 and damping
+    ``tracking_K2`` (default :attr:`tracking_damping_Ns_per_m`);
     ``dob`` estimates with ``dob_nominal_mass_kg`` and ``dob_cutoff_rad_s``, ``force_sensor`` measures with
     ``sensor_noise_N`` and ``sensor_cutoff_rad_s``. A key that the configured method does not use is
     ignored.
@@ -90,7 +90,7 @@ class Controller(_Section):
     feedback: Literal["held", "continuous"] = "held"
     mass_range_kg: tuple[Positive, Positive] = (0.1, 10.0)
     tracking_K2: NonNegative | None = None
-    cruise_correction: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.5
+    cruise_correction: Annotated[float, Meta(ge=0.0, le=2.0)] = 1.0
     dob_nominal_mass_kg: Positive = 1.0
     dob_cutoff_rad_s: Positive = 500.0
     sensor_noise_N: NonNegative = 0.0

@@ -37,12 +37,13 @@ acceleration vanish by stopping the slave; cruise, by holding the slave at a con
 ``cruise``
     r is held over the whole phase 1: a law state c follows the master's velocity during phase 2, plus a
     correction of the position error, ``c' = beta (v_M + lambda (x_M - x_S) - c)`` with lambda =
-    ``cruise_correction`` / T0 and beta = :data:`REFERENCE_RATE_PER_TICK` / h (so that c ends each tick
+    ``cruise_correction`` / T and beta = :data:`REFERENCE_RATE_PER_TICK` / h (so that c ends each tick
     on its target to exp(-20)), and stops in phase 1. The estimate error then obeys the paper's eq. (3)
     over the whole phase, from ``K0 (v_S - c) - F_E`` where the paper's starts from ``K0 v_S - F_E``: the
-    paper's estimate, with the slave still moving, and closing the share ``cruise_correction`` of the
-    position error in each phase 1. The reference must be reached within the phase, K0 T0 / m of
-    several units for the heaviest load, as the estimate needs anyway.
+    paper's estimate, with the slave still moving. The slave keeps the velocity phase 1 gave it through
+    phase 2 (the PD aside), so over a period it closes the share ``cruise_correction`` of the position
+    error: 1, the default, about all of it. The reference must be reached within the phase, K0 T0 / m
+    of several units for the heaviest load, as the estimate needs anyway.
 """
 
 from __future__ import annotations
@@ -263,7 +264,7 @@ class CruiseLaw(SwitchingLaw):
     def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
                  tick_s: float) -> None:
         super().__init__(controller, period_ticks, estimation_ticks, tick_s)
-        self.position_gain_per_s = controller.cruise_correction / controller.estimation_s
+        self.position_gain_per_s = controller.cruise_correction / controller.period_s
 
     def _estimation(self) -> LinearControl:
         """Phase 1's force law: ``u = -K0 (v_S - c)``, c held."""

@@ -13,6 +13,9 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 #: Bad input: the command line, a scenario or configuration file, an output that cannot be written.
 EXIT_BAD_INPUT = 2
+#: It ran and could not decide: certify found the loop stable wherever it looked, but could not prove it
+#: between all of those places.
+EXIT_INCONCLUSIVE = 3
 #: Ctrl-C, after what ran until then was stopped and written (128 + SIGINT, as a shell reports a
 #: death by it).
 EXIT_INTERRUPTED = 130

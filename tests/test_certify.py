@@ -44,7 +44,7 @@ def test_paper_example(tmp_path) -> None:
     out = tmp_path / "paper.json"
     buffer = io.StringIO()
     with contextlib.redirect_stdout(buffer):
-        code = main(["certify", str(PAPER), "--json", str(out)])
+        code = main(["certify", str(PAPER), "--both", "--json", str(out)])
     doc, text = json.loads(out.read_text()), buffer.getvalue()
 
     # The paper's LMIs are infeasible, and the vertex spectral radii say why: Gamma_1,2 = 3 alpha E1 are
@@ -86,7 +86,7 @@ def test_paper_example(tmp_path) -> None:
     assert suggestion["applied"] is False and suggestion["worth_changing"] is False
     assert abs(suggestion["worst_spectral_radius"] - suggestion["current"]["worst_spectral_radius"]) < 1e-6
     for heading in ("1. The paper's certificate", "2. The loop as simulated", "3. Delay margin",
-                    "4. Gain suggestion", "Verdict: CERTIFIED"):
+                    "4. Gain suggestion", "5. Tracking", "Verdict: CERTIFIED"):
         assert heading in text
     # The 30 s target is for the command on an idle machine; leave room for a loaded CI worker.
     assert doc["timing_s"]["total_s"] < 90.0
@@ -157,7 +157,7 @@ def test_quiet_prints_nothing(tmp_path, capsys) -> None:
     code = main(["certify", str(PAPER), "--set", "controller.mass_range_kg=[0.9, 1.1]", "--grid", "3",
                  "--max-delay-ticks", "1", "--no-simulate", "--quiet"])
     assert code == 0
-    assert capsys.readouterr().out == ""
+    assert capsys.readouterr() == ("", "")  # no report, and no progress either
 
 
 def test_docs_explain_every_verdict() -> None:
@@ -204,9 +204,10 @@ def test_the_time_budget_stops_the_grid_and_the_delay_scan(tmp_path) -> None:
     # Without the budget checked between delays, scanning 1000 ticks takes many minutes.
     out = tmp_path / "budget.json"
     with cli_process("certify", str(PAPER), "--no-simulate", "--grid", "3000", "--max-delay-ticks", "1000",
-                     "--time-budget", "0.5", "--json", str(out)) as proc:
+                     "--time-budget", "0.5", "--both", "--json", str(out)) as proc:
         text, err = proc.communicate(timeout=90)
-    assert proc.returncode == 1, err  # inconclusive: not certified
+    assert proc.returncode == 3, err  # inconclusive: neither certified nor unstable
+    assert "the loop over 0.1 ... 10 kg (continuous" in err  # the progress, on standard error
     doc = json.loads(out.read_text())
     for variant in ("held", "continuous"):
         assert doc["loop"][variant]["timed_out"] is True and doc["loop"][variant]["verdict"] == "inconclusive"
@@ -286,7 +287,10 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
         os.killpg(proc.pid, signal.SIGINT)
         text, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and err.strip().splitlines() == ["teleop-scenario certify: interrupted"]
+    # One line says so, after the progress lines of the analyses started.
+    *progress, last = err.strip().splitlines()
+    assert "Traceback" not in err and last == "teleop-scenario certify: interrupted"
+    assert progress and all(line.endswith(" ...") for line in progress)
     assert text == "" and not out.exists()
 
 

@@ -161,6 +161,21 @@ def test_cruise_tick_memory_is_biased_by_the_mass_times_the_masters_acceleration
     assert checked == 20
 
 
+@pytest.mark.parametrize(("K0", "master_kg"), [(5e3, 1.0), (1e4, 1.0), (5e3, 2.0), (3e3, 2.0), (2e3, 2.0)])
+def test_cruise_tick_bias_takes_mass_off_the_master_and_more_than_it_has_is_unstable(K0, master_kg) -> None:
+    # The master is shown F_E - m a x / (e^x - 1) with a its own acceleration (the slave follows it): a
+    # mass m x / (e^x - 1) taken off the master. The loop is stable while the master keeps some.
+    m = 3.0
+    x = K0 * 1e-3 / m
+    taken_kg = m * x / math.expm1(x)
+    scenario = paper("controller.method=cruise_tick", f"controller.K0={K0}",
+                     f"plant.master_mass_kg={master_kg}")
+    with single_threaded_blas():
+        rho = LinearLoop(scenario, slave_mass_kg=m).spectral_radius
+    assert abs(taken_kg - master_kg) > 0.1, "a decisive case"
+    assert (rho < 1.0) is (taken_kg < master_kg)
+
+
 def test_cruise_memory_follows_eq3_from_the_velocity_error_to_the_held_reference() -> None:
     # The reference c is held over phase 1, so F_bar - F = e^{-K0 T0 / m} (K0 (v_S - c)(kT) - F): the
     # paper's eq. (3) with the slave still moving. c is the master's velocity, corrected by the position
@@ -186,7 +201,7 @@ def test_cruise_memory_follows_eq3_from_the_velocity_error_to_the_held_reference
 def test_cruise_reference_ends_phase_2_on_the_masters_velocity_plus_the_position_correction() -> None:
     scenario = paper("controller.method=cruise", 'environment={kind="none"}', "duration_s=1")
     ctrl, h = scenario.controller, scenario.tick_s
-    gain = ctrl.cruise_correction / ctrl.estimation_s
+    gain = ctrl.cruise_correction / ctrl.period_s
     core = SlaveCore(scenario)
     for tick in range(3 * scenario.period_ticks):  # phase 2 of the third period ends here
         core.step(0.02 + 0.3 * tick * h, 0.3)
@@ -247,6 +262,6 @@ def test_switching_ignores_the_other_methods_keys() -> None:
     plain = summarize(run_offline(paper("duration_s=2")).trace, paper("duration_s=2"), "offline")
     keys = ("controller.method=switching", "controller.dob_cutoff_rad_s=50", "controller.sensor_noise_N=1",
             "controller.sensor_cutoff_rad_s=10", "controller.tracking_K2=30",
-            "controller.cruise_correction=1", "duration_s=2")
+            "controller.cruise_correction=0.3", "duration_s=2")
     other = summarize(run_offline(paper(*keys)).trace, paper(*keys), "offline")
     assert json.dumps(other) == json.dumps(plain) and plain["method"] == "switching"

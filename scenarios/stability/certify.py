@@ -1,20 +1,26 @@
 """``teleop-scenario certify FILE``: the paper's stability certificate, a sharper one, delay margins, gains.
 
-Four analyses of the scenario's gains over its mass range (``controller.mass_range_kg``), reported as text
-and, with ``--json FILE``, as a JSON document:
+Five analyses of the scenario's gains over its mass range (``controller.mass_range_kg``), reported as text
+(:mod:`scenarios.stability.report`) and, with ``--json FILE``, as a JSON document:
 
-1. the paper's Sec. 3.2 as stated: Theorem 1 (truncation bound) and Theorem 2 (LMIs 36 on the eight vertex
-   matrices), from :mod:`scenarios.stability.paper`;
-2. the spectral radius of the exact period map of the loop the cores simulate, for both feedback
-   variants, over the whole slave-mass interval (grid plus a rigorous cell argument), with a quadratic
-   Lyapunov certificate (:func:`scenarios.stability.interval.analyse_interval`);
-3. the delay margin per direction at each variant's worst mass, compared with offline runs;
-4. a gain suggestion (never applied).
+1. the paper's Sec. 3.2 as stated (the switching method only): Theorem 1 (truncation bound) and Theorem 2
+   (LMIs 36 on the eight vertex matrices), from :mod:`scenarios.stability.paper`;
+2. the spectral radius of the exact period map of the loop the cores simulate, for the configured
+   feedback variant (both with ``--both``), over the whole slave-mass interval (grid plus a rigorous cell
+   argument), with a quadratic Lyapunov certificate (:func:`scenarios.stability.interval.analyse_interval`);
+3. the delay margin per direction at the worst mass, compared with offline runs;
+4. a gain suggestion (never applied), with the range it searched and the force it asks for;
+5. the tracking time constant (:mod:`scenarios.stability.tracking`), a warning when it exceeds
+   ``--slow-s``, and then the least forceful gains that meet it, proven over the interval.
+
+Every method of ``controller.method`` is analysed: the laws are linear, and a force sensor's noise is an
+exogenous input, as F_E is. Progress goes to standard error.
 
 Exit codes: 0, the configured variant is certified linearly stable on the whole mass interval (with the
-scenario's constant link delays); 1, it is not (unstable at some mass, or not proven); 2, bad command line
-or scenario (the message names the file, the key and the reason), or a ``--json`` file that cannot be
-written (the text report is still printed); 130, interrupted (Ctrl-C).
+scenario's constant link delays); 1, it is unstable at some mass; 3, inconclusive (stable at every mass
+evaluated, not proven between all of them); 2, bad command line or scenario (the message names the file,
+the key and the reason), or a ``--json`` file that cannot be written (the text report is still printed);
+130, interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -25,20 +31,21 @@ import math
 import os
 import sys
 import tempfile
-import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import msgspec
 import numpy as np
 
-from common.config import LinkDirection, Scenario
+from common.config import SWITCHING_METHODS, LinkDirection, Scenario
+from common.controller import control_law
 from common.scenario_file import ConfigError, load_scenario
 from common.signals import environment_walls
 from runtime.bad_input import bad_input
-from runtime.exit_codes import EXIT_FAILED as EXIT_NOT_CERTIFIED
-from runtime.exit_codes import EXIT_INTERRUPTED
+from runtime.exit_codes import EXIT_FAILED as EXIT_UNSTABLE
+from runtime.exit_codes import EXIT_INCONCLUSIVE, EXIT_INTERRUPTED
 from runtime.exit_codes import EXIT_OK as EXIT_CERTIFIED
 from scenarios.prog import CERTIFY_PROG as PROG
 from scenarios.report.summary import summarize
@@ -53,6 +60,14 @@ from scenarios.stability.interval import (
 from scenarios.stability.loop import delay_ticks, with_changes
 from scenarios.stability.margins import DEFAULT_MAX_DELAY_TICKS, DelayMargin, delay_margins
 from scenarios.stability.paper import Theorem1Result, Theorem2Result, theorem1, theorem2
+from scenarios.stability.report import format_report
+from scenarios.stability.tracking import (
+    DEFAULT_SLOW_S,
+    TrackingSuggestion,
+    TrackingTimes,
+    suggest_tracking_gains,
+    tracking_times,
+)
 
 #: Most initial masses of the sharper analysis: its whole budget of masses (``DEFAULT_MAX_POINTS``), so a
 #: larger grid would leave none for the refinement. Each mass costs about 16 ms and 60 kB per variant
@@ -70,6 +85,9 @@ DIRECTIONS = ("master_to_slave", "slave_to_master")
 
 #: A gain change is suggested only if it widens the worst-case margin 1 - rho by at least this fraction.
 SUGGESTION_MIN_GAIN = 0.01
+
+#: The exit code of each verdict of the configured variant.
+EXIT_CODES = {"certified": EXIT_CERTIFIED, "unstable": EXIT_UNSTABLE, "inconclusive": EXIT_INCONCLUSIVE}
 
 
 def _finite(value: Any) -> Any:
@@ -103,7 +121,20 @@ def _not_covered(scenario: Scenario) -> list[str]:
         for name in link.__struct_fields__:
             if name != "delay_ms" and getattr(link, name) != getattr(defaults, name):
                 extras.append(f"link.{direction}.{name} (only a constant delay is modelled)")
+    if scenario.controller.method == "force_sensor" and scenario.controller.sensor_noise_N > 0:
+        extras.append("controller.sensor_noise_N (an exogenous input, as F_E is)")
     return extras
+
+
+def _estimator(scenario: Scenario) -> str:
+    """The always-on method's estimator in words, for the report's header."""
+    ctrl = scenario.controller
+    if ctrl.method == "dob":
+        return (f"observer g / (s + g) (m_n s v_S - u), m_n = {ctrl.dob_nominal_mass_kg:g} kg, "
+                f"g = {ctrl.dob_cutoff_rad_s:g} rad/s")
+    bandwidth = ("exact" if ctrl.sensor_cutoff_rad_s is None
+                 else f"bandwidth {ctrl.sensor_cutoff_rad_s:g} rad/s")
+    return f"force sensor, {bandwidth}, noise {ctrl.sensor_noise_N:g} N"
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -175,17 +206,37 @@ def _suggestion_doc(result: GainSuggestion, scenario: Scenario) -> dict[str, Any
         change = result.margin > current_margin * (1.0 + SUGGESTION_MIN_GAIN)
     else:
         change = result.margin > 0
+    ctrl = scenario.controller
     return {
-        "feedback": result.feedback, "K1": result.K1, "K2": result.K2,
+        "feedback": result.feedback, "damping_key": result.damping_key, "K1": result.K1, "K2": result.K2,
         "worst_spectral_radius": result.worst_spectral_radius, "margin": result.margin,
         "worst_mass_kg": result.worst_mass_kg, "current": {
-            "K1": scenario.controller.K1, "K2": scenario.controller.K2,
+            "K1": ctrl.K1, "K2": ctrl.K2 if result.damping_key == "K2" else ctrl.tracking_damping_Ns_per_m,
             "worst_spectral_radius": result.current_worst_spectral_radius, "margin": current_margin,
         },
-        "worth_changing": bool(change), "actuator_limit_N": result.actuator_limit_N, "K1_max": result.k1_max,
-        "K2_max": result.k2_max, "evaluations": result.evaluations, "note": result.note,
-        "applied": False,
+        "worth_changing": bool(change), "actuator_limit_N": result.actuator_limit_N,
+        "K1_min": result.k1_min, "K1_max": result.k1_max, "K2_max": result.k2_max, "at_edge": result.at_edge,
+        "span_m": result.span_m, "peak_m_per_s": result.peak_m_per_s, "force_N": result.force_N,
+        "evaluations": result.evaluations, "note": result.note, "applied": False,
     }
+
+
+def _tracking_doc(times: TrackingTimes, bound_s: float) -> dict[str, Any]:
+    return {"masses_kg": list(times.masses_kg), "time_constants_s": list(times.time_constants_s),
+            "worst_s": times.worst_s, "worst_mass_kg": times.worst_mass_kg, "bound_s": bound_s,
+            "slow": times.worst_s > bound_s}
+
+
+def _tracking_suggestion_doc(result: TrackingSuggestion | None, suggestion: GainSuggestion
+                             ) -> dict[str, Any] | None:
+    if result is None:
+        return None
+    return {"target_s": result.target_s, "damping_key": result.damping_key, "met": result.met,
+            "K1": result.K1, "K2": result.K2, "time_constant_s": result.time_constant_s,
+            "force_N": result.force_N, "k1_range": list(result.k1_range), "k2_range": list(result.k2_range),
+            "actuator_limit_N": result.actuator_limit_N, "span_m": suggestion.span_m,
+            "peak_m_per_s": suggestion.peak_m_per_s, "verdict": result.verdict, "proven": result.proven,
+            "applied": False}
 
 
 def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: int) -> dict[str, Any]:
@@ -221,9 +272,12 @@ def certify(
     theta: float | None = None,
     simulate: bool = True,
     suggest_k1: bool = False,
+    both: bool = False,
+    slow_s: float = DEFAULT_SLOW_S,
     max_delay_ticks: int = DEFAULT_MAX_DELAY_TICKS,
     max_points: int = DEFAULT_MAX_POINTS,
     time_budget_s: float = DEFAULT_TIME_BUDGET_S,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run every analysis and return the JSON document of the report.
 
@@ -240,14 +294,22 @@ def certify(
     simulate : bool
         Compare the configured variant's delay margin with offline runs.
     suggest_k1 : bool
-        Let the gain suggestion vary K1 as well as K2.
+        Let the gain suggestion vary K1 as well as the damping.
+    both : bool
+        Analyse both feedback variants of a switching method, not only the configured one.
+    slow_s : float
+        The bound on the tracking time constant: above it the report warns and suggests gains that meet
+        it.
     max_delay_ticks : int
         Longest delay scanned.
     max_points : int
         Budget of masses for the sharper analysis.
     time_budget_s : float
-        Wall-time budget of the sharper analysis, and of the delay scan, per feedback variant; what was
-        established when it runs out is reported (an inconclusive verdict, a shorter scan).
+        Wall-time budget of the sharper analysis, of the delay scan (per feedback variant) and of the
+        tracking gains' search; what was established when it runs out is reported (an inconclusive
+        verdict, a shorter scan).
+    progress : callable, optional
+        Called with the name of each analysis as it starts.
 
     Returns
     -------
@@ -259,31 +321,43 @@ def certify(
     ValueError
         When the paper's theorems reject the inputs (e.g. a mu outside (0, 1)).
     """
+    say = progress or (lambda _stage: None)
     started = time.perf_counter()
     ctrl = scenario.controller
+    has_variants = ctrl.method in SWITCHING_METHODS
+    variants = VARIANTS if both and has_variants else (ctrl.feedback,)
     timing: dict[str, float] = {}
-    clock = time.perf_counter()
-    args = (ctrl.mass_range_kg, ctrl.K1, ctrl.K2, ctrl.period_s, ctrl.estimation_s)
-    t1 = theorem1(*args, mu=mu, theta=theta)
-    t2 = theorem2(*args, terms=t1.terms)
-    timing["paper_s"] = time.perf_counter() - clock
+    paper = None
+    if ctrl.method == "switching":
+        say("the paper's Theorems 1 and 2")
+        clock = time.perf_counter()
+        args = (ctrl.mass_range_kg, ctrl.K1, ctrl.K2, ctrl.period_s, ctrl.estimation_s)
+        t1 = theorem1(*args, mu=mu, theta=theta)
+        t2 = theorem2(*args, terms=t1.terms)
+        paper = {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)}
+        timing["paper_s"] = time.perf_counter() - clock
     delays = (delay_ticks(scenario.link.master_to_slave.delay_ms, scenario.timing.rate_hz),
               delay_ticks(scenario.link.slave_to_master.delay_ms, scenario.timing.rate_hz))
+    lo, hi = ctrl.mass_range_kg
     loop: dict[str, IntervalAnalysis] = {}
-    for variant in VARIANTS:
+    for variant in variants:
+        say(f"the loop over {lo:g} ... {hi:g} kg ({variant if has_variants else ctrl.method}; at most "
+            f"{time_budget_s:g} s)")
         clock = time.perf_counter()
         loop[variant] = analyse_interval(scenario, variant, grid=grid, max_points=max_points,
                                          delays_ticks=delays, time_budget_s=time_budget_s)
         timing[f"loop_{variant}_s"] = time.perf_counter() - clock
     margins: dict[str, dict[str, DelayMargin]] = {}
     clock = time.perf_counter()
-    for variant in VARIANTS:
+    for variant in variants:
+        say(f"delay margins at {loop[variant].worst_mass_kg:.4g} kg (up to {max_delay_ticks} ticks)")
         margins[variant] = delay_margins(
             scenario, feedback=variant, slave_mass_kg=loop[variant].worst_mass_kg, max_ticks=max_delay_ticks,
             deadline=time.perf_counter() + time_budget_s)
     timing["delay_margin_s"] = time.perf_counter() - clock
     offline: list[dict[str, Any]] = []
     if simulate:
+        say("offline runs at the delay margins")
         clock = time.perf_counter()
         configured = margins[ctrl.feedback]
         for direction in DIRECTIONS:
@@ -297,224 +371,58 @@ def certify(
                 record["linear_prediction"] = "stable" if margin.spectral_radii[ticks] < 1.0 else "unstable"
                 offline.append(record)
         timing["offline_s"] = time.perf_counter() - clock
+    say("the gain suggestion")
     clock = time.perf_counter()
     suggestion = suggest_gains(scenario, ctrl.feedback, vary_k1=suggest_k1)
     timing["suggestion_s"] = time.perf_counter() - clock
+    say("tracking time constants")
+    clock = time.perf_counter()
+    times = tracking_times(scenario)
+    tracking = _tracking_doc(times, slow_s)
+    warnings = []
+    faster = None
+    if tracking["slow"]:
+        warnings.append(f"the slave closes a position error with a time constant of {times.worst_s:.3g} s at "
+                        f"{times.worst_mass_kg:.3g} kg, above --slow-s {slow_s:g} s: certified, but slow "
+                        "(section 5 suggests gains)")
+        say(f"gains that track within {slow_s:g} s (at most {time_budget_s:g} s)")
+        faster = suggest_tracking_gains(scenario, ctrl.feedback, slow_s, delays_ticks=delays, grid=grid,
+                                        time_budget_s=time_budget_s)
+    timing["tracking_s"] = time.perf_counter() - clock
     configured_result = loop[ctrl.feedback]
     timing["total_s"] = time.perf_counter() - started
+    law_period_s = control_law(scenario).period_ticks * scenario.tick_s
     return _finite({
         "scenario": scenario.name, "source": source,
         "configuration": {
-            "name": scenario.name,
+            "name": scenario.name, "method": ctrl.method, "has_variants": has_variants,
             "feedback": ctrl.feedback, "K0_Ns_per_m": ctrl.K0, "K1_N_per_m": ctrl.K1, "K2_Ns_per_m": ctrl.K2,
+            "tracking_K2_Ns_per_m": ctrl.tracking_damping_Ns_per_m, "estimator": _estimator(scenario),
             "period_s": ctrl.period_s, "estimation_s": ctrl.estimation_s, "tick_s": scenario.tick_s,
+            "law_period_s": law_period_s,
             "mass_range_kg": list(ctrl.mass_range_kg), "master_mass_kg": scenario.plant.master_mass_kg,
             "slave_mass_kg": scenario.plant.slave_mass_kg, "delays_ticks": list(delays),
             "operator": {"gain_N_per_m": scenario.operator.gain_N_per_m, "lead_s": scenario.operator.lead_s,
                          "lag_s": scenario.operator.lag_s},
             "not_covered": _not_covered(scenario),
         },
-        "paper": {"theorem1": _theorem1_doc(t1), "theorem2": _theorem2_doc(t2)},
+        "paper": paper,
         "loop": {variant: _interval_doc(result) for variant, result in loop.items()},
         "delay_margin": {
             variant: {d: _margin_doc(m, max_delay_ticks) for d, m in per.items()}
             for variant, per in margins.items()},
         "offline_delay_runs": offline,
         "gain_suggestion": _suggestion_doc(suggestion, scenario),
+        "suggestion_min_gain": SUGGESTION_MIN_GAIN,
+        "tracking": tracking,
+        "tracking_suggestion": _tracking_suggestion_doc(faster, suggestion),
+        "warnings": warnings,
         "verdict": {
             "variant": ctrl.feedback, "certified": configured_result.certified,
-            "verdict": configured_result.verdict,
-            "exit_code": EXIT_CERTIFIED if configured_result.certified else EXIT_NOT_CERTIFIED,
+            "verdict": configured_result.verdict, "exit_code": EXIT_CODES[configured_result.verdict],
         },
         "timing_s": timing,
     })
-
-
-# ---------------------------------------------------------------------------------------------------------
-# The text report
-# ---------------------------------------------------------------------------------------------------------
-
-
-def _decay_time(rho: float, period_s: float) -> str:
-    """How fast the slowest mode decays (or grows), in words."""
-    if rho <= 0:
-        return "decays at once"
-    if rho == 1:
-        return "neither decays nor grows"
-    rate = period_s / abs(math.log(rho))
-    return f"{'decays' if rho < 1 else 'GROWS'} e-fold in {rate:.3g} s"
-
-
-def format_report(doc: dict[str, Any]) -> str:
-    """The readable report of a :func:`certify` document.
-
-    Parameters
-    ----------
-    doc : dict
-        From :func:`certify`.
-
-    Returns
-    -------
-    str
-        Several lines of text.
-    """
-    cfg = doc["configuration"]
-    lines = _header_lines(cfg)
-    lines += _paper_lines(doc["paper"])
-    lines += _loop_lines(doc["loop"], cfg)
-    lines += _delay_lines(doc["delay_margin"], doc["offline_delay_runs"], cfg)
-    lines += _suggestion_lines(doc["gain_suggestion"])
-    verdict = doc["verdict"]
-    word = "CERTIFIED" if verdict["certified"] else "NOT CERTIFIED"
-    lines += [
-        "",
-        f"Verdict: {word} ({verdict['variant']}, the configured variant: {verdict['verdict']}); "
-        f"exit {verdict['exit_code']}.",
-        "What this claims and what it does not: docs/stability.md. "
-        f"({doc['timing_s']['total_s']:.1f} s)",
-    ]
-    return "\n".join(_wrap(line) for line in lines)
-
-
-#: Width of the text report.
-REPORT_WIDTH = 110
-
-
-def _wrap(line: str) -> str:
-    """Wrap a long line, continuing under its own indentation plus two spaces."""
-    if len(line) <= REPORT_WIDTH:
-        return line
-    indent = " " * (len(line) - len(line.lstrip()) + 2)
-    return textwrap.fill(line, REPORT_WIDTH, subsequent_indent=indent, break_on_hyphens=False)
-
-
-def _header_lines(cfg: dict[str, Any]) -> list[str]:
-    lo, hi = cfg["mass_range_kg"]
-    lines = [
-        f"{cfg['name']}: stability for slave masses {lo:g} ... {hi:g} kg, "
-        f"master {cfg['master_mass_kg']:g} kg",
-        f"  K0 = {cfg['K0_Ns_per_m']:g} N s/m, K1 = {cfg['K1_N_per_m']:g} N/m, "
-        f"K2 = {cfg['K2_Ns_per_m']:g} N s/m, T = {cfg['period_s'] * 1e3:g} ms, "
-        f"T0 = {cfg['estimation_s'] * 1e3:g} ms, tick {cfg['tick_s'] * 1e3:g} ms",
-        f"  configured feedback \"{cfg['feedback']}\"; constant link delays {cfg['delays_ticks'][0]} ticks "
-        f"master->slave, {cfg['delays_ticks'][1]} ticks slave->master",
-    ]
-    if cfg["not_covered"]:
-        lines.append(f"  NOTE: the linear analysis below leaves out {'; '.join(cfg['not_covered'])}")
-    return lines
-
-
-def _paper_lines(paper: dict[str, Any]) -> list[str]:
-    t1, t2 = paper["theorem1"], paper["theorem2"]
-    radii = ", ".join(f"Gamma_{i + 1} {r:.4g}" for i, r in enumerate(t2["vertex_spectral_radii"]))
-    lines = [
-        "",
-        "1. The paper's certificate (Sec. 3.2: the idealised tracking-error model, eqs. 14-36)",
-        f"   Theorem 1: lambda_max = {t1['lambda_max']:.6g} (at m = {t1['worst_mass_kg']:g} kg), "
-        f"theta = {t1['theta']:.6g}, mu = {t1['mu']:.4g}, N = {t1['terms_N']}",
-        f"              bound mu^N / (1 - mu) = {t1['bound']:.3g}; true tail norm {t1['true_tail_norm']:.3g}",
-        f"   Theorem 2: LMIs (36) on the eight vertices (factor 3 included): "
-        f"{'FEASIBLE' if t2['feasible'] else 'INFEASIBLE'}",
-        f"              vertex spectral radii: {radii}",
-    ]
-    if t2["feasible"]:
-        lines.append(f"              certificate: varsigma = {t2['varsigma']:.6g}, Omega = {t2['omega']}")
-    lines.append(f"              {t2['reason']}")
-    return lines
-
-
-_VERDICTS = {
-    "certified": "CERTIFIED stable for every mass of the interval",
-    "unstable": "UNSTABLE at some mass of the interval",
-    "inconclusive": "stable at every grid mass, NOT proven between all of them",
-}
-
-
-def _loop_lines(loop: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
-    lines = [
-        "",
-        "2. The loop as simulated: the cores' exact tick maps, linearised (operator and actuator",
-        "   unsaturated, no wall contact, x_ref = F_E = 0); rho = spectral radius of the map over one period",
-    ]
-    for variant, res in loop.items():
-        mark = " (configured)" if variant == cfg["feedback"] else ""
-        rho = res["max_spectral_radius"]
-        lines += [
-            f"   {variant}{mark}: {_VERDICTS[res['verdict']]}",
-            f"      worst mass {res['worst_mass_kg']:.4g} kg: rho = {rho:.6f} "
-            f"(slowest mode {_decay_time(rho, cfg['period_s'])})",
-        ]
-        if res["verdict"] == "certified":
-            lines.append(f"      proven over the interval: rho <= {res['spectral_radius_bound']:.7f} "
-                         f"({res['masses_evaluated']} masses, started from {res['initial_grid']}; "
-                         f"{res['cells']} cells)")
-        elif res["verdict"] == "inconclusive":
-            gaps = ", ".join(f"[{a:.4g}, {b:.4g}] kg" for a, b in res["uncovered_kg"][:4])
-            more = " ..." if len(res["uncovered_kg"]) > 4 else ""
-            why = " (the time budget ran out: see --time-budget)" if res["timed_out"] else ""
-            lines.append(f"      not proven on: {gaps}{more}{why}")
-        lyap = res["lyapunov"]
-        lines.append(f"      Lyapunov certificate: {lyap['kind']}: {lyap['reason']}")
-    return lines
-
-
-def _delay_lines(margins: dict[str, Any], runs: list[dict[str, Any]], cfg: dict[str, Any]) -> list[str]:
-    lines = [
-        "",
-        "3. Delay margin: the largest constant one-way delay in whole ticks (the runtimes deliver at tick",
-        "   boundaries), the other direction at zero, at each variant's worst mass",
-    ]
-    for variant, per in margins.items():
-        for direction, m in per.items():
-            arrow = "master->slave" if direction == "master_to_slave" else "slave->master"
-            tick_ms = m["tick_s"] * 1e3
-            if m["margin_ticks"] is None:
-                text = (f"no instability for any delay 0 ... {m['checked_ticks']} ticks "
-                        f"({m['checked_ticks'] * tick_ms:g} ms)")
-                if m.get("timed_out"):
-                    text += (f"; the time budget ran out before {m['requested_ticks']} ticks "
-                             "(see --time-budget)")
-            elif m["margin_ticks"] < 0:
-                text = "unstable already without delay"
-            else:
-                text = (f"{m['margin_ticks']} ticks = {m['margin_ticks'] * tick_ms:g} ms "
-                        f"(rho {m['spectral_radius_at_margin']:.5f}; at {m['margin_ticks'] + 1} ticks "
-                        f"rho {m['spectral_radius_above_margin']:.5f})")
-            lines.append(f"   {variant:10s} {arrow} at {m['slave_mass_kg']:.4g} kg: {text}")
-            if m["derived_from"]:
-                checks = ", ".join(map(str, m["spot_checks"]))
-                lines.append(f"   {'':10s} (the spectrum of slave->master: the master is time invariant, "
-                             "so a delay moves between directions by shifting its clock; recomputed at "
-                             f"{checks} ticks and equal)")
-    if runs:
-        lines.append(f"   offline runs of the scenario as given ({cfg['feedback']}; reference, F_E and "
-                     "saturation included):")
-    for run in runs:
-        outcome = "stable" if run["stable"] else f"diverged at {run['diverged_at_s']:g} s"
-        agree = "agrees" if (run["linear_prediction"] == "stable") == run["stable"] else "DISAGREES"
-        lines.append(f"      {run['direction']} {run['delay_ticks']} ticks at {run['slave_mass_kg']:.4g} kg: "
-                     f"{outcome} (linear analysis: {run['linear_prediction']}; {agree})")
-    return lines
-
-
-def _suggestion_lines(s: dict[str, Any]) -> list[str]:
-    cur = s["current"]
-    if s["worth_changing"]:
-        widen = (s["margin"] / cur["margin"] - 1.0) * 100.0 if cur["margin"] > 0 else math.inf
-        advice = f"   worth trying: the worst-case margin widens by {widen:.3g} %"
-    else:
-        advice = (f"   keep the current gains: nothing in the range widens the worst-case margin by "
-                  f"{SUGGESTION_MIN_GAIN * 100:g} % or more")
-    return [
-        "",
-        f"4. Gain suggestion ({s['feedback']}, worst case over the mass range; not applied)",
-        f"   current  K1 = {cur['K1']:g}, K2 = {cur['K2']:g}: worst rho {cur['worst_spectral_radius']:.6f}, "
-        f"margin 1 - rho = {cur['margin']:.3g}",
-        f"   best     K1 = {s['K1']:.4g}, K2 = {s['K2']:.4g}: worst rho {s['worst_spectral_radius']:.6f} at "
-        f"{s['worst_mass_kg']:.4g} kg, margin {s['margin']:.3g}",
-        advice,
-        f"   {s['note']}",
-    ]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -558,8 +466,8 @@ def command_certify(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        The exit code: 0 certified, 1 not, 2 bad input (or the JSON file could not be written), 130
-        interrupted.
+        The exit code: 0 certified, 1 unstable, 3 inconclusive, 2 bad input (or the JSON file could not be
+        written), 130 interrupted.
     """
     try:
         scenario = load_scenario(args.file, args.set)
@@ -580,6 +488,8 @@ def command_certify(args: argparse.Namespace) -> int:
                                "10 s and 0.5 GB; the cost grows with the cube of the delay)")
     if not args.time_budget > 0:
         return bad_input(PROG, f"--time-budget {args.time_budget}: must be a positive number of seconds")
+    if not (args.slow_s > 0 and math.isfinite(args.slow_s)):
+        return bad_input(PROG, f"--slow-s {args.slow_s}: must be a positive number of seconds")
     if args.mu is not None and args.theta is not None:
         return bad_input(PROG, "give --mu or --theta, not both (they determine each other through "
                                "lambda_max)")
@@ -594,13 +504,24 @@ def command_certify(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
 
 
+def _stage_printer() -> Callable[[str], None]:
+    """Progress for certify: each analysis as it starts, with the time since the first, on standard error."""
+    start = time.perf_counter()
+
+    def stage(text: str) -> None:
+        print(f"{PROG}: {time.perf_counter() - start:5.1f} s: {text} ...", file=sys.stderr, flush=True)
+
+    return stage
+
+
 def _certify_and_report(args: argparse.Namespace, scenario: Scenario) -> int:
     """The analysis, its JSON file and its text report, for :func:`command_certify`."""
     try:
         doc = certify(
             scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
-            simulate=not args.no_simulate, suggest_k1=args.suggest_k1, max_delay_ticks=args.max_delay_ticks,
-            time_budget_s=args.time_budget,
+            simulate=not args.no_simulate, suggest_k1=args.suggest_k1, both=args.both, slow_s=args.slow_s,
+            max_delay_ticks=args.max_delay_ticks, time_budget_s=args.time_budget,
+            progress=None if args.quiet else _stage_printer(),
         )
     except ValueError as error:
         return bad_input(PROG, f"{args.file}: {error}")
@@ -630,10 +551,11 @@ def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
         "certify",
         help="stability analysis of a scenario's gains over its mass range",
         description=(
-            "The paper's certificate (Theorems 1-2), a sharper analysis of the loop that is simulated (both "
-            "feedback variants, the whole mass interval), delay margins and a gain suggestion. Exit 0 if the "
-            "configured variant is certified linearly stable, 1 if not, 2 on bad input, 130 if interrupted. "
-            "See docs/stability.md."
+            "The paper's certificate (Theorems 1-2), a sharper analysis of the loop that is simulated (the "
+            "configured feedback variant, the whole mass interval), delay margins, a gain suggestion and the "
+            "tracking time constant, with gains that meet --slow-s. Progress goes to standard error. Exit 0 "
+            "if the configured variant is certified linearly stable, 1 if it is unstable, 3 if inconclusive, "
+            "2 on bad input, 130 if interrupted. See docs/stability.md."
         ),
     )
     certify_parser.add_argument("file", metavar="FILE", help="the scenario (TOML)")
@@ -659,5 +581,11 @@ def add_certify_parser(verbs: argparse._SubParsersAction) -> None:
     certify_parser.add_argument("--no-simulate", action="store_true",
                                 help="skip the offline runs that the delay margin is compared with")
     certify_parser.add_argument("--suggest-k1", action="store_true",
-                                help="let the gain suggestion vary K1 as well as K2")
+                                help="let the gain suggestion vary K1 as well as the damping")
+    certify_parser.add_argument("--both", action="store_true",
+                                help="analyse both feedback variants of a switching method, not only the "
+                                     "configured one")
+    certify_parser.add_argument("--slow-s", type=float, default=DEFAULT_SLOW_S, metavar="S",
+                                help="warn when the slave's tracking time constant exceeds S seconds, and "
+                                     f"suggest gains that meet it (default {DEFAULT_SLOW_S:g})")
     certify_parser.set_defaults(handler=command_certify)
