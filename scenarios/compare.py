@@ -331,6 +331,8 @@ def _check(args: argparse.Namespace) -> tuple[list[str], list[float]] | str:
             return f"--masses: plant.slave_mass_kg: {text!r} is not a number of kilograms"
         if not (math.isfinite(mass) and mass > 0):
             return f"--masses: plant.slave_mass_kg: {text!r} must be a positive number of kilograms"
+        if mass in masses:
+            return f"--masses {args.masses!r}: {text} is given twice"
         masses.append(mass)
     for text in args.set:
         key = text.partition("=")[0].strip()

@@ -57,6 +57,7 @@ def test_compare_writes_its_table_its_figure_and_a_folder_per_run(tmp_path: Path
     (["--masses", "0.1,20"], ["plant.slave_mass_kg", "outside controller.mass_range_kg"]),
     (["--masses", "1,heavy"], ["plant.slave_mass_kg", "'heavy' is not a number"]),
     (["--masses", "1,1"], ["--masses", "given twice"]),
+    (["--masses", "0.1,0.10"], ["--masses", "0.10 is given twice"]),
     (["--set", "controller.method=dob"], ["controller.method", "--methods"]),
     (["--set", "controller.K2=-1"], ["controller.K2"]),
     (["--jobs", "0"], ["--jobs", "at least 1"]),

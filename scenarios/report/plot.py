@@ -52,7 +52,8 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
     fig, axes = plt.subplots(5, 1, figsize=(11, 14), constrained_layout=True)
     verdict = "stable" if summary["stable"] else f"UNSTABLE (diverged at {summary['diverged_at_s']} s)"
     fig.suptitle(
-        f"{summary['scenario']} ({summary['mode']}, feedback {summary['feedback']}, "
+        f"{summary['scenario']} ({summary['mode']}, method {summary['method']}, "
+        f"feedback {summary['feedback']}, "
         f"m_S = {summary['slave_mass_kg']} kg): {verdict}"
     )
 
