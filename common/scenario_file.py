@@ -56,7 +56,7 @@ _UNIT_SUFFIXES = (("_Ns_per_m", "N·s/m"), ("_N_per_m", "N/m"), ("_m_per_s", "m/
                   ("_kg", "kg"), ("_ms", "ms"), ("_hz", "Hz"), ("_rad", "rad"), ("_N", "N"), ("_s", "s"),
                   ("_m", "m"))
 #: The paper's gains keep the paper's names, which carry no unit.
-_GAIN_UNITS = {"K0": "N·s/m", "K1": "N/m", "K2": "N·s/m"}
+_GAIN_UNITS = {"K0": "N·s/m", "K1": "N/m", "K2": "N·s/m", "tracking_K2": "N·s/m"}
 #: The upper bounds of common.config's time types, and their units (a list's times have no key of their own).
 _TIME_BOUNDS = {MAX_TIME_S: "s", MAX_TIME_S * 1e3: "ms"}
 _TIME_BOUND_WHY = "about 31.7 years, so that every time of the run fits in integer nanoseconds"
