@@ -21,7 +21,7 @@ import time
 from collections import deque
 
 from common.config import GilbertElliott, LinkChange, LinkDirection
-from common.messages import MasterState
+from common.messages import MasterState, envelope
 from scenarios.link.impairment import ImpairedLink
 
 PERIOD_NS = 1_000_000
@@ -82,7 +82,7 @@ def main() -> None:
                         help="messages per measurement, 1 ms apart (default 10000)")
     parser.add_argument("--repeats", type=int, default=5, help="repeats of each measurement (default 5)")
     args = parser.parse_args()
-    message = MasterState(seq=0, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+    message = MasterState(**envelope(0, 0, 0), position_m=0.0, velocity_m_per_s=0.0,
                           operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0)
 
     baseline = statistics.median(baseline_us(message, args.messages) for _ in range(args.repeats))

@@ -12,7 +12,7 @@ from typing import Generic, TypeVar
 
 import msgspec
 
-from common.messages import SCHEMA_VERSION, Message
+from common.messages import SCHEMA_VERSION, Message, Rejections, float_fields
 
 M = TypeVar("M", bound=Message)
 
@@ -27,11 +27,9 @@ FROM_FUTURE = "from_future"
 FOREIGN_EPOCH = "foreign_epoch"
 UNSOLICITED = "unsolicited"  # a clock pong that answers no ping of ours, or whose times are not causal
 
-#: Every reason a received message can be refused for, in the order they are checked.
-REJECTIONS = (
-    MALFORMED, WRONG_VERSION, NON_FINITE, FOREIGN_EPOCH, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE,
-    SEQ_JUMP, UNSOLICITED,
-)
+#: Every reason a received message can be refused for, in the order they are checked: the fields of
+#: the Status message's :class:`common.messages.Rejections`.
+REJECTIONS: tuple[str, ...] = Rejections.__struct_fields__
 
 _ENCODER = msgspec.msgpack.Encoder()
 
@@ -81,9 +79,7 @@ class WireDecoder(Generic[M]):
     def __init__(self, kind: type[M], require_finite: bool = True) -> None:
         self.kind = kind
         self._decoder = msgspec.msgpack.Decoder(kind)
-        self._floats = [
-            f.name for f in msgspec.structs.fields(kind) if f.type is float  # type: ignore[arg-type]
-        ] if require_finite else []
+        self._floats = float_fields(kind) if require_finite else []
 
     def decode(self, payload: bytes) -> M | str:
         """Decode one payload.

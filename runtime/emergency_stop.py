@@ -21,7 +21,15 @@ from collections.abc import Callable
 
 import zenoh
 
-from common.messages import EMERGENCY_STOP, EmergencyStop, EmergencyStopAck, estop_relay_key, key
+from common.messages import (
+    EMERGENCY_STOP,
+    EmergencyStop,
+    EmergencyStopAck,
+    estop_ack_key,
+    estop_relay_key,
+    key,
+    wire_encoding,
+)
 from common.safety import ESTOP
 from common.wire import WireDecoder, encode
 
@@ -31,6 +39,9 @@ ACK_WAIT_S = 0.2
 RELAY_TIMEOUT_S = 0.5
 #: How often the worker looks at the station's state while it waits.
 POLL_S = 0.001
+#: What the command queries and their answers declare they hold.
+COMMAND_ENCODING = zenoh.Encoding(wire_encoding(EmergencyStop))
+ACK_ENCODING = zenoh.Encoding(wire_encoding(EmergencyStopAck))
 
 
 class EmergencyStopResponder:
@@ -105,18 +116,19 @@ class EmergencyStopResponder:
         deadline = time.monotonic() + ACK_WAIT_S
         while (self._state() == ESTOP) != command.engaged and time.monotonic() < deadline:
             time.sleep(POLL_S)
-        ack = EmergencyStopAck(**self._envelope(f"{self._station}/estop"), station=self._station,
-                               state=self._state(), engaged=self.engaged, command_epoch=command.epoch,
-                               command_seq=command.seq)
-        query.reply(reply_key, encode(ack))
-        self._publish(f"{self._station}/estop", ack)
+        ack_stream = estop_ack_key(self._station)
+        ack = EmergencyStopAck(**self._envelope(ack_stream), station=self._station, state=self._state(),
+                               engaged=self.engaged, command_epoch=command.epoch, command_seq=command.seq)
+        query.reply(reply_key, encode(ack), encoding=ACK_ENCODING)
+        self._publish(ack_stream, ack)
         if relayed:
             return
         replies = self._session.get(key(self._pair, estop_relay_key(self._peer)), payload=encode(command),
-                                    consolidation=zenoh.ConsolidationMode.NONE, timeout=RELAY_TIMEOUT_S)
+                                    encoding=COMMAND_ENCODING, consolidation=zenoh.ConsolidationMode.NONE,
+                                    timeout=RELAY_TIMEOUT_S)
         for reply in replies:
             if reply.ok is not None:
-                query.reply(reply_key, reply.ok.payload.to_bytes())
+                query.reply(reply_key, reply.ok.payload.to_bytes(), encoding=ACK_ENCODING)
 
     def close(self) -> None:
         """Stop answering (before the session closes)."""

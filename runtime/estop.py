@@ -19,9 +19,10 @@ import time
 
 import zenoh
 
-from common.messages import EMERGENCY_STOP, EmergencyStop, EmergencyStopAck, key
+from common.messages import EMERGENCY_STOP, EmergencyStop, EmergencyStopAck, envelope, key
 from common.wire import WireDecoder, encode
 from runtime.bad_input import bad_input, help_from_docstring
+from runtime.emergency_stop import COMMAND_ENCODING
 from runtime.exit_codes import EXIT_FAILED, EXIT_OK
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.transport import (
@@ -115,7 +116,8 @@ def command_acknowledgements(session: zenoh.Session, pair: str, command: Emergen
         remaining = deadline - time.monotonic()
         if remaining <= 0 or all(name in acks for name in expected):
             return acks
-        replies = session.get(key(pair, EMERGENCY_STOP), payload=payload, target=zenoh.QueryTarget.ALL,
+        replies = session.get(key(pair, EMERGENCY_STOP), payload=payload, encoding=COMMAND_ENCODING,
+                              target=zenoh.QueryTarget.ALL,
                               consolidation=zenoh.ConsolidationMode.NONE, timeout=min(QUERY_S, remaining))
         for reply in replies:
             ack = decoder.decode(reply.ok.payload.to_bytes()) if reply.ok is not None else None
@@ -127,7 +129,7 @@ def command_acknowledgements(session: zenoh.Session, pair: str, command: Emergen
 
 
 def _describe(ack: EmergencyStopAck) -> str:
-    return f"{ack.station} (epoch {ack.epoch:x}, now {ack.state})"
+    return f"{ack.station} (epoch {ack.epoch}, now {ack.state})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,8 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"teleop-estop: error: could not reach any zenoh peer or router ({where}) within "
                   f"{args.timeout:g} s: the {args.action} was NOT sent to pair {args.pair}", file=sys.stderr)
             return EXIT_FAILED
-        command = EmergencyStop(epoch=int.from_bytes(os.urandom(8), "big") >> 1, seq=0,
-                                mono_ns=time.monotonic_ns(), wall_ns=time.time_ns(),
+        command = EmergencyStop(**envelope(0, time.monotonic_ns(), time.time_ns(), os.urandom(8).hex()),
                                 engaged=args.action == "engage", reason=args.reason)
         acks = command_acknowledgements(session, args.pair, command, args.expect, start + args.timeout)
     missing = [name for name in args.expect if name not in acks]

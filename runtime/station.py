@@ -10,6 +10,7 @@ change, and stops cleanly on SIGINT or SIGTERM with a final statistics line. The
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import signal
@@ -23,14 +24,20 @@ from typing import Any, Protocol
 
 import zenoh
 
-from common.config import Scenario
+from common.config import Link, Scenario
 from common.messages import (
+    NO_EPOCH,
     ClockPing,
     ClockPong,
     Message,
+    Rejections,
     Status,
+    Time,
     clock_key,
+    envelope,
     key,
+    liveliness_key,
+    wire_encoding,
 )
 from common.safety import RUNNING, SafetyState
 from common.scenario_file import ConfigError, load_scenario
@@ -112,6 +119,10 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                              f"steps), -{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} "
                              "(default 0: off)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
+    parser.add_argument("--link-emulated", action="store_true",
+                        help="a link emulator applies the scenario's [link] impairment between the stations "
+                             "(teleop-scenario run sets it); without it a station whose scenario asks for "
+                             "impairment warns that nothing applies it")
     add_zenoh_arguments(parser)
     return parser
 
@@ -136,6 +147,8 @@ class StationOptions:
         Step of the clocks on SIGUSR1 (0: off).
     quiet : bool
         Log only warnings and errors.
+    link_emulated : bool
+        A link emulator applies the scenario's ``[link]`` between the stations.
     """
 
     pair: str = "default"
@@ -145,6 +158,7 @@ class StationOptions:
     clock_offset_ms: float = 0.0
     clock_step_ms: float = 0.0
     quiet: bool = False
+    link_emulated: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, rate_hz: float) -> StationOptions:
@@ -166,7 +180,7 @@ class StationOptions:
         spin_us = args.spin_us if args.spin_us is not None else min(DEFAULT_SPIN_US, 1e6 / rate_hz)
         return cls(pair=args.pair, duration_s=args.duration_s, sched_fifo=not args.no_sched_fifo,
                    spin_us=spin_us, clock_offset_ms=args.clock_offset_ms, clock_step_ms=args.clock_step_ms,
-                   quiet=args.quiet)
+                   quiet=args.quiet, link_emulated=args.link_emulated)
 
 
 class TickProtocol(Protocol):
@@ -208,7 +222,7 @@ class Station:
         self.name, self.peer = name, peer
         self.options, self.scenario, self.session = options, scenario, session
         self.pair = options.pair
-        self.epoch = int.from_bytes(os.urandom(8), "big") >> 1
+        self.epoch = os.urandom(8).hex()
         self._offset_ns = round(options.clock_offset_ms * 1e6)
         self.clock = ClockSync()
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
@@ -235,6 +249,13 @@ class Station:
             lambda stream, ack: self.send(stream, ack, StreamClass.BULK), self.log)
         self.subscribe(clock_key(peer, "ping"), self._on_ping)
         self.subscribe(clock_key(peer, "pong"), self._on_pong)
+        #: The newest Status, encoded, for whoever asks (:meth:`_answer_status`).
+        self._last_status: bytes | None = None
+        status_key = key(self.pair, f"{name}/status")
+        self._status_queryable = session.declare_queryable(
+            status_key, lambda query: self._answer_status(query, status_key))
+        # Last: the station is up for the others once it can answer.
+        self._alive = session.liveliness().declare_token(liveliness_key(self.pair, name))
 
     # -- time and messages -------------------------------------------------------------------------
 
@@ -253,7 +274,7 @@ class Station:
         """Read the station's wall clock (with the configured test offset)."""
         return time.time_ns() + self._offset_ns
 
-    def stamp(self, name: str) -> dict[str, int]:
+    def stamp(self, name: str) -> dict[str, Any]:
         """The envelope of the next message on a stream: epoch, the stream's next number, the clocks now.
 
         Parameters
@@ -264,11 +285,11 @@ class Station:
         Returns
         -------
         dict
-            ``epoch``, ``seq``, ``mono_ns`` and ``wall_ns``.
+            ``epoch``, ``seq``, ``mono`` and ``wall``.
         """
         seq = self._seq.get(name, 0)
         self._seq[name] = seq + 1
-        return {"epoch": self.epoch, "seq": seq, "mono_ns": self.now_ns(), "wall_ns": self.wall_ns()}
+        return envelope(seq, self.now_ns(), self.wall_ns(), self.epoch)
 
     def send(self, name: str, message: Message, stream: StreamClass) -> None:
         """Put a stamped message on its stream.
@@ -284,7 +305,8 @@ class Station:
         """
         publisher = self._publishers.get(name)
         if publisher is None:
-            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream)
+            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream,
+                                                                   type(message))
         publisher.put(encode(message))
 
     def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
@@ -373,7 +395,7 @@ class Station:
             self._side_rejected[ping] += 1
             return
         self.publish(clock_key(self.name, "pong"), ClockPong, StreamClass.CLOCK, origin=ping.origin,
-                     ping_mono_ns=ping.mono_ns, received_mono_ns=arrival_ns)
+                     ping_mono=ping.mono, received_mono=Time.from_ns(arrival_ns))
 
     def _on_pong(self, payload: bytes, arrival_ns: int) -> None:
         pong = self._pong_decoder.decode(payload)
@@ -395,6 +417,25 @@ class Station:
         if self.clock.steps != steps and estimate is not None:
             self.log(f"the {self.peer}'s clock and ours disagree by a step: offset now "
                      f"{estimate.peer_ahead_ns / 1e6:+.3f} ms", warning=True)
+
+    def _answer_status(self, query: zenoh.Query, status_key: str) -> None:
+        """On zenoh's thread: answer a query for this station's status with its newest Status."""
+        status = self._last_status
+        if status is None or self.stopping:
+            query.drop()
+            return
+        try:
+            with query:
+                query.reply(status_key, status, encoding=zenoh.Encoding(wire_encoding(Status)))
+        except zenoh.ZError:
+            if not self.stopping:
+                raise
+
+    def _close_declarations(self) -> None:
+        """Withdraw the status queryable and the liveliness token before the session closes."""
+        for declared in (self._status_queryable, self._alive):
+            with contextlib.suppress(zenoh.ZError):
+                declared.undeclare()
 
     # -- states and logging ------------------------------------------------------------------------
 
@@ -450,15 +491,17 @@ class Station:
             latencies.extend(stream.take_latencies())
         lat_p50, lat_p99, _ = quantiles(latencies) if latencies else (math.nan, math.nan, math.nan)
         estimate = self.clock.estimate
-        peer_epoch = next((s.latest.epoch for s in self.inputs if s.latest is not None), 0)
-        self.publish(f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
-                     sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses,
-                     lateness_p50_us=p50, lateness_p99_us=p99, lateness_max_us=worst,
-                     lateness_histogram=list(ticker.histogram), accepted=accepted, rejected=rejected,
-                     latency_p50_ms=lat_p50 / 1e6, latency_p99_ms=lat_p99 / 1e6,
-                     clock_offset_ns=estimate.peer_ahead_ns if estimate else 0,
-                     round_trip_ns=estimate.round_trip_ns if estimate else 0,
-                     peer_epoch=peer_epoch, transitions=list(self.transitions))
+        peer_epoch = next((s.latest.epoch for s in self.inputs if s.latest is not None), NO_EPOCH)
+        status = self.publish(
+            f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
+            sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses, lateness_p50_us=p50,
+            lateness_p99_us=p99, lateness_max_us=worst, lateness_histogram=list(ticker.histogram),
+            accepted=accepted, rejected=Rejections(**rejected), latency_p50_ms=lat_p50 / 1e6,
+            latency_p99_ms=lat_p99 / 1e6,
+            clock_offset=Time.from_ns(estimate.peer_ahead_ns if estimate else 0),
+            round_trip=Time.from_ns(estimate.round_trip_ns if estimate else 0), peer_epoch=peer_epoch,
+            transitions=list(self.transitions))
+        self._last_status = encode(status)
         ping = self.publish(clock_key(self.name, "ping"), ClockPing, StreamClass.CLOCK, origin=self.name)
         if len(self._pings_sent) >= PINGS_REMEMBERED:
             self._pings_sent.clear()
@@ -491,8 +534,14 @@ class Station:
         ticker = DeadlineTicker(rate, self.options.spin_us)
         status_every = max(1, round(rate / STATUS_RATE_HZ))
         operating_ticks, limit_ticks = 0, round(self.options.duration_s * rate)
-        self.log(f"started: epoch {self.epoch:x}, {rate:g} Hz, waiting for the {self.peer} "
+        self.log(f"started: epoch {self.epoch}, {rate:g} Hz, waiting for the {self.peer} "
                  f"on teleop/{self.pair}/")
+        if self.scenario.link != Link() and not self.options.link_emulated:
+            impaired = [d for d in ("master_to_slave", "slave_to_master")
+                        if getattr(self.scenario.link, d) != getattr(Link(), d)]
+            self.log(f"warning: the scenario's [link] asks for impairment ({', '.join(impaired)}), which "
+                     "is NOT applied between stations started by hand: only teleop-scenario run applies it, "
+                     "with its link emulator", warning=True)
         while not self.stopping:
             ticker.wait()
             self.tick()
@@ -510,6 +559,7 @@ class Station:
         time.sleep(LINGER_S)
         self.stopping = True
         self._estop.close()
+        self._close_declarations()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)

@@ -31,6 +31,7 @@ from enum import Enum
 
 import zenoh
 
+from common.messages import Message, wire_encoding
 from runtime.endpoint import connect_endpoint_problem
 from runtime.zenoh_file import ZenohConfigError, check_file_endpoints, read_config_file, zenoh_reason
 
@@ -345,8 +346,9 @@ def open_session(config: zenoh.Config, config_file: str | None = None) -> zenoh.
         raise ConnectionError(reason) from None
 
 
-def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass) -> zenoh.Publisher:
-    """A publisher with the QoS of its stream class.
+def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass,
+                      kind: type[Message]) -> zenoh.Publisher:
+    """A publisher with the QoS of its stream class, whose samples declare their encoding.
 
     Parameters
     ----------
@@ -356,6 +358,9 @@ def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass) -> 
         The key expression.
     stream : StreamClass
         The stream's class.
+    kind : type
+        The message struct it carries: every sample declares MessagePack with its name
+        (:func:`common.messages.wire_encoding`), so that any zenoh tool can tell what it holds.
 
     Returns
     -------
@@ -364,5 +369,6 @@ def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass) -> 
     """
     qos = _QOS[stream]
     return session.declare_publisher(
-        key, priority=qos.priority, congestion_control=qos.congestion_control, express=qos.express
+        key, encoding=zenoh.Encoding(wire_encoding(kind)), priority=qos.priority,
+        congestion_control=qos.congestion_control, express=qos.express,
     )

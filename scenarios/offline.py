@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from common.config import Scenario
 from common.messages import (
@@ -31,6 +32,7 @@ from common.messages import (
     SLAVE_FEEDBACK,
     SLAVE_TRUTH,
     Message,
+    envelope,
     key,
 )
 from master_station.protocol import MasterProtocol
@@ -55,12 +57,12 @@ class _VirtualStamp:
     """Stamps every message of tick k with sequence number k and the virtual time t_k, epoch 0."""
 
     def __init__(self) -> None:
-        self.envelope = {"seq": 0, "mono_ns": 0, "wall_ns": 0}
+        self.envelope = envelope(0, 0, 0)
 
     def at(self, tick: int, now_ns: int) -> None:
-        self.envelope = {"seq": tick, "mono_ns": now_ns, "wall_ns": now_ns}
+        self.envelope = envelope(tick, now_ns, now_ns)
 
-    def __call__(self, stream: str) -> dict[str, int]:
+    def __call__(self, stream: str) -> dict[str, Any]:
         return self.envelope
 
 

@@ -26,9 +26,20 @@ rest state (0, 0) until the first master state arrives.
 from __future__ import annotations
 
 from common.config import Scenario
-from common.messages import SLAVE_FEEDBACK, SLAVE_TRUTH, MasterState, SlaveFeedback, SlaveTruth, Stamper
+from common.messages import (
+    SLAVE_FEEDBACK,
+    SLAVE_TRUTH,
+    MasterState,
+    SlaveFeedback,
+    SlaveTruth,
+    Stamper,
+    Time,
+)
 from common.safety import ESTOP, RUNNING, SAFE, WAITING, SafetyState
 from slave_station.core import SlaveCore
+
+#: ``master_mono`` before the slave has tracked any master state.
+_NEVER = Time(0, 0)
 
 
 class SlaveProtocol:
@@ -81,13 +92,14 @@ class SlaveProtocol:
         feedback = SlaveFeedback(
             **self._stamp(SLAVE_FEEDBACK), held_estimate_N=held, display_force_N=core.display_force_N,
             phase=phase, cycle=core.cycle, slave_position_m=x_s,
-            master_seq=used.seq if used else -1, master_mono_ns=used.mono_ns if used else -1,
+            master_seq=used.seq if used else -1, master_mono=used.mono if used else _NEVER,
             valid=self.safety.state == RUNNING,
         )
         truth = SlaveTruth(
             **self._stamp(SLAVE_TRUTH), environment_force_N=core.environment_force_N, slave_position_m=x_s,
             slave_velocity_m_per_s=v_s, instantaneous_estimate_N=core.instantaneous_estimate_N,
-            held_estimate_N=held, phase=phase,
+            held_estimate_N=held, phase=phase, estimate_error_N=held - core.environment_force_N,
+            tracking_error_m=(used.position_m if used else 0.0) - x_s,
         )
         return feedback, truth
 

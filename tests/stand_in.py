@@ -22,7 +22,7 @@ class StandInQuery:
         self.replies: list[tuple[str, bytes]] = []
         self.dropped = False
 
-    def reply(self, key_expr: str, payload: bytes) -> None:
+    def reply(self, key_expr: str, payload: bytes, **options: object) -> None:
         self.replies.append((key_expr, bytes(payload)))
 
     def drop(self) -> None:
@@ -57,6 +57,10 @@ class StandInSession:
 
     def get(self, key_expr: str, **options: object) -> list[object]:
         return []
+
+    def liveliness(self) -> SimpleNamespace:
+        """Tokens are declared and withdrawn; nobody watches them."""
+        return SimpleNamespace(declare_token=lambda key_expr: SimpleNamespace(undeclare=lambda: None))
 
     def query(self, key_expr: str, payload: bytes) -> StandInQuery:
         """A query arriving: zenoh calls the queryable's callback with it."""

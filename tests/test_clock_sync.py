@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from common.messages import MasterState
+from common.messages import MasterState, envelope
 from runtime.clock_sync import STEP_TOLERANCE_NS, WINDOW, ClockSync
 from runtime.latest_input import LatestInput
 
@@ -68,7 +68,7 @@ def test_an_exchange_during_which_a_clock_stepped_back_is_ignored() -> None:
 
 def test_a_clock_stepped_back_does_not_blind_the_watchdog() -> None:
     stream: LatestInput[MasterState] = LatestInput(200 * MS, 50 * MS, ClockSync(), max_seq_jump=500)
-    sent = MasterState(epoch=1, seq=0, mono_ns=10_000 * MS, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+    sent = MasterState(**envelope(0, 10_000 * MS, 0, "1"), position_m=0.0, velocity_m_per_s=0.0,
                        operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0, tick=0)
     assert stream.offer(sent, 10_000 * MS) is None
     # One second back: the silence counts from the step, so the watchdog trips 50 ms later, not 1.05 s.

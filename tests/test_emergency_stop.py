@@ -16,6 +16,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
+from common.messages import envelope
 from common.safety import ESTOP, RUNNING
 from runtime import estop
 from runtime.emergency_stop import EmergencyStopResponder
@@ -42,7 +43,7 @@ def station(pair: str, role: str, config: zenoh.Config) -> Iterator[EmergencySto
 
         peer = "slave" if role == "master" else "master"
         responder = EmergencyStopResponder(session, pair, role, peer, state,
-                                           lambda stream: {"seq": 0, "mono_ns": 0, "wall_ns": 0},
+                                           lambda stream: envelope(0, 0, 0),
                                            lambda stream, ack: sent.append(stream), lambda text: None)
         try:
             yield responder

@@ -45,6 +45,7 @@ from hypothesis import strategies as st
 from common.messages import (
     EMERGENCY_STOP,
     MASTER_STATE,
+    MAX_SAFE_INTEGER,
     SCHEMA_VERSION,
     SLAVE_FEEDBACK,
     ClockPing,
@@ -52,11 +53,15 @@ from common.messages import (
     EmergencyStop,
     MasterState,
     Message,
+    Rejections,
     SlaveFeedback,
     SlaveTruth,
     Status,
+    Time,
     clock_key,
+    envelope,
     estop_relay_key,
+    float_fields,
     key,
 )
 from common.scenario_file import load_scenario
@@ -118,7 +123,19 @@ def _fields(kind: type[Message]) -> tuple[msgspec.structs.FieldInfo, ...]:
 
 @functools.cache
 def _float_fields(kind: type[Message]) -> list[str]:
-    return [f.name for f in _fields(kind) if f.type is float]
+    return float_fields(kind)
+
+
+def _unwrap(tp: object) -> tuple[object, msgspec.Meta | None]:
+    """A field's type without its Annotated bounds, and the bounds (ge, le, pattern)."""
+    if typing.get_origin(tp) is typing.Annotated:
+        base, *extras = typing.get_args(tp)
+        return base, next((m for m in extras if isinstance(m, msgspec.Meta)), None)
+    return tp, None
+
+
+def _is_struct(tp: object) -> bool:
+    return isinstance(tp, type) and issubclass(tp, msgspec.Struct)
 
 
 @functools.cache
@@ -154,6 +171,20 @@ class Fuzz:
             return self.rng.randint(INT_MIN, INT_MAX)
         return self.rng.randint(-1000, 1000)
 
+    def bounded(self, low: int, high: int) -> int:
+        """An integer from low to high, weighted to both ends."""
+        r = self.rng.random()
+        if r < 0.3:
+            return self.rng.choice((low, high, min(max(0, low), high), min(low + 1, high),
+                                    max(high - 1, low)))
+        if r < 0.7:
+            return self.rng.randint(low, high)
+        return self.rng.randint(max(low, -1000), min(high, 1000))
+
+    def epoch(self) -> str:
+        """An epoch: 1 to 16 lowercase hex digits."""
+        return self.rng.randbytes(8).hex()[: self.rng.randint(1, 16)]
+
     def finite(self) -> float:
         r = self.rng.random()
         if r < 0.3:
@@ -172,7 +203,14 @@ class Fuzz:
         return "".join(self.rng.choices(ALPHABET, k=self.rng.randint(0, 12)))
 
     def value(self, tp: object) -> object:
-        """A valid value of a message field's type."""
+        """A valid value of a message field's type (within its bounds; a nested struct as a map)."""
+        tp, meta = _unwrap(tp)
+        if meta is not None and tp is int:
+            return self.bounded(meta.ge, meta.le)
+        if meta is not None and meta.pattern is not None:
+            return self.epoch()
+        if _is_struct(tp):
+            return {f.name: self.value(f.type) for f in _fields(tp)}
         if tp is float:
             return self.finite()
         if tp is bool:
@@ -190,6 +228,13 @@ class Fuzz:
 
     def wrong_value(self, tp: object) -> object:
         """A value msgspec must refuse for the type (never an int for a float: that one converts)."""
+        tp, meta = _unwrap(tp)
+        if meta is not None and tp is int and self.chance(0.4):
+            return self.rng.choice((meta.ge - 1, meta.le + 1, INT_MIN, INT_MAX))  # out of its bounds
+        if meta is not None and meta.pattern is not None and self.chance(0.4):
+            return self.rng.choice(("", "A", "xyz", "0" * 17, "-1", " 1"))  # not an epoch
+        if _is_struct(tp):
+            return self.rng.choice((self.integer, self.text, lambda: None, lambda: [1, 2]))()
         options = {
             float: (self.text, lambda: self.chance(0.5), lambda: None, lambda: b"\x00", lambda: [1.0]),
             int: (self.finite, self.text, lambda: self.chance(0.5), lambda: None, lambda: b"", dict),
@@ -292,8 +337,12 @@ def _wrong_shape(kind: type[Message], fuzz: Fuzz) -> Case:
 
 def _wrong_type(kind: type[Message], fuzz: Fuzz) -> Case:
     field = fuzz.rng.choice(_fields(kind))
-    fields = {**fuzz.fields(kind), field.name: fuzz.wrong_value(field.type)}
-    return Case(f"wrong type of {field.name}", msgspec.msgpack.encode(fields), MALFORMED)
+    wrong = fuzz.wrong_value(field.type)
+    fields = {**fuzz.fields(kind), field.name: wrong}
+    # An integer outside schema_version's bounds is still a version, and not this one.
+    version = field.name == "schema_version" and isinstance(wrong, int) and not isinstance(wrong, bool)
+    return Case(f"wrong type of {field.name}", msgspec.msgpack.encode(fields),
+                WRONG_VERSION if version else MALFORMED)
 
 
 def _missing(kind: type[Message], fuzz: Fuzz) -> Case:
@@ -420,21 +469,35 @@ class Handler:
         assert set(self.stream.rejected) <= set(REJECTIONS)
 
 
-def genuine(kind: type[Message], seq: int, arrival_ns: int, epoch: int = 7, age_ns: int = 1_000_000,
+def genuine(kind: type[Message], seq: int, arrival_ns: int, epoch: str = "7", age_ns: int = 1_000_000,
             **changes: object) -> dict:
     """The fields of a plausible message that left the peer ``age_ns`` before ``arrival_ns``."""
     fields = dict(_plain_fields(kind))
     sent_peer_ns = arrival_ns - age_ns + PEER_AHEAD_NS
-    fields.update(schema_version=SCHEMA_VERSION, epoch=epoch, seq=seq, mono_ns=sent_peer_ns,
-                  wall_ns=sent_peer_ns)
+    stamp = envelope(seq, sent_peer_ns, sent_peer_ns, epoch)
+    fields.update(schema_version=SCHEMA_VERSION, **{k: msgspec.to_builtins(v) for k, v in stamp.items()})
     fields.update(changes)
     return fields
 
 
+def _plain(tp: object) -> object:
+    """A plain valid value of a field's type."""
+    tp, meta = _unwrap(tp)
+    if _is_struct(tp):
+        return {f.name: _plain(f.type) for f in _fields(tp)}
+    if meta is not None and meta.pattern is not None:
+        return "1"
+    return {float: 0.25, int: 1, bool: True, str: "master", list: [], dict: {}}[typing.get_origin(tp) or tp]
+
+
 @functools.cache
 def _plain_fields(kind: type[Message]) -> dict:
-    plain = {float: 0.25, int: 1, bool: True, str: "master", list: [], dict: {}}
-    return {f.name: plain[typing.get_origin(f.type) or f.type] for f in _fields(kind)}
+    return {f.name: _plain(f.type) for f in _fields(kind)}
+
+
+def built(kind: type[Message], fields: dict) -> Message:
+    """The message those fields make (nested structs given as maps)."""
+    return msgspec.convert(fields, kind)
 
 
 def packed(fields: dict) -> bytes:
@@ -455,12 +518,12 @@ def test_decoder_never_raises_and_names_the_reason(kind: type[Message], seed: in
     decoded = decoder(kind).decode(case.payload)
     assert_decoder_contract(kind, decoded)
     if case.expect == ITSELF:
-        assert decoded == kind(**case.original), case.label
+        assert decoded == built(kind, case.original), case.label
     elif case.expect is not None:
         assert decoded == case.expect, case.label
     if category == "nested":
         # Either skipped like any unknown field, or too deep to decode: never an exception.
-        assert decoded in (MALFORMED, kind(**case.original)), case.label
+        assert decoded in (MALFORMED, built(kind, case.original)), case.label
     # What the station does next: offer it to a stream that already holds a genuine message.
     handle = Handler(kind)
     assert handle(packed(genuine(kind, seq=100, arrival_ns=START_NS)), START_NS) is None
@@ -482,7 +545,7 @@ def test_every_field_of_every_message_type_can_be_generated() -> None:
             fuzz.value(field.type)
             fuzz.wrong_value(field.type)
         fields = fuzz.fields(kind)
-        assert WireDecoder(kind).decode(packed(fields)) == kind(**fields)
+        assert WireDecoder(kind).decode(packed(fields)) == built(kind, fields)
 
 
 # -- one test per reason -----------------------------------------------------------------------------------
@@ -492,7 +555,7 @@ def test_every_field_of_every_message_type_can_be_generated() -> None:
 def test_garbage_truncation_and_deep_nesting_are_malformed(kind: type[Message]) -> None:
     full = packed(genuine(kind, seq=1, arrival_ns=START_NS))
     decoder = WireDecoder(kind)
-    assert decoder.decode(full) == kind(**genuine(kind, seq=1, arrival_ns=START_NS))
+    assert decoder.decode(full) == built(kind, genuine(kind, seq=1, arrival_ns=START_NS))
     for payload in (b"", b"\x00garbage", b"\xc1", full[:-1], full[: len(full) // 2], full + b"\x00",
                     msgspec.msgpack.encode([1, 2, 3]), msgspec.msgpack.encode("master/state"),
                     b"\xdd\xff\xff\xff\xff", b"\xdf\xff\xff\xff\xff"):
@@ -524,7 +587,7 @@ def test_nan_and_infinity_are_counted_as_non_finite(kind: type[Message], data: s
     value = data.draw(NON_FINITE_VALUES)
     handle = Handler(kind)
     # A huge sequence jump does not help a non-finite message through.
-    payload = packed(genuine(kind, seq=2**63 - 1, arrival_ns=START_NS, **{field: value}))
+    payload = packed(genuine(kind, seq=MAX_SAFE_INTEGER, arrival_ns=START_NS, **{field: value}))
     assert handle(payload, START_NS) == NON_FINITE
     assert handle.stream.rejected == Counter({NON_FINITE: 1}) and handle.stream.latest is None
 
@@ -536,35 +599,41 @@ def test_extreme_finite_values_are_delivered_intact(kind: type[Message]) -> None
                 -1.7976931348623157e308, 5e-324, -0.0, -5e-324], strict=False)}
     fields = genuine(kind, seq=1, arrival_ns=START_NS, **extremes)
     assert handle(packed(fields), START_NS) is None
-    assert handle.stream.latest == kind(**fields)
+    assert handle.stream.latest == built(kind, fields)
+
+
+#: Where the stream of the next test starts: half the largest seq, room either way.
+FIRST_SEQ = MAX_SAFE_INTEGER // 2
 
 
 @pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
 @settings(max_examples=150, deadline=None)
-@given(behind=st.integers(1, 2**63), step=st.integers(1, MAX_SEQ_JUMP),
-       jump=st.integers(MAX_SEQ_JUMP + 1, 2**63 - 1))
+@given(behind=st.integers(1, FIRST_SEQ), step=st.integers(1, MAX_SEQ_JUMP),
+       jump=st.integers(MAX_SEQ_JUMP + 1, MAX_SAFE_INTEGER - FIRST_SEQ - MAX_SEQ_JUMP))
 def test_repeats_replays_and_jumps_are_refused_while_the_stream_is_live(kind: type[Message], behind: int,
                                                                        step: int, jump: int) -> None:
     handle = Handler(kind)
     now = START_NS
+    first = FIRST_SEQ
     # A step forward that a live sender can make is a newer message: it is accepted...
-    assert handle(packed(genuine(kind, seq=0, arrival_ns=now)), now) is None
-    assert handle(packed(genuine(kind, seq=step, arrival_ns=now + 1)), now + 1) is None
-    assert handle.stream.latest.seq == step
+    assert handle(packed(genuine(kind, seq=first, arrival_ns=now)), now) is None
+    assert handle(packed(genuine(kind, seq=first + step, arrival_ns=now + 1)), now + 1) is None
+    assert handle.stream.latest.seq == first + step
     # ...and from then on a repeat is a duplicate, anything behind it out of order, and a jump further
     # than a live sender can get ahead a forgery that must not lock the genuine stream out.
-    assert handle(packed(genuine(kind, seq=step, arrival_ns=now + 2)), now + 2) == DUPLICATE
-    assert handle(packed(genuine(kind, seq=step - behind, arrival_ns=now + 3)), now + 3) == OUT_OF_ORDER
-    assert handle(packed(genuine(kind, seq=step + jump, arrival_ns=now + 4)), now + 4) == SEQ_JUMP
-    assert handle(packed(genuine(kind, seq=step + 1, arrival_ns=now + 5)), now + 5) is None
+    assert handle(packed(genuine(kind, seq=first + step, arrival_ns=now + 2)), now + 2) == DUPLICATE
+    behind_payload = packed(genuine(kind, seq=first + step - behind, arrival_ns=now + 3))
+    assert handle(behind_payload, now + 3) == OUT_OF_ORDER
+    assert handle(packed(genuine(kind, seq=first + step + jump, arrival_ns=now + 4)), now + 4) == SEQ_JUMP
+    assert handle(packed(genuine(kind, seq=first + step + 1, arrival_ns=now + 5)), now + 5) is None
     assert handle.stream.rejected == Counter({DUPLICATE: 1, OUT_OF_ORDER: 1, SEQ_JUMP: 1})
-    assert handle.stream.latest.seq == step + 1 and handle.stream.accepted == 3
+    assert handle.stream.latest.seq == first + step + 1 and handle.stream.accepted == 3
     handle.assert_counts_add_up()
 
 
 @pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
 @settings(max_examples=150, deadline=None)
-@given(seq=st.integers(0, 2**63 - 1), quiet_ns=st.integers(0, 10 * SILENCE_NS))
+@given(seq=st.integers(0, MAX_SAFE_INTEGER), quiet_ns=st.integers(0, 10 * SILENCE_NS))
 def test_one_accepted_message_locks_the_stream_out_for_at_most_the_silence(kind: type[Message], seq: int,
                                                                           quiet_ns: int) -> None:
     # Whatever got accepted last (here a message after a silence, with any sequence number), the genuine
@@ -582,15 +651,16 @@ def test_one_accepted_message_locks_the_stream_out_for_at_most_the_silence(kind:
 
 @pytest.mark.parametrize("kind", STREAM_KINDS, ids=lambda k: k.__name__)
 @settings(max_examples=150, deadline=None)
-@given(epoch=st.integers(0, 2**64 - 1).filter(lambda e: e != 7), quiet_ns=st.integers(0, SILENCE_NS - 1),
-       seq=INTS)
-def test_another_epoch_is_foreign_while_the_current_one_is_alive(kind: type[Message], epoch: int,
+@given(epoch=st.integers(0, 2**64 - 1).filter(lambda e: e != 7).map(lambda e: f"{e:x}"),
+       quiet_ns=st.integers(0, SILENCE_NS - 1),
+       seq=st.integers(0, MAX_SAFE_INTEGER))
+def test_another_epoch_is_foreign_while_the_current_one_is_alive(kind: type[Message], epoch: str,
                                                                  quiet_ns: int, seq: int) -> None:
     handle = Handler(kind)
     assert handle(packed(genuine(kind, seq=5, arrival_ns=START_NS)), START_NS) is None
     now = START_NS + quiet_ns
     assert handle(packed(genuine(kind, seq=seq, arrival_ns=now, epoch=epoch)), now) == FOREIGN_EPOCH
-    assert handle.stream.latest.epoch == 7
+    assert handle.stream.latest.epoch == "7"
     # Once the current epoch has been silent that long, the other one takes over (a restarted peer),
     # whatever its sequence numbers.
     later = START_NS + SILENCE_NS
@@ -630,10 +700,10 @@ def test_without_clock_sync_age_is_not_judged() -> None:
 
 
 #: The live epoch, a rival one, and how a hostile sender picks its sequence numbers and stamps.
-LIVE, RIVAL = 7, 8
+LIVE, RIVAL = "7", "8"
 
 
-HEADER = {"schema_version", "epoch", "seq", "mono_ns", "wall_ns"}
+HEADER = {"schema_version", "epoch", "seq", "mono", "wall"}
 
 
 def stream_events(kind: type[Message], fuzz: Fuzz, count: int) -> list[tuple[int, bytes | tuple]]:
@@ -656,10 +726,10 @@ def stream_events(kind: type[Message], fuzz: Fuzz, count: int) -> list[tuple[int
             live_seq += rng.randint(1, 3)
             events.append((gap_ns, (live_seq, LIVE, rng.randint(0, 5_000_000), {})))
             continue
-        epoch = rng.choice((LIVE, LIVE, RIVAL, fuzz.integer()))
+        epoch = rng.choice((LIVE, LIVE, RIVAL, fuzz.epoch()))
         seq = rng.choice((
             rng.randint(live_seq - 3, live_seq + 3),  # repeats, replays, small steps
-            rng.randint(2**62, INT_MAX),  # huge jumps
+            rng.randint(2**40, MAX_SAFE_INTEGER),  # huge jumps
             fuzz.integer(),
         ))
         age_ns = rng.choice((
@@ -757,9 +827,12 @@ def station_keys(role: str) -> dict[str, type[Message]]:
 def test_the_stand_in_session_sees_every_subscription_of_a_station() -> None:
     for role in ("slave", "master"):
         _, session = station(role)
+        # The queryable of its status answers with the newest Status whatever the query holds.
         assert set(session.callbacks) | set(session.queryables) == {
-            *(key(PAIR, name) for name in station_keys(role)), key(PAIR, estop_relay_key(role))}
-        assert set(session.queryables) == {key(PAIR, EMERGENCY_STOP), key(PAIR, estop_relay_key(role))}
+            *(key(PAIR, name) for name in station_keys(role)), key(PAIR, estop_relay_key(role)),
+            key(PAIR, f"{role}/status")}
+        assert set(session.queryables) == {key(PAIR, EMERGENCY_STOP), key(PAIR, estop_relay_key(role)),
+                                           key(PAIR, f"{role}/status")}
 
 
 def _status_of(role: str, session: StandInSession, live: typing.Any) -> Status:
@@ -820,9 +893,9 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
     # Status shows every one of those counts, by reason, with those of the clock and e-stop keys.
     status = _status_of(role, session, live)
     assert status.accepted == stream.accepted
-    assert status.rejected == {
+    assert status.rejected == Rejections(**{
         reason: stream.rejected[reason] + live._side_rejected[reason] + live._estop.rejected[reason]
-        for reason in REJECTIONS}
+        for reason in REJECTIONS})
 
 
 def test_a_forged_pong_neither_poisons_the_clock_nor_crashes_the_station() -> None:
@@ -831,8 +904,8 @@ def test_a_forged_pong_neither_poisons_the_clock_nor_crashes_the_station() -> No
     before = live.clock.estimate
     # "origin" is the victim, t1 and t2 as far apart as MessagePack allows: a negative round trip, so
     # ClockSync prefers it to every genuine exchange.
-    forged = ClockPong(seq=0, mono_ns=INT_MIN, wall_ns=0, origin="slave", ping_mono_ns=INT_MAX,
-                       received_mono_ns=INT_MIN)
+    forged = ClockPong(**envelope(0, INT_MIN, 0), origin="slave", ping_mono=Time.from_ns(INT_MAX),
+                       received_mono=Time.from_ns(INT_MIN))
     session.deliver(key(PAIR, clock_key("master", "pong")), msgspec.msgpack.encode(forged))
     _status_of("slave", session, live)  # what run() does every 100 ms
     assert live.clock.estimate == before, live.clock.estimate

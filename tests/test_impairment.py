@@ -17,7 +17,7 @@ import pytest
 from scipy import stats
 
 from common.config import GilbertElliott, LinkChange, LinkDirection
-from common.messages import LinkDecision, MasterState, Message
+from common.messages import LinkDecision, MasterState, Message, envelope
 from common.scenario_file import ConfigError, load_scenario
 from scenarios.link.impairment import ImpairedLink
 from scenarios.offline import run_offline
@@ -35,7 +35,7 @@ def settings(**table: Any) -> LinkDirection:
 
 
 def message(seq: int) -> MasterState:
-    return MasterState(seq=seq, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+    return MasterState(**envelope(seq, 0, 0), position_m=0.0, velocity_m_per_s=0.0,
                        operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 
 from common.config import LinkDirection
-from common.messages import MASTER_STATE, MasterState
+from common.messages import MASTER_STATE, MasterState, envelope
 from common.wire import encode
 from scenarios.link.emulator import _Origin, _Stream
 from scenarios.link.model import link_from_config
@@ -21,7 +21,7 @@ OVERTAKE_WAIT_S = 0.5
 
 
 def _state(seq: int) -> bytes:
-    return encode(MasterState(epoch=1, seq=seq, mono_ns=seq, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+    return encode(MasterState(**envelope(seq, seq, 0, "1"), position_m=0.0, velocity_m_per_s=0.0,
                               operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0, tick=seq))
 
 

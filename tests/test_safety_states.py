@@ -12,7 +12,7 @@ import math
 import msgspec
 import pytest
 
-from common.messages import MASTER_STATE, SLAVE_FEEDBACK, MasterState, SlaveFeedback, key
+from common.messages import MASTER_STATE, SLAVE_FEEDBACK, MasterState, SlaveFeedback, Time, envelope, key
 from common.safety import ESTOP, FADING, RUNNING, SAFE, WAITING
 from master_station.protocol import MasterProtocol
 from runtime.station import StationOptions
@@ -32,21 +32,21 @@ class Stamps:
         self.now_ns = 0
         self.seq: dict[str, int] = {}
 
-    def __call__(self, stream: str) -> dict[str, int]:
+    def __call__(self, stream: str) -> dict[str, object]:
         self.seq[stream] = self.seq.get(stream, -1) + 1
-        return {"seq": self.seq[stream], "mono_ns": self.now_ns, "wall_ns": self.now_ns}
+        return envelope(self.seq[stream], self.now_ns, self.now_ns)
 
 
 def master_state(seq: int, position_m: float = 0.0, velocity_m_per_s: float = 0.0) -> MasterState:
-    return MasterState(seq=seq, mono_ns=seq * TICK_NS, wall_ns=0, position_m=position_m,
+    return MasterState(**envelope(seq, seq * TICK_NS, 0), position_m=position_m,
                        velocity_m_per_s=velocity_m_per_s, operator_force_N=0.0, feedback_force_N=0.0,
                        reference_m=0.0, tick=seq)
 
 
 def feedback(seq: int, force_N: float, valid: bool = True) -> SlaveFeedback:
-    return SlaveFeedback(seq=seq, mono_ns=seq * TICK_NS, wall_ns=0, held_estimate_N=force_N,
+    return SlaveFeedback(**envelope(seq, seq * TICK_NS, 0), held_estimate_N=force_N,
                          display_force_N=force_N, phase=2, cycle=0, slave_position_m=0.0, master_seq=seq,
-                         master_mono_ns=0, valid=valid)
+                         master_mono=Time(0, 0), valid=valid)
 
 
 def run_slave(slave: SlaveProtocol, stamps: Stamps, ticks: range, arrivals: set[int],

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import pytest
 
+from common.messages import envelope
 from runtime.secure_profile import (
     ROLES,
     Topology,
@@ -110,7 +111,7 @@ def _observe(pair: str, config_file: str) -> None:
             print(line, flush=True)
 
 
-def _attack(pair: str, epoch: int, seq: int, estop: bool, attacks: list[str]) -> None:
+def _attack(pair: str, epoch: str, seq: int, estop: bool, attacks: list[str]) -> None:
     import zenoh
 
     from common.messages import EmergencyStop, MasterState
@@ -131,18 +132,18 @@ def _attack(pair: str, epoch: int, seq: int, estop: bool, attacks: list[str]) ->
             matching = state.matching_status.matching
             for i in range(200):
                 state.put(encode(MasterState(
-                    epoch=epoch, seq=seq + FORGED_AHEAD + i, mono_ns=time.monotonic_ns(),
-                    wall_ns=time.time_ns(), position_m=FORGED_POSITION_M, velocity_m_per_s=0.0,
-                    operator_force_N=0.0, feedback_force_N=0.0, reference_m=FORGED_POSITION_M, tick=10**9)))
+                    **envelope(seq + FORGED_AHEAD + i, time.monotonic_ns(), time.time_ns(), epoch),
+                    position_m=FORGED_POSITION_M, velocity_m_per_s=0.0, operator_force_N=0.0,
+                    feedback_force_N=0.0, reference_m=FORGED_POSITION_M, tick=10**9)))
                 time.sleep(0.001)
-            wrong_version = MasterState(schema_version=99, seq=0, mono_ns=0, wall_ns=0, position_m=0.0,
+            wrong_version = MasterState(schema_version=99, **envelope(0, 0, 0), position_m=0.0,
                                         velocity_m_per_s=0.0, operator_force_N=0.0, feedback_force_N=0.0,
                                         reference_m=0.0)
             for garbage in (b"\x00garbage", b"", encode(wrong_version)):
                 state.put(garbage)
             # The e-stop as its operator sends it, and as one station passes it on to the other.
             for i in range(5 if estop else 0):
-                command = encode(EmergencyStop(seq=i, mono_ns=time.monotonic_ns(), wall_ns=time.time_ns(),
+                command = encode(EmergencyStop(**envelope(i, time.monotonic_ns(), time.time_ns()),
                                                engaged=True, reason=f"attack {name}"))
                 for target in ("estop", "slave/estop/relay", "master/estop/relay"):
                     for _ in session.get(f"teleop/{pair}/{target}", payload=command, timeout=0.2):
@@ -172,7 +173,7 @@ def _main(argv: list[str]) -> int:
     observe.add_argument("-c", dest="config", required=True)
     attack = commands.add_parser("attack")
     attack.add_argument("--pair", required=True)
-    attack.add_argument("--epoch", type=int, required=True)
+    attack.add_argument("--epoch", required=True)
     attack.add_argument("--seq", type=int, required=True)
     attack.add_argument("--no-estop", dest="estop", action="store_false")
     attack.add_argument("attacks", nargs="+", metavar="NAME=CONFIG")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.messages import MasterState, SlaveTruth
+from common.messages import MasterState, SlaveTruth, envelope
 from scenarios.report.summary import summarize
 from scenarios.report.trace import TraceBuilder
 from tests.conftest import paper
@@ -14,14 +14,14 @@ MS = 1_000_000
 
 
 def _master(epoch: int, tick: int, at_ns: int, x_m: float) -> MasterState:
-    return MasterState(epoch=epoch, seq=tick, mono_ns=at_ns, wall_ns=0, position_m=x_m, velocity_m_per_s=0.0,
+    return MasterState(**envelope(tick, at_ns, 0, epoch), position_m=x_m, velocity_m_per_s=0.0,
                        operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0, tick=tick)
 
 
 def _truth(seq: int, at_ns: int, x_m: float) -> SlaveTruth:
-    return SlaveTruth(epoch=9, seq=seq, mono_ns=at_ns, wall_ns=0, environment_force_N=0.0,
+    return SlaveTruth(**envelope(seq, at_ns, 0, "9"), environment_force_N=0.0,
                       slave_position_m=x_m, slave_velocity_m_per_s=0.0, instantaneous_estimate_N=0.0,
-                      held_estimate_N=0.0, phase=2)
+                      held_estimate_N=0.0, phase=2, estimate_error_N=0.0, tracking_error_m=0.0)
 
 
 def test_a_restarted_master_is_traced_by_its_longest_run_only() -> None:

@@ -28,18 +28,13 @@ import zenoh
 
 from common.config import Scenario
 from common.messages import (
+    LINK_STREAMS,
     MASTER_STATE,
-    MASTER_STATUS,
-    SLAVE_FEEDBACK,
-    SLAVE_STATUS,
-    ClockPing,
-    ClockPong,
+    STREAM_TYPES,
     LinkDecision,
-    MasterState,
     Message,
-    SlaveFeedback,
-    Status,
-    clock_key,
+    Time,
+    decision_stream,
     key,
 )
 from common.scenario_file import ConfigError, load_scenario
@@ -51,22 +46,9 @@ from runtime.signals import stop_on_signals
 from runtime.transport import StreamClass, declare_publisher, open_session, peer_config
 from scenarios.link.model import LinkModel, link_from_config
 
-#: The streams each direction carries, with their message type and QoS class; the first is the control
-#: stream whose decisions go on ``link/<direction>``.
-STREAMS = {
-    "master_to_slave": (
-        (MASTER_STATE, MasterState, StreamClass.CONTROL),
-        (MASTER_STATUS, Status, StreamClass.BULK),
-        (clock_key("master", "ping"), ClockPing, StreamClass.CLOCK),
-        (clock_key("master", "pong"), ClockPong, StreamClass.CLOCK),
-    ),
-    "slave_to_master": (
-        (SLAVE_FEEDBACK, SlaveFeedback, StreamClass.CONTROL),
-        (SLAVE_STATUS, Status, StreamClass.BULK),
-        (clock_key("slave", "ping"), ClockPing, StreamClass.CLOCK),
-        (clock_key("slave", "pong"), ClockPong, StreamClass.CLOCK),
-    ),
-}
+#: The QoS class each carried stream is forwarded with, by its place in its direction's
+#: :data:`common.messages.LINK_STREAMS`: the control stream, the status, the clock ping and pong.
+_QOS_BY_PLACE = (StreamClass.CONTROL, StreamClass.BULK, StreamClass.CLOCK, StreamClass.CLOCK)
 
 #: Seeds of the non-control streams are offset so that they never share a random stream.
 _STREAM_SEED_STRIDE = 1_000_003
@@ -120,9 +102,10 @@ class _Stream:
     def _absolute(self, decision: LinkDecision) -> LinkDecision:
         """The decision with its times on the monotonic clock the stations stamp their messages with."""
         origin = self._origin.ns or 0
-        delivered = decision.delivered_ns if decision.dropped else decision.delivered_ns + origin
-        return msgspec.structs.replace(decision, mono_ns=decision.mono_ns + origin, wall_ns=time.time_ns(),
-                                       sent_ns=decision.sent_ns + origin, delivered_ns=delivered)
+        sent = Time.from_ns(decision.sent_ns + origin)
+        delivered = decision.delivered if decision.dropped else Time.from_ns(decision.delivered_ns + origin)
+        return msgspec.structs.replace(decision, mono=sent, wall=Time.from_ns(time.time_ns()), sent=sent,
+                                       delivered=delivered)
 
     def release(self, now_ns: int) -> None:
         """Publish what is due by ``now_ns``, in the link model's order.
@@ -188,16 +171,16 @@ def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, l
         streams: list[_Stream] = []
         wake = threading.Event()
         subscribers = []
-        for direction, entries in STREAMS.items():
+        for direction, names in LINK_STREAMS.items():
             source, sink = sides[direction]
             settings = getattr(scenario.link, direction)
-            for index, (name, kind, stream_class) in enumerate(entries):
-                decision_key = f"link/{direction}" if index == 0 else f"link/{direction}/{name}"
+            for index, (name, stream_class) in enumerate(zip(names, _QOS_BY_PLACE, strict=True)):
+                kind = STREAM_TYPES[name]
                 model = link_from_config(direction, settings, scenario.seed + index * _STREAM_SEED_STRIDE)
-                decisions = (None if log is None
-                             else declare_publisher(log, key(pair, decision_key), StreamClass.BULK))
-                stream = _Stream(name, kind, model, declare_publisher(sink, key(pair, name), stream_class),
-                                 decisions, origin)
+                decisions = (None if log is None else declare_publisher(
+                    log, key(pair, decision_stream(direction, name)), StreamClass.BULK, LinkDecision))
+                out = declare_publisher(sink, key(pair, name), stream_class, kind)
+                stream = _Stream(name, kind, model, out, decisions, origin)
                 streams.append(stream)
 
                 def on_sample(sample: zenoh.Sample, stream: _Stream = stream) -> None:

@@ -30,7 +30,10 @@ from numpy.random import PCG64, Generator, SeedSequence
 from scipy.special import ndtri
 
 from common.config import LinkDirection
-from common.messages import LinkDecision, Message
+from common.messages import LinkDecision, Message, Time
+
+#: ``delivered`` of a dropped copy: -1 ns.
+DROPPED = Time.from_ns(-1)
 
 #: Stable ids of the directions in the seed: adding a direction must not change existing streams.
 DIRECTION_IDS = {"master_to_slave": 0, "slave_to_master": 1}
@@ -298,16 +301,18 @@ class ImpairedLink:
             fifo.append(entry)
         else:
             heapq.heappush(self._heap, entry)
+        sent = Time.from_ns(sent_ns)
         return LinkDecision(
-            seq=seq, mono_ns=sent_ns, wall_ns=sent_ns, direction=self.direction, message_seq=message.seq,
-            sent_ns=sent_ns, delivered_ns=due_ns, dropped=False, reason=reason, duplicate=duplicate,
+            seq=seq, mono=sent, wall=sent, direction=self.direction, message_seq=message.seq,
+            sent=sent, delivered=Time.from_ns(due_ns), dropped=False, reason=reason, duplicate=duplicate,
         )
 
     def _drop(self, message: Message, sent_ns: int, reason: str, duplicate: bool) -> LinkDecision:
         """Record that a copy was dropped, and why."""
         seq = self._decisions
         self._decisions = seq + 1
+        sent = Time.from_ns(sent_ns)
         return LinkDecision(
-            seq=seq, mono_ns=sent_ns, wall_ns=sent_ns, direction=self.direction, message_seq=message.seq,
-            sent_ns=sent_ns, delivered_ns=-1, dropped=True, reason=reason, duplicate=duplicate,
+            seq=seq, mono=sent, wall=sent, direction=self.direction, message_seq=message.seq,
+            sent=sent, delivered=DROPPED, dropped=True, reason=reason, duplicate=duplicate,
         )

@@ -6,7 +6,6 @@ footer, no summary) is read linearly through its last complete chunk.
 
 from __future__ import annotations
 
-import math
 import os
 import stat
 import struct
@@ -33,6 +32,7 @@ from scenarios.recording.schemas import (
     METADATA_RUN,
     METADATA_SALVAGE,
     METADATA_SCENARIO,
+    JsonForm,
 )
 from scenarios.report.trace import Trace, TraceBuilder
 
@@ -62,43 +62,23 @@ _UNDECODABLE = (msgspec.DecodeError, msgspec.ValidationError, RecursionError)
 
 
 class _MessageDecoder:
-    """JSON payloads back into message Structs, by schema name; ``null`` floats become NaN."""
+    """JSON payloads back into message Structs, by schema name (or the schema's title)."""
 
     def __init__(self) -> None:
-        self._strict = {name: msgspec.json.Decoder(kind) for name, kind in MESSAGE_TYPES.items()}
-        self._floats = {
-            name: [f.encode_name for f in msgspec.structs.fields(kind) if f.type is float]
-            for name, kind in MESSAGE_TYPES.items()
-        }
+        self._form = JsonForm()
 
     def decode(self, schema: Schema | None, channel: Channel, data: bytes) -> Message | None:
         if schema is None or channel.message_encoding != MESSAGE_ENCODING:
             return None
-        name = schema.name
-        decoder = self._strict.get(name)
-        if decoder is None:
+        kind = MESSAGE_TYPES.get(schema.name)
+        if kind is None:
             try:
-                name = msgspec.json.decode(schema.data).get("title", "")
+                kind = MESSAGE_TYPES.get(msgspec.json.decode(schema.data).get("title", ""))
             except (*_UNDECODABLE, AttributeError):
                 return None
-            decoder = self._strict.get(name)
-            if decoder is None:
+            if kind is None:
                 return None
-        try:
-            return decoder.decode(data)
-        except _UNDECODABLE:
-            pass
-        # The slow path, only for payloads with nulls (non-finite floats) or damage.
-        try:
-            fields = msgspec.json.decode(data)
-            if not isinstance(fields, dict):
-                return None
-            for float_name in self._floats[name]:
-                if fields.get(float_name, 0.0) is None:
-                    fields[float_name] = math.nan
-            return msgspec.convert(fields, MESSAGE_TYPES[name])
-        except _UNDECODABLE:
-            return None
+        return self._form.decode(kind, data)
 
 
 def _describe_damage(error: BaseException) -> str:
