@@ -66,3 +66,18 @@ def teleop_estop() -> int:
 def teleop_secure_profile() -> int:
     """``teleop-secure-profile`` (:mod:`runtime.secure_profile`)."""
     return run_command("runtime.secure_profile", "teleop-secure-profile")
+
+
+def teleop_monitor() -> int:
+    """``teleop-monitor`` (:mod:`runtime.monitor`)."""
+    return run_command("runtime.monitor", "teleop-monitor")
+
+
+def teleop_record() -> int:
+    """``teleop-record`` (:mod:`scenarios.recording.recorder`)."""
+    return run_command("scenarios.recording.recorder", "teleop-record")
+
+
+def teleop_view() -> int:
+    """``teleop-view`` (:mod:`scenarios.recording.live`)."""
+    return run_command("scenarios.recording.live", "teleop-view")

@@ -25,8 +25,8 @@ import re
 MAX_PAIR_LENGTH = 40
 _PAIR_ID = re.compile(r"[A-Za-z0-9_.-]+")
 #: The help text of a ``--pair`` option, with the rule spelt out.
-PAIR_HELP = (f"the master-slave pair: keys live under teleop/<ID>/; 1 to {MAX_PAIR_LENGTH} letters, "
-             "digits, '_', '.' or '-' (default: default)")
+PAIR_RULE = f"1 to {MAX_PAIR_LENGTH} letters, digits, '_', '.' or '-'"
+PAIR_HELP = f"the master-slave pair: keys live under teleop/<ID>/; {PAIR_RULE} (default: default)"
 
 
 class PairIdError(argparse.ArgumentTypeError, ValueError):
@@ -66,3 +66,20 @@ def pair_id(text: str) -> str:
                           f"{MAX_PAIR_LENGTH} are allowed (it is part of the secure profile's certificate "
                           "names, which X.509 limits to 64 characters)")
     return text
+
+
+def pair_from_name(name: str) -> str:
+    """A valid pair id made from a name (a scenario's): the same name always gives the same id.
+
+    Parameters
+    ----------
+    name : str
+        Any text.
+
+    Returns
+    -------
+    str
+        ``name`` with every character that :func:`pair_id` refuses replaced by ``_``, cut to
+        :data:`MAX_PAIR_LENGTH` characters; ``default`` for an empty name.
+    """
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:MAX_PAIR_LENGTH] or "default"

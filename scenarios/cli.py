@@ -17,6 +17,7 @@ from runtime.signals import interrupt_once
 from scenarios.faults.command import add_faults_parser
 from scenarios.prog import PROG
 from scenarios.recording.commands import add_recording_parsers
+from scenarios.recording.layout import add_layout_parser
 from scenarios.run import add_run_parser
 from scenarios.stability.certify import add_certify_parser
 from scenarios.sweep import add_sweep_parser
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_recording_parsers(verbs)
     add_sweep_parser(verbs)
     add_faults_parser(verbs)
+    add_layout_parser(verbs)
     return parser
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from common.config import Scenario
+from runtime.pair import pair_from_name
 from runtime.transport import free_loopback_port
 
 #: How long a process may take to say it is ready.
@@ -107,11 +108,14 @@ class RunProcesses:
         The validated scenario.
     out : Path
         The output directory (logs go to ``out/logs``).
+    pair : str
+        The pair the processes run under (the recording's topics are ``teleop/<pair>/...``).
     """
 
-    def __init__(self, scenario_file: Path, overrides: Sequence[str], scenario: Scenario, out: Path) -> None:
+    def __init__(self, scenario_file: Path, overrides: Sequence[str], scenario: Scenario, out: Path,
+                 pair: str) -> None:
         self.scenario_file, self.overrides, self.scenario, self.out = scenario_file, overrides, scenario, out
-        self.pair = f"run-{int(time.time() * 1e3) % 10**9}"
+        self.pair = pair
         self.children: list[_Child] = []
         #: How each process was started, for restarts: module, arguments.
         self._commands: dict[str, tuple[str, list[str]]] = {}
@@ -314,6 +318,8 @@ def run_realtime(
     progress: Callable[[float], None] | None = None,
     actions: Sequence[TimedAction] = (),
     station_args: Mapping[str, Sequence[str]] | None = None,
+    pair: str | None = None,
+    live_port: int | None = None,
 ) -> RealtimeRun:
     """Run a scenario on real processes and record it to ``out/recording.mcap``.
 
@@ -333,6 +339,11 @@ def run_realtime(
         Done in order of ``at_s`` while the run goes on (the fault suite's faults).
     station_args : mapping, optional
         More arguments for ``"master"`` or ``"slave"`` (e.g. ``--clock-step-ms``).
+    pair : str, optional
+        The pair (default: made from the scenario's name, :func:`runtime.pair.pair_from_name`), so that
+        every run of a scenario has the same topics.
+    live_port : int, optional
+        Have the recorder serve the live view (:mod:`scenarios.recording.live`) on this port.
 
     Returns
     -------
@@ -340,7 +351,7 @@ def run_realtime(
         Where the recording is, what failed if anything did, and the actions done.
     """
     recording = out / "recording.mcap"
-    run = RunProcesses(scenario_file, overrides, scenario, out)
+    run = RunProcesses(scenario_file, overrides, scenario, out, pair or pair_from_name(scenario.name))
     result = RealtimeRun(recording=recording)
     record_port, master_port, slave_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
     common = run.scenario_args()
@@ -350,7 +361,8 @@ def run_realtime(
         # the recording misses nothing and the stations' first connection attempt succeeds.
         run.ready([
             run.spawn("recorder", "scenarios.recording.recorder",
-                      [*common, "--mode", "realtime", "--out", str(recording), "-l", _endpoint(record_port)],
+                      [*common, "--out", str(recording), "-l", _endpoint(record_port),
+                       *(() if live_port is None else ("--live", str(live_port)))],
                       wait_ready=True),
             run.spawn("link emulator", "scenarios.link.emulator",
                       [*common, "--master-side", _endpoint(master_port),
@@ -361,11 +373,12 @@ def run_realtime(
         # samples cover every master tick, and is then stopped.
         extra = station_args or {}
         run.spawn("slave", "slave_station.station",
-                  [*common, "--quiet", "-e", _endpoint(slave_port), "-e", _endpoint(record_port),
-                   *extra.get("slave", ())], wait_ready=False)
+                  [*common, "--quiet", "--link-emulated", "-e", _endpoint(slave_port), "-e",
+                   _endpoint(record_port), *extra.get("slave", ())], wait_ready=False)
         run.spawn("master", "master_station.station",
-                  [*common, "--duration-s", str(scenario.duration_s), "--quiet", "-e", _endpoint(master_port),
-                   "-e", _endpoint(record_port), *extra.get("master", ())], wait_ready=False)
+                  [*common, "--duration-s", str(scenario.duration_s), "--quiet", "--link-emulated", "-e",
+                   _endpoint(master_port), "-e", _endpoint(record_port), *extra.get("master", ())],
+                  wait_ready=False)
         started = time.monotonic()
         deadline = started + scenario.duration_s + GRACE_S + max((a.at_s for a in pending), default=0.0)
         while True:

@@ -21,12 +21,16 @@ from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from runtime.pair import PAIR_RULE, pair_from_name, pair_id
+from runtime.transport import free_loopback_port
 from scenarios.prog import PROG
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
+from scenarios.recording.recorder import DEFAULT_PORT, live_port
 from scenarios.recording.sink import McapSink
+from scenarios.recording.timeline import VirtualTimeline
 from scenarios.report.plot import write_report
 from scenarios.report.summary import describe, summarize, write_summary
 from scenarios.report.trace import Trace
@@ -73,19 +77,24 @@ def command_run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         return bad_input(PROG, f"--out {out}: cannot create the directory: {error.strerror}")
+    pair = args.pair or pair_from_name(scenario.name)
     if args.mode == "realtime":
-        return _command_run_realtime(args, scenario, out)
+        return _command_run_realtime(args, scenario, out, pair)
+    if args.live is not None:
+        return bad_input(PROG, "--live: only a real-time run has a live view (--mode realtime); open an "
+                               "offline run's recording.mcap in Foxglove instead")
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
     try:
-        recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair="offline")
+        recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair=pair,
+                            timeline=VirtualTimeline())
     except OSError as error:
         return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.strerror}")
     try:
         # Imported here: a real-time run does not need the simulator, which takes a while to import.
         from scenarios.offline import run_offline
 
-        run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
+        run = run_offline(scenario, sinks=[recorder], pair=pair, progress=progress)
     except BaseException as error:
         # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
         # footer too, and then the complete chunks are what is left.
@@ -116,11 +125,17 @@ def command_run(args: argparse.Namespace) -> int:
     return EXIT_OK if summary["stable"] else EXIT_FAILED
 
 
-def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Path) -> int:
+def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Path, pair: str) -> int:
     """``run --mode realtime``: the processes, then the summary and report from the recording."""
+    live_port = None
+    if args.live is not None:
+        live_port = args.live or free_loopback_port()
+        if not args.quiet:
+            print(f"{PROG}: live view of pair {pair} on ws://127.0.0.1:{live_port} (in Foxglove: Open "
+                  "connection, Foxglove WebSocket)", file=sys.stderr)
     progress = Progress(f"{scenario.name} (realtime)", enabled=not args.quiet)
     start = time.perf_counter()
-    run = run_realtime(Path(args.file), args.set, scenario, out, progress)
+    run = run_realtime(Path(args.file), args.set, scenario, out, progress, pair=pair, live_port=live_port)
     wall_s = time.perf_counter() - start
     progress.finish()
     if run.failure:
@@ -166,6 +181,12 @@ def add_run_parser(verbs: argparse._SubParsersAction) -> None:
     run.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                      help="override a key of the file, e.g. --set controller.K2=5 (repeatable; the value is "
                           "a TOML value, or a bare word taken as a string)")
+    run.add_argument("--pair", type=pair_id, metavar="ID",
+                     help="the pair: the recording's topics are teleop/<ID>/... (default: the scenario's "
+                          "name, with any character a pair id may not hold replaced by '_'); " + PAIR_RULE)
+    run.add_argument("--live", type=live_port, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                     help="real time only: serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT while "
+                          f"the run goes on (default {DEFAULT_PORT}; 0: any free port). Give it after FILE")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.add_argument("--no-report", action="store_true", help="skip report.png (faster for scripted runs)")
     run.set_defaults(handler=command_run)

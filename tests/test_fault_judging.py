@@ -24,7 +24,7 @@ import pytest
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 
-from common.messages import LinkDecision, MasterState, SlaveTruth, Status
+from common.messages import LinkDecision, MasterState, Rejections, SlaveTruth, Status, Time, envelope
 from runtime.station import Station
 from scenarios.faults.cases import CASES, PROCESS_FAULT_AT_S, STALL_S, FaultCase
 from scenarios.faults.evidence import STATIONS, gather
@@ -32,10 +32,14 @@ from scenarios.faults.judging import ENTRY_SLACK_MS, FLUSH_LOSS_S, judge
 from scenarios.realtime import RealtimeRun, RunProcesses
 from scenarios.recording.reader import RecordingScan
 from scenarios.recording.sink import FLUSH_INTERVAL_NS, McapSink
+from scenarios.recording.timeline import ReceiptTimeline
 from tests.conftest import paper
 
 MS = 1_000_000
 ORIGIN_NS = 10_000 * MS
+#: The made-up recorder's wall clock is CLOCK_MONOTONIC plus about 54 years: its log times are Unix times
+#: in 2024, which the evidence must take back to CLOCK_MONOTONIC.
+RECORDER_CLOCKS = ReceiptTimeline(wall_minus_mono_ns=1_700_000_000 * 10**9)
 PERIOD_NS = 10 * MS
 #: How long every control message takes through the made-up link.
 LATENCY_NS = MS
@@ -48,8 +52,8 @@ MASTER_STARTED_NS = FAULT_START_NS - round(PROCESS_FAULT_AT_S * 1e9)
 #: zenoh take about a second), waiting for its peer until it runs.
 STARTUP_NS = 900 * MS
 #: Each station's epoch; a restarted station's new process has the other one, and counts from 0 again.
-EPOCHS = {"master": 1, "slave": 2}
-RESTARTED_EPOCHS = {"master": 11, "slave": 12}
+EPOCHS = {"master": "1", "slave": "2"}
+RESTARTED_EPOCHS = {"master": "11", "slave": "12"}
 WATCHDOG_MS = paper().safety.watchdog_ms
 #: A Record's opcode and length; a Chunk record then starts with its first and last log times.
 RECORD_START = struct.Struct("<BQ")
@@ -96,19 +100,20 @@ def _last_input_ns(before_ns: int) -> int:
     return ORIGIN_NS + (before_ns - 1 - ORIGIN_NS) // PERIOD_NS * PERIOD_NS + LATENCY_NS
 
 
-def _status(station: str, epoch: int, seq: int, at_ns: int, transitions: list[str],
+def _status(station: str, epoch: str, seq: int, at_ns: int, transitions: list[str],
             clock_ahead_ns: int) -> Status:
-    return Status(epoch=epoch, seq=seq, mono_ns=at_ns + clock_ahead_ns, wall_ns=0,
+    return Status(**envelope(seq, at_ns + clock_ahead_ns, 0, epoch),
                   station=station, state="running", sched_fifo=True, ticks=seq * 100, deadline_misses=0,
                   lateness_p50_us=0.0, lateness_p99_us=0.0, lateness_max_us=0.0, lateness_histogram=[],
-                  accepted=0, rejected={}, latency_p50_ms=0.0, latency_p99_ms=0.0, clock_offset_ns=0,
-                  round_trip_ns=0, peer_epoch=0, transitions=transitions)
+                  accepted=0, rejected=Rejections(), latency_p50_ms=0.0, latency_p99_ms=0.0,
+                  clock_offset=Time(0, 0), round_trip=Time(0, 0), peer_epoch="0", transitions=transitions)
 
 
 def _cut_off(path: Path, from_ns: int | None) -> None:
     """Cut a recording as a recorder killed while writing a chunk leaves it.
 
-    The cut goes mid-way through the chunk holding the first message at or after ``from_ns`` (None: the
+    The cut goes mid-way through the chunk holding the first message received at or after ``from_ns`` (on
+    the recorder's CLOCK_MONOTONIC; None: the
     last chunk, the one McapSink still held when the recorder died; every earlier chunk was handed to the
     operating system when it closed): that chunk, any later one and the summary are lost.
     """
@@ -123,7 +128,8 @@ def _cut_off(path: Path, from_ns: int | None) -> None:
             (end_ns,) = struct.unpack_from("<Q", data, offset + RECORD_START.size + 8)
             chunks.append((offset, length, end_ns))
         offset += RECORD_START.size + length
-    offset, length, _ = chunks[-1] if from_ns is None else next(c for c in chunks if c[2] >= from_ns)
+    from_log_ns = None if from_ns is None else from_ns + RECORDER_CLOCKS.wall_minus_mono_ns
+    offset, length, _ = chunks[-1] if from_log_ns is None else next(c for c in chunks if c[2] >= from_log_ns)
     with path.open("r+b") as stream:
         stream.truncate(offset + RECORD_START.size + length // 2)
 
@@ -199,7 +205,7 @@ class MadeUpRun:
         decisions = {"master_to_slave": 0, "slave_to_master": 0}
         # A killed recorder records nothing from its death on.
         recorded_until_ns = self.events[0][0] if self.case.kills_recorder else self.end_ns
-        with McapSink(path, paper(), mode="realtime", pair="test") as sink:
+        with McapSink(path, paper(), mode="realtime", pair="test", timeline=RECORDER_CLOCKS) as sink:
             for k, at in enumerate(range(ORIGIN_NS, recorded_until_ns, PERIOD_NS)):
                 processes = {station: self._process(station, k) for station in STATIONS}
                 master, slave = processes["master"], processes["slave"]
@@ -208,14 +214,15 @@ class MadeUpRun:
                                                                       self.unsent_master_seq)):
                     x = self.master_positions_m.get(k, 0.1)
                     sink.write("teleop/test/master/state", MasterState(
-                        epoch=master[0], seq=k - master[1], mono_ns=at + self._ahead_ns("master", at),
-                        wall_ns=0, position_m=x, velocity_m_per_s=0.0, operator_force_N=0.0,
+                        **envelope(k - master[1], at + self._ahead_ns("master", at), 0, master[0]),
+                        position_m=x, velocity_m_per_s=0.0, operator_force_N=0.0,
                         feedback_force_N=0.0, reference_m=0.25, tick=k - master[1]), at)
                 if slave is not None:
                     sink.write("teleop/test/slave/truth", SlaveTruth(
-                        epoch=slave[0], seq=k - slave[1], mono_ns=at + self._ahead_ns("slave", at),
-                        wall_ns=0, environment_force_N=0.0, slave_position_m=0.1, slave_velocity_m_per_s=0.0,
-                        instantaneous_estimate_N=0.0, held_estimate_N=0.0, phase=2), at)
+                        **envelope(k - slave[1], at + self._ahead_ns("slave", at), 0, slave[0]),
+                        environment_force_N=0.0, slave_position_m=0.1, slave_velocity_m_per_s=0.0,
+                        instantaneous_estimate_N=0.0, held_estimate_N=0.0, phase=2, estimate_error_N=0.0,
+                        tracking_error_m=0.0), at)
                 sent_in_outage = self.case is OUTAGE and FAULT_START_NS <= at < FAULT_END_NS
                 for direction, sender in (("master_to_slave", master), ("slave_to_master", slave)):
                     if sender is None:
@@ -228,8 +235,9 @@ class MadeUpRun:
                     if to_slave and first_master and k == self.lost_master_seq and self.lost_its_decision:
                         continue
                     sink.write(f"teleop/test/link/{direction}", LinkDecision(
-                        seq=decision, mono_ns=at, wall_ns=0, direction=direction, message_seq=k - sender[1],
-                        sent_ns=at, delivered_ns=-1 if sent_in_outage else at + LATENCY_NS,
+                        **envelope(decision, at, 0), direction=direction, message_seq=k - sender[1],
+                        sent=Time.from_ns(at),
+                        delivered=Time.from_ns(-1 if sent_in_outage else at + LATENCY_NS),
                         dropped=sent_in_outage, reason="outage" if sent_in_outage else ""), at)
                 for station, process in processes.items():
                     if process is None or (k - process[1]) % 10:
@@ -365,7 +373,7 @@ def test_a_message_whose_link_decision_was_lost_too_counts_against_the_recording
     gaps = gather(run.write(tmp_path / "recording.mcap")).gaps(FAULT_START_NS)
     assert (gaps.missing, gaps.sender_dropped) == (1, 0)
     # Placed by the message before it: seq 99, received 99 periods after the recording's first message.
-    assert gaps.where == [f"master/state (epoch {EPOCHS['master']:x}): 1 missing, 0 repeated, 0 dropped by "
+    assert gaps.where == [f"master/state (epoch {EPOCHS['master']}): 1 missing, 0 repeated, 0 dropped by "
                           f"the sender, of {FAULT_START_NS // PERIOD_NS - ORIGIN_NS // PERIOD_NS} "
                           f"(seq 100 after {99 * PERIOD_NS / 1e9:.3f} s)"]
     assert not run.verdict(tmp_path / "judged")["recording"]
@@ -568,7 +576,8 @@ def test_a_station_whose_clock_steps_and_that_is_back_in_time_passes(
     run = stepped_run(case, case.recovery_s / 2, step_logged(case, capfd))
     assert run.verdict(tmp_path) == PASSING_STEP
     # The made-up run does step the station's clock: its Status stamps jump by step_ms, once.
-    offsets = {r.message.mono_ns - r.log_time_ns for r in RecordingScan(tmp_path / "recording.mcap")
+    offsets = {r.message.mono_ns - (r.log_time_ns - RECORDER_CLOCKS.wall_minus_mono_ns)
+               for r in RecordingScan(tmp_path / "recording.mcap")
                if isinstance(r.message, Status) and r.message.station == case.step}
     assert offsets == {0, round(case.step_ms * MS)}
     # Its changes, stamped on the stepped clock, are placed on the recorder's: out of running just after

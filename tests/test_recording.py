@@ -40,14 +40,20 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from common.messages import (
+    MAX_SAFE_INTEGER,
     SCHEMA_VERSION,
     ClockPing,
     ClockPong,
     EmergencyStop,
+    EmergencyStopAck,
     LinkDecision,
     MasterState,
     Message,
+    Rejections,
     Status,
+    Time,
+    envelope,
+    pair_streams,
 )
 from common.wire import MALFORMED, WRONG_VERSION, encode
 from runtime.transport import free_loopback_port
@@ -59,6 +65,7 @@ from scenarios.recording.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
 from scenarios.recording.salvage import salvage
 from scenarios.recording.schemas import MESSAGE_TYPES, SEQUENCE_MODULUS, json_schema
 from scenarios.recording.sink import McapSink
+from scenarios.recording.timeline import ReceiptTimeline, VirtualTimeline
 from scenarios.report.summary import summarize
 from tests.conftest import PAPER, SCENARIOS, paper
 from tests.stations import Processes, station_args
@@ -80,11 +87,15 @@ class ListSink:
         pass
 
 
+#: An offline recording's start, on the wall clock: 2023-11-14T22:13:20Z.
+START_NS = 1_700_000_000 * 10**9
+
+
 def record_offline(path: Path, *overrides: str) -> ListSink:
-    """Run a scenario offline into ``path``; what was written, for comparison."""
+    """Run a scenario offline into ``path``, started at START_NS; what was written, for comparison."""
     scenario = paper(*overrides)
     written = ListSink()
-    with McapSink(path, scenario, mode="offline", pair="offline") as sink:
+    with McapSink(path, scenario, mode="offline", pair="offline", timeline=VirtualTimeline(START_NS)) as sink:
         run_offline(scenario, sinks=[sink, written], pair="offline")
     return written
 
@@ -126,7 +137,7 @@ def test_every_schema_is_a_valid_json_schema_with_an_object_at_the_top(kind) -> 
     jsonschema.Draft202012Validator.check_schema(schema)
     assert schema["type"] == "object" and "$ref" not in schema
     assert schema["title"] == kind.__name__
-    assert set(schema["required"]) >= {"seq", "mono_ns", "wall_ns"}
+    assert set(schema["required"]) >= {"seq", "mono", "wall"}
 
 
 def test_every_channel_schema_is_valid_and_every_message_validates(short_recording) -> None:
@@ -150,18 +161,22 @@ def test_every_channel_schema_is_valid_and_every_message_validates(short_recordi
 
 def test_realtime_message_types_and_non_finite_numbers_validate_and_read_back(tmp_path) -> None:
     path = tmp_path / "types.mcap"
-    stamp = {"seq": 3, "mono_ns": 5, "wall_ns": 7}
+    stamp = envelope(3, 5, 7, "c0ffee")
     messages = {
         "teleop/p/master/status": Status(
             **stamp, station="master", state="waiting", sched_fifo=False, ticks=1, deadline_misses=0,
-            lateness_p50_us=1.0, lateness_p99_us=2.0, lateness_max_us=3.0, lateness_histogram=[1, 2],
-            accepted=0, rejected={"malformed": 1}, latency_p50_ms=math.nan, latency_p99_ms=math.inf,
-            clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=["a -> b"]),
+            lateness_p50_us=1.0, lateness_p99_us=2.0, lateness_max_us=-math.inf, lateness_histogram=[1, 2],
+            accepted=0, rejected=Rejections(malformed=1), latency_p50_ms=math.nan, latency_p99_ms=math.inf,
+            clock_offset=Time.from_ns(-1), round_trip=Time(0, 0), peer_epoch="0", transitions=["a -> b"]),
         "teleop/p/estop": EmergencyStop(**stamp, engaged=True, reason="test"),
+        "teleop/p/slave/estop": EmergencyStopAck(**stamp, station="slave", state="estop", engaged=True,
+                                                 command_epoch="abc", command_seq=0),
         "teleop/p/master/clock/ping": ClockPing(**stamp, origin="master"),
-        "teleop/p/slave/clock/pong": ClockPong(**stamp, origin="master", ping_mono_ns=1, received_mono_ns=2),
+        "teleop/p/slave/clock/pong": ClockPong(**stamp, origin="master", ping_mono=Time(0, 1),
+                                               received_mono=Time(0, 2)),
         "teleop/p/link/master_to_slave/master/status": LinkDecision(
-            **stamp, direction="master_to_slave", message_seq=3, sent_ns=5, delivered_ns=-1, dropped=True),
+            **stamp, direction="master_to_slave", message_seq=3, sent=Time(0, 5), delivered=Time.from_ns(-1),
+            dropped=True),
     }
     with McapSink(path, paper(), mode="realtime", pair="p") as sink:
         for key, message in messages.items():
@@ -172,8 +187,11 @@ def test_realtime_message_types_and_non_finite_numbers_validate_and_read_back(tm
                                 cls=jsonschema.Draft202012Validator)
     back = {r.key: r.message for r in RecordingScan(path)}
     status = back.pop("teleop/p/master/status")
-    assert math.isnan(status.latency_p50_ms) and math.isnan(status.latency_p99_ms)  # JSON null -> NaN
-    assert status.rejected == {"malformed": 1} and status.lateness_histogram == [1, 2]
+    # Left out of the JSON and named in non_finite, each comes back as it was.
+    assert math.isnan(status.latency_p50_ms)
+    assert (status.latency_p99_ms, status.lateness_max_us) == (math.inf, -math.inf)
+    assert status.rejected == Rejections(malformed=1) and status.lateness_histogram == [1, 2]
+    assert status.clock_offset_ns == -1
     assert back == {k: v for k, v in messages.items() if k != "teleop/p/master/status"}
 
 
@@ -187,7 +205,9 @@ def test_every_message_written_is_in_the_file_exactly_once_with_its_sequence_num
     # The file keeps the order of the writes, so the n-th stored message is the n-th written one.
     for (topic, log_time, publish_time, sequence, data), (key, message, log_ns) in zip(
             stored, written.written, strict=True):
-        assert (topic, log_time, publish_time, sequence) == (key, log_ns, message.mono_ns, message.seq)
+        # Unix time: the run's start plus the virtual times.
+        assert (topic, log_time, publish_time, sequence) == (
+            key, START_NS + log_ns, START_NS + message.mono_ns, message.seq)
         assert msgspec.json.decode(data, type=type(message)) == message
     assert max(Counter((t, s) for t, _, _, s, _ in stored).values()) == 1
     # The link really did something, so both its decision channels carry dropped and duplicated copies.
@@ -209,11 +229,12 @@ def test_metadata_holds_the_scenario_the_mode_and_the_versions(short_recording) 
 def test_sequence_numbers_wider_than_32_bits_wrap_in_the_mcap_field_and_stay_exact_in_the_message(
         tmp_path) -> None:
     path = tmp_path / "wide.mcap"
-    seqs = [0, SEQUENCE_MODULUS - 1, SEQUENCE_MODULUS, SEQUENCE_MODULUS + 5, 2**62, -1]
-    with McapSink(path, paper(), mode="offline") as sink:
+    # The largest seq a JSON client reads exactly is the largest a message may carry.
+    seqs = [0, SEQUENCE_MODULUS - 1, SEQUENCE_MODULUS, SEQUENCE_MODULUS + 5, MAX_SAFE_INTEGER]
+    with McapSink(path, paper(), mode="offline", timeline=VirtualTimeline(0)) as sink:
         for i, seq in enumerate(seqs):
             sink.write("teleop/p/master/state", MasterState(
-                seq=seq, mono_ns=-5 if seq < 0 else i, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+                **envelope(seq, -5 if seq == seqs[-1] else i, 0), position_m=0.0, velocity_m_per_s=0.0,
                 operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0), i)
     assert [s for _, _, _, s, _ in raw_messages(path)] == [s % SEQUENCE_MODULUS for s in seqs]
     assert [r.message.seq for r in RecordingScan(path)] == seqs
@@ -222,7 +243,7 @@ def test_sequence_numbers_wider_than_32_bits_wrap_in_the_mcap_field_and_stay_exa
 
 def test_chunks_close_every_100_ms_of_log_time_and_of_wall_time(tmp_path) -> None:
     path = tmp_path / "flush.mcap"
-    state = MasterState(seq=0, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0,
+    state = MasterState(**envelope(0, 0, 0), position_m=0.0, velocity_m_per_s=0.0,
                         operator_force_N=0.0, feedback_force_N=0.0, reference_m=0.0)
     sink = McapSink(path, paper(), mode="offline")
     try:
@@ -325,14 +346,15 @@ def test_the_file_follows_the_mcap_specification_and_the_standard_readers_read_e
     keys = Counter(key for key, _, _ in written.written)
     assert (statistics.message_count, statistics.chunk_count, statistics.metadata_count,
             statistics.attachment_count) == (len(written.written), len(chunks), 3, 0)
-    assert statistics.channel_count == len(keys) == len(groups[Opcode.CHANNEL])
-    assert statistics.schema_count == len({type(m) for _, m, _ in written.written})
-    assert statistics.message_start_time == min(log for _, _, log in written.written)
-    assert statistics.message_end_time == max(log for _, _, log in written.written)
+    # A channel for every stream of the pair, whether or not the run published on it.
+    assert statistics.channel_count == len(pair_streams()) == len(groups[Opcode.CHANNEL])
+    assert statistics.schema_count == len(set(pair_streams().values()))
+    assert statistics.message_start_time == START_NS + min(log for _, _, log in written.written)
+    assert statistics.message_end_time == START_NS + max(log for _, _, log in written.written)
 
     # The standard readers, with every CRC checked: the seeking one in log-time order, the other in
     # file order; both see each message written, with its times and sequence.
-    expected = [(key, log, m.mono_ns, m.seq % SEQUENCE_MODULUS, msgspec.json.encode(m))
+    expected = [(key, START_NS + log, START_NS + m.mono_ns, m.seq % SEQUENCE_MODULUS, msgspec.json.encode(m))
                 for key, m, log in written.written]
     with path.open("rb") as stream:
         reader = SeekingReader(stream, validate_crcs=True)
@@ -340,7 +362,7 @@ def test_the_file_follows_the_mcap_specification_and_the_standard_readers_read_e
                    for _, c, m in reader.iter_messages(log_time_order=True)]
         channels = reader.get_summary().channels
         assert statistics.channel_message_counts == {
-            i: keys[c.topic] for i, c in channels.items()}
+            i: keys[c.topic] for i, c in channels.items() if keys[c.topic]}
         assert [r.name for r in reader.iter_metadata()] == ["scenario", "run", "versions"]
     assert [log for _, log, *_ in by_time] == sorted(log for _, log, *_ in by_time)
     assert Counter(by_time) == Counter(expected)
@@ -580,29 +602,31 @@ def _sample(key: str, payload: bytes) -> SimpleNamespace:
     return SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: payload))
 
 
-STATE = MasterState(seq=0, mono_ns=0, wall_ns=0, position_m=0.0, velocity_m_per_s=0.0, operator_force_N=0.0,
+STATE = MasterState(**envelope(0, 0, 0), position_m=0.0, velocity_m_per_s=0.0, operator_force_N=0.0,
                     feedback_force_N=0.0, reference_m=0.0)
 
 
 def test_the_recorder_queues_samples_then_records_the_valid_ones_in_arrival_order(tmp_path) -> None:
     path = tmp_path / "recorder.mcap"
     status = Status(
-        seq=7, mono_ns=70, wall_ns=0, station="master", state="waiting", sched_fifo=False, ticks=0,
+        **envelope(7, 70, 0), station="master", state="waiting", sched_fifo=False, ticks=0,
         deadline_misses=0, lateness_p50_us=0.0, lateness_p99_us=0.0, lateness_max_us=0.0,
-        lateness_histogram=[], accepted=0, rejected={}, latency_p50_ms=math.nan, latency_p99_ms=math.inf,
-        clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=[])
+        lateness_histogram=[], accepted=0, rejected=Rejections(), latency_p50_ms=math.nan,
+        latency_p99_ms=math.inf, clock_offset=Time(0, 0), round_trip=Time(0, 0), peer_epoch="0",
+        transitions=[])
     state_key = "teleop/p/master/state"
     samples = [
-        (state_key, encode(msgspec.structs.replace(STATE, seq=1, mono_ns=10))),
+        (state_key, encode(msgspec.structs.replace(STATE, seq=1, wall=Time(0, 10)))),
         (state_key, b"\xc1 not MessagePack"),
         (state_key, encode(msgspec.structs.replace(STATE, seq=2, schema_version=SCHEMA_VERSION + 1))),
         ("teleop/p/master/status", encode(status)),  # non-finite numbers are data: recorded
         ("teleop/p/no/such/stream", encode(STATE)),
         ("teleop/other/master/state", encode(STATE)),
-        (state_key, encode(msgspec.structs.replace(STATE, seq=3, mono_ns=30))),
+        (state_key, encode(msgspec.structs.replace(STATE, seq=3, wall=Time(0, 30)))),
     ]
-    sink = McapSink(path, paper(), mode="realtime", pair="p")
-    recorder = Recorder(sink, "p")
+    timeline = ReceiptTimeline(wall_minus_mono_ns=START_NS)
+    sink = McapSink(path, paper(), mode="realtime", pair="p", timeline=timeline)
+    recorder = Recorder([sink], "p")
     before_ns = time.monotonic_ns()
     for key, payload in samples:
         recorder.on_sample(_sample(key, payload))
@@ -614,11 +638,12 @@ def test_the_recorder_queues_samples_then_records_the_valid_ones_in_arrival_orde
     assert recorder.drain() == 0  # nothing is queued once stopping
     sink.close()
     back = list(RecordingScan(path))
+    # Published at the sender's wall clock; received at the recorder's, in Unix time.
     assert [(r.key, r.message.seq, r.publish_time_ns, r.sequence) for r in back] == [
-        (state_key, 1, 10, 1), ("teleop/p/master/status", 7, 70, 7), (state_key, 3, 30, 3)]
-    log_times = [r.log_time_ns for r in back]
+        (state_key, 1, 10, 1), ("teleop/p/master/status", 7, 0, 7), (state_key, 3, 30, 3)]
+    log_times = [r.log_time_ns - START_NS for r in back]
     assert before_ns <= log_times[0] < log_times[1] < log_times[2] <= after_ns  # the arrival times
-    assert math.isnan(back[1].message.latency_p50_ms) and math.isnan(back[1].message.latency_p99_ms)
+    assert math.isnan(back[1].message.latency_p50_ms) and back[1].message.latency_p99_ms == math.inf
     assert recorder.skipped == {
         state_key: {MALFORMED: 1, WRONG_VERSION: 1},
         "teleop/p/no/such/stream": {UNKNOWN_KEY: 1},
@@ -628,12 +653,13 @@ def test_the_recorder_queues_samples_then_records_the_valid_ones_in_arrival_orde
 
 def test_the_recorder_counts_keys_past_the_channel_limit_instead_of_failing(tmp_path, monkeypatch) -> None:
     # MCAP numbers channels with a uint16; a peer inventing link/... keys must not stop the recording.
-    monkeypatch.setattr(recorder_module, "MAX_CHANNELS", 2)
-    decision = LinkDecision(seq=0, mono_ns=0, wall_ns=0, direction="master_to_slave", message_seq=0,
-                            sent_ns=0, delivered_ns=0, dropped=False)
+    # Room for the pair's own streams, which the recording declares up front, and two more.
+    monkeypatch.setattr(recorder_module, "MAX_CHANNELS", len(pair_streams()) + 2)
+    decision = LinkDecision(**envelope(0, 0, 0), direction="master_to_slave", message_seq=0,
+                            sent=Time(0, 0), delivered=Time(0, 0), dropped=False)
     keys = [f"teleop/p/link/invented/{i}" for i in range(4)]
     with McapSink(tmp_path / "keys.mcap", paper(), mode="realtime", pair="p") as sink:
-        recorder = Recorder(sink, "p")
+        recorder = Recorder([sink], "p")
         for key in keys * 2:
             recorder.on_sample(_sample(key, encode(decision)))
         recorder.drain()
@@ -643,18 +669,19 @@ def test_the_recorder_counts_keys_past_the_channel_limit_instead_of_failing(tmp_
 
 def test_a_chunk_closes_100_ms_after_its_oldest_message_arrived_however_long_it_was_queued(tmp_path) -> None:
     path = tmp_path / "queued.mcap"
-    with McapSink(path, paper(), mode="realtime", pair="p") as sink:
+    timeline = ReceiptTimeline()
+    with McapSink(path, paper(), mode="realtime", pair="p", timeline=timeline) as sink:
         arrived_ns = time.monotonic_ns() - 95_000_000  # queued for 95 ms before the writer got to it
         sink.write_many([("teleop/p/master/state", STATE, arrived_ns)], received_ns=arrived_ns)
         # Due at once: the next poll (FLUSH_POLL_NS later) would be past 100 ms since the arrival.
         assert sink.flush_if_due()
-        assert [r.log_time_ns for r in RecordingScan(path)] == [arrived_ns]
+        assert [r.log_time_ns for r in RecordingScan(path)] == [arrived_ns + timeline.wall_minus_mono_ns]
 
 
 def test_a_writer_that_falls_behind_loses_what_exceeds_the_queue_and_counts_it(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(recorder_module, "MAX_QUEUED", 5)
     sink = McapSink(tmp_path / "behind.mcap", paper(), mode="realtime", pair="p")
-    recorder = Recorder(sink, "p")
+    recorder = Recorder([sink], "p")
     for seq in range(8):  # the writer does not drain meanwhile
         recorder.on_sample(_sample("teleop/p/master/state", encode(msgspec.structs.replace(STATE, seq=seq))))
     assert recorder.overflowed == 3 and recorder.drain() == 5

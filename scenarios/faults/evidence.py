@@ -2,7 +2,8 @@
 
 One pass over a recording (:class:`scenarios.recording.reader.RecordingScan`) collects what the fault suite
 (:mod:`scenarios.faults`) judges by, all on the recorder's clock (its ``CLOCK_MONOTONIC`` receive times,
-the clock the runner's events and the link emulator's decisions are on too):
+recovered from the Unix log times through the recording's ``wall_minus_monotonic_ns``; the clock the
+runner's events and the link emulator's decisions are on too):
 
 - every station state change, from the ``transitions`` of the stations' Status messages. A station
   stamps a change with its own clock, which a fault may have stepped; it is moved onto the recorder's
@@ -36,6 +37,8 @@ from common.messages import (
     Status,
 )
 from scenarios.recording.reader import RecordingScan
+from scenarios.recording.schemas import METADATA_RUN
+from scenarios.recording.timeline import WALL_MINUS_MONOTONIC
 
 STATIONS = ("master", "slave")
 _INT64_MAX = 2**63 - 1
@@ -59,7 +62,7 @@ class Transition:
     old: str
     new: str
     why: str
-    epoch: int
+    epoch: str
 
 
 @dataclass(frozen=True)
@@ -119,7 +122,7 @@ class Evidence:
     messages: int = 0
     transitions: dict[str, list[Transition]] = field(default_factory=lambda: {s: [] for s in STATIONS})
     #: Sequence numbers and receive times, in file order, by (stream, epoch).
-    received: dict[tuple[str, int], tuple[array[int], array[int]]] = field(
+    received: dict[tuple[str, str], tuple[array[int], array[int]]] = field(
         default_factory=lambda: defaultdict(lambda: (array("q"), array("q"))))
     #: Control-stream decisions by direction.
     deliveries: dict[str, list[Delivery]] = field(default_factory=lambda: defaultdict(list))
@@ -148,7 +151,7 @@ class Evidence:
         """
         stretches: list[Excursion] = []
         start, worst, ran = None, "", False
-        epoch: int | None = None
+        epoch: str | None = None
         heard = self.epochs_heard(station)
         for change in self.transitions[station]:
             if change.epoch != epoch:
@@ -169,7 +172,7 @@ class Evidence:
             stretches.append(Excursion(station, worst, start, None))
         return stretches
 
-    def epochs_heard(self, station: str) -> dict[int, tuple[int, int]]:
+    def epochs_heard(self, station: str) -> dict[str, tuple[int, int]]:
         """When the recorder first and last received a message of each of a station's processes.
 
         Returns
@@ -178,7 +181,7 @@ class Evidence:
             ``{epoch: (first_ns, last_ns)}`` over all the station's streams.
         """
         prefix = f"{station}/"
-        heard: dict[int, tuple[int, int]] = {}
+        heard: dict[str, tuple[int, int]] = {}
         for (stream, epoch), (_, times) in self.received.items():
             if not stream.startswith(prefix) or not len(times):
                 continue
@@ -222,7 +225,7 @@ class Evidence:
             lost = int(absent.size) - unsent
             missing, dropped, repeated = missing + lost, dropped + unsent, repeated + twice
             if lost or twice or unsent:
-                where.append(f"{stream} (epoch {epoch:x}): {lost} missing, {twice} repeated, "
+                where.append(f"{stream} (epoch {epoch}): {lost} missing, {twice} repeated, "
                              f"{unsent} dropped by the sender, of {int(distinct[-1] - distinct[0]) + 1}"
                              + self._holes(seen, received_ns[before], absent))
         return Gaps(missing, dropped, repeated, where)
@@ -306,10 +309,13 @@ def gather(path: Path) -> Evidence:
     evidence = Evidence(path)
     scan = RecordingScan(path)
     seen_changes: dict[str, set[str]] = {s: set() for s in STATIONS}
-    newest_by_epoch: dict[tuple[str, int], Status] = {}
+    newest_by_epoch: dict[tuple[str, str], Status] = {}
     last_status_ns: dict[str, int] = {}
+    wall_minus_mono_ns: int | None = None
     for recorded in scan:
-        message, at = recorded.message, recorded.log_time_ns
+        if wall_minus_mono_ns is None:  # the metadata records come before the first message
+            wall_minus_mono_ns = int(scan.metadata.get(METADATA_RUN, {}).get(WALL_MINUS_MONOTONIC, "0"))
+        message, at = recorded.message, recorded.log_time_ns - wall_minus_mono_ns
         stream = _stream(recorded.key)
         evidence.messages += 1
         evidence.first_ns = at if evidence.first_ns is None else min(evidence.first_ns, at)

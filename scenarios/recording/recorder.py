@@ -1,15 +1,19 @@
-"""The recorder process: every message of a pair, into one MCAP file.
+"""The recorder: every message of a pair into one MCAP file (``teleop-record``), or to the live view.
 
-``python -m scenarios.recording.recorder --pair ID --out FILE --config FILE [--set KEY=VALUE]...
-[zenoh flags]``
+``teleop-record --pair ID --config FILE [--set KEY=VALUE]... --out FILE.mcap [--live [PORT]] [zenoh
+flags]`` (also ``python -m scenarios.recording.recorder``, as the scenario runner starts it), and
+``teleop-view --pair ID [--port PORT] [zenoh flags]``, which serves the live view
+(:mod:`scenarios.recording.live`) without a file.
 
 It subscribes to ``teleop/<pair>/**``, decodes each sample by its stream name (``master/state``,
-``slave/feedback``, ``slave/truth``, ``<station>/status``, ``estop``, ``<station>/clock/{ping,pong}``, and
-the link emulator's ``link/...`` decisions) and writes it through :class:`scenarios.recording.sink.McapSink`
-with its arrival time on this host's ``CLOCK_MONOTONIC`` as the log time. What does not decode (an
-unknown key, garbage, another schema version) is counted by key and reason, not recorded; a message with
-a non-finite number is recorded (it is data, not an attack: a station's status has NaN latencies before
-its first input).
+``slave/feedback``, ``slave/truth``, ``<station>/status``, ``<station>/estop``,
+``<station>/clock/{ping,pong}``, and the link emulator's ``link/...`` decisions) and writes it through
+:class:`scenarios.recording.sink.McapSink` (and the live view) with its arrival on this host's
+``CLOCK_MONOTONIC``, which :class:`scenarios.recording.timeline.ReceiptTimeline` turns into Unix time.
+What does not decode (an unknown key, garbage, another schema version) is counted by key and reason,
+not recorded; a message with a non-finite number is recorded (it is data, not an attack: a station's
+status has NaN latencies before its first input). It reports on standard error every station that
+appears or disappears (their liveliness tokens).
 
 Zenoh's callback (on zenoh-python's own callback thread, see :data:`INDIRECT`) only queues the key, the
 payload and the arrival time; the main thread decodes and writes what has queued every
@@ -19,7 +23,7 @@ times what the same work costs in a loop.
 
 It prints ``ready`` on standard output once subscribed. Chunks are closed at most 100 ms after their
 oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
-last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT or SIGTERM, or after
+last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT (Ctrl-C) or SIGTERM, or after
 ``--duration-s``, it closes the session, writes what is still queued, finishes the file and prints how
 many messages it wrote per key. It never forks (a child of a process with a zenoh session hangs).
 """
@@ -30,26 +34,64 @@ import argparse
 import sys
 import time
 from collections import Counter, defaultdict, deque
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zenoh
 
-from common.messages import (
-    Message,
-    stream_type,
-)
+from common.messages import Message, pair_streams, stream_type
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
-from runtime.bad_input import bad_input
+from runtime.bad_input import bad_input, help_from_docstring
 from runtime.exit_codes import EXIT_OK
-from runtime.pair import pair_id
+from runtime.pair import PAIR_HELP, pair_id
+from runtime.presence import watch_presence
 from runtime.signals import stop_on_signals
-from runtime.transport import ZenohConfigError, add_zenoh_arguments, open_session, zenoh_config, zenoh_options
+from runtime.station import MAX_DURATION_S
+from runtime.transport import (
+    ZenohConfigError,
+    add_zenoh_arguments,
+    number_in,
+    open_session,
+    zenoh_config,
+    zenoh_options,
+)
 from scenarios.recording.mcap_file import MAX_CHANNELS
 from scenarios.recording.sink import FLUSH_POLL_NS, McapSink
+from scenarios.recording.timeline import ReceiptTimeline
+
+if TYPE_CHECKING:
+    from scenarios.recording.live import LiveView
+
+#: The live view's port when ``--live`` is given without one (the Foxglove WebSocket protocol's usual).
+DEFAULT_PORT = 8765
+
+
+def live_port(text: str) -> int:
+    """Parse a ``--live`` or ``--port`` value: a TCP port, 0 for any free one.
+
+    Parameters
+    ----------
+    text : str
+        The value.
+
+    Returns
+    -------
+    int
+        The port.
+    """
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is outside 0 to 65535 (0: any free port)")
+    return port
 
 #: Why a sample's key is not recorded: no stream of a pair has that name, or the recording already has a
-#: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys).
+#: channel for as many keys as MCAP allows (a peer that invents ``link/...`` keys; the pair's own streams
+#: always have theirs).
 UNKNOWN_KEY = "unknown_key"
 TOO_MANY_KEYS = "too_many_keys"
 #: Most samples waiting for the writer: 30 s of a pair's 3 kHz, some 10 MB.
@@ -66,34 +108,38 @@ class Recorder:
 
     Parameters
     ----------
-    sink : McapSink
-        Where the messages go.
+    sinks : sequence of McapSink or LiveView
+        Where the messages go: each is given every batch.
     pair : str
         The pair id.
     """
 
-    def __init__(self, sink: McapSink, pair: str) -> None:
-        self.sink = sink
+    def __init__(self, sinks: Sequence[McapSink | LiveView], pair: str) -> None:
+        self.sinks = list(sinks)
         self.prefix = f"teleop/{pair}/"
         self.stopping = False
         # A deque, because zenoh's threads append while the main thread pops (both atomic in CPython).
         self._queue: deque[tuple[str, bytes, int]] = deque()
         self._decoders: dict[str, WireDecoder[Message] | str] = {}
-        self._recorded_keys = 0
+        #: The pair's own streams, for which the recording declares channels up front.
+        self._declared = set(pair_streams())
+        #: Other keys recorded (a peer inventing link/... keys), each a channel more.
+        self._invented_keys = 0
         self.skipped: defaultdict[str, Counter[str]] = defaultdict(Counter)
         #: Samples refused because MAX_QUEUED were already waiting.
         self.overflowed = 0
 
     def _decoder(self, key: str) -> WireDecoder[Message] | str:
         """The decoder of a key seen for the first time, or why it is not recorded."""
-        kind = stream_type(key[len(self.prefix):]) if key.startswith(self.prefix) else None
+        name = key[len(self.prefix):] if key.startswith(self.prefix) else ""
+        kind = stream_type(name) if name else None
         if kind is None:
             decoder: WireDecoder[Message] | str = UNKNOWN_KEY
-        elif self._recorded_keys >= MAX_CHANNELS:
+        elif name not in self._declared and self._invented_keys >= MAX_CHANNELS - len(self._declared):
             decoder = TOO_MANY_KEYS
         else:
             decoder = WireDecoder(kind, require_finite=False)
-            self._recorded_keys += 1
+            self._invented_keys += name not in self._declared
         self._decoders[key] = decoder
         return decoder
 
@@ -143,45 +189,169 @@ class Recorder:
             batch.append((key, message, arrival_ns))
         if batch:
             # Zenoh's threads take their arrival times and queue in either order: the oldest may not be first.
-            self.sink.write_many(batch, received_ns=min(arrival_ns for _, _, arrival_ns in batch))
+            oldest_ns = min(arrival_ns for _, _, arrival_ns in batch)
+            for sink in self.sinks:
+                sink.write_many(batch, received_ns=oldest_ns)
         return taken
 
+    def flush_if_due(self) -> None:
+        """Close the recording's open chunk if it is due (see :meth:`McapSink.flush_if_due`)."""
+        for sink in self.sinks:
+            if isinstance(sink, McapSink):
+                sink.flush_if_due()
 
-def recorder_parser() -> argparse.ArgumentParser:
-    """The recorder's command line.
 
-    ``--mode`` is the recording's run mode (as in ``teleop-scenario run``); zenoh's session mode, which
-    :func:`runtime.transport.add_zenoh_arguments` would call ``--mode``, is ``--zenoh-mode`` here.
+def recorder_parser(prog: str, record: bool) -> argparse.ArgumentParser:
+    """The command line of ``teleop-record`` (``record``) or ``teleop-view``.
+
+    Parameters
+    ----------
+    prog : str
+        The command's name.
+    record : bool
+        Record to a file (``--config``, ``--out`` and ``--live``), or serve the live view only
+        (``--port``).
 
     Returns
     -------
     argparse.ArgumentParser
         The parser.
     """
-    parser = argparse.ArgumentParser(
-        prog="python -m scenarios.recording.recorder", conflict_handler="resolve",
-        description="Record every message of a master-slave pair into one MCAP file.",
-    )
-    parser.add_argument("--pair", type=pair_id, default="default", metavar="ID",
-                        help="the pair: records teleop/<ID>/** (default: default)")
-    parser.add_argument("--out", required=True, metavar="FILE", help="the MCAP file to write")
-    parser.add_argument("--config", required=True, metavar="FILE",
-                        help="the scenario file (TOML), stored in the recording's metadata")
-    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
-                        help="override a key of the scenario, as for teleop-scenario run (repeatable)")
-    parser.add_argument("--duration-s", type=float, default=0.0, metavar="S",
-                        help="stop after S seconds (default 0: until SIGINT or SIGTERM)")
+    description, epilog = help_from_docstring(__doc__)
+    parser = argparse.ArgumentParser(prog=prog, description=description, epilog=epilog)
+    parser.add_argument("--pair", type=pair_id, default="default", metavar="ID", help=PAIR_HELP)
+    if record:
+        parser.add_argument("--out", required=True, metavar="FILE", help="the MCAP file to write")
+        parser.add_argument("--config", required=True, metavar="FILE",
+                            help="the stations' scenario file (TOML), stored in the recording's metadata")
+        parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                            help="override a key of the scenario, as the stations were given (repeatable)")
+        parser.add_argument("--live", type=live_port, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                            help=f"also serve the live view on PORT (default {DEFAULT_PORT}; 0: any free "
+                                 "port)")
+    else:
+        parser.add_argument("--port", type=live_port, default=DEFAULT_PORT, metavar="PORT",
+                            help=f"serve the live view on PORT (default {DEFAULT_PORT}; 0: any free port)")
+    parser.add_argument("--host", default="127.0.0.1", metavar="ADDRESS",
+                        help="the address the live view listens on (default 127.0.0.1; 0.0.0.0 for every "
+                             "interface)")
+    parser.add_argument("--duration-s", type=number_in(0.0, MAX_DURATION_S, "s"), default=0.0, metavar="S",
+                        help="stop after S seconds (default 0: until Ctrl-C, SIGINT or SIGTERM)")
     add_zenoh_arguments(parser)
-    # Replaces zenoh's --mode (conflict_handler="resolve"), which moves to --zenoh-mode.
-    parser.add_argument("--mode", dest="run_mode", choices=("realtime", "offline"), default="realtime",
-                        help="the run mode stored in the metadata (default realtime)")
-    parser.add_argument("--zenoh-mode", dest="mode", choices=("peer", "client", "router"), default="peer",
-                        help="zenoh session mode (default peer)")
     return parser
 
 
+class _Presence:
+    """Reports the stations that appear and disappear, on standard error and to the live view."""
+
+    def __init__(self, prog: str, pair: str, live: LiveView | None) -> None:
+        self._prog, self._pair, self._live = prog, pair, live
+
+    def __call__(self, station: str, alive: bool) -> None:
+        print(f"{self._prog}: the {station} station of pair {self._pair} "
+              f"{'is up' if alive else 'is gone (its liveliness token was withdrawn)'}",
+              file=sys.stderr, flush=True)
+        if self._live is not None:
+            self._live.presence(station, alive)
+
+
+def serve(prog: str, argv: list[str], record: bool) -> int:
+    """Run ``teleop-record`` (``record``) or ``teleop-view`` until a signal or ``--duration-s``.
+
+    Parameters
+    ----------
+    prog : str
+        The command's name.
+    argv : list of str
+        The arguments.
+    record : bool
+        Record to a file (and serve the live view with ``--live``), or serve the live view only.
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 for bad input, a file that cannot be written, a port that cannot be
+        served, or a session that cannot be opened.
+    """
+    args = recorder_parser(prog, record).parse_args(argv)
+    options = zenoh_options(args)
+    try:
+        scenario = load_scenario(args.config, args.set) if record else None
+        config = zenoh_config(options)
+    except (ConfigError, ZenohConfigError) as error:
+        return bad_input(prog, str(error))
+    timeline = ReceiptTimeline()
+    stop = stop_on_signals()
+    sinks: list[McapSink | LiveView] = []
+    port = args.live if record else args.port
+    if port is not None:
+        # Imported here: foxglove-sdk is needed only for the live view.
+        from scenarios.recording.live import LiveView
+
+        try:
+            sinks.append(LiveView(args.pair, timeline, args.host, port))
+        except OSError as error:
+            return bad_input(prog, f"--{'live' if record else 'port'} {port}: {error}")
+        print(f"{prog}: live view of pair {args.pair} on ws://{args.host}:{sinks[-1].port} (Foxglove: "
+              "Open connection, Foxglove WebSocket)", file=sys.stderr, flush=True)
+    if scenario is not None:
+        out = Path(args.out)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(McapSink(out, scenario, mode="realtime", pair=args.pair, timeline=timeline))
+        except OSError as error:
+            for sink in sinks:
+                sink.close()
+            return bad_input(prog, f"--out {out}: cannot create the recording: {error.strerror or error}")
+    recorder = Recorder(sinks, args.pair)
+    try:
+        try:
+            session = open_session(config, options.config_file)
+        except ConnectionError as error:
+            return bad_input(prog, f"cannot open the zenoh session: {error}")
+        live = next((s for s in sinks if not isinstance(s, McapSink)), None)
+        with session:
+            watch_presence(session, args.pair, _Presence(prog, args.pair, live))
+            session.declare_subscriber(f"teleop/{args.pair}/**",
+                                       zenoh.handlers.Callback(recorder.on_sample, indirect=INDIRECT))
+            print("ready", flush=True)
+            deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
+            while not stop.wait(FLUSH_POLL_NS / 1e9):
+                recorder.drain()
+                recorder.flush_if_due()
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+            recorder.stopping = True
+        # Callbacks may fire while the session closes; what they queued before stopping is recorded.
+        recorder.drain()
+    finally:
+        recorder.stopping = True
+        for sink in sinks:
+            sink.close()
+    _report(prog, recorder)
+    return EXIT_OK
+
+
+def _report(prog: str, recorder: Recorder) -> None:
+    """Print what was recorded or served, and what was not."""
+    for sink in recorder.sinks:
+        if isinstance(sink, McapSink):
+            print(f"recorded {sink.messages_written} messages in {sink.chunks_flushed} chunks to {sink.path}")
+            for topic, count in sorted(sink.counts.items()):
+                print(f"  {topic}: {count}")
+        else:
+            print(f"served {sum(sink.sent.values())} messages to the live view's clients")
+    for topic, reasons in sorted(recorder.skipped.items()):
+        detail = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
+        print(f"{prog}: not recorded from {topic}: {detail}", file=sys.stderr)
+    if recorder.overflowed:
+        print(f"{prog}: {recorder.overflowed} samples lost: the writer fell {MAX_QUEUED} samples behind",
+              file=sys.stderr)
+    sys.stdout.flush()
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the recorder.
+    """Entry point of ``teleop-record`` (and of ``python -m scenarios.recording.recorder``).
 
     Parameters
     ----------
@@ -194,54 +364,7 @@ def main(argv: list[str] | None = None) -> int:
         0 after a clean stop, 2 for bad input, a file that cannot be written, or a session that
         cannot be opened.
     """
-    args = recorder_parser().parse_args(argv)
-    name = "teleop-recorder"
-    options = zenoh_options(args)
-    try:
-        scenario = load_scenario(args.config, args.set)
-        config = zenoh_config(options)
-    except (ConfigError, ZenohConfigError) as error:
-        return bad_input(name, str(error))
-    out = Path(args.out)
-    stop = stop_on_signals()
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        sink = McapSink(out, scenario, mode=args.run_mode, pair=args.pair)
-    except OSError as error:
-        return bad_input(name, f"--out {out}: cannot create the recording: {error.strerror or error}")
-    recorder = Recorder(sink, args.pair)
-    try:
-        try:
-            session = open_session(config, options.config_file)
-        except ConnectionError as error:
-            return bad_input(name, f"cannot open the zenoh session: {error}")
-        with session:
-            session.declare_subscriber(f"teleop/{args.pair}/**",
-                                       zenoh.handlers.Callback(recorder.on_sample, indirect=INDIRECT))
-            print("ready", flush=True)
-            deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
-            while not stop.wait(FLUSH_POLL_NS / 1e9):
-                recorder.drain()
-                sink.flush_if_due()
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-            recorder.stopping = True
-        # Callbacks may fire while the session closes; what they queued before stopping is recorded.
-        recorder.drain()
-    finally:
-        recorder.stopping = True
-        sink.close()
-    print(f"recorded {sink.messages_written} messages in {sink.chunks_flushed} chunks to {out}")
-    for key, count in sorted(sink.counts.items()):
-        print(f"  {key}: {count}")
-    for key, reasons in sorted(recorder.skipped.items()):
-        detail = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
-        print(f"{name}: not recorded from {key}: {detail}", file=sys.stderr)
-    if recorder.overflowed:
-        print(f"{name}: {recorder.overflowed} samples lost: the writer fell {MAX_QUEUED} samples behind",
-              file=sys.stderr)
-    sys.stdout.flush()
-    return EXIT_OK
+    return serve("teleop-record", argv if argv is not None else sys.argv[1:], record=True)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from typing import IO, Protocol
 import msgspec
 
 from common.config import Scenario
-from common.messages import Message
+from common.messages import Message, key, pair_streams
 from scenarios.recording.mcap_file import McapFile
 from scenarios.recording.schemas import (
     MESSAGE_ENCODING,
@@ -28,8 +28,10 @@ from scenarios.recording.schemas import (
     METADATA_VERSIONS,
     SCHEMA_ENCODING,
     SEQUENCE_MODULUS,
+    JsonForm,
     json_schema,
 )
+from scenarios.recording.timeline import Timeline, VirtualTimeline
 
 #: A chunk is closed at most this long after its first message, in log time and in wall time.
 FLUSH_INTERVAL_NS = 100_000_000
@@ -43,10 +45,7 @@ class MessageSink(Protocol):
     """A consumer of the message stream of one run."""
 
     def write(self, key: str, message: Message, log_time_ns: int) -> None:
-        """Take one message seen on ``key`` at ``log_time_ns`` (receive time).
-
-        The message's own ``mono_ns`` is its publish time and ``seq`` its sequence number.
-        """
+        """Take one message seen on ``key`` at ``log_time_ns`` (receive time, on the writer's clock)."""
         ...
 
     def close(self) -> None:
@@ -95,7 +94,12 @@ class McapSink:
     mode : str
         ``"offline"`` or ``"realtime"``, stored in the ``run`` metadata record.
     pair : str
-        The pair id, stored in the ``run`` metadata record.
+        The pair id, stored in the ``run`` metadata record; with one, a channel is declared for every
+        stream of the pair (:func:`common.messages.pair_streams`) before the first message, so that every
+        recording of the pair has the same channels whatever its run publishes.
+    timeline : Timeline, optional
+        How receive times and messages become Unix log and publish times (default: offline's, from
+        now); its convention goes into the ``run`` metadata record.
     flush_interval_ns : int
         The longest time a message may stay in an open chunk.
     chunk_size_bytes : int
@@ -113,10 +117,12 @@ class McapSink:
         scenario: Scenario,
         mode: str,
         pair: str = "",
+        timeline: Timeline | None = None,
         flush_interval_ns: int = FLUSH_INTERVAL_NS,
         chunk_size_bytes: int = CHUNK_SIZE_BYTES,
     ) -> None:
         self.path = Path(path)
+        self.timeline = timeline if timeline is not None else VirtualTimeline()
         self._lock = threading.Lock()
         self._stream: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 (held until close())
         self._file = McapFile(self._stream, f"sensorless-teleop {versions()['sensorless-teleop']}",
@@ -129,14 +135,13 @@ class McapSink:
             "mode": mode,
             "pair": pair,
             "started_wall_ns": str(time.time_ns()),
-            "log_time": "receive time in ns (offline: virtual time from 0; realtime: the recorder's "
-                        "CLOCK_MONOTONIC)",
-            "publish_time": "the sender's mono_ns",
+            **self.timeline.describe(),
             "sequence": "the message's seq modulo 2**32; the exact seq is in the message",
+            "non_finite": "a float field that is not finite is left out and named in the message's "
+                          "non_finite object, with \"nan\", \"inf\" or \"-inf\"",
         })
         self._file.add_metadata(METADATA_VERSIONS, versions())
-        self._file.flush()
-        self._encode = msgspec.json.Encoder().encode
+        self._encode = JsonForm().encode
         self._schemas: dict[type[Message], int] = {}
         self._channels: dict[str, tuple[type[Message], int]] = {}
         self._typed_channels: dict[tuple[str, type[Message]], int] = {}
@@ -145,19 +150,23 @@ class McapSink:
         self._wall_interval_ns = max(flush_interval_ns - FLUSH_POLL_NS, 0)
         # When (CLOCK_MONOTONIC) the open chunk's oldest message was received: the wall-clock rule's origin.
         self._chunk_received_ns = 0
+        if pair:
+            for name, kind in pair_streams().items():
+                self._channel(key(pair, name), kind)
+        self._file.flush()
 
-    def _channel(self, key: str, kind: type[Message]) -> int:
+    def _channel(self, topic: str, kind: type[Message]) -> int:
         """Register the channel of a key (and its type's schema) on first use."""
-        channel_id = self._typed_channels.get((key, kind))
+        channel_id = self._typed_channels.get((topic, kind))
         if channel_id is None:
             schema_id = self._schemas.get(kind)
             if schema_id is None:
                 data = msgspec.json.encode(json_schema(kind))
                 schema_id = self._schemas[kind] = self._file.register_schema(
                     kind.__name__, SCHEMA_ENCODING, data)
-            channel_id = self._file.register_channel(key, MESSAGE_ENCODING, schema_id)
-            self._typed_channels[(key, kind)] = channel_id
-        self._channels[key] = (kind, channel_id)
+            channel_id = self._file.register_channel(topic, MESSAGE_ENCODING, schema_id)
+            self._typed_channels[(topic, kind)] = channel_id
+        self._channels[topic] = (kind, channel_id)
         return channel_id
 
     def write(self, key: str, message: Message, log_time_ns: int) -> None:
@@ -168,9 +177,9 @@ class McapSink:
         key : str
             The key it was seen on: its channel's topic.
         message : Message
-            The message; its ``mono_ns`` is the publish time and its ``seq`` the sequence number.
+            The message; its ``seq`` is the sequence number, the timeline gives its publish time.
         log_time_ns : int
-            When it was received.
+            When it was received, as the timeline takes it.
 
         Raises
         ------
@@ -201,16 +210,18 @@ class McapSink:
             if self._stream is None:
                 raise ValueError(f"{self.path}: the recording is closed")
             file, channels, encode = self._file, self._channels, self._encode
+            log_time, publish_time = self.timeline.log_time_ns, self.timeline.publish_time_ns
             now = time.monotonic_ns()
             if file.chunk_open and now - self._chunk_received_ns >= self._wall_interval_ns:
                 file.flush()
             rows = []
-            for key, message, log_time_ns in messages:
-                entry = channels.get(key)
+            for topic, message, log_time_ns in messages:
+                entry = channels.get(topic)
                 kind = type(message)
-                channel_id = entry[1] if entry is not None and entry[0] is kind else self._channel(key, kind)
-                rows.append((channel_id, message.seq % SEQUENCE_MODULUS, log_time_ns, message.mono_ns,
-                             encode(message)))
+                channel_id = (entry[1] if entry is not None and entry[0] is kind
+                              else self._channel(topic, kind))
+                rows.append((channel_id, message.seq % SEQUENCE_MODULUS, log_time(log_time_ns),
+                             publish_time(topic, message), encode(message)))
             was_open, chunks = file.chunk_open, file.chunk_count
             file.add_messages(rows)
             received = now if received_ns is None else min(received_ns, now)
