@@ -920,3 +920,16 @@ def test_rejections_on_the_clock_and_emergency_stop_keys_are_shown_in_status(nam
     else:
         session.deliver(key(PAIR, name), b"\x00garbage")
     assert _status_of("slave", session, live).rejected[MALFORMED] == before + 1
+
+
+def test_a_version_1_message_is_refused_as_wrong_version_and_counted_in_status() -> None:
+    # A master state as version 1 of the wire format had it: an integer epoch and nanosecond stamps.
+    v1 = {"schema_version": 1, "epoch": 8529002146091272936, "seq": 5, "mono_ns": 10**12,
+          "wall_ns": 1_700_000_000 * 10**9, "position_m": 0.1, "velocity_m_per_s": 0.0,
+          "operator_force_N": 0.0, "feedback_force_N": 0.0, "reference_m": 0.25, "tick": 5}
+    assert WireDecoder(MasterState).decode(msgspec.msgpack.encode(v1)) == WRONG_VERSION
+    live, session = new_station("slave")
+    before = _status_of("slave", session, live).rejected.wrong_version
+    session.deliver(key(PAIR, MASTER_STATE), msgspec.msgpack.encode(v1))
+    assert _status_of("slave", session, live).rejected.wrong_version == before + 1
+    assert live.master.latest is None
