@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  slave host:   teleop-slave  --config SCENARIO --pair {args.pair} -c {on_host('slave')}")
     print(f"  master host:  teleop-master --config SCENARIO --pair {args.pair} -c {on_host('master')}")
     print(f"  e-stop:       teleop-estop engage --pair {args.pair} -c {on_host('estop')}")
-    print(f"  recorder:     python -m scenarios.recording.recorder --pair {args.pair} --config SCENARIO "
+    print(f"  recorder:     teleop-record --pair {args.pair} --config SCENARIO "
           f"--out FILE.mcap -c {on_host('recorder')}")
     if not topology.master_endpoint:
         print("  (the master does not listen: the e-stop and the recorder reach the slave only)")
