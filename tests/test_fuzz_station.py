@@ -43,6 +43,7 @@ from common.messages import (
     EMERGENCY_STOP,
     MASTER_STATE,
     MASTER_STATUS,
+    MAX_SAFE_INTEGER,
     SLAVE_FEEDBACK,
     SLAVE_STATUS,
     ClockPing,
@@ -52,6 +53,7 @@ from common.messages import (
     Message,
     SlaveFeedback,
     Status,
+    Time,
     clock_key,
     key,
 )
@@ -171,16 +173,16 @@ def _tame(name: str, kind: type[Message], payload: bytes, fuzz: Fuzz, live: dict
         choice = fuzz.rng.randrange(4)
         if choice == 0:  # a replay: at or behind where the live stream already was
             message = msgspec.structs.replace(message, epoch=genuine.epoch,
-                                              seq=genuine.seq - fuzz.rng.randint(0, 10**6))
+                                              seq=max(0, genuine.seq - fuzz.rng.randint(0, 10**6)))
         elif choice == 1:  # another run's epoch, stamped far from now (refused even after a stall)
-            epoch = fuzz.rng.getrandbits(63)
-            message = msgspec.structs.replace(message, epoch=epoch if epoch != genuine.epoch else epoch + 1,
-                                              mono_ns=time.monotonic_ns() + far_ns)
+            epoch = f"{fuzz.rng.getrandbits(63):x}"
+            message = msgspec.structs.replace(message, epoch=epoch if epoch != genuine.epoch else "f" * 16,
+                                              mono=Time.from_ns(time.monotonic_ns() + far_ns))
         else:  # a huge sequence jump in the live epoch, stamped far from now or now
-            message = msgspec.structs.replace(message, epoch=genuine.epoch,
-                                              seq=genuine.seq + fuzz.rng.randint(10**6, 2**62),
-                                              mono_ns=time.monotonic_ns() + far_ns if choice == 2
-                                              else STAMP_AT_SEND)
+            message = msgspec.structs.replace(
+                message, epoch=genuine.epoch,
+                seq=genuine.seq + fuzz.rng.randint(10**6, MAX_SAFE_INTEGER - genuine.seq),
+                mono=Time.from_ns(time.monotonic_ns() + far_ns if choice == 2 else STAMP_AT_SEND))
     return msgspec.msgpack.encode(message)
 
 
@@ -191,7 +193,7 @@ def _stamped(name: str, payload: bytes) -> bytes:
     message = decoder(TARGETS[name]).decode(payload)
     if isinstance(message, str) or message.mono_ns != STAMP_AT_SEND:
         return payload
-    return msgspec.msgpack.encode(msgspec.structs.replace(message, mono_ns=time.monotonic_ns()))
+    return msgspec.msgpack.encode(msgspec.structs.replace(message, mono=Time.from_ns(time.monotonic_ns())))
 
 
 def hostile_payloads(live: dict[str, Message]) -> list[tuple[str, bytes]]:

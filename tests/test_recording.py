@@ -65,7 +65,7 @@ from scenarios.recording.recorder import TOO_MANY_KEYS, UNKNOWN_KEY, Recorder
 from scenarios.recording.salvage import salvage
 from scenarios.recording.schemas import MESSAGE_TYPES, SEQUENCE_MODULUS, json_schema
 from scenarios.recording.sink import McapSink
-from scenarios.recording.timeline import ReceiptTimeline, VirtualTimeline
+from scenarios.recording.timeline import WALL_MINUS_MONOTONIC, ReceiptTimeline, VirtualTimeline
 from scenarios.report.summary import summarize
 from tests.conftest import PAPER, SCENARIOS, paper
 from tests.stations import Processes, station_args
@@ -545,7 +545,7 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
                                 ("stopped", stopped_port, stopped_file)):
             recorders[name] = processes.start(
                 name, "scenarios.recording.recorder", "--pair", pair, "--out", str(out),
-                "--config", str(PAPER), "--mode", "realtime", "-l", f"tcp/127.0.0.1:{port}")
+                "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{port}")
         for proc in recorders.values():
             _wait_ready(proc)
         zenoh_file = ("-c", str(blocking))
@@ -586,7 +586,10 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
     assert all(sequence == seq for _, _, sequence, seq in states)
     # Chunks close every 100 ms; the slack is for a recorder that a loaded 2-vCPU machine did not schedule
     # just before the kill (without the flush rule, the whole run would be lost: 1 MiB is never reached).
-    lost_ms = (kill_ns - states[-1][1]) / 1e6
+    # The log times are Unix time, the recorder's CLOCK_MONOTONIC at receipt plus the difference it
+    # measured at its start (in the run metadata); kill_ns is on CLOCK_MONOTONIC.
+    wall_minus_mono_ns = int(partial.metadata["run"][WALL_MINUS_MONOTONIC])
+    lost_ms = (kill_ns - (states[-1][1] - wall_minus_mono_ns)) / 1e6
     assert 0 <= lost_ms <= 200, f"the killed recorder lost the last {lost_ms:.0f} ms (at most 100 ms + slack)"
 
     complete = read_recording(stopped_file)

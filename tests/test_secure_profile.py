@@ -92,7 +92,8 @@ def _observe(pair: str, config_file: str) -> None:
         with lock:
             seen["counts"][name] = seen["counts"].get(name, 0) + 1
             if isinstance(message, Status):
-                seen["status"][message.station] = {"state": message.state, "rejected": message.rejected,
+                seen["status"][message.station] = {"state": message.state,
+                                                   "rejected": dict(message.rejected.items()),
                                                    "transitions": message.transitions, "ticks": message.ticks}
             elif isinstance(message, MasterState):
                 seen["master"] = {"epoch": message.epoch, "seq": message.seq}

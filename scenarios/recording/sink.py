@@ -63,7 +63,7 @@ def versions() -> dict[str, str]:
     """
     found = {"python": platform.python_version()}
     for name, distribution in (("numpy", "numpy"), ("zenoh", "eclipse-zenoh"), ("msgspec", "msgspec"),
-                               ("mcap", "mcap"), ("zstandard", "zstandard"),
+                               ("mcap", "mcap"), ("zstandard", "zstandard"), ("foxglove-sdk", "foxglove-sdk"),
                                ("sensorless-teleop", "sensorless-teleop")):
         try:
             found[name] = package_metadata.version(distribution)
