@@ -135,7 +135,7 @@ def main() -> None:
         per_10k = 1e4 * status.deadline_misses / max(status.ticks, 1)
         print(f"  {station:7} {status.ticks} ticks, {status.deadline_misses} deadline misses "
               f"({per_10k:.1f} per 10k), lateness p99 {status.lateness_p99_us:.0f} us (last second), "
-              f"{sum(status.rejected.values())} rejected")
+              f"{sum(count for _, count in status.rejected.items())} rejected")
 
     print("\nlink (control streams, the emulator's decisions)")
     for direction, figures in summary["link"].items():

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common.messages import SLAVE_FEEDBACK, SLAVE_STATUS
+from common.messages import SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
 from runtime.transport import StreamClass, declare_publisher
 from runtime.transport import free_loopback_port as free_port
 from tests.stations import Processes, collector, station_args
@@ -35,11 +35,12 @@ FINAL = re.compile(
 
 PONG = """
 import sys, time, zenoh
+from common.messages import MasterState
 from runtime.transport import StreamClass, declare_publisher
 c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]')
 with zenoh.open(c) as s:
-    pub = declare_publisher(s, "bench/pong", StreamClass.CONTROL)
+    pub = declare_publisher(s, "bench/pong", StreamClass.CONTROL, MasterState)
     s.declare_subscriber("bench/ping", zenoh.handlers.Callback(lambda smp: pub.put(smp.payload.to_bytes()),
                                                                indirect=False))
     print("ready", flush=True)
@@ -66,7 +67,8 @@ def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
                     rtts.append(time.monotonic_ns() - sent.pop(payload))
 
             session.declare_subscriber("bench/pong", zenoh.handlers.Callback(on_pong, indirect=False))
-            publisher = declare_publisher(session, "bench/ping", StreamClass.CONTROL)
+            # Declared as a station's control stream is, encoding included.
+            publisher = declare_publisher(session, "bench/ping", StreamClass.CONTROL, MasterState)
             time.sleep(1.0)
             for i in range(count):
                 payload = i.to_bytes(8, "big") * 8  # 64 bytes, like a control message
