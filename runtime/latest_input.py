@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from common.config import Scenario
-from common.messages import Message
+from common.messages import Message, Rejections
 from common.wire import DUPLICATE, FOREIGN_EPOCH, FROM_FUTURE, OUT_OF_ORDER, REJECTIONS, SEQ_JUMP, STALE
 from runtime.clock_sync import ClockSync
 from runtime.ticker import quantiles
@@ -189,7 +189,7 @@ class InputFigures:
     """What a station's Status says of its inputs since the last one."""
 
     accepted: int
-    rejected: dict[str, int]
+    rejected: Rejections
     latency_p50_ms: float
     latency_p99_ms: float
 
@@ -220,4 +220,4 @@ def input_figures(
             rejected[reason] += count
         latencies.extend(stream.take_latencies())
     p50, p99, _ = quantiles(latencies) if latencies else (math.nan, math.nan, math.nan)
-    return InputFigures(accepted, rejected, p50 / 1e6, p99 / 1e6)
+    return InputFigures(accepted, Rejections(**rejected), p50 / 1e6, p99 / 1e6)

@@ -18,6 +18,7 @@ from scenarios.compare import add_compare_parser
 from scenarios.faults.command import add_faults_parser
 from scenarios.prog import PROG
 from scenarios.recording.commands import add_recording_parsers
+from scenarios.recording.layout import add_layout_parser
 from scenarios.run import add_run_parser
 from scenarios.stability.certify import add_certify_parser
 from scenarios.sweep import add_sweep_parser
@@ -43,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_parser(verbs)
     add_compare_parser(verbs)
     add_faults_parser(verbs)
+    add_layout_parser(verbs)
     return parser
 
 

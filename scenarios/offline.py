@@ -35,11 +35,14 @@ from common.messages import (
     LINK_SLAVE_TO_MASTER,
     MASTER_STATE,
     MASTER_STATUS,
+    NO_EPOCH,
     SLAVE_FEEDBACK,
     SLAVE_STATUS,
     SLAVE_TRUTH,
     Message,
     Status,
+    Time,
+    envelope,
     key,
 )
 from common.safety import RUNNING, SafetyState
@@ -54,6 +57,8 @@ from slave_station.protocol import SlaveProtocol
 
 #: How often (in ticks) the progress callback is called.
 PROGRESS_EVERY_TICKS = 1000
+#: The clock offset and round trip of two stations on one virtual clock.
+_ZERO = Time(0, 0)
 
 
 @dataclass(frozen=True)
@@ -65,16 +70,16 @@ class OfflineRun:
 
 
 class _VirtualStamp:
-    """Stamps the messages of tick k with the virtual time t_k, epoch 0, and each stream's next number."""
+    """Stamps the messages of tick k with the virtual time t_k, no epoch, and each stream's next number."""
 
     def __init__(self) -> None:
         self.now_ns = 0
         self._seq: dict[str, int] = {}
 
-    def __call__(self, stream: str) -> dict[str, int]:
+    def __call__(self, stream: str) -> dict[str, Any]:
         seq = self._seq.get(stream, 0)
         self._seq[stream] = seq + 1
-        return {"seq": seq, "mono_ns": self.now_ns, "wall_ns": self.now_ns}
+        return envelope(seq, self.now_ns, self.now_ns)
 
 
 class _Station:
@@ -104,7 +109,8 @@ class _Station:
                       lateness_p99_us=0.0, lateness_max_us=0.0, lateness_histogram=[],
                       accepted=inputs.accepted, rejected=inputs.rejected,
                       latency_p50_ms=inputs.latency_p50_ms, latency_p99_ms=inputs.latency_p99_ms,
-                      clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=list(self.transitions))
+                      clock_offset=_ZERO, round_trip=_ZERO, peer_epoch=NO_EPOCH,
+                      transitions=list(self.transitions))
 
 
 def run_offline(

@@ -55,7 +55,7 @@ class Stretch:
     """A stretch of one station's process (``epoch``) out of running: [start_ns, end_ns), end None if open."""
 
     station: str
-    epoch: int
+    epoch: str
     state: str
     why: str
     start_ns: int
@@ -114,8 +114,8 @@ def stretches(messages: Messages) -> list[Stretch]:
     """
     found: list[Stretch] = []
     for station, statuses in messages.statuses.items():
-        by_epoch: dict[int, dict[str, tuple[int, str, str, str]]] = defaultdict(dict)
-        last_status_ns: dict[int, int] = {}
+        by_epoch: dict[str, dict[str, tuple[int, str, str, str]]] = defaultdict(dict)
+        last_status_ns: dict[str, int] = {}
         for status in statuses:
             last_status_ns[status.epoch] = status.mono_ns
             for entry in status.transitions:

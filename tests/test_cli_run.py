@@ -129,7 +129,7 @@ def test_the_first_line_says_which_mode_runs_and_why(tmp_path, capsys, monkeypat
 
     # run's default is real time (sweep's and the quick start's is offline): the first line says so before
     # anything starts. The real-time run itself is not what this is about.
-    monkeypatch.setattr(scenarios.run, "_command_run_realtime", lambda args, scenario, out: 0)
+    monkeypatch.setattr(scenarios.run, "_command_run_realtime", lambda args, scenario, out, pair: 0)
     assert main(["run", str(PAPER), "--out", str(tmp_path), "--no-report"]) == 0
     assert capsys.readouterr().out.splitlines()[0] == (
         "paper_example: realtime run (run's default; --mode offline runs the deterministic simulation in one "

@@ -21,7 +21,16 @@ import msgspec
 import numpy as np
 import pytest
 
-from common.messages import MasterState, SlaveFeedback, SlaveTruth, Status
+from common.messages import (
+    NO_EPOCH,
+    MasterState,
+    Rejections,
+    SlaveFeedback,
+    SlaveTruth,
+    Status,
+    Time,
+    envelope,
+)
 from tests.conftest import paper
 from tests.realtime_judging import (
     SLACK_NS,
@@ -56,11 +65,12 @@ class Faults:
 
 
 def _status(station: str, at_ns: int, transitions: list[str], latency_p99_ms: float = 0.4) -> Status:
-    return Status(epoch=1 if station == "master" else 2, seq=at_ns // (100 * MS), mono_ns=at_ns, wall_ns=0,
+    return Status(**envelope(at_ns // (100 * MS), at_ns, 0, "1" if station == "master" else "2"),
                   station=station, state="running", sched_fifo=True, ticks=0, deadline_misses=0,
                   lateness_p50_us=0.0, lateness_p99_us=0.0, lateness_max_us=50.0, lateness_histogram=[],
-                  accepted=0, rejected={}, latency_p50_ms=0.2, latency_p99_ms=latency_p99_ms,
-                  clock_offset_ns=0, round_trip_ns=0, peer_epoch=0, transitions=transitions)
+                  accepted=0, rejected=Rejections(), latency_p50_ms=0.2, latency_p99_ms=latency_p99_ms,
+                  clock_offset=Time(0, 0), round_trip=Time(0, 0), peer_epoch=NO_EPOCH,
+                  transitions=transitions)
 
 
 def made_up_run(faults: Faults = Faults()) -> Messages:
@@ -84,13 +94,14 @@ def made_up_run(faults: Faults = Faults()) -> Messages:
             hold_x = None
         silent = T0 + SILENT_FROM_MS * MS <= t < T0 + SILENT_UNTIL_MS * MS
         used = last_in if silent else t - MS
-        feedback.append(SlaveFeedback(seq=k, mono_ns=t + MS // 2, wall_ns=0, held_estimate_N=held[k],
+        feedback.append(SlaveFeedback(**envelope(k, t + MS // 2, 0), held_estimate_N=held[k],
                                       display_force_N=held[k], phase=1, cycle=k // 10, slave_position_m=x,
-                                      master_seq=(used - T0) // MS, master_mono_ns=used,
+                                      master_seq=(used - T0) // MS, master_mono=Time.from_ns(used),
                                       valid=not safe or faults.valid_while_safe))
-        truth.append(SlaveTruth(seq=k, mono_ns=t + MS // 2, wall_ns=0, environment_force_N=held[k],
+        truth.append(SlaveTruth(**envelope(k, t + MS // 2, 0), environment_force_N=held[k],
                                 slave_position_m=x, slave_velocity_m_per_s=0.0 if safe else 0.05,
-                                instantaneous_estimate_N=held[k], held_estimate_N=held[k], phase=1))
+                                instantaneous_estimate_N=held[k], held_estimate_N=held[k],
+                                estimate_error_N=0.0, tracking_error_m=0.0, phase=1))
         fading = master_trip <= t < master_back
         if fading:
             fade_from = applied if fade_from is None else fade_from
@@ -99,7 +110,7 @@ def made_up_run(faults: Faults = Faults()) -> Messages:
             applied = fade_from * left
         else:
             fade_from, applied = None, held[max(k - 1, 0)]
-        states.append(MasterState(seq=k, mono_ns=t, wall_ns=0, position_m=0.1 * k / TICKS,
+        states.append(MasterState(**envelope(k, t, 0), position_m=0.1 * k / TICKS,
                                   velocity_m_per_s=0.05, operator_force_N=1.0, feedback_force_N=applied,
                                   reference_m=0.25, tick=k))
     slave_changes = [f"{T0 - 5 * MS} waiting -> running: master state received",
@@ -218,18 +229,20 @@ def test_the_cpu_of_this_process_and_its_descendants_is_not_other_load() -> None
     # A machine is "idle" when processes other than the test's used little of it; the test's own
     # processes (the runner, and the stations it starts) must count as its own, reaped or alive,
     # children or grandchildren, or an idle machine would pass for a busy one.
+    # /proc counts a live process's CPU in whole clock ticks, its user and system times truncated apart.
+    truncated_s = 4 / os.sysconf("SC_CLK_TCK")
     start = _descendants_cpu_s()
     reaped = float(subprocess.run([sys.executable, "-c", _SPIN], capture_output=True, text=True,
                                   check=True).stdout)
     parent = subprocess.Popen([sys.executable, "-c", _PARENT, _SPIN_THEN_STAY], start_new_session=True)
     try:
         deadline = time.monotonic() + 30
-        while _descendants_cpu_s() - start < reaped + 0.3 and time.monotonic() < deadline:
+        while _descendants_cpu_s() - start < reaped + 0.3 - truncated_s and time.monotonic() < deadline:
             time.sleep(0.05)
         grown = _descendants_cpu_s() - start
         assert parent.poll() is None  # the grandchild, still spinning or sleeping, is alive
     finally:
         os.killpg(parent.pid, signal.SIGKILL)
         parent.wait()
-    assert grown >= reaped + 0.3, (grown, reaped)
+    assert grown >= reaped + 0.3 - truncated_s, (grown, reaped)
     assert grown < reaped + 0.3 + 1.0  # interpreter start-ups, not more

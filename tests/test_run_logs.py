@@ -10,7 +10,7 @@ from tests.conftest import PAPER
 
 
 def test_every_process_log_is_named_without_spaces(tmp_path: Path) -> None:
-    run = RunProcesses(PAPER, [], load_scenario(PAPER), tmp_path)
+    run = RunProcesses(PAPER, [], load_scenario(PAPER), tmp_path, "paper_example")
     # Stand-ins that exit at once, under the runner's own names of its processes (``python -c pass``).
     for name in ("recorder", "link emulator", "slave", "master", "cpu hog"):
         run.spawn(name, "", ["pass"], wait_ready=False)
