@@ -254,6 +254,15 @@ class ModalFlow:
                 columns.append(g[:, :1])
         return tuple(tuple(float(x) for x in row) for row in np.hstack(columns))
 
+    @property
+    def compact(self) -> tuple[tuple[tuple[float, ...], ...], ...]:
+        """Each mode's whole-tick map folded onto the features, as :meth:`step` multiplies by it.
+
+        Row i of mode q gives state i at the tick's end as the sum, left to right, of its entries times
+        ``(*state, *features)``.
+        """
+        return tuple(self._compact)
+
     def coefficients(self, features: Sequence[float]) -> np.ndarray:
         """Monomial coefficients in normalised time of one piece's input features.
 

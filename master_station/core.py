@@ -82,6 +82,11 @@ class MasterCore:
         x, v, z = self._state
         return x, v, z
 
+    @state.setter
+    def state(self, value: Sequence[float]) -> None:
+        """Put the core in a given state at its current tick (a batch engine hands it one run's tick)."""
+        self._state = tuple(value)
+
     @property
     def reference_m(self) -> float:
         """x_ref at the current tick boundary."""

@@ -76,6 +76,8 @@ class IdealDrive:
         self, scenario: Scenario, laws: Mapping[int, ForceLaw], levels: int = DEFAULT_LEVELS
     ) -> None:
         self._tick_s = scenario.tick_s
+        #: The force law of each mode, as given.
+        self.laws = dict(laws)
         self._force = environment_time_signal(scenario.environment)
         self.walls = tuple(WallModel.from_config(w) for w in environment_walls(scenario.environment))
         mass = scenario.plant.slave_mass_kg

@@ -166,10 +166,74 @@ class Trace:
         return int(self.time_s.size)
 
 
-_MASTER_FIELDS = ("position_m", "velocity_m_per_s", "operator_force_N", "feedback_force_N", "reference_m")
+#: The MasterState fields a trace takes, and the SlaveTruth ones.
+MASTER_FIELDS = ("position_m", "velocity_m_per_s", "operator_force_N", "feedback_force_N", "reference_m")
 _INTERPOLATED = ("slave_position_m", "slave_velocity_m_per_s", "environment_force_N",
                  "instantaneous_estimate_N")
 _HELD = ("held_estimate_N", "phase")
+TRUTH_FIELDS = (*_INTERPOLATED, *_HELD)
+
+
+def assemble_trace(
+    master_ns: np.ndarray,
+    master_tick: np.ndarray,
+    master: dict[str, np.ndarray],
+    truth_ns: np.ndarray,
+    truth: dict[str, np.ndarray],
+    *,
+    links: dict[str, LinkRecord],
+    master_epochs: int = 1,
+    stations: dict[str, StationRecord] | None = None,
+) -> Trace:
+    """Join the master's samples and the slave's truth on the master's instants.
+
+    Parameters
+    ----------
+    master_ns, master_tick : ndarray
+        The master's sample instants (increasing, inside the truth's span) and their ticks.
+    master : dict of str to ndarray
+        The :data:`MASTER_FIELDS` at those instants.
+    truth_ns : ndarray
+        The slave's sample instants, increasing.
+    truth : dict of str to ndarray
+        The :data:`TRUTH_FIELDS` at those instants.
+    links : dict of str to LinkRecord
+        What each direction of the link did.
+    master_epochs : int
+        How many runs of the master the samples came from.
+    stations : dict of str to StationRecord, optional
+        Each station's state changes and rejected inputs.
+
+    Returns
+    -------
+    Trace
+        The trace; the slave's signals interpolated (or held) at the master's instants.
+    """
+    before, after, weight = _bracket(truth_ns, master_ns)
+
+    def interpolated(name: str) -> np.ndarray:
+        values = truth[name]
+        return values[before] + weight * (values[after] - values[before])
+
+    return Trace(
+        tick=master_tick,
+        time_s=(master_ns - (master_ns[0] if master_ns.size else 0)).astype(float) / 1e9,
+        master_position_m=master["position_m"],
+        master_velocity_m_per_s=master["velocity_m_per_s"],
+        operator_force_N=master["operator_force_N"],
+        displayed_force_N=master["feedback_force_N"],
+        reference_m=master["reference_m"],
+        slave_position_m=interpolated("slave_position_m"),
+        slave_velocity_m_per_s=interpolated("slave_velocity_m_per_s"),
+        environment_force_N=interpolated("environment_force_N"),
+        held_estimate_N=truth["held_estimate_N"][before],
+        estimate_error_N=(truth["held_estimate_N"] - truth["environment_force_N"])[before],
+        instantaneous_estimate_N=interpolated("instantaneous_estimate_N"),
+        phase=truth["phase"][before],
+        links=links,
+        master_epochs=master_epochs,
+        stations=stations or {},
+    )
 
 
 @dataclass
@@ -231,20 +295,9 @@ class TraceBuilder:
         master = [chosen[k] for k in sorted(chosen)]
         master = [m for m in master if truth and truth_ns[0] <= m.mono_ns <= truth_ns[-1]]
         master_ns = np.array([m.mono_ns for m in master], dtype=np.int64)
-        before, after, weight = _bracket(truth_ns, master_ns)
 
         def column(rows: list, name: str) -> np.ndarray:
             return np.array([getattr(r, name) for r in rows], dtype=float)
-
-        def held(name: str) -> np.ndarray:
-            return column(truth, name)[before]
-
-        def own_estimate_error() -> np.ndarray:
-            return (column(truth, "held_estimate_N") - column(truth, "environment_force_N"))[before]
-
-        def interpolated(name: str) -> np.ndarray:
-            values = column(truth, name)
-            return values[before] + weight * (values[after] - values[before])
 
         end_ns = master[-1].mono_ns if master else 0
         links = {}
@@ -260,26 +313,11 @@ class TraceBuilder:
                 dropped=len(decisions) - len(kept),
                 in_flight=len(kept) - len(delivered),
             )
-        m = {name: column(master, name) for name in _MASTER_FIELDS}
-        s = {name: interpolated(name) for name in _INTERPOLATED}
-        s.update({name: held(name) for name in _HELD})
-        return Trace(
-            tick=np.array([m.tick for m in master], dtype=np.int64),
-            time_s=(master_ns - (master_ns[0] if master else 0)).astype(float) / 1e9,
-            master_position_m=m["position_m"],
-            master_velocity_m_per_s=m["velocity_m_per_s"],
-            operator_force_N=m["operator_force_N"],
-            displayed_force_N=m["feedback_force_N"],
-            reference_m=m["reference_m"],
-            slave_position_m=s["slave_position_m"],
-            slave_velocity_m_per_s=s["slave_velocity_m_per_s"],
-            environment_force_N=s["environment_force_N"],
-            held_estimate_N=s["held_estimate_N"],
-            estimate_error_N=own_estimate_error(),
-            instantaneous_estimate_N=s["instantaneous_estimate_N"],
-            phase=s["phase"],
-            links=links,
-            master_epochs=max(1, sum(len(run) >= MIN_RUN_STATES for run in runs)),
+        return assemble_trace(
+            master_ns, np.array([m.tick for m in master], dtype=np.int64),
+            {name: column(master, name) for name in MASTER_FIELDS},
+            truth_ns, {name: column(truth, name) for name in TRUTH_FIELDS},
+            links=links, master_epochs=max(1, sum(len(run) >= MIN_RUN_STATES for run in runs)),
             stations=self._stations(int(master_ns[0]) if master else 0),
         )
 
