@@ -1,0 +1,385 @@
+"""The batch engine's compiled loops: the link's decisions, the stations' input judgement, and the tick.
+
+Compiled with numba (``cache=True``: the machine code is kept beside this file and loaded in a fraction
+of a second by later processes; ``nogil=True``: batches on several threads run on several cores). Each
+loop is the arithmetic of the code it stands for, in the same order, so that its results are those of
+the single-run engine to the last bit where they can be (a left-to-right sum is a left-to-right sum in
+IEEE arithmetic whatever the language; numba contracts nothing into fused multiply-adds unless told
+to):
+
+- :func:`link_copies` decides each message's copies as :class:`scenarios.link.impairment.ImpairedLink`
+  does, from the same uniforms;
+- :func:`judge_stream` judges the delivered copies as :class:`runtime.latest_input.LatestInput` does;
+- :func:`run_ticks` runs the tick protocols (:mod:`master_station.protocol`,
+  :mod:`slave_station.protocol`) and both cores' exact flows for every run of a batch.
+
+Only what these loops are given is batched; the engine (:mod:`scenarios.batch.engine`) hands the ticks
+that need an event located (a mode that changes inside the tick, an input breakpoint) back to the
+run's own scalar flow.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+#: Safety states as the loops keep them (:mod:`common.safety`): the stations start running offline.
+RUNNING, FADING, SAFE = 1, 2, 3
+#: Link reasons, in :data:`scenarios.batch.schedule.REASONS` order.
+REASON_NONE, REASON_LOSS, REASON_GE, REASON_OUTAGE, REASON_REORDERED = 0, 1, 2, 3, 4
+#: Judgements of a delivered copy, in :data:`scenarios.batch.schedule.JUDGEMENTS` order.
+ACCEPTED, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE, SEQ_JUMP = 0, 1, 2, 3, 4, 5
+#: The slave's safe hold (:data:`slave_station.core.SAFE_HOLD`).
+SAFE_HOLD = 0
+#: What :func:`run_ticks` returns when it ran every tick it was asked to.
+DONE = -1
+
+_JIT = {"cache": True, "nogil": True}
+
+
+@numba.njit(**_JIT)
+def link_copies(phase, sent_ns, plain, outage, delay_ns, jitter_ns, keep_order, loss, ge_on, ge_p,
+                ge_r, ge_loss_good, ge_loss_bad, duplicate, reorder, reorder_gap, uniforms, offsets,
+                copy_base, draw_loss, draw_move, draw_ge_loss, draw_reorder):
+    """The copies of messages 0 ... M-1 in decision order: message, duplicate, dropped, reason, due time.
+
+    The per-message logic of ``ImpairedLink.send``: ``phase[n]`` indexes the per-phase parameters,
+    ``uniforms[n]`` are message n's draws and ``offsets[n, copy]`` its copies' unit jitter.
+    """
+    m = sent_ns.size
+    message = np.empty(2 * m, np.int64)
+    is_copy = np.zeros(2 * m, np.bool_)
+    dropped = np.zeros(2 * m, np.bool_)
+    reason = np.zeros(2 * m, np.int8)
+    due = np.full(2 * m, -1, np.int64)
+    count = 0
+    bad = False
+    since_reorder = 0
+    last_due = np.int64(-(1 << 63))
+    for n in range(m):
+        p = phase[n]
+        sent = sent_ns[n]
+        if not ge_on[p]:
+            bad = False  # a phase without the model restarts the chain in the good state
+        copies = 1
+        if not plain[p] and not outage[p] and uniforms[n, 0] < duplicate[p]:
+            copies = 2
+        for c in range(copies):
+            message[count] = n
+            is_copy[count] = c == 1
+            if plain[p] or outage[p]:
+                lost = outage[p]
+                why = REASON_OUTAGE if lost else REASON_NONE
+                normal = not lost
+                at = sent + delay_ns[p]
+            else:
+                k = copy_base[c]
+                why = REASON_NONE
+                if ge_on[p]:
+                    if bad:
+                        ge_lost = uniforms[n, k + draw_ge_loss] < ge_loss_bad[p]
+                        bad = uniforms[n, k + draw_move] >= ge_r[p]
+                    else:
+                        ge_lost = uniforms[n, k + draw_ge_loss] < ge_loss_good[p]
+                        bad = uniforms[n, k + draw_move] < ge_p[p]
+                    if ge_lost:
+                        why = REASON_GE
+                if uniforms[n, k + draw_loss] < loss[p]:
+                    why = REASON_LOSS
+                lost = why != REASON_NONE
+                normal = False
+                at = sent
+                if not lost:
+                    if uniforms[n, k + draw_reorder] < reorder[p] and since_reorder >= reorder_gap[p] - 1:
+                        since_reorder = 0
+                        why = REASON_REORDERED
+                    else:
+                        normal = True
+                        at = sent + delay_ns[p]
+                        if jitter_ns[p] != 0.0:
+                            at = max(sent, at + np.int64(np.rint(jitter_ns[p] * offsets[n, c])))
+            if normal:
+                since_reorder += 1
+                if at > last_due:
+                    last_due = at
+                elif keep_order[p]:
+                    at = last_due
+            dropped[count] = lost
+            reason[count] = why
+            due[count] = -1 if lost else at
+            count += 1
+    return message[:count], is_copy[:count], dropped[:count], reason[:count], due[:count]
+
+
+@numba.njit(**_JIT)
+def judge_stream(order, boundary, message, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
+    """Judge the delivered copies in delivery order; the newest accepted message at every boundary.
+
+    ``order`` lists the delivered copies by due time, then decision order; ``boundary[c]`` is the tick
+    at which copy c is handed to the station (beyond the last tick: never). Returns, per tick, the
+    message held (-1: none) and how long ago it was accepted, and per copy its judgement (-1: not
+    delivered during the run) and its age when it was accepted.
+    """
+    ticks = now_ns.size
+    latest = np.full(ticks, -1, np.int64)
+    silent = np.full(ticks, -1, np.int64)
+    judged = np.full(message.size, -1, np.int8)
+    age_ns = np.zeros(message.size, np.int64)
+    held, arrived = np.int64(-1), np.int64(0)
+    at = 0
+    for k in range(ticks):
+        now = now_ns[k]
+        while at < order.size and boundary[order[at]] == k:
+            c = order[at]
+            at += 1
+            seq = message[c]
+            live = held >= 0 and now - arrived < silence_ns
+            age = now - sent_ns[seq]
+            if live and seq == held:
+                verdict = DUPLICATE
+            elif live and seq < held:
+                verdict = OUT_OF_ORDER
+            elif age > stale_ns:
+                verdict = STALE
+            elif age < -stale_ns:
+                verdict = FROM_FUTURE
+            elif live and seq - held > max_seq_jump:
+                verdict = SEQ_JUMP
+            else:
+                verdict = ACCEPTED
+                held, arrived = seq, now
+                age_ns[c] = age
+            judged[c] = verdict
+        if held >= 0:
+            latest[k] = held
+            silent[k] = now - arrived
+    return latest, silent, judged, age_ns
+
+
+@numba.njit(inline="always")
+def _saturation(force, limit):
+    """``common.plant.saturation_of`` (NaN: no limit)."""
+    if limit != limit:
+        return 0
+    if force > limit:
+        return 1
+    if force < -limit:
+        return 2
+    return 0
+
+
+@numba.njit(inline="always")
+def _row_dot(row, values):
+    """A law's linear output, its nonzero gains times the values, summed left to right."""
+    total = 0.0
+    first = True
+    for j in range(row.size):
+        if row[j] != 0.0:
+            term = row[j] * values[j]
+            total = term if first else total + term
+            first = False
+    return total
+
+
+@numba.njit(inline="always")
+def _map_dot(matrix, state, features, out):
+    """``ModalFlow.step``: each row times (*state, *features), summed left to right."""
+    n = state.size
+    for i in range(matrix.shape[0]):
+        acc = matrix[i, 0] * state[0]
+        for j in range(1, n):
+            acc = acc + matrix[i, j] * state[j]
+        for j in range(features.size):
+            acc = acc + matrix[i, n + j] * features[j]
+        out[i] = acc
+
+
+@numba.njit(inline="always")
+def _slave_mode(r, mode, x, inputs, walls, wall_count, force_state, force_input, force_limit, modes):
+    """``IdealDrive``'s mode function: the walls in contact and the actuator's saturation."""
+    contacts = 0
+    for i in range(wall_count[r]):
+        position, stiffness, damping, side = walls[r, i, 0], walls[r, i, 1], walls[r, i, 2], walls[r, i, 3]
+        penetration = side * (x[0] - position)
+        if penetration > 0.0 and stiffness * penetration + damping * side * x[1] > 0.0:
+            contacts |= 1 << i
+    limit = force_limit[r, mode]
+    saturation = 0
+    if limit == limit:
+        gains = force_state[r, mode]
+        total = gains[0] * x[0] + gains[1] * x[1]
+        for j in range(2, x.size):
+            total += gains[j] * x[j]
+        weights = force_input[r, mode]
+        inner = 0.0 + weights[0] * inputs[0]
+        for j in range(1, 4):
+            inner = inner + weights[j] * inputs[j]
+        saturation = _saturation(total + inner, limit)
+    return modes[r, mode, contacts, saturation]
+
+
+@numba.njit(**_JIT)
+def run_ticks(k_from, k_to, resume, n_last,
+              now_ns, dt, master_maps, operator, ref_group, ref_value, ref_features, ref_special,
+              slave_maps, modes, state_dependent, force_state, force_input, force_limit, walls, wall_count,
+              env_group, env_value, env_features, env_special, period, law_mode, update, display, held_row,
+              inst_row, safety_ns, bound,
+              fb_latest, fb_silent, ms_latest, ms_silent,
+              xm, xs, registers, xm_next, xs_next, fader, fade_start, m_state, s_state, hold_m, active,
+              end_tick, need_master, need_slave, applied, step_mode, sample,
+              tr_master, tr_slave, tr_display, tr_phase, tr_valid, tr_m_state):
+    """Run ticks ``k_from`` ... ``k_to - 1`` of every active run, as ``scenarios.offline.run_offline``.
+
+    Returns :data:`DONE`, or the tick at which some runs need their scalar flow (``need_master``,
+    ``need_slave``): the caller puts their end-of-tick states into ``xm_next`` and ``xs_next`` and calls
+    again from that tick with ``resume`` true, which finishes it.
+
+    Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
+    ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[r, :, k]`` = (x_M, v_M, F_H,
+    applied, x_ref) and ``tr_slave[r, :, k]`` = (x_S, v_S, F_E, F_bar, live estimate) at boundary k.
+    """
+    runs = xm.shape[0]
+    n = xs.shape[1]
+    features_m = np.empty(6)
+    features_s = np.empty(8)
+    inputs = np.empty(4)
+    end = np.empty(n)
+    end_m = np.empty(3)
+    before_after = np.empty(2 * n + registers.shape[1])
+    for k in range(k_from, k_to):
+        now = now_ns[k]
+        if not (resume and k == k_from):
+            flagged = False
+            for r in range(runs):
+                if not active[r]:
+                    continue
+                p = k % period[r]
+                # -- the slave publishes its feedback and truth (SlaveProtocol.publish) ---------------
+                reg = registers[r]
+                held = _row_dot(held_row[r], reg)
+                shown = _row_dot(display[r, p], reg)
+                x_s = xs[r]
+                wall_force = 0.0
+                for i in range(wall_count[r]):
+                    position, stiffness, damping, side = (walls[r, i, 0], walls[r, i, 1], walls[r, i, 2],
+                                                          walls[r, i, 3])
+                    penetration = side * (x_s[0] - position)
+                    if penetration > 0.0 and stiffness * penetration + damping * side * x_s[1] > 0.0:
+                        wall_force += -stiffness * (x_s[0] - position) - damping * x_s[1]
+                tr_slave[r, 0, k] = x_s[0]
+                tr_slave[r, 1, k] = x_s[1]
+                tr_slave[r, 2, k] = env_value[env_group[r], k] + wall_force
+                tr_slave[r, 3, k] = held
+                tr_slave[r, 4, k] = _row_dot(inst_row[r], x_s)
+                tr_display[r, k] = shown
+                tr_phase[r, k] = law_mode[r, p]
+                tr_valid[r, k] = s_state[r] == RUNNING
+                # -- the master takes its newest feedback and decides its force (MasterProtocol) ------
+                j, silent = fb_latest[r, k], fb_silent[r, k]
+                watchdog, fade = safety_ns[r, 0], safety_ns[r, 1]
+                if j >= 0 and tr_valid[r, j] and silent < watchdog:
+                    m_state[r] = RUNNING
+                    fader[r, 2] = 0.0
+                    fader[r, 0] = tr_display[r, j]
+                elif j >= 0:
+                    m_state[r] = FADING
+                    if fader[r, 2] == 0.0:
+                        fader[r, 1], fader[r, 2], fade_start[r] = fader[r, 0], 1.0, now
+                    if fade <= 0:
+                        fader[r, 0] = 0.0
+                    else:
+                        fader[r, 0] = fader[r, 1] * max(0.0, 1.0 - (now - fade_start[r]) / fade)
+                force = fader[r, 0] if j >= 0 else 0.0
+                applied[r] = force
+                tr_m_state[r, k] = m_state[r]
+                x_m = xm[r]
+                direct, filtered, limit = operator[r, 0], operator[r, 1], operator[r, 2]
+                g = ref_group[r]
+                linear = direct * (ref_value[g, k] - x_m[0]) + filtered * x_m[2]
+                bounded = -limit if -limit > linear else linear
+                tr_master[r, 0, k] = x_m[0]
+                tr_master[r, 1, k] = x_m[1]
+                tr_master[r, 2, k] = limit if limit < bounded else bounded
+                tr_master[r, 3, k] = force
+                tr_master[r, 4, k] = ref_value[g, k]
+                if not (abs(x_m[0]) < bound[r] and abs(x_s[0]) < bound[r]
+                        and np.isfinite(x_m[1] + x_s[1] + held + force)) or k == n_last:
+                    active[r] = False
+                    end_tick[r] = k
+                    continue
+                # -- the slave takes its newest master state and decides (SlaveProtocol.advance) ------
+                i, silent = ms_latest[r, k], ms_silent[r, k]
+                if i >= 0 and silent < watchdog:
+                    s_state[r] = RUNNING
+                elif i >= 0 and s_state[r] != SAFE:
+                    s_state[r] = SAFE
+                    hold_m[r] = x_s[0]
+                if s_state[r] == RUNNING:
+                    mode = law_mode[r, p]
+                    sample[r, 0] = tr_master[r, 0, i] if i >= 0 else 0.0
+                    sample[r, 1] = tr_master[r, 1, i] if i >= 0 else 0.0
+                else:
+                    mode = SAFE_HOLD
+                    sample[r, 0], sample[r, 1] = hold_m[r], 0.0
+                step_mode[r] = mode
+                # -- the master's tick (MasterCore.step, ModalFlow.advance's one-piece fast path) -----
+                if ref_special[g, k]:
+                    need_master[r] = True
+                else:
+                    for c in range(4):
+                        features_m[c] = ref_features[g, k, c]
+                    features_m[4], features_m[5] = force, 1.0
+                    start = _saturation(direct * (features_m[0] - x_m[0]) + filtered * x_m[2], limit)
+                    _map_dot(master_maps[r, start], x_m, features_m, end_m)
+                    stop = _saturation(direct * (features_m[3] - end_m[0]) + filtered * end_m[2], limit)
+                    if stop == start:
+                        xm_next[r, :] = end_m
+                    else:
+                        need_master[r] = True
+                # -- the slave's tick (IdealDrive.advance) --------------------------------------------
+                h = env_group[r]
+                if env_special[h, k]:
+                    need_slave[r] = True
+                else:
+                    x_now, v_now = sample[r, 0], sample[r, 1]
+                    features_s[0] = x_now + v_now * 0.0
+                    features_s[1] = x_now + v_now * dt[k]
+                    features_s[2] = v_now
+                    for c in range(4):
+                        features_s[3 + c] = env_features[h, k, c]
+                    features_s[7] = 1.0
+                    if state_dependent[r, mode]:
+                        inputs[0], inputs[1], inputs[2], inputs[3] = (features_s[0], v_now, features_s[3],
+                                                                      1.0)
+                        start = _slave_mode(r, mode, x_s, inputs, walls, wall_count, force_state,
+                                            force_input, force_limit, modes)
+                        _map_dot(slave_maps[r, start], x_s, features_s, end)
+                        inputs[0], inputs[2] = features_s[1], features_s[6]
+                        stop = _slave_mode(r, mode, end, inputs, walls, wall_count, force_state,
+                                           force_input, force_limit, modes)
+                        if stop == start:
+                            xs_next[r, :] = end
+                        else:
+                            need_slave[r] = True
+                    else:
+                        _map_dot(slave_maps[r, modes[r, mode, 0, 0]], x_s, features_s, end)
+                        xs_next[r, :] = end
+                flagged = flagged or need_master[r] or need_slave[r]
+            if flagged:
+                return k
+        # -- both cores advance; the law updates its registers (SlaveCore.step) ----------------------
+        for r in range(runs):
+            if not active[r]:
+                continue
+            need_master[r] = need_slave[r] = False
+            xm[r, :] = xm_next[r]
+            if step_mode[r] != SAFE_HOLD:
+                count = registers.shape[1]
+                before_after[:n] = xs[r]
+                before_after[n : 2 * n] = xs_next[r]
+                before_after[2 * n :] = registers[r]
+                matrix = update[r, k % period[r]]
+                for i in range(count):
+                    registers[r, i] = _row_dot(matrix[i], before_after)
+            xs[r, :] = xs_next[r]
+    return DONE

@@ -1,0 +1,522 @@
+"""The batch engine: many offline runs stepped together, each as :func:`scenarios.offline.run_offline` would.
+
+What is batched (compiled, :mod:`scenarios.batch.compiled`): both stations' tick protocols with their
+safety logic (the master's watchdog and fade, the slave's watchdog and safe hold), the input judgement,
+and both cores' exact flows whenever a tick is one piece that ends in the mode it started in. The
+link is decided up front (:mod:`scenarios.batch.schedule`). A tick that needs an event located (the
+operator's or the actuator's saturation, a wall contact that begins or ends inside it) or that an input
+breakpoint splits is handed to the run's own scalar flow, a core of the run's settings
+(``MasterCore.step``, ``IdealDrive.advance``), which locates it by bisection exactly as it does alone.
+
+What falls back to the single-run engine, whole: a run whose settings this engine does not model
+(:func:`unsupported` says which; a control law not in :data:`BATCHED_METHODS`, a key it does not know
+with a value other than its default).
+
+Each run's trace is assembled from the batch's arrays by :func:`scenarios.report.trace.assemble_trace`
+and summarised by the same :func:`scenarios.report.summary.summarize`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from common.config import Scenario
+from common.controller import control_law
+from common.safety import FADING, RUNNING, SAFE, StateChange
+from common.wire import REJECTIONS
+from master_station.core import MasterCore
+from scenarios.batch import plan
+from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
+from scenarios.report.summary import summarize
+from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
+from scenarios.stability.blas import single_threaded_blas
+from slave_station.core import SAFE_HOLD, SlaveCore
+
+#: Control laws the batch steps (those its equality tests cover); others run alone.
+BATCHED_METHODS = frozenset({"switching"})
+#: Ticks per call of the compiled loop: between calls the engine reports progress and Ctrl-C lands.
+SLICE_TICKS = 1024
+#: Run-ticks of one batch: its arrays (some 160 bytes a run-tick) then take about 80 MB.
+BATCH_RUN_TICKS = 1 << 19
+#: The safety states by the compiled loop's codes.
+_STATES = {1: RUNNING, 2: FADING, 3: SAFE}
+_DIRECTIONS = ("master_to_slave", "slave_to_master")
+
+
+def unsupported(scenario: Scenario) -> str | None:
+    """Why a run cannot be batched (None when it can).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    str or None
+        The reason, naming the setting.
+    """
+    method = control_law(scenario).name
+    if method not in BATCHED_METHODS:
+        return f"controller.method {method!r} is not batched"
+    return _unknown_setting(scenario, Scenario(duration_s=scenario.duration_s), "")
+
+
+#: The settings the batch models, per table: a key outside them must keep its default.
+_MODELLED = {
+    "": {"duration_s", "name", "seed", "timing", "plant", "controller", "operator", "environment", "link",
+         "limits", "safety"},
+    "timing": {"rate_hz"},
+    "plant": {"master_mass_kg", "slave_mass_kg", "slave_force_limit_N"},
+    "controller": {"period_s", "estimation_s", "K0", "K1", "K2", "feedback", "mass_range_kg"},
+    "safety": {"watchdog_ms", "fade_ms", "stale_ms", "hold_force_limit_N", "hold_damping_Ns_per_m"},
+}
+
+
+def _unknown_setting(value: msgspec.Struct, default: msgspec.Struct, prefix: str) -> str | None:
+    """The first key of a modelled table that the batch does not know and that is not at its default."""
+    known = _MODELLED.get(prefix.rstrip("."))
+    for name in value.__struct_fields__:
+        mine, theirs = getattr(value, name), getattr(default, name, None)
+        if known is not None and name not in known and mine != theirs:
+            return f"{prefix}{name} is not batched"
+        if f"{prefix}{name}" in _MODELLED and isinstance(mine, msgspec.Struct):
+            found = _unknown_setting(mine, type(mine)(), f"{prefix}{name}.")
+            if found:
+                return found
+    return None
+
+
+@dataclass
+class BatchRun:
+    """One run's result: its signals on the tick grid and what its link and stations did."""
+
+    scenario: Scenario
+    end_tick: int
+    now_ns: np.ndarray
+    master: np.ndarray  # (5, ticks): x_M, v_M, F_H, applied force, x_ref
+    slave: np.ndarray  # (5, ticks): x_S, v_S, F_E, F_bar, live estimate
+    display: np.ndarray  # the force the slave asked to display at each boundary
+    phase: np.ndarray
+    valid: np.ndarray  # the slave's feedback was valid (it was running) at each boundary
+    master_state: np.ndarray  # the master's state code after its decision at each boundary
+    schedules: dict[str, LinkSchedule] = field(default_factory=dict)
+    judgements: dict[str, StreamJudgement] = field(default_factory=dict)
+
+
+def trace_of(run: BatchRun) -> Trace:
+    """The trace the single-run engine's messages would give.
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+
+    Returns
+    -------
+    Trace
+        Its trace.
+    """
+    count = run.end_tick + 1
+    now = run.now_ns[:count]
+    master = {"position_m": run.master[0, :count], "velocity_m_per_s": run.master[1, :count],
+              "operator_force_N": run.master[2, :count], "feedback_force_N": run.master[3, :count],
+              "reference_m": run.master[4, :count]}
+    truth = {"slave_position_m": run.slave[0, :count], "slave_velocity_m_per_s": run.slave[1, :count],
+             "environment_force_N": run.slave[2, :count], "held_estimate_N": run.slave[3, :count],
+             "instantaneous_estimate_N": run.slave[4, :count], "phase": run.phase[:count].astype(float)}
+    links = {d: _link_record(run.schedules[d], run.now_ns, run.end_tick) for d in _DIRECTIONS}
+    return assemble_trace(now, np.arange(count, dtype=np.int64), master, now, truth, links=links,
+                          stations=station_records(run))
+
+
+def _link_record(schedule: LinkSchedule, now_ns: np.ndarray, end_tick: int) -> LinkRecord:
+    """The trace's record of one direction: the copies sent by ``end_tick``, as TraceBuilder counts them."""
+    sent = schedule.message <= end_tick
+    kept = sent & ~schedule.dropped
+    delivered = kept & (schedule.due_ns <= now_ns[end_tick])
+    sent_ns = now_ns[schedule.message]
+    return LinkRecord(
+        sent_ns=sent_ns[sent],
+        latency_ns=(schedule.due_ns - sent_ns)[delivered],
+        dropped=int(np.count_nonzero(sent & schedule.dropped)),
+        in_flight=int(np.count_nonzero(kept & ~delivered)),
+    )
+
+
+def state_changes(run: BatchRun) -> dict[str, list[tuple[int, StateChange]]]:
+    """Each station's state changes, with the tick they happened at, as its Status messages list them.
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+
+    Returns
+    -------
+    dict
+        ``{"master": [(tick, change), ...], "slave": [...]}``.
+    """
+    watchdog = f"{run.scenario.safety.watchdog_ms:g} ms"
+    end = run.end_tick
+    feedback = run.judgements["slave_to_master"].latest
+    master: list[tuple[int, StateChange]] = []
+    before = RUNNING
+    for k in np.flatnonzero(np.diff(run.master_state[: end + 1], prepend=1)):
+        after = _STATES[int(run.master_state[k])]
+        if after == RUNNING:
+            why = "valid feedback from the slave"
+        elif not run.valid[feedback[k]]:
+            why = "feedback flagged invalid"
+        else:
+            why = f"no feedback for {watchdog}"
+        master.append((int(k), StateChange(before, after, why)))
+        before = after
+    slave: list[tuple[int, StateChange]] = []
+    before = RUNNING
+    # The slave's state after its decision at tick k is its feedback's validity at tick k + 1.
+    for k in np.flatnonzero(np.diff(run.valid[1 : end + 1].astype(np.int8), prepend=1)):
+        after = RUNNING if run.valid[k + 1] else SAFE
+        why = "master state stream is back" if after == RUNNING else f"no master state for {watchdog}"
+        slave.append((int(k), StateChange(before, after, why)))
+        before = after
+    return {"master": master, "slave": slave}
+
+
+def rejections(run: BatchRun, direction: str) -> dict[str, int]:
+    """The receiving station's rejected inputs by reason, over the run.
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+    direction : str
+        The stream.
+
+    Returns
+    -------
+    dict
+        Every reason of :data:`common.wire.REJECTIONS`.
+    """
+    judgement = run.judgements[direction]
+    handed = (judgement.boundary >= 0) & (judgement.boundary <= run.end_tick)
+    counts = np.bincount(judgement.judged[handed].astype(np.int64), minlength=len(JUDGEMENTS))
+    found = {name: int(counts[i]) for i, name in enumerate(JUDGEMENTS) if name is not None}
+    return {reason: found.get(reason, 0) for reason in REJECTIONS}
+
+
+def station_records(run: BatchRun) -> dict[str, StationRecord]:
+    """Each station's record as its Status messages give it.
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+
+    Returns
+    -------
+    dict
+        ``{"master": StationRecord, "slave": StationRecord}``.
+    """
+    changes = state_changes(run)
+    inputs = {"master": "slave_to_master", "slave": "master_to_slave"}
+    return {station: StationRecord(
+                tuple((int(run.now_ns[k]) / 1e9, change) for k, change in changes[station]),
+                rejections(run, inputs[station]))
+            for station in ("master", "slave")}
+
+
+class _Fallbacks:
+    """The scalar cores that locate events, one per distinct setting, for one batch's ticks in order."""
+
+    def __init__(self) -> None:
+        self._masters: dict[bytes, MasterCore] = {}
+        self._slaves: dict[bytes, SlaveCore] = {}
+
+    def master(self, scenario: Scenario) -> MasterCore:
+        key = msgspec.json.encode((scenario.plant.master_mass_kg, scenario.operator, scenario.timing))
+        core = self._masters.get(key)
+        if core is None:
+            core = self._masters[key] = MasterCore(scenario)
+        return core
+
+    def slave(self, scenario: Scenario) -> SlaveCore:
+        key = plan.slave_key(scenario)
+        core = self._slaves.get(key)
+        if core is None:
+            core = self._slaves[key] = SlaveCore(scenario)
+        return core
+
+
+def _stack(items: Sequence[np.ndarray], shape: tuple[int, ...], fill: float = 0.0) -> np.ndarray:
+    """Stack arrays of smaller or equal shapes into one, padding with ``fill``."""
+    out = np.full((len(items), *shape), fill, dtype=np.asarray(items[0]).dtype)
+    for i, item in enumerate(items):
+        out[(i, *(slice(0, s) for s in np.shape(item)))] = item
+    return out
+
+
+def simulate(scenarios: Sequence[Scenario],
+             progress: Callable[[float], None] | None = None) -> list[BatchRun]:
+    """Run scenarios of one rate, length and loop size together.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Supported scenarios (see :func:`unsupported`) with equal ``timing.rate_hz``, ``ticks`` and slave
+        loop shape (:attr:`scenarios.batch.plan.SlaveModel.shape`).
+    progress : callable, optional
+        Called with the fraction of the ticks done.
+
+    Returns
+    -------
+    list of BatchRun
+        One per scenario, in order.
+    """
+    # One BLAS thread: the maps are small exponentials, for which OpenBLAS's thread hand-off costs many
+    # times the arithmetic (see scenarios.stability.blas).
+    with single_threaded_blas():
+        return _simulate(scenarios, progress)
+
+
+def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None) -> list[BatchRun]:
+    from scenarios.batch import compiled
+
+    if compiled.SAFE_HOLD != SAFE_HOLD:
+        raise RuntimeError("the compiled loop's safe-hold mode differs from the slave core's")
+    first = scenarios[0]
+    ticks = first.ticks
+    count = ticks + 1
+    # As the single-run engine computes them, round(k * 1e9 / rate_hz) and (k + 1) h - k h: the same
+    # IEEE operations elementwise, and rint rounds half to even as round does.
+    k_float = np.arange(count, dtype=np.float64)
+    now_ns = np.rint(k_float * 1e9 / first.timing.rate_hz).astype(np.int64)
+    tick_s = first.tick_s
+    dt = (k_float + 1.0) * tick_s - k_float * tick_s
+    masters = [plan.master_model(s) for s in scenarios]
+    slaves = [plan.slave_model(s) for s in scenarios]
+    references, ref_group = _groups([plan.reference_table(s) for s in scenarios])
+    environments, env_group = _groups([plan.environment_table(s) for s in scenarios])
+    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns) for d in _DIRECTIONS}
+                 for s in scenarios]
+    judgements = [{d: judge(per[d], s, now_ns) for d in _DIRECTIONS} for s, per in zip(scenarios, schedules,
+                                                                                        strict=True)]
+    runs, (n, registers) = len(scenarios), slaves[0].shape
+    law_modes = max(m.modes.shape[0] for m in slaves)
+    drive_modes = max(m.maps.shape[0] for m in slaves)
+    period = max(m.law_mode.size for m in slaves)
+    arrays = dict(
+        now_ns=now_ns, dt=dt,
+        master_maps=np.array([m.maps for m in masters]), operator=np.array([m.operator for m in masters]),
+        ref_group=ref_group, ref_value=np.array([t.value for t in references]),
+        ref_features=np.array([t.features for t in references]),
+        ref_special=np.array([t.special for t in references]),
+        slave_maps=_stack([m.maps for m in slaves], (drive_modes, n, n + 8)),
+        modes=_stack([m.modes for m in slaves], (law_modes, *slaves[0].modes.shape[1:])),
+        state_dependent=_stack([m.state_dependent for m in slaves], (law_modes,)),
+        force_state=_stack([m.force_state for m in slaves], (law_modes, n)),
+        force_input=_stack([m.force_input for m in slaves], (law_modes, 4)),
+        force_limit=_stack([m.force_limit for m in slaves], (law_modes,), math.nan),
+        walls=np.array([m.walls for m in slaves]), wall_count=np.array([m.wall_count for m in slaves]),
+        env_group=env_group, env_value=np.array([t.value for t in environments]),
+        env_features=np.array([t.features for t in environments]),
+        env_special=np.array([t.special for t in environments]),
+        period=np.array([m.law_mode.size for m in slaves], dtype=np.int64),
+        law_mode=_stack([m.law_mode for m in slaves], (period,)),
+        update=_stack([m.update for m in slaves], (period, registers, 2 * n + registers)),
+        display=_stack([m.display for m in slaves], (period, registers)),
+        held_row=np.array([m.held_row for m in slaves]), inst_row=np.array([m.inst_row for m in slaves]),
+        safety_ns=np.array([[round(s.safety.watchdog_ms * 1e6), round(s.safety.fade_ms * 1e6)]
+                            for s in scenarios], dtype=np.int64),
+        bound=np.array([s.limits.position_bound_m for s in scenarios]),
+        fb_latest=np.array([j["slave_to_master"].latest for j in judgements]),
+        fb_silent=np.array([j["slave_to_master"].silent_ns for j in judgements]),
+        ms_latest=np.array([j["master_to_slave"].latest for j in judgements]),
+        ms_silent=np.array([j["master_to_slave"].silent_ns for j in judgements]),
+    )
+    state = dict(
+        xm=np.zeros((runs, 3)), xs=np.zeros((runs, n)), registers=np.zeros((runs, registers)),
+        xm_next=np.zeros((runs, 3)), xs_next=np.zeros((runs, n)), fader=np.zeros((runs, 3)),
+        fade_start=np.zeros(runs, dtype=np.int64), m_state=np.full(runs, compiled.RUNNING, dtype=np.int8),
+        s_state=np.full(runs, compiled.RUNNING, dtype=np.int8), hold_m=np.zeros(runs),
+        active=np.ones(runs, dtype=np.bool_), end_tick=np.full(runs, ticks, dtype=np.int64),
+        need_master=np.zeros(runs, dtype=np.bool_), need_slave=np.zeros(runs, dtype=np.bool_),
+        applied=np.zeros(runs), step_mode=np.zeros(runs, dtype=np.int64), sample=np.zeros((runs, 2)),
+        tr_master=np.zeros((runs, 5, count)), tr_slave=np.zeros((runs, 5, count)),
+        tr_display=np.zeros((runs, count)), tr_phase=np.zeros((runs, count), dtype=np.int64),
+        tr_valid=np.zeros((runs, count), dtype=np.bool_), tr_m_state=np.zeros((runs, count), dtype=np.int8),
+    )
+    fallbacks = _Fallbacks()
+    k, resume = 0, False
+    while k < count:
+        stop = min(k + SLICE_TICKS, count)
+        at = compiled.run_ticks(k, stop, resume, ticks, **arrays, **state)
+        if at == compiled.DONE:
+            k, resume = stop, False
+            if progress is not None:
+                progress(k / count)
+            continue
+        _fall_back(at, scenarios, state, fallbacks)
+        k, resume = at, True
+    return [BatchRun(scenario=s, end_tick=int(state["end_tick"][r]), now_ns=now_ns,
+                     master=state["tr_master"][r], slave=state["tr_slave"][r], display=state["tr_display"][r],
+                     phase=state["tr_phase"][r], valid=state["tr_valid"][r],
+                     master_state=state["tr_m_state"][r], schedules=schedules[r], judgements=judgements[r])
+            for r, s in enumerate(scenarios)]
+
+
+def _groups(tables: list[plan.SignalTable]) -> tuple[list[plan.SignalTable], np.ndarray]:
+    """The distinct tables (by identity: the cache shares them) and each run's index among them."""
+    distinct: dict[int, int] = {}
+    unique: list[plan.SignalTable] = []
+    index = []
+    for table in tables:
+        if id(table) not in distinct:
+            distinct[id(table)] = len(unique)
+            unique.append(table)
+        index.append(distinct[id(table)])
+    return unique, np.array(index, dtype=np.int64)
+
+
+def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.ndarray],
+               fallbacks: _Fallbacks) -> None:
+    """Step the flagged runs' tick with their own scalar flows, which locate the events in it."""
+    for r in np.flatnonzero(state["need_master"]):
+        core = fallbacks.master(scenarios[r])
+        core.tick = tick
+        core.state = tuple(state["xm"][r])
+        core.step(float(state["applied"][r]))
+        state["xm_next"][r] = core.state
+    for r in np.flatnonzero(state["need_slave"]):
+        drive = fallbacks.slave(scenarios[r]).drive
+        drive.state = tuple(state["xs"][r])
+        drive.advance(tick, int(state["step_mode"][r]), float(state["sample"][r, 0]),
+                      float(state["sample"][r, 1]))
+        state["xs_next"][r] = drive.state
+
+
+def summary_of(run: BatchRun) -> dict[str, Any]:
+    """The run's summary, as ``teleop-scenario run --mode offline`` writes it (without ``interrupted``).
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+
+    Returns
+    -------
+    dict
+        The summary.
+    """
+    return summarize(trace_of(run), run.scenario, "offline")
+
+
+def batch_key(scenario: Scenario) -> tuple[float, int, tuple[int, int]]:
+    """Runs with equal keys can share a batch: the rate, the number of ticks and the slave loop's shape.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A supported scenario.
+
+    Returns
+    -------
+    tuple
+        The key.
+    """
+    return scenario.timing.rate_hz, scenario.ticks, plan.slave_model(scenario).shape
+
+
+def batch_size(scenario: Scenario) -> int:
+    """How many runs like this one a batch holds (its arrays stay near :data:`BATCH_RUN_TICKS` run-ticks).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    return max(1, BATCH_RUN_TICKS // (scenario.ticks + 1))
+
+
+def run_many(
+    scenarios: Sequence[Scenario],
+    result: Callable[[BatchRun], Any] = summary_of,
+    alone: Callable[[Scenario], Any] | None = None,
+    threads: int = 1,
+    progress: Callable[[float], None] | None = None,
+) -> list[Any]:
+    """Run scenarios in batches of equal keys (:func:`batch_key`), on ``threads`` threads.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The runs, in any mix.
+    result : callable
+        What to keep of a batched run (by default its summary): the batch's arrays are dropped once it
+        has been taken.
+    alone : callable, optional
+        How to run a scenario the batch does not support (:func:`unsupported`): by default
+        :func:`scenarios.offline.run_offline` and :func:`summarize`.
+    threads : int
+        Batches run on this many threads (the compiled loop releases the interpreter lock).
+    progress : callable, optional
+        Called with the fraction of the runs done, as batches finish.
+
+    Returns
+    -------
+    list
+        One result per scenario, in order.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    results: list[Any] = [None] * len(scenarios)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    single = []
+    for i, scenario in enumerate(scenarios):
+        if unsupported(scenario) is None:
+            groups.setdefault(batch_key(scenario), []).append(i)
+        else:
+            single.append(i)
+    batches = []
+    for members in groups.values():
+        size = batch_size(scenarios[members[0]])
+        batches += [members[at : at + size] for at in range(0, len(members), size)]
+    done = 0
+
+    def finished(count: int) -> None:
+        nonlocal done
+        done += count
+        if progress is not None:
+            progress(done / len(scenarios))
+
+    def run_batch(members: list[int]) -> None:
+        for i, run in zip(members, simulate([scenarios[i] for i in members]), strict=True):
+            results[i] = result(run)
+
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        futures = [(pool.submit(run_batch, members), len(members)) for members in batches]
+        for i in single:
+            results[i] = (alone or _alone)(scenarios[i])
+            finished(1)
+        for future, count in futures:
+            future.result()
+            finished(count)
+    return results
+
+
+def _alone(scenario: Scenario) -> dict[str, Any]:
+    """A run the batch does not support, by the single-run engine: its summary."""
+    from scenarios.offline import run_offline
+
+    return summarize(run_offline(scenario).trace, scenario, "offline")

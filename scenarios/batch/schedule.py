@@ -1,0 +1,156 @@
+"""Each run's link, decided up front: every copy's fate, and what each station holds at every tick.
+
+The link's decisions depend only on the send times and the seeded draws, never on what a message says
+(:mod:`scenarios.link.impairment`), and a station's judgement of its input only on the copies' sequence
+numbers, send times and arrival times (:mod:`runtime.latest_input`). In the offline runtime every stream
+sends one message a tick, numbered from 0, at the tick boundaries. So before any physics runs, a run's
+two streams can be decided whole: :func:`link_schedule` makes the decisions
+:class:`~scenarios.link.impairment.ImpairedLink` makes, decision for decision, drawing the same
+uniforms in one block (message n owns draws n * DRAWS ... (n + 1) * DRAWS - 1 of its stream, whoever
+draws them); :func:`judge` then hands each copy to the station at the first tick boundary at or after
+its due time, in due-time then decision order as ``ImpairedLink.deliver`` does, and judges it as
+``LatestInput.offer`` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.random import PCG64, Generator, SeedSequence
+
+from common.config import LinkDirection, Scenario
+from common.wire import DUPLICATE, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
+from runtime.clock_sync import ClockSync
+from runtime.latest_input import input_for
+from scenarios.link.impairment import (
+    _COPY_BASE,
+    _GE_LOSS,
+    _GE_MOVE,
+    _JITTER,
+    _LOSS,
+    _REORDER,
+    _UNIT_JITTER,
+    DIRECTION_IDS,
+    DRAWS,
+    _phases,
+)
+
+#: A decision's ``reason`` by the code :func:`link_schedule` gives it.
+REASONS = ("", "loss", "gilbert_elliott", "outage", "reordered")
+#: A delivered copy's judgement by its code: accepted (None), or the rejection's name.
+JUDGEMENTS = (None, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE, SEQ_JUMP)
+
+
+@dataclass(frozen=True)
+class LinkSchedule:
+    """The decisions about one stream's copies, in decision order (their ``LinkDecision.seq``)."""
+
+    message: np.ndarray  # the message (its seq and its send tick) of each copy
+    duplicate: np.ndarray
+    dropped: np.ndarray
+    reason: np.ndarray  # index into REASONS
+    due_ns: np.ndarray  # -1 for a dropped copy
+
+
+@dataclass(frozen=True)
+class StreamJudgement:
+    """What a station made of one stream over the ticks of a run."""
+
+    #: At each tick, after the copies delivered then: the message held (-1 before the first) and how
+    #: long ago it was accepted.
+    latest: np.ndarray
+    silent_ns: np.ndarray
+    #: Per copy (decision order): the tick it was handed over (-1: not during the run), its judgement
+    #: (index into JUDGEMENTS; -1: not handed over) and, when accepted, its age then.
+    boundary: np.ndarray
+    judged: np.ndarray
+    age_ns: np.ndarray
+
+
+def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: np.ndarray) -> LinkSchedule:
+    """The fate of message n sent at ``sent_ns[n]``, n = 0 ... M-1, as ImpairedLink decides it.
+
+    Parameters
+    ----------
+    direction : str
+        ``"master_to_slave"`` or ``"slave_to_master"``.
+    settings : LinkDirection
+        The direction's settings.
+    seed : int
+        The scenario seed.
+    sent_ns : ndarray of int64
+        The send times, not decreasing.
+
+    Returns
+    -------
+    LinkSchedule
+        One entry per copy.
+    """
+    from scenarios.batch.compiled import link_copies
+
+    phases = _phases(settings)
+    cuts = np.array([0 if i == 0 else p.start_ns for i, p in enumerate(phases)], dtype=np.int64)
+    phase = np.maximum(np.searchsorted(cuts, sent_ns, side="right") - 1, 0)
+    used = [phases[i] for i in np.unique(phase)]
+    count = sent_ns.size
+    random = any(not p.plain and not p.outage for p in used)
+    uniforms = np.zeros((count if random else 0, DRAWS))
+    if random:
+        generator = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]])))
+        uniforms = generator.random((count, DRAWS))
+    names = sorted({p.distribution for p in phases if p.jitter_ns})
+    offsets = np.zeros((count, 2))
+    if random and names:
+        jitter = uniforms[:, [base + _JITTER for base in _COPY_BASE]]
+        unit = {name: _UNIT_JITTER[name](jitter) for name in names}
+        for i, p in enumerate(phases):
+            if p.jitter_ns:
+                offsets[phase == i] = unit[p.distribution][phase == i]
+
+    def column(get: object, dtype: type) -> np.ndarray:
+        return np.array([get(p) for p in phases], dtype=dtype)  # type: ignore[operator]
+
+    ge = [p.gilbert_elliott or (0.0, 0.0, 0.0, 0.0) for p in phases]
+    message, duplicate, dropped, reason, due = link_copies(
+        phase, sent_ns, column(lambda p: p.plain, np.bool_), column(lambda p: p.outage, np.bool_),
+        column(lambda p: p.delay_ns, np.int64), column(lambda p: p.jitter_ns, np.float64),
+        column(lambda p: p.keep_order, np.bool_), column(lambda p: p.loss, np.float64),
+        column(lambda p: p.gilbert_elliott is not None, np.bool_),
+        *(np.array([g[i] for g in ge], dtype=np.float64) for i in range(4)),
+        column(lambda p: p.duplicate, np.float64), column(lambda p: p.reorder, np.float64),
+        column(lambda p: p.reorder_gap, np.int64), uniforms, offsets, np.array(_COPY_BASE, dtype=np.int64),
+        _LOSS, _GE_MOVE, _GE_LOSS, _REORDER)
+    return LinkSchedule(message, duplicate, dropped, reason, due)
+
+
+def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> StreamJudgement:
+    """Deliver a stream's copies at the tick boundaries ``now_ns`` and judge them as the station does.
+
+    Parameters
+    ----------
+    schedule : LinkSchedule
+        The stream's decisions; message n was sent at ``now_ns[n]``.
+    scenario : Scenario
+        The scenario (the safety settings the station judges with).
+    now_ns : ndarray of int64
+        The tick boundaries of the run.
+
+    Returns
+    -------
+    StreamJudgement
+        The station's view of the stream.
+    """
+    from scenarios.batch.compiled import judge_stream
+
+    reference = input_for(scenario, ClockSync())
+    kept = np.flatnonzero(~schedule.dropped)
+    order = kept[np.argsort(schedule.due_ns[kept], kind="stable")]
+    boundary = np.full(schedule.message.size, -1, dtype=np.int64)
+    at = np.searchsorted(now_ns, schedule.due_ns[kept], side="left")
+    boundary[kept] = np.where(at < now_ns.size, at, -1)
+    order = order[boundary[order] >= 0]
+    latest, silent, judged, age = judge_stream(
+        order, boundary, schedule.message, now_ns, now_ns, reference._stale_ns, reference._silence_ns,
+        reference._max_seq_jump)
+    return StreamJudgement(latest, silent, boundary, judged, age)
