@@ -169,16 +169,27 @@ def _saturation(force, limit):
 
 
 @numba.njit(inline="always")
-def _row_dot(row, values):
-    """A law's linear output, its nonzero gains times the values, summed left to right."""
-    total = 0.0
-    first = True
-    for j in range(row.size):
-        if row[j] != 0.0:
-            term = row[j] * values[j]
-            total = term if first else total + term
-            first = False
-    return total
+def _replay(ops, values, outputs, sizes, inputs, slots, result):
+    """Replay a recorded law method (:mod:`scenarios.batch.program`) on ``inputs`` into ``result``."""
+    count = sizes[0]
+    for i in range(count):
+        slots[i] = inputs[i]
+    for i in range(sizes[1]):
+        code, a, b = ops[i, 0], ops[i, 1], ops[i, 2]
+        if code == 0:
+            slots[count + i] = values[i]
+        elif code == 1:
+            slots[count + i] = slots[a] + slots[b]
+        elif code == 2:
+            slots[count + i] = slots[a] - slots[b]
+        elif code == 3:
+            slots[count + i] = slots[a] * slots[b]
+        elif code == 4:
+            slots[count + i] = slots[a] / slots[b]
+        else:
+            slots[count + i] = -slots[a]
+    for j in range(sizes[2]):
+        result[j] = slots[outputs[j]]
 
 
 @numba.njit(inline="always")
@@ -222,8 +233,8 @@ def _slave_mode(r, mode, x, inputs, walls, wall_count, force_state, force_input,
 def run_ticks(k_from, k_to, resume, n_last,
               now_ns, dt, master_maps, operator, ref_group, ref_value, ref_features, ref_special,
               slave_maps, modes, state_dependent, force_state, force_input, force_limit, walls, wall_count,
-              env_group, env_value, env_features, env_special, period, law_mode, update, display, held_row,
-              inst_row, safety_ns, bound,
+              env_group, env_value, env_features, env_special, period, law_mode, prog_ops, prog_values,
+              prog_outputs, prog_sizes, safety_ns, bound,
               fb_latest, fb_silent, ms_latest, ms_silent,
               xm, xs, registers, xm_next, xs_next, fader, fade_start, m_state, s_state, hold_m, active,
               end_tick, need_master, need_slave, applied, step_mode, sample,
@@ -246,6 +257,8 @@ def run_ticks(k_from, k_to, resume, n_last,
     end = np.empty(n)
     end_m = np.empty(3)
     before_after = np.empty(2 * n + registers.shape[1])
+    slots = np.empty(prog_sizes[:, :, 0].max() + prog_ops.shape[2])
+    out = np.empty(max(prog_outputs.shape[2], 1))
     for k in range(k_from, k_to):
         now = now_ns[k]
         if not (resume and k == k_from):
@@ -253,11 +266,17 @@ def run_ticks(k_from, k_to, resume, n_last,
             for r in range(runs):
                 if not active[r]:
                     continue
-                p = k % period[r]
+                p, period_r = k % period[r], period[r]
                 # -- the slave publishes its feedback and truth (SlaveProtocol.publish) ---------------
                 reg = registers[r]
-                held = _row_dot(held_row[r], reg)
-                shown = _row_dot(display[r, p], reg)
+                q = 2 * period_r
+                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
+                        out)
+                held = out[0]
+                q = period_r + p
+                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
+                        out)
+                shown = out[0]
                 x_s = xs[r]
                 wall_force = 0.0
                 for i in range(wall_count[r]):
@@ -270,7 +289,10 @@ def run_ticks(k_from, k_to, resume, n_last,
                 tr_slave[r, 1, k] = x_s[1]
                 tr_slave[r, 2, k] = env_value[env_group[r], k] + wall_force
                 tr_slave[r, 3, k] = held
-                tr_slave[r, 4, k] = _row_dot(inst_row[r], x_s)
+                q = 2 * period_r + 1
+                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], x_s, slots,
+                        out)
+                tr_slave[r, 4, k] = out[0]
                 tr_display[r, k] = shown
                 tr_phase[r, k] = law_mode[r, p]
                 tr_valid[r, k] = s_state[r] == RUNNING
@@ -374,12 +396,11 @@ def run_ticks(k_from, k_to, resume, n_last,
             need_master[r] = need_slave[r] = False
             xm[r, :] = xm_next[r]
             if step_mode[r] != SAFE_HOLD:
-                count = registers.shape[1]
                 before_after[:n] = xs[r]
                 before_after[n : 2 * n] = xs_next[r]
                 before_after[2 * n :] = registers[r]
-                matrix = update[r, k % period[r]]
-                for i in range(count):
-                    registers[r, i] = _row_dot(matrix[i], before_after)
+                q = k % period[r]
+                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], before_after,
+                        slots, registers[r])
             xs[r, :] = xs_next[r]
     return DONE

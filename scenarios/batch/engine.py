@@ -32,6 +32,7 @@ from common.safety import FADING, RUNNING, SAFE, StateChange
 from common.wire import REJECTIONS
 from master_station.core import MasterCore
 from scenarios.batch import plan
+from scenarios.batch.program import NotRecordableError
 from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
 from scenarios.report.summary import summarize
 from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
@@ -65,7 +66,14 @@ def unsupported(scenario: Scenario) -> str | None:
     method = control_law(scenario).name
     if method not in BATCHED_METHODS:
         return f"controller.method {method!r} is not batched"
-    return _unknown_setting(scenario, Scenario(duration_s=scenario.duration_s), "")
+    unknown = _unknown_setting(scenario, Scenario(duration_s=scenario.duration_s), "")
+    if unknown:
+        return unknown
+    try:
+        plan.slave_model(scenario)
+    except NotRecordableError as error:
+        return f"the control law cannot be recorded: {error}"
+    return None
 
 
 #: The settings the batch models, per table: a key outside them must keep its default.
@@ -329,9 +337,7 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         env_special=np.array([t.special for t in environments]),
         period=np.array([m.law_mode.size for m in slaves], dtype=np.int64),
         law_mode=_stack([m.law_mode for m in slaves], (period,)),
-        update=_stack([m.update for m in slaves], (period, registers, 2 * n + registers)),
-        display=_stack([m.display for m in slaves], (period, registers)),
-        held_row=np.array([m.held_row for m in slaves]), inst_row=np.array([m.inst_row for m in slaves]),
+        **_programs(slaves),
         safety_ns=np.array([[round(s.safety.watchdog_ms * 1e6), round(s.safety.fade_ms * 1e6)]
                             for s in scenarios], dtype=np.int64),
         bound=np.array([s.limits.position_bound_m for s in scenarios]),
@@ -369,6 +375,18 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
                      phase=state["tr_phase"][r], valid=state["tr_valid"][r],
                      master_state=state["tr_m_state"][r], schedules=schedules[r], judgements=judgements[r])
             for r, s in enumerate(scenarios)]
+
+
+def _programs(slaves: Sequence[plan.SlaveModel]) -> dict[str, np.ndarray]:
+    """The runs' recorded law methods, stacked (padded to the longest)."""
+    parts = list(zip(*(m.programs for m in slaves), strict=True))
+    programs = max(p.shape[0] for p in parts[0])
+    length = max(p.shape[1] for p in parts[0])
+    width = max(p.shape[1] for p in parts[2])
+    return {"prog_ops": _stack(parts[0], (programs, length, 3)),
+            "prog_values": _stack(parts[1], (programs, length)),
+            "prog_outputs": _stack(parts[2], (programs, width)),
+            "prog_sizes": _stack(parts[3], (programs, 3))}
 
 
 def _groups(tables: list[plan.SignalTable]) -> tuple[list[plan.SignalTable], np.ndarray]:

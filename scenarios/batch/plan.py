@@ -3,9 +3,9 @@
 Nothing here writes an equation again: the maps are the cores' own (:class:`master_station.core.
 MasterCore` and :class:`slave_station.core.SlaveCore`, built with ``levels=0`` so that only the
 whole-tick map of each mode is computed; it is the same map a full core steps with), the law is read
-through its interface (:func:`common.controller.linear_map` turns its register updates and outputs into
-matrices), and the inputs' features are the cores' own calls to the signals, made once per distinct
-signal for all the ticks of a run.
+through its interface (its register updates and outputs are recorded as programs,
+:mod:`scenarios.batch.program`), and the inputs' features are the cores' own calls to the signals, made
+once per distinct signal for all the ticks of a run.
 
 Models are cached by the settings they depend on, so that the runs of a sweep that share a master, a
 slave or a signal build it once.
@@ -21,11 +21,11 @@ import msgspec
 import numpy as np
 
 from common.config import Limits, Link, Operator, Scenario
-from common.controller import linear_map
 from common.exact_flow import DEFAULT_LEVELS, NODES, TickPieces
 from common.plant import OperatorModel, Saturation
 from common.signals import Signal, environment_time_signal, reference_signal
 from master_station.core import MasterCore
+from scenarios.batch.program import pack, record
 from slave_station.core import SlaveCore
 
 T = TypeVar("T")
@@ -55,15 +55,16 @@ class SlaveModel:
     walls: np.ndarray  # (WALL_SLOTS, 4): position, stiffness, damping, side
     wall_count: int
     law_mode: np.ndarray  # per tick of the law's period
-    update: np.ndarray  # (period, registers, 2 n + registers): registers from (X before, X after, registers)
-    display: np.ndarray  # (period, registers)
-    held_row: np.ndarray  # (registers,)
-    inst_row: np.ndarray  # (n,)
+    #: The law's methods recorded (:mod:`scenarios.batch.program`), packed: the register update of each
+    #: tick of the period (from X before, X after and the registers), then the displayed force of each
+    #: tick, then the held estimate and the live estimate.
+    programs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    registers: int
 
     @property
     def shape(self) -> tuple[int, int]:
         """The size of the slave loop's state and the number of registers."""
-        return self.maps.shape[1], self.held_row.size
+        return self.maps.shape[1], self.registers
 
 
 @dataclass(frozen=True)
@@ -184,11 +185,10 @@ def _slave_model(scenario: Scenario) -> SlaveModel:
         maps=np.array(drive.flow.compact), modes=modes, state_dependent=dependent, force_state=force_state,
         force_input=force_input, force_limit=force_limit, walls=walls, wall_count=len(drive.walls),
         law_mode=np.array([law.mode(k) for k in ticks], dtype=np.int64),
-        update=np.array([linear_map(lambda b, a, r, k=k: law.update(k, b, a, r), n, n, count)
-                         for k in ticks]),
-        display=np.array([linear_map(lambda r, k=k: law.display_force_N(k, r), count)[0] for k in ticks]),
-        held_row=linear_map(law.held_estimate_N, count)[0],
-        inst_row=linear_map(law.instantaneous_estimate_N, n)[0],
+        programs=pack([*(record(lambda b, a, r, k=k: law.update(k, b, a, r), n, n, count) for k in ticks),
+                       *(record(lambda r, k=k: law.display_force_N(k, r), count) for k in ticks),
+                       record(law.held_estimate_N, count), record(law.instantaneous_estimate_N, n)]),
+        registers=count,
     )
 
 

@@ -1,0 +1,156 @@
+"""The batch engine against the single-run engine: the same link decisions, the same runs, the same summaries.
+
+The reference is always :func:`scenarios.offline.run_offline` (and :class:`ImpairedLink` for the link),
+run here on the same scenarios: no figure below was copied from the batch engine's own output.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgspec
+import numpy as np
+import pytest
+
+from common.config import LinkDirection
+from common.messages import Message
+from scenarios.batch import engine
+from scenarios.batch.engine import run_many, simulate, summary_of, unsupported
+from scenarios.batch.schedule import REASONS, link_schedule
+from scenarios.link.impairment import ImpairedLink
+from scenarios.offline import run_offline
+from scenarios.report.summary import summarize
+from tests.conftest import paper
+
+RELATIVE = 1e-9
+
+
+def close(a: Any, b: Any, path: str = "") -> list[str]:
+    """Where two summaries differ by more than RELATIVE (NaN equals NaN)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        return [d for key in a for d in close(a[key], b[key], f"{path}.{key}")]
+    if isinstance(a, float) and isinstance(b, float):
+        same = (math.isnan(a) and math.isnan(b)) or a == b or abs(a - b) <= RELATIVE * max(abs(a), abs(b))
+        return [] if same else [f"{path}: {a!r} != {b!r}"]
+    return [] if a == b else [f"{path}: {a!r} != {b!r}"]
+
+
+def alone(scenario: msgspec.Struct) -> dict[str, Any]:
+    return summarize(run_offline(scenario).trace, scenario, "offline")
+
+
+LINKS = {
+    "loss": {"delay_ms": 3.0, "loss": 0.2},
+    "gilbert_elliott": {"delay_ms": 2.0, "gilbert_elliott": {"p": 0.05, "r": 0.2, "h": 0.1, "k": 0.95}},
+    "jitter_fifo": {"delay_ms": 5.0, "jitter_ms": 4.0},
+    "jitter_reordering": {"delay_ms": 5.0, "jitter_ms": 4.0, "keep_order": False,
+                          "jitter_distribution": "pareto"},
+    "normal_jitter": {"delay_ms": 5.0, "jitter_ms": 2.0, "jitter_distribution": "normal"},
+    "duplicate": {"delay_ms": 1.0, "jitter_ms": 3.0, "duplicate": 0.3, "keep_order": False},
+    "reorder": {"delay_ms": 4.0, "reorder": 0.25, "reorder_gap": 3, "duplicate": 0.1},
+    "outage": {"delay_ms": 2.0, "outages": [[0.3, 0.12], [0.6, 0.02]]},
+    "schedule": {"delay_ms": 1.0, "schedule": [{"at_s": 0.2, "loss": 0.5}, {"at_s": 0.4, "jitter_ms": 30.0},
+                                               {"at_s": 0.7, "delay_ms": 250.0}]},
+}
+
+
+@pytest.mark.parametrize("name", sorted(LINKS))
+@pytest.mark.parametrize("direction", ["master_to_slave", "slave_to_master"])
+def test_link_decisions_are_impaired_links(name: str, direction: str) -> None:
+    settings = msgspec.convert(LINKS[name], LinkDirection)
+    sent = np.rint(np.arange(1500) * 1e9 / 1000.0).astype(np.int64)
+    link = ImpairedLink(direction, settings, 7)
+    expected = [link.send(Message(seq=n, mono_ns=int(t), wall_ns=int(t)), int(t)) for n, t in enumerate(sent)]
+    flat = [d for decisions in expected for d in decisions]
+    got = link_schedule(direction, settings, 7, sent)
+    assert got.message.size == len(flat)
+    assert [(int(m), bool(c), bool(x), REASONS[r], int(t)) for m, c, x, r, t in
+            zip(got.message, got.duplicate, got.dropped, got.reason, got.due_ns, strict=True)] == [
+        (d.message_seq, d.duplicate, d.dropped, d.reason, d.delivered_ns) for d in flat]
+
+
+def mixed_runs() -> list[msgspec.Struct]:
+    """Masses, gains, both feedback variants, every impairment, walls, saturation, references with breaks."""
+    short = "duration_s=1.2"
+    wall = "environment={kind = 'wall', position_m = 0.2, stiffness_N_per_m = 3000.0, damping_Ns_per_m = 5.0}"
+    runs = [paper(short), paper(short, "plant.slave_mass_kg=0.1", "controller.K2=3"),
+            paper(short, "plant.slave_mass_kg=10", "controller.feedback=continuous"),
+            paper(short, "controller.feedback=continuous", "plant.slave_mass_kg=0.3", "controller.K2=2"),
+            paper(short, wall, "plant.slave_mass_kg=0.1", "plant.master_mass_kg=0.1"),
+            paper(short, wall, "plant.slave_force_limit_N=3", "link.master_to_slave.delay_ms=4"),
+            paper(short, "plant.slave_force_limit_N=0.8", "controller.K1=400"),
+            paper(short, "operator.reference={kind = 'ramp', final_m = 0.2, start_s = 0.0123, duration_s = 0.4567}"),
+            paper(short, "operator.reference={kind = 'waypoints', points = [[0.0, 0.0], [0.3304, 0.1], "
+                         "[0.8, -0.05]]}", "environment={kind = 'step', force_N = 2.0, at_s = 0.5004}")]
+    for i, (name, table) in enumerate(sorted(LINKS.items())):
+        inline = "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in table.items()) + "}"
+        direction = ("master_to_slave", "slave_to_master")[i % 2]
+        runs.append(paper(short, f"link.{direction}={inline}", f"seed={i}",
+                          f"plant.slave_mass_kg={(0.2, 1.0, 4.0)[i % 3]}"))
+    runs.append(paper(short, "link.master_to_slave={delay_ms = 2.0, outages = [[0.2, 0.3]]}",
+                      "link.slave_to_master={delay_ms = 1.0, outages = [[0.5, 0.2]]}", "safety.fade_ms=40"))
+    return runs
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return repr(value)
+
+
+def test_batch_equals_single_over_a_mixed_sweep() -> None:
+    runs = mixed_runs()
+    batched = run_many(runs)
+    for scenario, got in zip(runs, batched, strict=True):
+        assert close(alone(scenario), got) == [], scenario
+    # The mix exercised what it is meant to: safe holds, fades, rejected inputs, events and breakpoints.
+    assert any(s["safety"]["slave"]["safe_entries"] for s in batched)
+    assert any(s["safety"]["master"]["safe_entries"] for s in batched)
+    assert any(s["safety"]["slave"]["rejected"]["duplicate"] for s in batched)
+    assert any(s["safety"]["master"]["rejected"]["out_of_order"] + s["safety"]["slave"]["rejected"]["out_of_order"]
+               for s in batched)
+
+
+def test_diverging_runs_diverge_at_the_same_tick_and_leave_the_others_alone() -> None:
+    diverging = [paper("duration_s=2", "plant.slave_mass_kg=0.1", "plant.master_mass_kg=0.1",
+                       "controller.feedback=continuous", f"controller.K2={k2}") for k2 in (8.0, 12.0)]
+    steady = [paper("duration_s=2", f"plant.slave_mass_kg={m}", "controller.feedback=continuous")
+              for m in (0.5, 2.0)]
+    together = simulate([diverging[0], steady[0], diverging[1], steady[1]])
+    for run, scenario in zip(together, [diverging[0], steady[0], diverging[1], steady[1]], strict=True):
+        expected = alone(scenario)
+        assert close(expected, summary_of(run)) == []
+    assert not summary_of(together[0])["stable"] and not summary_of(together[2])["stable"]
+    assert together[0].end_tick < diverging[0].ticks and together[1].end_tick == steady[0].ticks
+    # Alone in their batch, the steady runs give the same figures.
+    assert close(summary_of(simulate(steady)[1]), summary_of(together[3])) == []
+
+
+def test_the_bundled_scenarios_batch_bit_for_bit(bundled: list[msgspec.Struct]) -> None:
+    for scenario, got in zip(bundled, run_many(bundled, threads=2), strict=True):
+        assert msgspec.json.encode(got) == msgspec.json.encode(alone(scenario)), scenario.name
+
+
+@pytest.fixture
+def bundled() -> list[msgspec.Struct]:
+    from tests.conftest import SCENARIOS
+
+    from common.scenario_file import load_scenario
+
+    return [load_scenario(path, ["duration_s=3.6"]) for path in sorted(SCENARIOS.glob("*.toml"))]
+
+
+def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    scenario = paper("duration_s=0.3")
+    assert unsupported(scenario) is None
+    monkeypatch.setattr(engine, "BATCHED_METHODS", frozenset())
+    assert "switching" in unsupported(scenario)
+    used = []
+    got = run_many([scenario], alone=lambda s: used.append(s) or alone(s))
+    assert used == [scenario] and close(alone(scenario), got[0]) == []
