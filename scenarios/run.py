@@ -83,9 +83,10 @@ def command_run(args: argparse.Namespace) -> int:
         return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.strerror}")
     try:
         # Imported here: a real-time run does not need the simulator, which takes a while to import.
-        from scenarios.offline import run_offline
+        # The batch engine's fast path runs it as run_offline would (or hands it to run_offline).
+        from scenarios.batch.fast import run_offline_fast
 
-        run = run_offline(scenario, sinks=[recorder], pair="offline", progress=progress)
+        run = run_offline_fast(scenario, sinks=[recorder], pair="offline", progress=progress)
     except BaseException as error:
         # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
         # footer too, and then the complete chunks are what is left.

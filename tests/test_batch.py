@@ -81,10 +81,11 @@ def mixed_runs() -> list[msgspec.Struct]:
             paper(short, wall, "plant.slave_mass_kg=0.1", "plant.master_mass_kg=0.1"),
             paper(short, wall, "plant.slave_force_limit_N=3", "link.master_to_slave.delay_ms=4"),
             paper(short, "plant.slave_force_limit_N=0.8", "controller.K1=400"),
-            paper(short, "operator.reference={kind = 'ramp', final_m = 0.2, start_s = 0.0123, duration_s = 0.4567}"),
+            paper(short, "operator.reference={kind = 'ramp', final_m = 0.2, start_s = 0.0123, "
+                         "duration_s = 0.4567}"),
             paper(short, "operator.reference={kind = 'waypoints', points = [[0.0, 0.0], [0.3304, 0.1], "
                          "[0.8, -0.05]]}", "environment={kind = 'step', force_N = 2.0, at_s = 0.5004}")]
-    for i, (name, table) in enumerate(sorted(LINKS.items())):
+    for i, (_, table) in enumerate(sorted(LINKS.items())):
         inline = "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in table.items()) + "}"
         direction = ("master_to_slave", "slave_to_master")[i % 2]
         runs.append(paper(short, f"link.{direction}={inline}", f"seed={i}",
@@ -113,8 +114,7 @@ def test_batch_equals_single_over_a_mixed_sweep() -> None:
     assert any(s["safety"]["slave"]["safe_entries"] for s in batched)
     assert any(s["safety"]["master"]["safe_entries"] for s in batched)
     assert any(s["safety"]["slave"]["rejected"]["duplicate"] for s in batched)
-    assert any(s["safety"]["master"]["rejected"]["out_of_order"] + s["safety"]["slave"]["rejected"]["out_of_order"]
-               for s in batched)
+    assert any(s["safety"][station]["rejected"]["out_of_order"] for s in batched for station in ("master", "slave"))
 
 
 def test_diverging_runs_diverge_at_the_same_tick_and_leave_the_others_alone() -> None:
@@ -139,9 +139,8 @@ def test_the_bundled_scenarios_batch_bit_for_bit(bundled: list[msgspec.Struct]) 
 
 @pytest.fixture
 def bundled() -> list[msgspec.Struct]:
-    from tests.conftest import SCENARIOS
-
     from common.scenario_file import load_scenario
+    from tests.conftest import SCENARIOS
 
     return [load_scenario(path, ["duration_s=3.6"]) for path in sorted(SCENARIOS.glob("*.toml"))]
 
@@ -154,3 +153,34 @@ def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     used = []
     got = run_many([scenario], alone=lambda s: used.append(s) or alone(s))
     assert used == [scenario] and close(alone(scenario), got[0]) == []
+
+
+class ListSink:
+    """Keeps every message it is given, encoded (NaN latencies compare equal so)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, bytes, int]] = []
+
+    def write(self, key: str, message: Message, log_time_ns: int) -> None:
+        self.items.append((key, msgspec.json.encode(message), log_time_ns))
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("overrides", [
+    (),
+    ("link.master_to_slave={delay_ms = 2.0, jitter_ms = 6.0, duplicate = 0.2, keep_order = false}",
+     "link.slave_to_master={delay_ms = 1.0, loss = 0.3, outages = [[0.4, 0.2]]}"),
+    ("plant.slave_mass_kg=0.1", "plant.master_mass_kg=0.1", "controller.feedback=continuous",
+     "controller.K2=12"),
+])
+def test_the_batch_publishes_the_single_runs_messages(overrides: tuple[str, ...]) -> None:
+    from scenarios.batch.messages import messages
+
+    scenario = paper("duration_s=1.0", *overrides)
+    sink = ListSink()
+    run_offline(scenario, sinks=[sink])
+    batched = [(k, msgspec.json.encode(m), t) for k, m, t in messages(simulate([scenario])[0])]
+    assert len(batched) == len(sink.items)
+    assert batched == sink.items

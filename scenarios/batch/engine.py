@@ -19,6 +19,7 @@ and summarised by the same :func:`scenarios.report.summary.summarize`.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,7 +47,7 @@ SLICE_TICKS = 1024
 #: Run-ticks of one batch: its arrays (some 160 bytes a run-tick) then take about 80 MB.
 BATCH_RUN_TICKS = 1 << 19
 #: The safety states by the compiled loop's codes.
-_STATES = {1: RUNNING, 2: FADING, 3: SAFE}
+STATES = {1: RUNNING, 2: FADING, 3: SAFE}
 _DIRECTIONS = ("master_to_slave", "slave_to_master")
 
 
@@ -107,6 +108,7 @@ class BatchRun:
 
     scenario: Scenario
     end_tick: int
+    interrupted: bool
     now_ns: np.ndarray
     master: np.ndarray  # (5, ticks): x_M, v_M, F_H, applied force, x_ref
     slave: np.ndarray  # (5, ticks): x_S, v_S, F_E, F_bar, live estimate
@@ -177,7 +179,7 @@ def state_changes(run: BatchRun) -> dict[str, list[tuple[int, StateChange]]]:
     master: list[tuple[int, StateChange]] = []
     before = RUNNING
     for k in np.flatnonzero(np.diff(run.master_state[: end + 1], prepend=1)):
-        after = _STATES[int(run.master_state[k])]
+        after = STATES[int(run.master_state[k])]
         if after == RUNNING:
             why = "valid feedback from the slave"
         elif not run.valid[feedback[k]]:
@@ -270,8 +272,8 @@ def _stack(items: Sequence[np.ndarray], shape: tuple[int, ...], fill: float = 0.
     return out
 
 
-def simulate(scenarios: Sequence[Scenario],
-             progress: Callable[[float], None] | None = None) -> list[BatchRun]:
+def simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None = None,
+             cancel: threading.Event | None = None, keep_interrupted: bool = False) -> list[BatchRun]:
     """Run scenarios of one rate, length and loop size together.
 
     Parameters
@@ -281,19 +283,33 @@ def simulate(scenarios: Sequence[Scenario],
         loop shape (:attr:`scenarios.batch.plan.SlaveModel.shape`).
     progress : callable, optional
         Called with the fraction of the ticks done.
+    cancel : threading.Event, optional
+        Once set, the batch stops at its next slice of ticks (:class:`BatchCancelled`).
+    keep_interrupted : bool
+        On Ctrl-C, return the runs as far as they ran (``interrupted`` true) instead of raising.
 
     Returns
     -------
     list of BatchRun
         One per scenario, in order.
+
+    Raises
+    ------
+    BatchCancelled
+        When ``cancel`` was set.
     """
     # One BLAS thread: the maps are small exponentials, for which OpenBLAS's thread hand-off costs many
     # times the arithmetic (see scenarios.stability.blas).
     with single_threaded_blas():
-        return _simulate(scenarios, progress)
+        return _simulate(scenarios, progress, cancel, keep_interrupted)
 
 
-def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None) -> list[BatchRun]:
+class BatchCancelled(Exception):  # noqa: N818 (a cancellation, not an error)
+    """A batch was stopped by its cancel event."""
+
+
+def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None,
+              cancel: threading.Event | None, keep_interrupted: bool) -> list[BatchRun]:
     from scenarios.batch import compiled
 
     if compiled.SAFE_HOLD != SAFE_HOLD:
@@ -360,17 +376,29 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     )
     fallbacks = _Fallbacks()
     k, resume = 0, False
-    while k < count:
-        stop = min(k + SLICE_TICKS, count)
-        at = compiled.run_ticks(k, stop, resume, ticks, **arrays, **state)
-        if at == compiled.DONE:
-            k, resume = stop, False
-            if progress is not None:
-                progress(k / count)
-            continue
-        _fall_back(at, scenarios, state, fallbacks)
-        k, resume = at, True
-    return [BatchRun(scenario=s, end_tick=int(state["end_tick"][r]), now_ns=now_ns,
+    recorded = -1  # the last tick whose boundary every active run has published
+    interrupted = False
+    try:
+        while k < count:
+            if cancel is not None and cancel.is_set():
+                raise BatchCancelled
+            stop = min(k + SLICE_TICKS, count)
+            at = compiled.run_ticks(k, stop, resume, ticks, **arrays, **state)
+            if at == compiled.DONE:
+                k, resume, recorded = stop, False, stop - 1
+                if progress is not None:
+                    progress(k / count)
+                continue
+            recorded = at
+            _fall_back(at, scenarios, state, fallbacks)
+            k, resume = at, True
+    except KeyboardInterrupt:
+        if not keep_interrupted or recorded < 0:
+            raise
+        # As run_offline keeps a run stopped by Ctrl-C: what ran until then.
+        interrupted = True
+        state["end_tick"][state["active"]] = recorded
+    return [BatchRun(scenario=s, end_tick=int(state["end_tick"][r]), interrupted=interrupted, now_ns=now_ns,
                      master=state["tr_master"][r], slave=state["tr_slave"][r], display=state["tr_display"][r],
                      phase=state["tr_phase"][r], valid=state["tr_valid"][r],
                      master_state=state["tr_m_state"][r], schedules=schedules[r], judgements=judgements[r])
