@@ -114,7 +114,8 @@ def test_batch_equals_single_over_a_mixed_sweep() -> None:
     assert any(s["safety"]["slave"]["safe_entries"] for s in batched)
     assert any(s["safety"]["master"]["safe_entries"] for s in batched)
     assert any(s["safety"]["slave"]["rejected"]["duplicate"] for s in batched)
-    assert any(s["safety"][station]["rejected"]["out_of_order"] for s in batched for station in ("master", "slave"))
+    assert any(s["safety"][station]["rejected"]["out_of_order"]
+               for s in batched for station in ("master", "slave"))
 
 
 def test_diverging_runs_diverge_at_the_same_tick_and_leave_the_others_alone() -> None:
