@@ -1,42 +1,40 @@
 """Parameter sweeps: one run per combination of the swept values, in parallel, into one table.
 
 ``--set KEY=V1,V2,...`` sweeps KEY over the values (a single value is a fixed override); the grid is the
-product of all swept keys. Runs are offline by default, spread over ``--jobs`` worker processes (started
-with ``spawn``, never ``fork``); ``--mode realtime`` runs them one after another on real processes. A run
-that fails (a combination that is not a valid scenario, or a crash) becomes a row with its error.
+product of all swept keys. Runs are offline by default, in the batch engine (:mod:`scenarios.batch.grid`:
+many runs stepped together, on ``--jobs`` threads, or on a Dask cluster with ``--scheduler``; recordings
+only with ``--record``); ``--mode realtime`` runs them one after another on real processes. A run that
+fails (a combination that is not a valid scenario, or a crash) becomes a row with its error.
 Results: ``DIR/sweep.csv`` (one row per run: the swept values, the summary's numbers, the error) and,
 for a two-key grid, ``DIR/sweep.png`` (heatmaps of stability, tracking and estimate errors).
 
-Ctrl-C stops the sweep: the runs not started are cancelled, the offline runs in progress are stopped
-(their workers ignore SIGINT, so that the parent decides and ends them), a real-time run in progress is
-stopped cleanly, and sweep.csv is still written, the runs that did not finish marked ``interrupted``.
+Ctrl-C stops the sweep: the batches not started are cancelled, those in progress stop at their next
+slice of ticks (on a cluster: are cancelled), a real-time run in progress is stopped cleanly, and
+sweep.csv is still written, the runs that did not finish marked ``interrupted``.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import itertools
 import json
-import multiprocessing
 import os
-import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from scenarios.batch import SchedulerError
 from scenarios.prog import PROG
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
-from scenarios.report.summary import PARTIAL_SUFFIX, summarize, write_summary
+from scenarios.report.summary import PARTIAL_SUFFIX, write_summary
 
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
@@ -46,8 +44,6 @@ COLUMNS = (
 )
 #: The error column of a run that Ctrl-C kept from finishing.
 INTERRUPTED = "interrupted"
-#: How long to wait for a terminated worker to be gone.
-WORKER_EXIT_S = 2.0
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -135,61 +131,9 @@ def grid(sets: Sequence[str]) -> tuple[list[str], list[list[str]]]:
     return swept, [list(c) for c in combinations]
 
 
-def _ignore_sigint() -> None:
-    """Pool initializer: a worker ignores Ctrl-C, which reaches the whole process group.
-
-    The parent decides what Ctrl-C does (cancel, end the workers, write the table); a worker that took it
-    itself would cut its run short and report it as an ordinary, incomplete one.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-@contextlib.contextmanager
-def _sigint_held() -> Iterator[None]:
-    """Hold back SIGINT in this thread while the workers are started.
-
-    A spawned worker inherits the blocked signal, so that a Ctrl-C during its start-up, before its
-    initializer runs, neither kills it with a traceback; the parent gets the signal once this ends.
-    """
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
 def _write_run_summary(summary: dict[str, Any], out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_summary(summary, out / "summary.json")
-
-
-def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One offline run in a worker: its summary, or its error.
-
-    Raises KeyboardInterrupt when Ctrl-C cut the run short (only when it runs in the sweep's own process:
-    workers ignore SIGINT), writing no summary for it.
-    """
-    # Imported in the worker only: the parent of an offline sweep, and a real-time one, need neither the
-    # simulator nor the linear algebra, which take a while to import.
-    from scenarios.offline import run_offline
-    from scenarios.stability.blas import single_threaded_blas
-
-    try:
-        scenario = load_scenario(path, overrides)
-    except ConfigError as error:
-        return {"error": str(error)}
-    try:
-        # One BLAS thread per worker: with one worker per core, OpenBLAS's own threads only fight over
-        # the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
-        with single_threaded_blas():
-            run = run_offline(scenario)
-        if run.interrupted:  # run_offline keeps a partial trace; a sweep row is a finished run or none
-            raise KeyboardInterrupt
-        summary = summarize(run.trace, scenario, "offline")
-        _write_run_summary(summary, Path(out))
-        return summary
-    except Exception as error:  # a failing run becomes a row, whatever it raised
-        return {"error": f"{type(error).__name__}: {error}"}
 
 
 def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
@@ -231,44 +175,6 @@ def _finished_summary(out: Path) -> dict[str, Any] | None:
     return summary if isinstance(summary, dict) else None
 
 
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel the runs not started and end the workers, rather than wait for the runs they are in."""
-    # Python 3.11 has no public way to end a pool's workers (terminate_workers() is 3.14); _processes is
-    # the pid -> Process map the pool keeps, and shutdown() drops it, so it is taken first.
-    workers = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for worker in workers:
-        worker.terminate()
-    for worker in workers:
-        worker.join(WORKER_EXIT_S)
-        if worker.is_alive():
-            worker.kill()
-
-
-def _run_in_pool(path: Path, runs: list[list[str]], out: Path, jobs: int,
-                 results: list[dict[str, Any] | None], progress: Callable[[float], None] | None) -> None:
-    """The offline runs on ``jobs`` spawned workers, each result stored into ``results`` as it comes."""
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=context,
-                               initializer=_ignore_sigint)
-    try:
-        with _sigint_held():  # the workers are started by submit()
-            futures = {pool.submit(_run_one, str(path), overrides, str(out / "runs" / str(i))): i
-                       for i, overrides in enumerate(runs)}
-        for done, future in enumerate(as_completed(futures), start=1):
-            try:
-                results[futures[future]] = future.result()
-            except Exception as error:  # a worker that died (killed, out of memory) fails its run only
-                results[futures[future]] = {"error": f"{type(error).__name__}: {error}"}
-            if progress is not None:
-                progress(done / len(runs))
-    except KeyboardInterrupt:
-        _stop_pool(pool)
-        raise
-    finally:
-        pool.shutdown()  # after _stop_pool too: it then only returns
-
-
 def _write_table(out: Path, swept: list[str], rows: list[dict[str, Any]]) -> None:
     with (out / "sweep.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=[*swept, *COLUMNS, "error"])
@@ -282,7 +188,9 @@ def run_sweep(
     out: Path,
     jobs: int,
     progress: Callable[[float], None] | None = None,
-    run_one: Callable[[str, list[str], str], dict[str, Any]] = _run_one,
+    run_one: Callable[[str, list[str], str], dict[str, Any]] | None = None,
+    record: bool = False,
+    scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run the whole grid and write sweep.csv (and sweep.png for two swept keys).
 
@@ -295,12 +203,16 @@ def run_sweep(
     out : Path
         The output directory; run i writes ``out/runs/<i>/summary.json``.
     jobs : int
-        Worker processes (offline runs).
+        Threads for the offline batches (:mod:`scenarios.batch.grid`).
     progress : callable, optional
         Called with the fraction of runs done.
-    run_one : callable
-        How to run one combination (the offline worker by default; the realtime mode passes its own,
-        and then runs them one at a time).
+    run_one : callable, optional
+        How to run one combination, one at a time (the realtime mode passes its own); None: the offline
+        runs, in the batch engine.
+    record : bool
+        Offline: also write each run's ``recording.mcap``.
+    scheduler : str, optional
+        Offline: a Dask scheduler's address, to run the batches on its cluster.
 
     Returns
     -------
@@ -321,8 +233,10 @@ def run_sweep(
         (out / "runs" / str(i) / "summary.json").unlink(missing_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(runs)
     try:
-        if run_one is _run_one and jobs > 1 and len(runs) > 1:
-            _run_in_pool(path, runs, out, jobs, results, progress)
+        if run_one is None:
+            from scenarios.batch.grid import run_grid  # the batch engine: numba, numpy, the maps
+
+            run_grid(path, runs, out, jobs, results, progress, record=record, scheduler=scheduler)
         else:
             for i, overrides in enumerate(runs):
                 results[i] = run_one(str(path), overrides, str(out / "runs" / str(i)))
@@ -398,9 +312,18 @@ def command_sweep(args: argparse.Namespace) -> int:
         return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {args.mode} runs over {', '.join(swept) or 'no key'}",
                         enabled=not args.quiet)
-    run_one = _run_one_realtime if args.mode == "realtime" else _run_one
+    if args.scheduler is not None and args.mode == "realtime":
+        return bad_input(PROG, "--scheduler runs offline sweeps; a realtime sweep runs on this machine")
+    if args.scheduler is not None:
+        from scenarios.batch.grid import scheduler_problem
+
+        problem = scheduler_problem(args.scheduler)
+        if problem:
+            return bad_input(PROG, problem)
+    run_one = _run_one_realtime if args.mode == "realtime" else None
     try:
-        rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one)
+        rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
+                         record=args.record, scheduler=args.scheduler)
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
@@ -409,6 +332,9 @@ def command_sweep(args: argparse.Namespace) -> int:
               f"{stopped} marked interrupted" + (" (no sweep.png)" if len(swept) == 2 else "")
               + f"; each run's files are in {out / 'runs'}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SchedulerError as error:
+        progress.finish()
+        return bad_input(PROG, str(error))
     except KeyboardInterrupt:  # outside the runs: before the first, or while sweep.png is drawn
         progress.finish()
         print(f"{PROG}: interrupted; what was written so far is in {out}", file=sys.stderr)
@@ -443,7 +369,12 @@ def add_sweep_parser(verbs: argparse._SubParsersAction) -> None:
     sweep.add_argument("--set", metavar="KEY=V1,V2,...", action="append", default=[], required=True,
                        help="a key and the values to sweep it over (repeatable)")
     sweep.add_argument("--jobs", type=int, default=default_jobs(), metavar="N",
-                       help=f"worker processes for offline runs (default: one per core, {default_jobs()})")
+                       help=f"threads for offline batches (default: one per core, {default_jobs()})")
+    sweep.add_argument("--record", action="store_true",
+                       help="offline: also write each run's recording, DIR/runs/<i>/recording.mcap")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="offline: run the batches on a Dask cluster (tcp://HOST:PORT of a 'dask "
+                            "scheduler'; its workers need this package: pip install '.[cluster]')")
     sweep.add_argument("--mode", choices=("offline", "realtime"), default="offline",
                        help="offline (default; --jobs runs in parallel) or realtime (real processes, as "
                             "run --mode realtime, one run at a time so that runs do not share the cores; "

@@ -152,7 +152,7 @@ def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(engine, "BATCHED_METHODS", frozenset())
     assert "switching" in unsupported(scenario)
     used = []
-    got = run_many([scenario], alone=lambda s: used.append(s) or alone(s))
+    got = run_many([scenario], alone=lambda _, s: used.append(s) or alone(s))
     assert used == [scenario] and close(alone(scenario), got[0]) == []
 
 

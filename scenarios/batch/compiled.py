@@ -404,3 +404,107 @@ def run_ticks(k_from, k_to, resume, n_last,
                         slots, registers[r])
             xs[r, :] = xs_next[r]
     return DONE
+
+
+@numba.njit(**_JIT)
+def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode, walls, wall_count,
+           force_state, force_input, force_limit, modes, r):
+    """``ModalFlow.advance`` over one whole-tick piece, its mode changes resolved to ``tick / 2**levels``.
+
+    The tick is covered by the largest chunks that end in the mode they started in. ``maps[q, j]`` is
+    mode q's map over ``tick / 2**j`` in coefficient form, ``kinds`` the channels' kinds (4 cubic, 2
+    affine, 1 constant) and ``features`` their values as :meth:`ModalFlow.step` takes them. The mode
+    function is the master's (``operator`` = direct, filtered, limit) when ``master``, else run r's
+    slave drive's under law mode ``law_mode``. Its arithmetic is advance's in loop order, where numpy
+    may sum in another (a matrix product): equal to rounding, not to the bit.
+    """
+    n = state.size
+    p = kinds.size
+    coeffs = np.zeros((4, p))
+    at = 0
+    for c in range(p):
+        kind = kinds[c]
+        if kind == 4:
+            for i in range(4):
+                acc = fit[i, 0] * features[at]
+                for j in range(1, 4):
+                    acc += fit[i, j] * features[at + j]
+                coeffs[i, c] = acc
+        elif kind == 2:
+            coeffs[0, c] = features[at]
+            coeffs[1, c] = features[at + 1] - features[at]
+        else:
+            coeffs[0, c] = features[at]
+        at += kind
+    length = 1 << levels
+    x = state.copy()
+    trial = np.empty(n)
+    vector = np.empty(n + 4 * p)
+    chunk = np.empty((4, p))
+    inputs = np.empty(p)
+    for c in range(p):
+        inputs[c] = coeffs[0, c]
+    mode = _mode_at(master, x, inputs, operator, law_mode, walls, wall_count, force_state, force_input,
+                    force_limit, modes, r)
+    done = 0
+    while done < length:
+        size = 1
+        while size * 2 <= length - done:
+            size *= 2
+        while True:
+            if size == length:
+                chunk[:, :] = coeffs
+            else:
+                start, span = done / length, size / length
+                for j in range(4):
+                    for c in range(p):
+                        acc = 0.0
+                        for i in range(j, 4):
+                            acc += _comb(i, j) * start ** (i - j) * span**j * coeffs[i, c]
+                        chunk[j, c] = acc
+            vector[:n] = x
+            for i in range(4):
+                for c in range(p):
+                    vector[n + i * p + c] = chunk[i, c]
+            level = levels
+            bits = size
+            while bits > 1:
+                bits >>= 1
+                level -= 1
+            matrix = maps[mode, level]
+            for i in range(n):
+                acc = 0.0
+                for j in range(vector.size):
+                    acc += matrix[i, j] * vector[j]
+                trial[i] = acc
+            s = (done + size) / length
+            for c in range(p):
+                inputs[c] = coeffs[0, c] + s * (coeffs[1, c] + s * (coeffs[2, c] + s * coeffs[3, c]))
+            end_mode = _mode_at(master, trial, inputs, operator, law_mode, walls, wall_count, force_state,
+                                force_input, force_limit, modes, r)
+            if end_mode == mode or size == 1:
+                break
+            size >>= 1
+        x[:] = trial
+        done += size
+        mode = end_mode
+    return x
+
+
+@numba.njit(inline="always")
+def _comb(i, j):
+    """The binomial coefficient C(i, j) for i < 4."""
+    out = 1.0
+    for k in range(j):
+        out = out * (i - k) / (k + 1)
+    return out
+
+
+@numba.njit(inline="always")
+def _mode_at(master, x, inputs, operator, law_mode, walls, wall_count, force_state, force_input, force_limit,
+             modes, r):
+    """The master's or run r's slave drive's mode at a state and input values."""
+    if master:
+        return _saturation(operator[0] * (inputs[0] - x[0]) + operator[1] * x[2], operator[2])
+    return _slave_mode(r, law_mode, x, inputs, walls, wall_count, force_state, force_input, force_limit,
+                       modes)

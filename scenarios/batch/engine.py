@@ -29,9 +29,10 @@ import numpy as np
 
 from common.config import Scenario
 from common.controller import control_law
+from common.exact_flow import DEFAULT_LEVELS, FIT
 from common.safety import FADING, RUNNING, SAFE, StateChange
 from common.wire import REJECTIONS
-from master_station.core import MasterCore
+from master_station.core import MASTER_CHANNELS, MasterCore
 from scenarios.batch import plan
 from scenarios.batch.program import NotRecordableError
 from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
@@ -39,6 +40,7 @@ from scenarios.report.summary import summarize
 from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
 from scenarios.stability.blas import single_threaded_blas
 from slave_station.core import SAFE_HOLD, SlaveCore
+from slave_station.drive import SLAVE_CHANNELS
 
 #: Control laws the batch steps (those its equality tests cover); others run alone.
 BATCHED_METHODS = frozenset({"switching"})
@@ -273,7 +275,8 @@ def _stack(items: Sequence[np.ndarray], shape: tuple[int, ...], fill: float = 0.
 
 
 def simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None = None,
-             cancel: threading.Event | None = None, keep_interrupted: bool = False) -> list[BatchRun]:
+             cancel: threading.Event | None = None, keep_interrupted: bool = False,
+             events: str = "scalar") -> list[BatchRun]:
     """Run scenarios of one rate, length and loop size together.
 
     Parameters
@@ -287,6 +290,10 @@ def simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | 
         Once set, the batch stops at its next slice of ticks (:class:`BatchCancelled`).
     keep_interrupted : bool
         On Ctrl-C, return the runs as far as they ran (``interrupted`` true) instead of raising.
+    events : str
+        How a tick with an event inside it is stepped: ``"scalar"``, by the run's own scalar flow (the
+        single run's result to the bit); ``"compiled"``, by the compiled bisection over the same maps
+        (to rounding, some hundred times faster).
 
     Returns
     -------
@@ -301,7 +308,7 @@ def simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | 
     # One BLAS thread: the maps are small exponentials, for which OpenBLAS's thread hand-off costs many
     # times the arithmetic (see scenarios.stability.blas).
     with single_threaded_blas():
-        return _simulate(scenarios, progress, cancel, keep_interrupted)
+        return _simulate(scenarios, progress, cancel, keep_interrupted, events)
 
 
 class BatchCancelled(Exception):  # noqa: N818 (a cancellation, not an error)
@@ -309,7 +316,7 @@ class BatchCancelled(Exception):  # noqa: N818 (a cancellation, not an error)
 
 
 def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None,
-              cancel: threading.Event | None, keep_interrupted: bool) -> list[BatchRun]:
+              cancel: threading.Event | None, keep_interrupted: bool, events: str) -> list[BatchRun]:
     from scenarios.batch import compiled
 
     if compiled.SAFE_HOLD != SAFE_HOLD:
@@ -390,7 +397,7 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
                     progress(k / count)
                 continue
             recorded = at
-            _fall_back(at, scenarios, state, fallbacks)
+            _fall_back(at, scenarios, state, arrays, fallbacks, events)
             k, resume = at, True
     except KeyboardInterrupt:
         if not keep_interrupted or recorded < 0:
@@ -431,20 +438,55 @@ def _groups(tables: list[plan.SignalTable]) -> tuple[list[plan.SignalTable], np.
 
 
 def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.ndarray],
-               fallbacks: _Fallbacks) -> None:
-    """Step the flagged runs' tick with their own scalar flows, which locate the events in it."""
+               arrays: dict[str, np.ndarray], fallbacks: _Fallbacks, events: str) -> None:
+    """Step the flagged runs' tick where it has an event (or an input breakpoint).
+
+    ``events="scalar"``: by the run's own scalar flow, which locates the event by bisection; else by the
+    compiled bisection over the same maps (:func:`scenarios.batch.compiled.locate`), except in a tick
+    that an input breakpoint splits, which only the scalar flow splits.
+    """
+    from scenarios.batch.compiled import locate
+
+    kinds_m, kinds_s = _KINDS
     for r in np.flatnonzero(state["need_master"]):
-        core = fallbacks.master(scenarios[r])
-        core.tick = tick
-        core.state = tuple(state["xm"][r])
-        core.step(float(state["applied"][r]))
-        state["xm_next"][r] = core.state
+        scenario = scenarios[r]
+        if events == "scalar" or arrays["ref_special"][arrays["ref_group"][r], tick]:
+            core = fallbacks.master(scenario)
+            core.tick = tick
+            core.state = tuple(state["xm"][r])
+            core.step(float(state["applied"][r]))
+            state["xm_next"][r] = core.state
+            continue
+        reference = arrays["ref_features"][arrays["ref_group"][r], tick]
+        features = np.append(reference, (state["applied"][r], 1.0))
+        state["xm_next"][r] = locate(plan.master_levels(scenario), kinds_m, FIT, DEFAULT_LEVELS,
+                                     state["xm"][r], features, True, arrays["operator"][r], 0,
+                                     *_slave_mode_arrays(arrays), r)
     for r in np.flatnonzero(state["need_slave"]):
-        drive = fallbacks.slave(scenarios[r]).drive
-        drive.state = tuple(state["xs"][r])
-        drive.advance(tick, int(state["step_mode"][r]), float(state["sample"][r, 0]),
-                      float(state["sample"][r, 1]))
-        state["xs_next"][r] = drive.state
+        scenario, mode = scenarios[r], int(state["step_mode"][r])
+        x_m, v_m = float(state["sample"][r, 0]), float(state["sample"][r, 1])
+        if events == "scalar" or arrays["env_special"][arrays["env_group"][r], tick]:
+            drive = fallbacks.slave(scenario).drive
+            drive.state = tuple(state["xs"][r])
+            drive.advance(tick, mode, x_m, v_m)
+            state["xs_next"][r] = drive.state
+            continue
+        features = np.array([x_m + v_m * 0.0, x_m + v_m * float(arrays["dt"][tick]), v_m,
+                             *arrays["env_features"][arrays["env_group"][r], tick], 1.0])
+        state["xs_next"][r] = locate(plan.slave_levels(scenario), kinds_s, FIT, DEFAULT_LEVELS,
+                                     state["xs"][r], features, False, arrays["operator"][r], mode,
+                                     *_slave_mode_arrays(arrays), r)
+
+
+#: The kinds of the master's and the slave's input channels, as the compiled bisection takes them.
+_KINDS = (np.array([kind for _, kind in MASTER_CHANNELS], dtype=np.int64),
+          np.array([kind for _, kind in SLAVE_CHANNELS], dtype=np.int64))
+
+
+def _slave_mode_arrays(arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """What the slave's mode function reads, in :func:`scenarios.batch.compiled.locate`'s order."""
+    return (arrays["walls"], arrays["wall_count"], arrays["force_state"], arrays["force_input"],
+            arrays["force_limit"], arrays["modes"])
 
 
 def summary_of(run: BatchRun) -> dict[str, Any]:
@@ -479,54 +521,19 @@ def batch_key(scenario: Scenario) -> tuple[float, int, tuple[int, int]]:
     return scenario.timing.rate_hz, scenario.ticks, plan.slave_model(scenario).shape
 
 
-def batch_size(scenario: Scenario) -> int:
-    """How many runs like this one a batch holds (its arrays stay near :data:`BATCH_RUN_TICKS` run-ticks).
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The scenario.
-
-    Returns
-    -------
-    int
-        At least 1.
-    """
-    return max(1, BATCH_RUN_TICKS // (scenario.ticks + 1))
-
-
-def run_many(
-    scenarios: Sequence[Scenario],
-    result: Callable[[BatchRun], Any] = summary_of,
-    alone: Callable[[Scenario], Any] | None = None,
-    threads: int = 1,
-    progress: Callable[[float], None] | None = None,
-) -> list[Any]:
-    """Run scenarios in batches of equal keys (:func:`batch_key`), on ``threads`` threads.
+def batches(scenarios: Sequence[Scenario]) -> tuple[list[list[int]], list[int]]:
+    """Split runs into batches of equal keys, each of about :data:`BATCH_RUN_TICKS` run-ticks.
 
     Parameters
     ----------
     scenarios : sequence of Scenario
-        The runs, in any mix.
-    result : callable
-        What to keep of a batched run (by default its summary): the batch's arrays are dropped once it
-        has been taken.
-    alone : callable, optional
-        How to run a scenario the batch does not support (:func:`unsupported`): by default
-        :func:`scenarios.offline.run_offline` and :func:`summarize`.
-    threads : int
-        Batches run on this many threads (the compiled loop releases the interpreter lock).
-    progress : callable, optional
-        Called with the fraction of the runs done, as batches finish.
+        The runs.
 
     Returns
     -------
-    list
-        One result per scenario, in order.
+    (list of list of int, list of int)
+        The batches (indices into ``scenarios``) and the runs that must run alone (:func:`unsupported`).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    results: list[Any] = [None] * len(scenarios)
     groups: dict[tuple[Any, ...], list[int]] = {}
     single = []
     for i, scenario in enumerate(scenarios):
@@ -534,10 +541,64 @@ def run_many(
             groups.setdefault(batch_key(scenario), []).append(i)
         else:
             single.append(i)
-    batches = []
+    cut = []
     for members in groups.values():
-        size = batch_size(scenarios[members[0]])
-        batches += [members[at : at + size] for at in range(0, len(members), size)]
+        size = max(1, BATCH_RUN_TICKS // (scenarios[members[0]].ticks + 1))
+        cut += [members[at : at + size] for at in range(0, len(members), size)]
+    return cut, single
+
+
+def run_many(
+    scenarios: Sequence[Scenario],
+    result: Callable[[int, BatchRun], Any] = lambda _, run: summary_of(run),
+    alone: Callable[[int, Scenario], Any] = lambda _, scenario: summary_alone(scenario),
+    threads: int = 1,
+    progress: Callable[[float], None] | None = None,
+    into: list[Any] | None = None,
+    events: str = "scalar",
+) -> list[Any]:
+    """Run scenarios in batches (:func:`batches`) on ``threads`` threads.
+
+    A batch that fails (any exception) has its runs run alone, so that one run's failure is its own.
+    On Ctrl-C the batches in progress stop at their next slice of ticks, and KeyboardInterrupt is raised
+    once they have; the results taken by then are in ``into``.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The runs, in any mix.
+    result : callable
+        ``result(i, run)``: what to keep of batched run i (by default its summary); the batch's arrays
+        are dropped once every run of it has been taken. Called on the batch's thread.
+    alone : callable
+        ``alone(i, scenario)``: the same for a run the batch does not support, by default its summary
+        from :func:`scenarios.offline.run_offline`.
+    threads : int
+        Batches run on this many threads (the compiled loop releases the interpreter lock).
+    progress : callable, optional
+        Called with the fraction of the runs done, as batches finish.
+    into : list, optional
+        Where to put the results (one slot per scenario), as they come.
+    events : str
+        How ticks with an event inside them are stepped (see :func:`simulate`).
+
+    Returns
+    -------
+    list
+        One result per scenario, in order (``into`` when given).
+    """
+    with single_threaded_blas():  # the models' exponentials, as in simulate
+        return _run_many(scenarios, result, alone, threads, progress, into, events)
+
+
+def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], Any],
+              alone: Callable[[int, Scenario], Any], threads: int, progress: Callable[[float], None] | None,
+              into: list[Any] | None, events: str) -> list[Any]:
+    from concurrent.futures import ThreadPoolExecutor
+
+    results = into if into is not None else [None] * len(scenarios)
+    cut, single = batches(scenarios)
+    cancel = threading.Event()
     done = 0
 
     def finished(count: int) -> None:
@@ -547,22 +608,47 @@ def run_many(
             progress(done / len(scenarios))
 
     def run_batch(members: list[int]) -> None:
-        for i, run in zip(members, simulate([scenarios[i] for i in members]), strict=True):
-            results[i] = result(run)
+        try:
+            runs = simulate([scenarios[i] for i in members], cancel=cancel, events=events)
+        except BatchCancelled:
+            return
+        except Exception:  # one run's failure must not take its batch with it: run each alone
+            for i in members:
+                results[i] = alone(i, scenarios[i])
+            return
+        for i, run in zip(members, runs, strict=True):
+            results[i] = result(i, run)
 
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        futures = [(pool.submit(run_batch, members), len(members)) for members in batches]
+    pool = ThreadPoolExecutor(max_workers=max(1, threads))
+    try:
+        futures = [(pool.submit(run_batch, members), len(members)) for members in cut]
         for i in single:
-            results[i] = (alone or _alone)(scenarios[i])
+            results[i] = alone(i, scenarios[i])
             finished(1)
         for future, count in futures:
             future.result()
             finished(count)
+    except KeyboardInterrupt:
+        cancel.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     return results
 
 
-def _alone(scenario: Scenario) -> dict[str, Any]:
-    """A run the batch does not support, by the single-run engine: its summary."""
+def summary_alone(scenario: Scenario) -> dict[str, Any]:
+    """The summary of a run by the single-run engine (a run the batch does not support).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    dict
+        Its summary.
+    """
     from scenarios.offline import run_offline
 
     return summarize(run_offline(scenario).trace, scenario, "offline")

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from common.config import Scenario
-from scenarios.batch.engine import simulate, trace_of, unsupported
+from scenarios.batch.engine import BatchRun, simulate, trace_of, unsupported
 from scenarios.batch.messages import WRITE_BATCH, messages
 from scenarios.offline import OfflineRun, run_offline
 from scenarios.recording.sink import MessageSink
@@ -44,14 +44,29 @@ def run_offline_fast(
         return run_offline(scenario, sinks, pair, progress)
     [run] = simulate([scenario], progress, keep_interrupted=True)
     if sinks:
-        batch = []
-        for item in messages(run, pair):
-            batch.append(item)
-            if len(batch) >= WRITE_BATCH:
-                _write(sinks, batch)
-                batch = []
-        _write(sinks, batch)
+        send_messages(run, sinks, pair)
     return OfflineRun(trace=trace_of(run), interrupted=run.interrupted)
+
+
+def send_messages(run: BatchRun, sinks: Sequence[MessageSink], pair: str = "offline") -> None:
+    """Send a batched run's messages to sinks, :data:`WRITE_BATCH` at a time.
+
+    Parameters
+    ----------
+    run : BatchRun
+        The run.
+    sinks : sequence of MessageSink
+        Where to send them; those with ``write_many`` get them in batches.
+    pair : str
+        The pair id in the message keys.
+    """
+    batch = []
+    for item in messages(run, pair):
+        batch.append(item)
+        if len(batch) >= WRITE_BATCH:
+            _write(sinks, batch)
+            batch = []
+    _write(sinks, batch)
 
 
 def _write(sinks: Sequence[MessageSink], batch: list) -> None:

@@ -121,6 +121,39 @@ def _master_model(scenario: Scenario) -> MasterModel:
     return MasterModel(maps, np.array([model.direct_N_per_m, model.filtered_N_per_m, model.force_limit_N]))
 
 
+def master_levels(scenario: Scenario) -> np.ndarray:
+    """The master's maps over the tick and its binary fractions, per mode (cached as the model is).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    ndarray, shape (modes, levels + 1, 3, 15)
+        ``ModalFlow.maps`` of a full master core.
+    """
+    key = _key((scenario.plant.master_mass_kg, scenario.operator, scenario.timing))
+    return _cached("master levels", key, lambda: np.array(MasterCore(scenario).flow.maps))
+
+
+def slave_levels(scenario: Scenario) -> np.ndarray:
+    """The slave drive's maps over the tick and its binary fractions, per mode (cached).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    ndarray, shape (modes, levels + 1, n, n + 16)
+        ``ModalFlow.maps`` of a full slave core's drive.
+    """
+    return _cached("slave levels", slave_key(scenario), lambda: np.array(SlaveCore(scenario).drive.flow.maps))
+
+
 def slave_key(scenario: Scenario) -> bytes:
     """What the slave's model depends on: everything but the master, the operator, the link and the run.
 

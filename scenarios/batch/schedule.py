@@ -14,8 +14,10 @@ its due time, in due-time then decision order as ``ImpairedLink.deliver`` does, 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.random import PCG64, Generator, SeedSequence
 
@@ -33,6 +35,7 @@ from scenarios.link.impairment import (
     _UNIT_JITTER,
     DIRECTION_IDS,
     DRAWS,
+    _Phase,
     _phases,
 )
 
@@ -68,6 +71,29 @@ class StreamJudgement:
     age_ns: np.ndarray
 
 
+@functools.lru_cache(maxsize=256)
+def _phase_table(key: bytes) -> tuple[np.ndarray, list[_Phase], dict[str, np.ndarray]]:
+    """The schedule's phases of one direction's settings: their start times, themselves, their columns."""
+    phases = _phases(msgspec.json.decode(key, type=LinkDirection))
+    cuts = np.array([0 if i == 0 else p.start_ns for i, p in enumerate(phases)], dtype=np.int64)
+    ge = [p.gilbert_elliott or (0.0, 0.0, 0.0, 0.0) for p in phases]
+    columns = {
+        "plain": np.array([p.plain for p in phases], dtype=np.bool_),
+        "outage": np.array([p.outage for p in phases], dtype=np.bool_),
+        "delay_ns": np.array([p.delay_ns for p in phases], dtype=np.int64),
+        "jitter_ns": np.array([p.jitter_ns for p in phases], dtype=np.float64),
+        "keep_order": np.array([p.keep_order for p in phases], dtype=np.bool_),
+        "loss": np.array([p.loss for p in phases], dtype=np.float64),
+        "ge_on": np.array([p.gilbert_elliott is not None for p in phases], dtype=np.bool_),
+        "ge_p": np.array([g[0] for g in ge]), "ge_r": np.array([g[1] for g in ge]),
+        "ge_loss_good": np.array([g[2] for g in ge]), "ge_loss_bad": np.array([g[3] for g in ge]),
+        "duplicate": np.array([p.duplicate for p in phases], dtype=np.float64),
+        "reorder": np.array([p.reorder for p in phases], dtype=np.float64),
+        "reorder_gap": np.array([p.reorder_gap for p in phases], dtype=np.int64),
+    }
+    return cuts, phases, columns
+
+
 def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: np.ndarray) -> LinkSchedule:
     """The fate of message n sent at ``sent_ns[n]``, n = 0 ... M-1, as ImpairedLink decides it.
 
@@ -89,17 +115,17 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
     """
     from scenarios.batch.compiled import link_copies
 
-    phases = _phases(settings)
-    cuts = np.array([0 if i == 0 else p.start_ns for i, p in enumerate(phases)], dtype=np.int64)
+    cuts, phases, columns = _phase_table(msgspec.json.encode(settings))
     phase = np.maximum(np.searchsorted(cuts, sent_ns, side="right") - 1, 0)
-    used = [phases[i] for i in np.unique(phase)]
     count = sent_ns.size
+    # Send times do not decrease, so the phases met are those from the first message's to the last's.
+    used = phases[phase[0] : phase[-1] + 1] if count else []
     random = any(not p.plain and not p.outage for p in used)
     uniforms = np.zeros((count if random else 0, DRAWS))
     if random:
         generator = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]])))
         uniforms = generator.random((count, DRAWS))
-    names = sorted({p.distribution for p in phases if p.jitter_ns})
+    names = sorted({p.distribution for p in used if p.jitter_ns})
     offsets = np.zeros((count, 2))
     if random and names:
         jitter = uniforms[:, [base + _JITTER for base in _COPY_BASE]]
@@ -107,19 +133,8 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
         for i, p in enumerate(phases):
             if p.jitter_ns:
                 offsets[phase == i] = unit[p.distribution][phase == i]
-
-    def column(get: object, dtype: type) -> np.ndarray:
-        return np.array([get(p) for p in phases], dtype=dtype)  # type: ignore[operator]
-
-    ge = [p.gilbert_elliott or (0.0, 0.0, 0.0, 0.0) for p in phases]
     message, duplicate, dropped, reason, due = link_copies(
-        phase, sent_ns, column(lambda p: p.plain, np.bool_), column(lambda p: p.outage, np.bool_),
-        column(lambda p: p.delay_ns, np.int64), column(lambda p: p.jitter_ns, np.float64),
-        column(lambda p: p.keep_order, np.bool_), column(lambda p: p.loss, np.float64),
-        column(lambda p: p.gilbert_elliott is not None, np.bool_),
-        *(np.array([g[i] for g in ge], dtype=np.float64) for i in range(4)),
-        column(lambda p: p.duplicate, np.float64), column(lambda p: p.reorder, np.float64),
-        column(lambda p: p.reorder_gap, np.int64), uniforms, offsets, np.array(_COPY_BASE, dtype=np.int64),
+        phase, sent_ns, *columns.values(), uniforms, offsets, np.array(_COPY_BASE, dtype=np.int64),
         _LOSS, _GE_MOVE, _GE_LOSS, _REORDER)
     return LinkSchedule(message, duplicate, dropped, reason, due)
 
