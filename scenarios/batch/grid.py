@@ -224,7 +224,7 @@ def _on_cluster(address: str, loaded: list[tuple[int, Scenario]], out: Path,
             documents = [msgspec.json.encode(scenarios[j]) for j in members]
             futures[client.submit(remote_batch, documents, record, pure=False, retries=RETRIES)] = members
         done = 0
-        for future in as_completed(futures):
+        for future in as_completed(futures, loop=client.loop):
             members = futures[future]
             try:
                 outcome = future.result()
