@@ -88,7 +88,8 @@ def test_an_unreachable_scheduler_is_bad_input_at_once(tmp_path: Path,
     assert not (tmp_path / "sweep.csv").exists()
 
 
-def test_a_scheduler_that_is_no_address_is_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_scheduler_that_is_no_address_is_bad_input(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sweep", str(PAPER), "--set", "controller.K2=1,2", "--scheduler", "tcp://nohost.invalid:1",
                  "--out", str(tmp_path)]) == 2
     assert "nohost.invalid" in capsys.readouterr().err
