@@ -291,15 +291,17 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
 
 
 def test_ctrl_c_during_an_offline_run_stops_the_command(monkeypatch, tmp_path, capsys) -> None:
-    # run_offline keeps a run stopped by Ctrl-C as a shorter one; certify must not go on and report it.
-    import scenarios.offline
+    # run_offline (and its fast path, which certify uses) keeps a run stopped by Ctrl-C as a shorter one;
+    # certify must not go on and report it.
+    import scenarios.batch.fast
 
-    real = scenarios.offline.run_offline
+    real = scenarios.batch.fast.run_offline_fast
 
     def pressed(fraction: float) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scenarios.offline, "run_offline", lambda scenario: real(scenario, progress=pressed))
+    monkeypatch.setattr(scenarios.batch.fast, "run_offline_fast",
+                        lambda scenario: real(scenario, progress=pressed))
     out = tmp_path / "c.json"
     argv = ["certify", str(PAPER), "--set", "controller.mass_range_kg=[0.9, 1.1]", "--grid", "3",
             "--max-delay-ticks", "1", "--set", "duration_s=1", "--json", str(out)]

@@ -198,7 +198,8 @@ def _offline_check(scenario: Scenario, mass_kg: float, direction: str, ticks: in
                  other: msgspec.structs.replace(getattr(link, other), delay_ms=0.0)})
     run_scenario = msgspec.structs.replace(with_changes(scenario, slave_mass_kg=mass_kg), link=new_link)
     start = time.perf_counter()
-    from scenarios.offline import run_offline  # the analysis alone needs no simulation
+    # The analysis alone needs no simulation; the batch engine's fast path runs it as run_offline would.
+    from scenarios.batch.fast import run_offline_fast as run_offline
 
     run = run_offline(run_scenario)
     if run.interrupted:

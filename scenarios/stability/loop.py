@@ -193,6 +193,38 @@ def slave_tick_blocks(scenario: Scenario, law: ControlLaw) -> dict[int, np.ndarr
     return blocks
 
 
+#: Tick structures by what they depend on (see :func:`_shared_ticks`); a scan builds a few dozen.
+_TICKS: dict[bytes, list[_Tick]] = {}
+#: The most structures kept: the oldest goes first.
+TICK_CACHE_ENTRIES = 256
+
+
+def _shared_ticks(loop: LinearLoop) -> list[_Tick]:
+    """The loop's tick structures, built once for all the loops that differ only in the slave's mass.
+
+    A structure T = C + U S V holds everything of a tick but the slave's block S: the master's map, the
+    law's register updates and displayed force, the delay lines. None of them depends on the slave's
+    mass (the controller does not know it), so the loops of a grid or a delay scan over masses share
+    them; each loop keeps its own blocks S.
+    """
+    key = msgspec.json.encode((with_changes(loop.scenario, slave_mass_kg=1.0), loop.master_to_slave_ticks,
+                               loop.slave_to_master_ticks), enc_hook=_plain) + loop.master_map.tobytes()
+    ticks = _TICKS.get(key)
+    if ticks is None:
+        ticks = [loop._tick(k) for k in range(loop.period_ticks)]
+        if len(_TICKS) >= TICK_CACHE_ENTRIES:
+            _TICKS.pop(next(iter(_TICKS)))
+        _TICKS[key] = ticks
+    return ticks
+
+
+def _plain(value: object) -> object:
+    """A numpy scalar (a gain search's candidate) as the Python number it is, for a key."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise NotImplementedError(f"no key for {type(value).__name__}")
+
+
 @dataclass(frozen=True)
 class _Tick:
     """One tick map in the form T = C + U S V, S the slave's block for the tick's mode."""
@@ -261,7 +293,7 @@ class LinearLoop:
         self.slave_blocks = slave_blocks
         self.names = self._layout()
         self.index = {name: i for i, name in enumerate(self.names)}
-        self.ticks = [self._tick(k) for k in range(self.period_ticks)]
+        self.ticks = _shared_ticks(self)
 
     # -- layout ---------------------------------------------------------------------------------------
 
