@@ -246,8 +246,10 @@ def run_ticks(k_from, k_to, resume, n_last,
     again from that tick with ``resume`` true, which finishes it.
 
     Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
-    ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[r, :, k]`` = (x_M, v_M, F_H,
-    applied, x_ref) and ``tr_slave[r, :, k]`` = (x_S, v_S, F_E, F_bar, live estimate) at boundary k.
+    ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[k, r]`` = (x_M, v_M, F_H,
+    applied, x_ref) and ``tr_slave[k, r]`` = (x_S, v_S, F_E, F_bar, live estimate) at boundary k. The
+    per-tick arrays are indexed tick first, so that a tick's work for all the runs stays in a few pages
+    (run first, a tick touched a page per run and array: the loop went at a tenth of the speed).
     """
     runs = xm.shape[0]
     n = xs.shape[1]
@@ -285,24 +287,24 @@ def run_ticks(k_from, k_to, resume, n_last,
                     penetration = side * (x_s[0] - position)
                     if penetration > 0.0 and stiffness * penetration + damping * side * x_s[1] > 0.0:
                         wall_force += -stiffness * (x_s[0] - position) - damping * x_s[1]
-                tr_slave[r, 0, k] = x_s[0]
-                tr_slave[r, 1, k] = x_s[1]
-                tr_slave[r, 2, k] = env_value[env_group[r], k] + wall_force
-                tr_slave[r, 3, k] = held
+                tr_slave[k, r, 0] = x_s[0]
+                tr_slave[k, r, 1] = x_s[1]
+                tr_slave[k, r, 2] = env_value[env_group[r], k] + wall_force
+                tr_slave[k, r, 3] = held
                 q = 2 * period_r + 1
                 _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], x_s, slots,
                         out)
-                tr_slave[r, 4, k] = out[0]
-                tr_display[r, k] = shown
-                tr_phase[r, k] = law_mode[r, p]
-                tr_valid[r, k] = s_state[r] == RUNNING
+                tr_slave[k, r, 4] = out[0]
+                tr_display[k, r] = shown
+                tr_phase[k, r] = law_mode[r, p]
+                tr_valid[k, r] = s_state[r] == RUNNING
                 # -- the master takes its newest feedback and decides its force (MasterProtocol) ------
-                j, silent = fb_latest[r, k], fb_silent[r, k]
+                j, silent = fb_latest[k, r], fb_silent[k, r]
                 watchdog, fade = safety_ns[r, 0], safety_ns[r, 1]
-                if j >= 0 and tr_valid[r, j] and silent < watchdog:
+                if j >= 0 and tr_valid[j, r] and silent < watchdog:
                     m_state[r] = RUNNING
                     fader[r, 2] = 0.0
-                    fader[r, 0] = tr_display[r, j]
+                    fader[r, 0] = tr_display[j, r]
                 elif j >= 0:
                     m_state[r] = FADING
                     if fader[r, 2] == 0.0:
@@ -313,24 +315,24 @@ def run_ticks(k_from, k_to, resume, n_last,
                         fader[r, 0] = fader[r, 1] * max(0.0, 1.0 - (now - fade_start[r]) / fade)
                 force = fader[r, 0] if j >= 0 else 0.0
                 applied[r] = force
-                tr_m_state[r, k] = m_state[r]
+                tr_m_state[k, r] = m_state[r]
                 x_m = xm[r]
                 direct, filtered, limit = operator[r, 0], operator[r, 1], operator[r, 2]
                 g = ref_group[r]
                 linear = direct * (ref_value[g, k] - x_m[0]) + filtered * x_m[2]
                 bounded = -limit if -limit > linear else linear
-                tr_master[r, 0, k] = x_m[0]
-                tr_master[r, 1, k] = x_m[1]
-                tr_master[r, 2, k] = limit if limit < bounded else bounded
-                tr_master[r, 3, k] = force
-                tr_master[r, 4, k] = ref_value[g, k]
+                tr_master[k, r, 0] = x_m[0]
+                tr_master[k, r, 1] = x_m[1]
+                tr_master[k, r, 2] = limit if limit < bounded else bounded
+                tr_master[k, r, 3] = force
+                tr_master[k, r, 4] = ref_value[g, k]
                 if not (abs(x_m[0]) < bound[r] and abs(x_s[0]) < bound[r]
                         and np.isfinite(x_m[1] + x_s[1] + held + force)) or k == n_last:
                     active[r] = False
                     end_tick[r] = k
                     continue
                 # -- the slave takes its newest master state and decides (SlaveProtocol.advance) ------
-                i, silent = ms_latest[r, k], ms_silent[r, k]
+                i, silent = ms_latest[k, r], ms_silent[k, r]
                 if i >= 0 and silent < watchdog:
                     s_state[r] = RUNNING
                 elif i >= 0 and s_state[r] != SAFE:
@@ -338,8 +340,8 @@ def run_ticks(k_from, k_to, resume, n_last,
                     hold_m[r] = x_s[0]
                 if s_state[r] == RUNNING:
                     mode = law_mode[r, p]
-                    sample[r, 0] = tr_master[r, 0, i] if i >= 0 else 0.0
-                    sample[r, 1] = tr_master[r, 1, i] if i >= 0 else 0.0
+                    sample[r, 0] = tr_master[i, r, 0] if i >= 0 else 0.0
+                    sample[r, 1] = tr_master[i, r, 1] if i >= 0 else 0.0
                 else:
                     mode = SAFE_HOLD
                     sample[r, 0], sample[r, 1] = hold_m[r], 0.0

@@ -364,10 +364,10 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         safety_ns=np.array([[round(s.safety.watchdog_ms * 1e6), round(s.safety.fade_ms * 1e6)]
                             for s in scenarios], dtype=np.int64),
         bound=np.array([s.limits.position_bound_m for s in scenarios]),
-        fb_latest=np.array([j["slave_to_master"].latest for j in judgements]),
-        fb_silent=np.array([j["slave_to_master"].silent_ns for j in judgements]),
-        ms_latest=np.array([j["master_to_slave"].latest for j in judgements]),
-        ms_silent=np.array([j["master_to_slave"].silent_ns for j in judgements]),
+        fb_latest=_tick_major([j["slave_to_master"].latest for j in judgements]),
+        fb_silent=_tick_major([j["slave_to_master"].silent_ns for j in judgements]),
+        ms_latest=_tick_major([j["master_to_slave"].latest for j in judgements]),
+        ms_silent=_tick_major([j["master_to_slave"].silent_ns for j in judgements]),
     )
     state = dict(
         xm=np.zeros((runs, 3)), xs=np.zeros((runs, n)), registers=np.zeros((runs, registers)),
@@ -377,9 +377,9 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         active=np.ones(runs, dtype=np.bool_), end_tick=np.full(runs, ticks, dtype=np.int64),
         need_master=np.zeros(runs, dtype=np.bool_), need_slave=np.zeros(runs, dtype=np.bool_),
         applied=np.zeros(runs), step_mode=np.zeros(runs, dtype=np.int64), sample=np.zeros((runs, 2)),
-        tr_master=np.zeros((runs, 5, count)), tr_slave=np.zeros((runs, 5, count)),
-        tr_display=np.zeros((runs, count)), tr_phase=np.zeros((runs, count), dtype=np.int64),
-        tr_valid=np.zeros((runs, count), dtype=np.bool_), tr_m_state=np.zeros((runs, count), dtype=np.int8),
+        tr_master=np.zeros((count, runs, 5)), tr_slave=np.zeros((count, runs, 5)),
+        tr_display=np.zeros((count, runs)), tr_phase=np.zeros((count, runs), dtype=np.int64),
+        tr_valid=np.zeros((count, runs), dtype=np.bool_), tr_m_state=np.zeros((count, runs), dtype=np.int8),
     )
     fallbacks = _Fallbacks()
     k, resume = 0, False
@@ -405,11 +405,18 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         # As run_offline keeps a run stopped by Ctrl-C: what ran until then.
         interrupted = True
         state["end_tick"][state["active"]] = recorded
+    column = np.ascontiguousarray
     return [BatchRun(scenario=s, end_tick=int(state["end_tick"][r]), interrupted=interrupted, now_ns=now_ns,
-                     master=state["tr_master"][r], slave=state["tr_slave"][r], display=state["tr_display"][r],
-                     phase=state["tr_phase"][r], valid=state["tr_valid"][r],
-                     master_state=state["tr_m_state"][r], schedules=schedules[r], judgements=judgements[r])
+                     master=column(state["tr_master"][:, r].T), slave=column(state["tr_slave"][:, r].T),
+                     display=column(state["tr_display"][:, r]), phase=column(state["tr_phase"][:, r]),
+                     valid=column(state["tr_valid"][:, r]), master_state=column(state["tr_m_state"][:, r]),
+                     schedules=schedules[r], judgements=judgements[r])
             for r, s in enumerate(scenarios)]
+
+
+def _tick_major(per_run: list[np.ndarray]) -> np.ndarray:
+    """Per-run arrays over the ticks as one array indexed (tick, run), as the compiled loop reads them."""
+    return np.ascontiguousarray(np.array(per_run).T)
 
 
 def _programs(slaves: Sequence[plan.SlaveModel]) -> dict[str, np.ndarray]:
