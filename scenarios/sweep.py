@@ -4,15 +4,17 @@
 ``--zip KEY1,KEY2,...=V1,V2,...`` sets all its keys to each value together (both directions' delay), as
 one axis. The grid is the product of the axes, the ``--set`` ones first. Every combination is validated
 as a scenario before any run, so that a mistyped key or a bad value is refused at once (exit 2). Runs
-are offline by default, spread over ``--jobs`` worker processes (started with ``spawn``, never ``fork``);
+are offline by default, in the batch engine (:mod:`scenarios.batch.grid`: many runs stepped together, on
+``--jobs`` threads, or on a Dask cluster with ``--scheduler``; recordings only with ``--record``);
 ``--mode realtime`` runs them one after another on real processes. A run that fails (a crash, a process
 that died) becomes a row with its error. Results: ``DIR/sweep.csv`` (one row per run: the swept values,
 the summary's numbers, the error) and, for one or two swept axes, ``DIR/sweep.png`` (maps of stability
 and of the tracking, estimate and displayed-force errors, with the values in the cells).
 
-Ctrl-C stops the sweep: the runs not started are cancelled, the offline runs in progress are stopped
-(their workers ignore SIGINT, so that the parent decides and ends them), a real-time run in progress is
-stopped cleanly, and sweep.csv is still written, the runs that did not finish marked ``interrupted``.
+Ctrl-C stops the sweep: the batches not started are cancelled, those in progress stop at their next
+slice of ticks (on a cluster: are cancelled), a real-time run in progress is stopped cleanly, and
+sweep.csv is still written, the runs that did not finish marked ``interrupted``. :func:`run_grid` runs
+other grids of single runs (``compare``'s, which keep each run's trace) on a pool of worker processes.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from typing import Any
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from scenarios.batch import SchedulerError
 from scenarios.prog import PROG
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
@@ -297,11 +300,6 @@ def offline_run(path: str, overrides: list[str], out: str, record: bool = False
         return {"error": f"{type(error).__name__}: {error}"}, None
 
 
-def _run_one(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One offline run of a sweep in a worker: its summary, or its error."""
-    return offline_run(path, overrides, out)[0]
-
-
 def realtime_run(path: str, overrides: list[str], out: str) -> tuple[dict[str, Any], Trace | None]:
     """One real-time run (as ``run --mode realtime``) into its folder: its summary and its trace.
 
@@ -483,12 +481,33 @@ def run_grid(
                 if progress is not None:
                     progress((i + 1) / len(runs))
     except KeyboardInterrupt:
-        # Under teleop-scenario further Ctrl-Cs no longer raise (runtime.signals.interrupt_once).
-        for i, result in enumerate(results):
-            if result is None:
-                results[i] = _finished_summary(dirs[i]) or {"error": INTERRUPTED}
-                (dirs[i] / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
-        raise GridInterrupted([result or {} for result in results]) from None
+        raise GridInterrupted(_so_far(results, dirs)) from None
+    return [result or {} for result in results]
+
+
+def _so_far(results: list[dict[str, Any] | None], dirs: list[Path]) -> list[dict[str, Any]]:
+    """The results of a grid that Ctrl-C stopped: a run not reported finished or was interrupted."""
+    # Under teleop-scenario further Ctrl-Cs no longer raise (runtime.signals.interrupt_once).
+    for i, result in enumerate(results):
+        if result is None:
+            results[i] = _finished_summary(dirs[i]) or {"error": INTERRUPTED}
+            (dirs[i] / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
+    return [result or {} for result in results]
+
+
+def _in_batches(path: Path, runs: list[list[str]], out: Path, dirs: list[Path], jobs: int,
+                progress: Callable[[float], None] | None, record: bool, scheduler: str | None
+                ) -> list[dict[str, Any]]:
+    """A sweep's offline runs in the batch engine; on Ctrl-C, GridInterrupted with what finished."""
+    from scenarios.batch.grid import run_grid as run_batches  # the batch engine: numba, numpy
+
+    for folder in dirs:
+        (folder / "summary.json").unlink(missing_ok=True)
+    results: list[dict[str, Any] | None] = [None] * len(runs)
+    try:
+        run_batches(path, runs, out, jobs, results, progress, record=record, scheduler=scheduler)
+    except KeyboardInterrupt:
+        raise GridInterrupted(_so_far(results, dirs)) from None
     return [result or {} for result in results]
 
 
@@ -498,8 +517,10 @@ def run_sweep(
     out: Path,
     jobs: int,
     progress: Callable[[float], None] | None = None,
-    run_one: RunOne = _run_one,
+    run_one: RunOne | None = None,
     zips: Sequence[str] = (),
+    record: bool = False,
+    scheduler: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run the whole grid and write sweep.csv (and sweep.png for one or two swept axes).
 
@@ -515,14 +536,18 @@ def run_sweep(
     out : Path
         The output directory; run i writes ``out/runs/<i>/summary.json``.
     jobs : int
-        Worker processes (offline runs).
+        Threads for the offline batches (:mod:`scenarios.batch.grid`).
     progress : callable, optional
         Called with the fraction of runs done.
-    run_one : callable
-        How to run one combination (the offline worker by default; the realtime mode passes its own,
-        and then runs them one at a time).
+    run_one : callable, optional
+        How to run one combination, one at a time (the realtime mode passes its own); None: the offline
+        runs, in the batch engine.
     zips : sequence of str
         The ``--zip`` arguments (keys that take each value together).
+    record : bool
+        Offline: also write each run's ``recording.mcap``.
+    scheduler : str, optional
+        Offline: a Dask scheduler's address, to run the batches on its cluster.
 
     Returns
     -------
@@ -534,6 +559,8 @@ def run_sweep(
     SweepInterrupted
         On Ctrl-C, once the runs in progress are stopped and sweep.csv is written (without sweep.png,
         which takes too long to draw for a prompt exit).
+    SchedulerError
+        When the scheduler cannot be reached or used.
     """
     axes, runs = grid(sets, zips)
     swept = _swept_keys(axes)
@@ -542,7 +569,10 @@ def run_sweep(
     (out / "sweep.png").unlink(missing_ok=True)
     dirs = [out / "runs" / str(i) for i in range(len(runs))]
     try:
-        results = run_grid(path, runs, dirs, jobs, run_one, run_one is _run_one, progress)
+        if run_one is None:
+            results = _in_batches(path, runs, out, dirs, jobs, progress, record, scheduler)
+        else:
+            results = run_grid(path, runs, dirs, jobs, run_one, False, progress)
     except GridInterrupted as stopped:
         rows = [_row(overrides, swept, result)
                 for overrides, result in zip(runs, stopped.results, strict=True)]
@@ -628,12 +658,20 @@ def command_sweep(args: argparse.Namespace) -> int:
     if not args.quiet:
         why = f"--mode {mode}" if args.mode else "sweep's default; --mode realtime runs real processes"
         print(f"sweep of {len(runs)} {mode} runs over {over} ({why})", flush=True)
+    if args.scheduler is not None and mode == "realtime":
+        return bad_input(PROG, "--scheduler runs offline sweeps; a realtime sweep runs on this machine")
+    if args.scheduler is not None:
+        from scenarios.batch.grid import scheduler_problem
+
+        problem = scheduler_problem(args.scheduler)
+        if problem:
+            return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
-    run_one = _run_one_realtime if mode == "realtime" else _run_one
+    run_one = _run_one_realtime if mode == "realtime" else None
     swept = _swept_keys(axes)
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
-                         zips=args.zip)
+                         zips=args.zip, record=args.record, scheduler=args.scheduler)
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)
@@ -642,6 +680,9 @@ def command_sweep(args: argparse.Namespace) -> int:
               f"{stopped} marked interrupted" + (" (no sweep.png)" if _draws_maps(axes) else "")
               + f"; each run's files are in {out / 'runs'}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SchedulerError as error:
+        progress.finish()
+        return bad_input(PROG, str(error))
     except KeyboardInterrupt:  # outside the runs: before the first, or while sweep.png is drawn
         progress.finish()
         print(f"{PROG}: interrupted; what was written so far is in {out}", file=sys.stderr)
@@ -682,7 +723,12 @@ def add_sweep_parser(verbs: argparse._SubParsersAction) -> None:
                             "link.master_to_slave.delay_ms,link.slave_to_master.delay_ms=0,20,50 "
                             "(repeatable)")
     sweep.add_argument("--jobs", type=int, default=default_jobs(), metavar="N",
-                       help=f"worker processes for offline runs (default: one per core, {default_jobs()})")
+                       help=f"threads for offline batches (default: one per core, {default_jobs()})")
+    sweep.add_argument("--record", action="store_true",
+                       help="offline: also write each run's recording, DIR/runs/<i>/recording.mcap")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="offline: run the batches on a Dask cluster (tcp://HOST:PORT of a 'dask "
+                            "scheduler'; its workers need this package: pip install '.[cluster]')")
     sweep.add_argument("--mode", choices=("offline", "realtime"),
                        help="offline (the default; --jobs runs in parallel) or realtime (real processes, as "
                             "run --mode realtime, one run at a time so that runs do not share the cores; "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -76,19 +77,19 @@ def test_an_unwritable_summary_is_a_clear_error_not_a_traceback(tmp_path, capsys
 
 def test_a_full_disk_while_recording_is_reported_and_keeps_what_was_written(tmp_path, capsys,
                                                                            monkeypatch) -> None:
+    import scenarios.recording.sink
     from scenarios.recording.reader import read_recording
-    from scenarios.recording.sink import McapSink
 
-    written = McapSink.write
-    calls = {"n": 0}
+    class FillingDisk(io.FileIO):
+        """A file on a disk that fills up after 2 MB."""
 
-    def write_until_full(self, key, message, log_time_ns) -> None:
-        calls["n"] += 1
-        if calls["n"] > 20_000:
-            raise OSError(28, "No space left on device")
-        written(self, key, message, log_time_ns)
+        def write(self, data) -> int:
+            if self.tell() + len(data) > 2_000_000:
+                raise OSError(28, "No space left on device")
+            return super().write(data)
 
-    monkeypatch.setattr(McapSink, "write", write_until_full)
+    monkeypatch.setattr(scenarios.recording.sink, "open", lambda path, mode: FillingDisk(path, "w"),
+                        raising=False)
     code = main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--quiet", "--no-report"])
     assert code == 1
     assert "recording.mcap: cannot write: No space left on device" in capsys.readouterr().err

@@ -17,7 +17,7 @@ import pytest
 
 from scenarios.cli import main
 from scenarios.recording.reader import RecordingScan, read_recording
-from tests.conftest import PAPER
+from tests.conftest import PAPER, SCENARIOS
 from tests.realtime_judging import (
     Messages,
     OtherLoad,
@@ -97,6 +97,39 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
           f"estimate {estimate}, displayed {displayed} (allowance {allowance:.4f} N, rms measured age "
           f"{_rms(age_s[displayed_judged]) * 1e3:.2f} ms); {report}")
     assert displayed[0] <= displayed[1] + allowance, (displayed, allowance, f"{share:.0%} busy", report)
+
+
+def test_the_bundled_outage_holds_the_slave_as_long_offline_as_in_real_time(tmp_path) -> None:
+    # Both directions go dark for 0.5 s at 3 s. The slave's watchdog trips 50 ms after the last master
+    # state that arrived, and it runs again at the first one after the outage: it holds for the outage
+    # less the watchdog, plus a tick (0.451 s), offline by construction and in real time within 10 %. The
+    # master fades from its own watchdog to the first valid feedback after the slave resumed (0.457 s).
+    outage = SCENARIOS / "outage_500ms.toml"
+    duration = ["--set", "duration_s=4.5"]
+    summaries = {}
+    for mode in ("offline", "realtime"):
+        assert main(["run", str(outage), "--mode", mode, "--out", str(tmp_path / mode), "--quiet",
+                     "--no-report", *duration]) == 0
+        summaries[mode] = json.loads((tmp_path / mode / "summary.json").read_text())["safety"]
+    recording = read_recording(tmp_path / "realtime" / "recording.mcap")
+    scenario = recording.scenario
+    hold_s = 0.5 - scenario.safety.watchdog_ms / 1e3 + scenario.tick_s
+    messages = Messages.from_recording(recording.path)
+    found = stretches(messages)
+    problems = safe_state_problems(messages, found, scenario)
+    assert not problems, problems
+    origin = messages.origin_ns()
+    # Load may add short watchdog trips elsewhere in the run; the outage's hold is the one that spans 3.2 s.
+    fade_s = hold_s + scenario.link.slave_to_master.delay_ms / 1e3 + scenario.tick_s
+    for station, expected_s in (("slave", hold_s), ("master", fade_s)):
+        [outage_stretch] = [s for s in found if s.station == station and s.end_ns is not None
+                            and s.start_ns <= origin + 3.2e9 <= s.end_ns] or [None]
+        assert outage_stretch is not None, [s.describe(origin) for s in found]
+        lasted_s = (outage_stretch.end_ns - outage_stretch.start_ns) / 1e9
+        assert lasted_s == pytest.approx(expected_s, rel=0.10), outage_stretch.describe(origin)
+        assert summaries["offline"][station]["safe_s"] == pytest.approx(expected_s, abs=1e-9)
+        assert summaries["offline"][station]["safe_entries"] == 1
+        assert summaries["realtime"][station]["safe_s"] >= 0.9 * expected_s
 
 
 def test_the_slaves_clock_starts_one_slave_to_master_delay_before_the_masters(tmp_path) -> None:
