@@ -103,7 +103,8 @@ def main() -> None:
               f"{per_tick_single / (wall / run_ticks):6.1f}x the single-run engine's cost a tick, "
               f"{size * args.scaling_duration_s / wall:7.0f}x real time in aggregate")
 
-    floor = command(sys.executable, "-c", "import numba, scipy.linalg, scenarios.batch.fast, scenarios.run")
+    floor = command(sys.executable, "-c",
+                    "import numba, scipy.linalg, scenarios.batch.fast, scenarios.run_command")
     print(f"interpreter floor (python, numpy, scipy, numba, the command's modules): "
           f"{floor[0]:.2f} s wall, {floor[1]:.2f} s cpu")
     with tempfile.TemporaryDirectory() as out:

@@ -25,7 +25,7 @@ import numpy as np
 from common.scenario_file import load_scenario
 from master_station.core import MasterCore
 from scenarios.offline import run_offline
-from scenarios.sweep import default_jobs, run_sweep
+from scenarios.sweeps import default_jobs, run_sweep
 from slave_station.core import SlaveCore
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"

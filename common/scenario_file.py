@@ -8,10 +8,12 @@ closest to ("did you mean"), and the keys a table has.
 from __future__ import annotations
 
 import difflib
+import json
+import math
 import re
 import sys
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +51,8 @@ _MISSING_FIELD = re.compile(r"^Object missing required field `(?P<name>[^`]+)`$"
 _NOT_A_CHOICE = re.compile(r"^Invalid (enum )?value ")
 #: ``__post_init__`` checks (common.config) start their message with the field they are about.
 _FIELD_PREFIX = re.compile(r"^(?P<name>[A-Za-z_]\w*): (?P<reason>.*)$", re.DOTALL)
+#: A TOML key that needs no quotes.
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 _PATH_SEGMENT = re.compile(r"\.([^.\[]+)|\[(\d+)\]")
 
 #: The unit of a number, from the end of its key (longest first): every scenario key with a unit ends so.
@@ -386,23 +390,126 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         When the file cannot be read or parsed, an override is malformed, or validation fails.
     """
     path = Path(path)
-    source = str(path)
     try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(source, "", "no such file") from None
+        raise ConfigError(str(path), "", "no such file") from None
     except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(source, "", f"cannot read the file: {error}") from None
+        raise ConfigError(str(path), "", f"cannot read the file: {error}") from None
+    return scenario_from_text(text, overrides, str(path), default_name=path.stem)
+
+
+def scenario_from_text(text: str, overrides: list[str] | tuple[str, ...] = (), source: str = "<text>",
+                       default_name: str = "") -> Scenario:
+    """Parse, override and validate a scenario given as TOML text.
+
+    Parameters
+    ----------
+    text : str
+        The scenario, as a scenario file holds it.
+    overrides : sequence of str
+        ``KEY=VALUE`` strings, applied in order (see :func:`parse_override`).
+    source : str
+        How to name the origin of the text in errors (a file's path).
+    default_name : str
+        The scenario's name when the text gives none.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ConfigError
+        When the text is not TOML, an override is malformed, or validation fails.
+    """
+    try:
+        document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(source, "", f"invalid TOML: {error}") from None
     except RecursionError:
         raise ConfigError(source, "", "invalid TOML: nested too deeply to read") from None
     if overrides:
-        source = f"{path} (with --set {' --set '.join(overrides)})"
-        for text in overrides:
+        source = f"{source} (with --set {' --set '.join(overrides)})"
+        for override in overrides:
             try:
-                key_path, value = parse_override(text)
+                key_path, value = parse_override(override)
                 apply_override(document, key_path, value)
             except ValueError as error:
                 raise ConfigError(source, "", str(error)) from None
-    return scenario_from_document(document, source, default_name=path.stem)
+    return scenario_from_document(document, source, default_name=default_name)
+
+
+def toml_value(value: Any) -> str:
+    """A value written as TOML, as :func:`parse_override` reads it back.
+
+    Parameters
+    ----------
+    value : Any
+        A bool, number, string, list or tuple, or mapping (an inline table) of those.
+
+    Returns
+    -------
+    str
+        Its TOML text, e.g. ``5``, ``1e-05``, ``"held"``, ``[0.1, 10.0]``, ``{kind = "sine"}``.
+
+    Raises
+    ------
+    TypeError
+        For a value TOML cannot hold (None, among others).
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return repr(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's (no control characters)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(item) for item in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {toml_value(v)}" for k, v in value.items()
+                               if v is not None) + "}"
+    raise TypeError(f"{value!r} ({type(value).__name__}) has no TOML form")
+
+
+def _toml_key(key: str) -> str:
+    """A key bare when TOML allows it, else quoted."""
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key, ensure_ascii=False)
+
+
+def scenario_toml(scenario: Scenario) -> str:
+    """A scenario as the text of a scenario file that loads back to the same scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Any scenario (a key without a value, None, is left out: it takes its default).
+
+    Returns
+    -------
+    str
+        TOML, one top-level key per line (tables inline).
+    """
+    return toml_document(msgspec.to_builtins(scenario))
+
+
+def toml_document(document: Mapping[str, Any]) -> str:
+    """A TOML document with one line per top-level key, its tables inline.
+
+    Parameters
+    ----------
+    document : mapping
+        Keys and values as :func:`toml_value` takes them (a None value is left out).
+
+    Returns
+    -------
+    str
+        The document's text.
+    """
+    return "".join(f"{_toml_key(str(key))} = {toml_value(value)}\n" for key, value in document.items()
+                   if value is not None)

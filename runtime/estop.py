@@ -3,8 +3,8 @@
 The command is a query on ``teleop/<pair>/estop``. Every station that receives it holds (or releases) its
 safe state and answers with its role, epoch and state; a station passes the command on to its peer and
 forwards the peer's answer, so that it reaches both stations even where the e-stop can reach only one
-(the README's two-host setup, with the e-stop connected to the slave). The command is sent only once the
-session is connected to a zenoh peer or router, and repeated until every station expected
+(the two-host setup of docs/commands.md, with the e-stop connected to the slave). The command is sent
+only once the session is connected to a zenoh peer or router, and repeated until every station expected
 (``--expect``, default both) has answered or ``--timeout`` has passed. Exit 0 only when every expected
 station acknowledged; 1 otherwise, naming who did and who did not (a mistyped pair is a pair with no
 station on it); 2 for bad input or a session that cannot be opened.

@@ -14,14 +14,14 @@ from collections.abc import Sequence
 
 from runtime.exit_codes import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
 from runtime.signals import interrupt_once
-from scenarios.compare import add_compare_parser
+from scenarios.comparison import add_compare_parser
 from scenarios.faults.command import add_faults_parser
 from scenarios.prog import PROG
 from scenarios.recording.commands import add_recording_parsers
 from scenarios.recording.layout import add_layout_parser
-from scenarios.run import add_run_parser
+from scenarios.run_command import add_run_parser
 from scenarios.stability.certify import add_certify_parser
-from scenarios.sweep import add_sweep_parser
+from scenarios.sweeps import add_sweep_parser
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,6 @@
 """An independent reference for the sampled-data loop: the same protocol, integrated by scipy's Radau.
 
-It re-implements, from the paper's equations and the tick protocol in the README (not from the project's
+It re-implements, from the paper's equations and the tick protocol in docs/method.md (not from the project's
 code, matrices or mode logic), what the two station cores do at zero link delay: at each tick boundary
 the slave reports its display force, the master applies it over the tick, and the slave tracks the
 master's sample extrapolated over the tick. Each tick is integrated on its own, so the integrator restarts

@@ -126,11 +126,11 @@ def test_a_report_in_the_run_s_own_folder_keeps_what_the_runner_knew(tmp_path) -
 
 
 def test_the_first_line_says_which_mode_runs_and_why(tmp_path, capsys, monkeypatch) -> None:
-    import scenarios.run
+    import scenarios.run_command
 
     # run's default is real time (sweep's and the quick start's is offline): the first line says so before
     # anything starts. The real-time run itself is not what this is about.
-    monkeypatch.setattr(scenarios.run, "_command_run_realtime", lambda args, scenario, out, pair: 0)
+    monkeypatch.setattr(scenarios.run_command, "_command_run_realtime", lambda args, scenario, out, pair: 0)
     assert main(["run", str(PAPER), "--out", str(tmp_path), "--no-report"]) == 0
     assert capsys.readouterr().out.splitlines()[0] == (
         "paper_example: realtime run (run's default; --mode offline runs the deterministic simulation in one "

@@ -486,13 +486,15 @@ def test_report_accepts_the_recording_of_a_valid_scenario(tmp_path) -> None:
     assert json.loads((tmp_path / "summary.json").read_text())["stable"] is True
 
 
-# -- the README's scenario reference -----------------------------------------------------------------------
+# -- the documented scenario reference (docs/scenario_files.md) --------------------------------------------
+
+SCENARIO_FILES_DOC = PAPER.parents[1] / "docs" / "scenario_files.md"
 
 
 def _readme_reference() -> dict[str, Any]:
-    """The README's annotated scenario file (the first TOML block under "Scenario files"), as TOML."""
-    readme = (PAPER.parents[1] / "README.md").read_text(encoding="utf-8")
-    section = readme.split("\n## Scenario files\n", 1)[1]
+    """The annotated scenario file of docs/scenario_files.md (its first TOML block under "Scenario files")."""
+    reference = SCENARIO_FILES_DOC.read_text(encoding="utf-8")
+    section = reference.split("# Scenario files\n", 1)[1]
     return tomllib.loads(section.split("```toml\n", 1)[1].split("```", 1)[0])
 
 
@@ -504,5 +506,4 @@ def test_the_readme_reference_states_every_safety_key_with_its_default() -> None
     stated = {name: getattr(defaults, name) for name in Safety.__struct_fields__
               if getattr(defaults, name) is not None}
     assert reference == stated
-    readme = (PAPER.parents[1] / "README.md").read_text(encoding="utf-8")
-    assert "# hold_damping_Ns_per_m = " in readme
+    assert "# hold_damping_Ns_per_m = " in SCENARIO_FILES_DOC.read_text(encoding="utf-8")

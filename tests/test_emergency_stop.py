@@ -2,9 +2,9 @@
 
 Each "station" here is the stations' own :class:`runtime.emergency_stop.EmergencyStopResponder` on a zenoh
 session of its own, with a state that follows its latch as a station's tick makes it do; ``teleop-estop``
-runs in-process. The topologies are the README's: the master connected to the listening slave and the
-e-stop to the slave only, or everyone a client of a router. The real stations, in two network namespaces
-and behind a router, are in tests/test_stations_network.py.
+runs in-process. The topologies are those of docs/commands.md: the master connected to the listening
+slave and the e-stop to the slave only, or everyone a client of a router. The real stations, in two
+network namespaces and behind a router, are in tests/test_stations_network.py.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def run_estop(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]
 
 @contextlib.contextmanager
 def two_hosts(pair: str) -> Iterator[tuple[int, EmergencyStopResponder, EmergencyStopResponder]]:
-    """The README's two hosts: the slave listens, the master connects to it."""
+    """The two hosts of docs/commands.md: the slave listens, the master connects to it."""
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     with station(pair, "slave", peer_config(listen=[endpoint])) as slave, \

@@ -34,43 +34,13 @@ from hypothesis import strategies as st
 
 import common.config
 from common.config import Scenario
-from common.scenario_file import ConfigError, load_scenario
+from common.scenario_file import ConfigError, load_scenario, toml_document
 from master_station.station import main as master_main
 from runtime.transport import free_loopback_port
 from scenarios.cli import main as scenario_main
 from tests.conftest import PAPER
 
 PAPER_DOC = tomllib.loads(PAPER.read_text())
-
-# -- writing TOML ----------------------------------------------------------------------------------------
-
-
-def _toml_key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else json.dumps(key, ensure_ascii=False)
-
-
-def _toml_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        return ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's (no control characters)
-    if isinstance(value, list):
-        return "[" + ", ".join(map(_toml_value, value)) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    raise TypeError(value)
-
-
-def dump_toml(document: dict) -> str:
-    """A TOML document with one line per top-level key (tables inline)."""
-    return "".join(f"{_toml_key(k)} = {_toml_value(v)}\n" for k, v in document.items())
-
 
 # -- the schema, for telling unknown keys from known ones and checking that an error names a real key ----
 
@@ -186,7 +156,7 @@ class Mutation(typing.NamedTuple):
 
 
 def _of(label: str, document: dict, key: str | None = None) -> Mutation:
-    return Mutation(label, document, dump_toml(document).encode(), key)
+    return Mutation(label, document, toml_document(document).encode(), key)
 
 
 @st.composite
@@ -263,7 +233,7 @@ SNIPPETS = ["=", "= =", "[", "]", "{", "}", '"', "'", "\n[[x]]\n", "\nduration_s
 
 @st.composite
 def broken_text(draw: st.DrawFn) -> Mutation:
-    text = dump_toml(draw(st.sampled_from(BASES)))
+    text = toml_document(draw(st.sampled_from(BASES)))
     at = draw(st.integers(0, len(text)))
     match draw(st.sampled_from(["insert", "delete", "truncate", "duplicate line"])):
         case "insert":
@@ -285,7 +255,7 @@ BAD_BYTES = [b"\xff", b"\xfe\xff", b"\xc0\x80", b"\xed\xa0\x80", b"\xe2\x82", b"
 
 @st.composite
 def not_utf8(draw: st.DrawFn) -> Mutation:
-    data = dump_toml(draw(st.sampled_from(BASES))).encode()
+    data = toml_document(draw(st.sampled_from(BASES))).encode()
     at = draw(st.integers(0, len(data)))
     return Mutation("not UTF-8", None, data[:at] + draw(st.sampled_from(BAD_BYTES)) + data[at:])
 
@@ -316,7 +286,7 @@ def test_the_mutations_start_from_valid_scenarios(scratch: Path) -> None:
     # Otherwise a mutation could be blamed for an error that was there before it.
     for base in BASES:
         path = scratch / f"base-{next(_counter)}.toml"
-        path.write_text(dump_toml(base))
+        path.write_text(toml_document(base))
         assert tomllib.loads(path.read_text()) == base
         load_scenario(path)
 
@@ -367,7 +337,7 @@ def test_an_infinite_or_overflowing_duration_or_rate_exits_2(scratch: Path, key:
     path = scratch / f"tick-{next(_counter)}.toml"
     table, _, name = key.rpartition(".")
     document = _set(PAPER_DOC, (table, name) if table else (name,), float(value))
-    path.write_text(dump_toml(document))
+    path.write_text(toml_document(document))
     code, err = _run(["run", str(path), "--mode", "offline", "--out", str(scratch / "never"), "--quiet"],
                      scenario_main)
     assert code == 2 and str(path) in err and key in err

@@ -158,7 +158,7 @@ def test_held_is_stable_for_every_damping(mass_kg: float) -> None:
 
 
 def test_continuous_linear_boundary_at_light_mass_lies_between_5_and_6() -> None:
-    # Linearised, the boundary with m = 0.1 kg (both robots) is 5 ... 6 (the README's 5.4 N s/m).
+    # Linearised, the boundary with m = 0.1 kg (both robots) is 5 ... 6 (docs/method.md's 5.4 N s/m).
     with single_threaded_blas():
         rho = {k2: LinearLoop(paper("controller.feedback=continuous", "plant.master_mass_kg=0.1",
                                     "plant.slave_mass_kg=0.1", f"controller.K2={k2}")).spectral_radius
@@ -167,7 +167,7 @@ def test_continuous_linear_boundary_at_light_mass_lies_between_5_and_6() -> None
 
 
 def test_paper_step_saturates_the_operator_and_diverges_where_the_linear_loop_is_stable() -> None:
-    # The README's "about 3" is what the paper's 0.25 m step shows: the operator saturates at
+    # docs/method.md's "about 3" is what the paper's 0.25 m step shows: the operator saturates at
     # 100 N, its restoring action is lost, and the tick-mean spikes take over. The linear verdict does not
     # cover that (docs/stability.md says so).
     scenario = paper("controller.feedback=continuous", "plant.master_mass_kg=0.1", "plant.slave_mass_kg=0.1",
@@ -181,7 +181,7 @@ def test_paper_step_saturates_the_operator_and_diverges_where_the_linear_loop_is
 def test_the_slowest_mode_is_the_heavy_slave_creeping_after_the_master() -> None:
     # Each period the slave starts from rest (the brake stopped it), is pulled by K1 e for tau = T - T0,
     # covering K1 e tau^2 / (2 m), then coasts K1 e tau / K0 while the brake stops it again. The error
-    # therefore shrinks by 1 - K1 tau^2 / (2 m) - K1 tau / K0 per period: the README's "heavy loads
+    # therefore shrinks by 1 - K1 tau^2 / (2 m) - K1 tau / K0 per period: docs/method.md's "heavy loads
     # track slowly". The operator-master pole (e^{-T/1 s}, H's zero at -1/s) is faster.
     scenario = paper()
     ctrl = scenario.controller

@@ -133,7 +133,7 @@ def test_the_bundled_outage_holds_the_slave_as_long_offline_as_in_real_time(tmp_
 
 
 def test_the_slaves_clock_starts_one_slave_to_master_delay_before_the_masters(tmp_path) -> None:
-    # As the README says: the slave starts its scenario clock (waiting -> running) at the first master
+    # As docs/commands.md says: the slave starts its scenario clock (waiting -> running) at the first master
     # state, the master its own at the first feedback, which is one slave->master delay (50 ms) later,
     # plus the first messages' latency and the stations' ticks (a few ms, tens on a loaded machine). The
     # master->slave delay (100 ms) is where a lead of the other delay, or of the round trip, would start.

@@ -90,8 +90,8 @@ def _both(state: str):
 
 
 def test_emergency_stop_through_the_slave_holds_both_until_rearmed(processes) -> None:
-    # The README's two-host setup on loopback: the master connects to the listening slave, and the e-stop
-    # reaches the slave only; the slave passes the command on, and both acknowledge it.
+    # The two-host setup of docs/commands.md on loopback: the master connects to the listening slave, and
+    # the e-stop reaches the slave only; the slave passes the command on, and both acknowledge it.
     pair = f"estop-{uuid.uuid4().hex[:6]}"
     slave_port, master_port, sink_port = free_port(), free_port(), free_port()
     with collector(pair, sink_port) as sink:

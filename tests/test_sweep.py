@@ -16,7 +16,7 @@ import pytest
 
 from scenarios.cli import main
 from scenarios.report.sweep_plot import heatmap_figure, scale_top
-from scenarios.sweep import Axis, SweepInterrupted, grid, run_sweep, split_values
+from scenarios.sweeps import Axis, SweepInterrupted, grid, run_sweep, split_values
 from tests.conftest import PAPER, cli_process, wait_while_running
 
 

@@ -6,14 +6,13 @@ from what the structs give (a test runs that), so the document cannot fall behin
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from common.messages import SCHEMA_VERSION, Message, pair_streams, wire_encoding
-from runtime.exit_codes import EXIT_FAILED, EXIT_OK
+from scenarios.generated_doc import write_or_check
 from scenarios.recording.schemas import MESSAGE_TYPES, NON_FINITE, json_schema
 
 #: Where the document lives, from the repository's root.
@@ -117,20 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     int
         0, or 1 when ``--check`` finds the file out of date.
     """
-    parser = argparse.ArgumentParser(prog="python -m scenarios.recording.message_docs",
-                                     description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="exit 1 if docs/messages.md is out of date")
-    args = parser.parse_args(argv)
-    text = render()
-    if args.check:
-        current = DOCUMENT.read_text(encoding="utf-8") if DOCUMENT.exists() else ""
-        if current != text:
-            print(f"{DOCUMENT} is out of date: run python -m scenarios.recording.message_docs",
-                  file=sys.stderr)
-            return EXIT_FAILED
-        return EXIT_OK
-    DOCUMENT.write_text(text, encoding="utf-8")
-    return EXIT_OK
+    return write_or_check(DOCUMENT, render, "python -m scenarios.recording.message_docs", argv)
 
 
 if __name__ == "__main__":

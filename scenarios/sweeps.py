@@ -339,8 +339,23 @@ def realtime_run(path: str, overrides: list[str], out: str) -> tuple[dict[str, A
     return summary, recording.trace
 
 
-def _run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
-    """One real-time run of a sweep: its summary, with the failure if one process failed."""
+def run_one_realtime(path: str, overrides: list[str], out: str) -> dict[str, Any]:
+    """One real-time run of a sweep into its folder.
+
+    Parameters
+    ----------
+    path : str
+        The scenario file.
+    overrides : list of str
+        ``KEY=VALUE`` overrides.
+    out : str
+        The run's folder.
+
+    Returns
+    -------
+    dict
+        Its summary, with the failure as ``error`` if one process failed, or ``{"error": ...}``.
+    """
     return realtime_run(path, overrides, out)[0]
 
 
@@ -667,7 +682,7 @@ def command_sweep(args: argparse.Namespace) -> int:
         if problem:
             return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
-    run_one = _run_one_realtime if mode == "realtime" else None
+    run_one = run_one_realtime if mode == "realtime" else None
     swept = _swept_keys(axes)
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,

@@ -11,7 +11,6 @@ ran until then is still written).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import time
 from pathlib import Path
@@ -26,13 +25,12 @@ from runtime.transport import free_loopback_port
 from scenarios.prog import PROG
 from scenarios.progress import Progress
 from scenarios.realtime import run_realtime
+from scenarios.recorded_run import CREATE, WRITE, RecordingWriteError, recorded_offline_run
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
 from scenarios.recording.recorder import DEFAULT_PORT, live_port
-from scenarios.recording.sink import McapSink
-from scenarios.recording.timeline import VirtualTimeline
 from scenarios.report.plot import write_report
-from scenarios.report.summary import describe, summarize, write_summary
+from scenarios.report.summary import describe, write_summary
 from scenarios.report.trace import Trace
 
 #: The mode of a run without --mode: the system as it is deployed, on real processes.
@@ -95,38 +93,26 @@ def command_run(args: argparse.Namespace) -> int:
                                "offline run's recording.mcap in Foxglove instead")
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
+    recording = out / "recording.mcap"
     try:
-        recorder = McapSink(out / "recording.mcap", scenario, mode="offline", pair=pair,
-                            timeline=VirtualTimeline())
-    except OSError as error:
-        return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.strerror}")
-    try:
-        # Imported here: a real-time run does not need the simulator, which takes a while to import.
-        # The batch engine's fast path runs it as run_offline would (or hands it to run_offline).
-        from scenarios.batch.fast import run_offline_fast
-
-        run = run_offline_fast(scenario, sinks=[recorder], pair=pair, progress=progress)
-    except BaseException as error:
-        # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
-        # footer too, and then the complete chunks are what is left.
+        run = recorded_offline_run(scenario, recording, pair, progress)
+    except RecordingWriteError as error:
         progress.finish()
-        with contextlib.suppress(OSError):
-            recorder.close()
-        if not isinstance(error, OSError):
-            raise
-        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot write: {error.strerror or error}; the "
-              "messages written before it are readable with 'teleop-scenario report'", file=sys.stderr)
+        if error.stage == CREATE:
+            return bad_input(PROG, f"--out {out}: cannot create recording.mcap: {error.reason}")
+        if error.stage == WRITE:
+            print(f"{PROG}: error: {recording}: cannot write: {error.reason}; the messages written before "
+                  "it are readable with 'teleop-scenario report'", file=sys.stderr)
+        else:
+            print(f"{PROG}: error: {recording}: cannot finish the file: {error.reason}; "
+                  "'teleop-scenario salvage' recovers its complete chunks", file=sys.stderr)
         return EXIT_FAILED
-    try:
-        recorder.close()
-    except OSError as error:
-        print(f"{PROG}: error: {out / 'recording.mcap'}: cannot finish the file: {error.strerror or error}; "
-              "'teleop-scenario salvage' recovers its complete chunks", file=sys.stderr)
-        return EXIT_FAILED
+    except BaseException:
+        progress.finish()
+        raise
     wall_s = time.perf_counter() - start
     progress.finish()
-    summary = summarize(run.trace, scenario, "offline")
-    summary["interrupted"] = run.interrupted
+    summary = run.summary
     problem = _write_outputs(args, scenario, out, run.trace, summary, wall_s)
     if problem:
         return bad_input(PROG, problem)

@@ -2,7 +2,7 @@
 
 One run per (``controller.method``, ``plant.slave_mass_kg``) pair, each into its own folder
 ``DIR/<method>_<mass>kg/`` (``summary.json`` and ``recording.mcap``, which ``teleop-scenario report``
-draws), offline on a pool of workers (:func:`scenarios.sweep.run_grid`) or in real time one after
+draws), offline on a pool of workers (:func:`scenarios.sweeps.run_grid`) or in real time one after
 another. Results: ``DIR/compare.csv`` (one row per run: the method, the mass, every figure of its
 summary, and the spectral radius of its linearised loop), ``DIR/compare.md`` (the same as readable
 tables, one per mass) and ``DIR/compare.png`` (per mass: positions, and each method's estimate against
@@ -32,7 +32,7 @@ from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from scenarios.prog import PROG
 from scenarios.progress import Progress
 from scenarios.report.trace import Trace
-from scenarios.sweep import (
+from scenarios.sweeps import (
     INTERRUPTED,
     GridInterrupted,
     check_out,
