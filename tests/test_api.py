@@ -141,3 +141,14 @@ def test_the_examples_run(tmp_path: Path) -> None:
     read = _example("examples/read_recording.py", str(tmp_path / "run" / "recording.mcap"))
     assert read.returncode == 0, read.stderr
     assert "paper_example, offline" in read.stdout and (tmp_path / "run" / "recording.png").exists()
+
+
+def test_the_ten_line_script_of_the_api_document_runs(tmp_path: Path) -> None:
+    text = (ROOT / "docs" / "api.md").read_text(encoding="utf-8")
+    script = text.split("```python\n", 1)[1].split("```", 1)[0]
+    assert len(script.strip().splitlines()) <= 10
+    (tmp_path / "script.py").write_text(script.replace('"scenarios/paper_example.toml"', repr(str(PAPER))))
+    ran = subprocess.run([sys.executable, "script.py"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "MPLBACKEND": "Agg"}, check=False)
+    assert ran.returncode == 0, ran.stderr
+    assert (tmp_path / "slave_positions.png").stat().st_size > 0
