@@ -42,7 +42,7 @@ import numpy as np
 from common.config import Scenario
 from common.messages import MasterState, SlaveFeedback, SlaveTruth, Status
 from common.safety import RUNNING, SHUTDOWN
-from scenarios.recording.reader import RecordingScan
+from scenarios.recording.reader import RecordingScan, read_recording
 
 STATIONS = ("master", "slave")
 #: Added to the margins around a stretch out of running, and to the fade's end (the station reads its
@@ -308,3 +308,43 @@ class OtherLoad:
     def idle(self) -> bool:
         """Whether the machine was otherwise idle."""
         return self.share() < IDLE_OTHER_SHARE
+
+
+@dataclass(frozen=True)
+class DisplayedJudged:
+    """A real-time run's displayed-force error where load cannot change it, and what its age allows."""
+
+    rmse_N: float  # displayed - F_E over the ticks away from every stretch out of running
+    allowance_N: float  # |dF_E/dt| x the feedback's age: 2 ms idle, the measured age on a busy machine
+    ticks: int  # how many ticks were judged
+    problems: list[str]  # what the stretches out of running did wrong (safe_state_problems)
+    report: str
+
+
+def displayed_judged(path: Path, idle: bool) -> DisplayedJudged:
+    """Judge the displayed force of a real-time run of a sine environment (see DisplayedJudged).
+
+    On an idle machine the feedback is a loopback latency and a tick old, about 2 ms; on a busy one it
+    is as old as the master measured (input_age_s). A stretch out of running (a watchdog tripped by the
+    load) fades the display, which is right, so the error is taken away from them, and the stretches are
+    judged by safe_state_problems.
+    """
+    recording = read_recording(path)
+    scenario, trace = recording.scenario, recording.trace
+    messages = Messages.from_recording(path)
+    found = stretches(messages)
+    tick_ns = {m.tick: m.mono_ns for m in messages.master_states}  # the last state of each tick
+    times_ns = np.array([tick_ns[k] for k in trace.tick], dtype=np.int64)
+    age_s = input_age_s(times_ns, messages.statuses["master"], scenario.tick_s)
+    judged = (trace.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario) & np.isfinite(age_s)
+    error = (trace.displayed_force_N - trace.environment_force_N)[judged]
+    environment = scenario.environment
+    slope = abs(environment.amplitude_N) * 2 * math.pi * environment.frequency_hz
+    age = float(np.sqrt(np.mean(np.square(age_s[judged])))) if judged.any() else math.nan
+    origin = messages.origin_ns()
+    return DisplayedJudged(
+        rmse_N=float(np.sqrt(np.mean(np.square(error)))) if error.size else math.nan,
+        allowance_N=slope * 2e-3 if idle else slope * age, ticks=int(judged.sum()),
+        problems=safe_state_problems(messages, found, scenario),
+        report=f"judged {judged.sum()} of {scenario.ticks} ticks; rms age {age * 1e3:.2f} ms; out of "
+               f"running: {[s.describe(origin) for s in found]}")

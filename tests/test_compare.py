@@ -15,6 +15,7 @@ import pytest
 from scenarios.cli import main
 from scenarios.recording.reader import read_recording
 from tests.conftest import PAPER, SCENARIOS, cli_process, wait_while_running
+from tests.realtime_judging import OtherLoad, displayed_judged
 
 COMPARE = SCENARIOS / "compare_methods.toml"
 
@@ -75,6 +76,7 @@ def test_compare_refuses_bad_input_before_any_run(tmp_path: Path, capsys, argume
 
 @pytest.mark.realtime
 def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
+    load = OtherLoad()
     arguments = ["--methods", "switching,force_sensor", "--masses", "1", "--set", "duration_s=3", "--quiet"]
     assert main(["compare", str(COMPARE), "--out", str(tmp_path / "off"), *arguments]) == 0
     assert main(["compare", str(COMPARE), "--mode", "realtime", "--out", str(tmp_path / "rt"),
@@ -86,11 +88,17 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
         rt = {key: float(realtime[key]) for key in off}
         # As for run: the slave tracks a sample one loopback latency plus up to a tick older, which at
         # the master's peak speed of about 1 m/s adds about a millimetre; each estimate is judged against
-        # F_E at the slave's own tick, so it keeps its error; the master displays it up to a couple of ms
-        # later, which costs at most |dF_E/dt| x 2 ms = 3.1 N/s x 2 ms = 0.006 N.
+        # F_E at the slave's own tick, so it keeps its error; the master displays it as old as the
+        # feedback is, which costs |dF_E/dt| x that age: 3.1 N/s x 2 ms = 0.006 N on an idle machine. A
+        # busy one may trip a watchdog, whose fade is right and is judged apart, away from the error
+        # (tests/realtime_judging.py).
         assert rt["tracking_rmse_m"] == pytest.approx(off["tracking_rmse_m"], rel=0.10, abs=1e-3)
         assert rt["estimate_rmse_N"] <= off["estimate_rmse_N"] + 0.006
-        assert rt["displayed_rmse_N"] <= off["displayed_rmse_N"] + 0.006
+        displayed = displayed_judged(tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap",
+                                     load.idle())
+        assert not displayed.problems, displayed.problems
+        assert displayed.ticks > 1000, displayed.report  # a second of the 3 s run, at least
+        assert displayed.rmse_N <= off["displayed_rmse_N"] + displayed.allowance_N, displayed.report
         if realtime["method"] == "force_sensor":
             assert rt["estimate_rmse_N"] == 0.0  # the reading and F_E of the same slave sample
 
