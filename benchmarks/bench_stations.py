@@ -7,17 +7,25 @@
    echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
    measured in the same run with the same QoS (half the round trip).
 
-Run: ``.venv/bin/python -m benchmarks.bench_stations [--seconds 60]`` (as root for SCHED_FIFO). The
-figures vary with the machine's load; compare within one run.
+3. With ``--load N``, all of it beside N CPU-bound processes (started first, stopped at the end), so
+   that a user can see what a busy host costs; each run also says how often the slave's watchdog
+   tripped (the slave's safe entries other than the run's end, from its Status transitions).
+
+Run: ``.venv/bin/python -m benchmarks.bench_stations [--seconds 60] [--load N]`` (as root for
+SCHED_FIFO). The figures vary with the machine's load; compare within one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +37,8 @@ from runtime.transport import free_loopback_port as free_port
 from tests.stations import Processes, collector, station_args
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
+#: How long the slave may take to end after the master did, before it is stopped with SIGINT.
+SLAVE_END_S = 5.0
 FINAL = re.compile(
     r"stopped after (\d+) ticks .*?p50 (\d+) us, p99 (\d+) us, max (\d+) us; (\d+) deadline misses"
 )
@@ -93,8 +103,16 @@ def run_pair(seconds: float, fifo: bool) -> dict:
                         *station_args(PAPER, pair, slave_port, [sink_port], *extra))
             procs.start("master", "master_station.station",
                         *station_args(PAPER, pair, master_port, [slave_port, sink_port], *extra))
-            result = {}
+            result = {"slave_signalled": False}
             for role in ("master", "slave"):
+                if role == "slave":
+                    try:
+                        procs.procs["slave"].wait(timeout=SLAVE_END_S)
+                    except subprocess.TimeoutExpired:
+                        # The master's last state (which ends the slave's run) was lost: the slave holds
+                        # safely, as it should, until it is stopped.
+                        procs.procs["slave"].send_signal(signal.SIGINT)
+                        result["slave_signalled"] = True
                 code, err = procs.output(role, timeout_s=seconds + 120)
                 match = FINAL.search(err)
                 if code != 0 or not match:
@@ -111,9 +129,25 @@ def run_pair(seconds: float, fifo: bool) -> dict:
         if f.valid and f.master_seq >= 0 and f.master_seq not in first_use:
             first_use[f.master_seq] = f.mono_ns - f.master_mono_ns
     result["use_us"] = np.array(list(first_use.values())) / 1e3
+    trips = {entry for s in statuses for entry in s.transitions if "-> safe: no master state" in entry}
+    result["watchdog_trips"] = len(trips)
     arrival = [s.latency_p50_ms for s in statuses if s.latency_p50_ms == s.latency_p50_ms]
     result["arrival_p50_us"] = float(np.median(arrival)) * 1e3 if arrival else float("nan")
     return result
+
+
+@contextlib.contextmanager
+def cpu_load(processes: int) -> Iterator[None]:
+    """Keep ``processes`` CPU-bound processes spinning for the duration of the block."""
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+                for _ in range(processes)]
+    try:
+        yield
+    finally:
+        for spinner in spinners:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(spinner.pid, signal.SIGKILL)
+            spinner.wait()
 
 
 def main() -> None:
@@ -121,12 +155,24 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seconds", type=float, default=60.0, help="operating time per run (default 60)")
+    parser.add_argument("--load", type=int, default=0, metavar="N",
+                        help="CPU-bound processes running beside everything (default 0)")
     args = parser.parse_args()
+    if args.load < 0:
+        parser.error(f"--load must be 0 or more, not {args.load}")
+    with cpu_load(args.load):
+        if args.load:
+            print(f"beside {args.load} CPU-bound process(es) on {os.cpu_count()} cores")
+        measure(args.seconds)
+
+
+def measure(seconds: float) -> None:
+    """Print every figure of the module docstring, each run of the stations ``seconds`` long."""
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
     for fifo in (True, False):
-        result = run_pair(args.seconds, fifo)
+        result = run_pair(seconds, fifo)
         label = "SCHED_FIFO" if fifo else "normal scheduler"
         for role in ("master", "slave"):
             ticks, p50, p99, worst, misses = result[role]
@@ -136,7 +182,10 @@ def main() -> None:
         print(f"{label:16s} master->slave one-way: arrival p50 {result['arrival_p50_us']:.0f} us "
               f"({result['arrival_p50_us'] / np.percentile(raw, 50):.2f}x raw); publish-to-use p50 "
               f"{np.percentile(use, 50):.0f} us, p99 {np.percentile(use, 99):.0f} us "
-              f"({np.percentile(use, 50) / np.percentile(raw, 50):.2f}x raw)")
+              f"({np.percentile(use, 50) / np.percentile(raw, 50):.2f}x raw); slave watchdog trips: "
+              f"{result['watchdog_trips']}"
+              + ("; the master's last state never reached the slave, which was stopped with SIGINT"
+                 if result["slave_signalled"] else ""))
 
 
 if __name__ == "__main__":

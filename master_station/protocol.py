@@ -64,6 +64,11 @@ class MasterProtocol:
         """The master operates once it has met the slave, whatever the feedback does later."""
         return self.safety.state != WAITING
 
+    @property
+    def finished(self) -> bool:
+        """The master ends the run itself (at --duration-s): the slave never ends it."""
+        return False
+
     def publish(self, now_ns: int, feedback: SlaveFeedback | None, silent_ns: int | None,
                 estop: bool = False) -> MasterState:
         """Decide the state and the force applied over the coming tick; the state at this boundary.

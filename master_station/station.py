@@ -38,8 +38,12 @@ class MasterStation(Station):
         return now
 
     def finish(self) -> None:
-        """Publish the state at t_N = duration_s, the last sample of the run."""
-        self.send(MASTER_STATE, self.protocol.state_message(), StreamClass.CONTROL)
+        """Publish the state at t_N = duration_s, the last sample of the run.
+
+        It ends the slave's run too, so it is sent on the safety class (congestion control BLOCK): on a
+        busy host a dropped last state left a hand-started slave holding safely until it was stopped.
+        """
+        self.send(MASTER_STATE, self.protocol.state_message(), StreamClass.SAFETY)
 
 
 def main(argv: list[str] | None = None) -> int:

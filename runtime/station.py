@@ -189,6 +189,11 @@ class TickProtocol(Protocol):
         """Whether the station operates with its peer (for --duration-s)."""
         ...
 
+    @property
+    def finished(self) -> bool:
+        """Whether the peer has ended the run (the station then stops too)."""
+        ...
+
 
 class Station:
     """The scaffold of a station process (see the module docstring).
@@ -226,7 +231,7 @@ class Station:
         self.inputs: list[LatestInput[Any]] = []
         self._subscribers: list[zenoh.Subscriber] = []
         self._seq: dict[str, int] = {}
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, StreamClass], zenoh.Publisher] = {}
         self._pong_decoder = WireDecoder(ClockPong)
         self._ping_decoder = WireDecoder(ClockPing)
         #: Rejections on the clock and emergency-stop keys (the control streams count their own).
@@ -294,12 +299,12 @@ class Station:
         message : Message
             The message, stamped by :meth:`stamp`.
         stream : StreamClass
-            Its QoS class (used when the publisher is first declared).
+            Its QoS class (a stream has a publisher per class it is sent with).
         """
-        publisher = self._publishers.get(name)
+        publisher = self._publishers.get((name, stream))
         if publisher is None:
-            publisher = self._publishers[name] = declare_publisher(self.session, key(self.pair, name), stream,
-                                                                   type(message))
+            publisher = self._publishers[name, stream] = declare_publisher(
+                self.session, key(self.pair, name), stream, type(message))
         publisher.put(encode(message))
 
     def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
@@ -538,6 +543,10 @@ class Station:
                 if limit_ticks and operating_ticks >= limit_ticks:
                     self.finish()
                     break
+            elif self.protocol.finished:
+                # The peer's last message ended the run: a station that spent ticks out of running
+                # (a watchdog trip) has fewer operating ticks than its peer, and would otherwise hold on.
+                break
         self._status(ticker, fifo)
         # Give zenoh a moment to send what was just published before the session closes.
         time.sleep(LINGER_S)

@@ -284,8 +284,9 @@ class RunProcesses:
             if child is None or name in self.expected_exits:
                 continue
             code = child.proc.poll()
-            # The master exits by itself, with 0, after duration_s of operation.
-            if code is not None and not (name == "master" and code == 0):
+            # The master exits by itself, with 0, after duration_s of operation, and the slave with 0 once
+            # the master's last state has reached it.
+            if code is not None and not (name in ("master", "slave") and code == 0):
                 return f"the {name} died (exit code {code}):\n{child.tail()}"
         return None
 

@@ -58,14 +58,19 @@ class SlaveProtocol:
         Gives each message its envelope (epoch, sequence number, clocks).
     start : str
         ``waiting`` (a real-time station, until it meets the master) or ``running``.
+    last_tick : int, optional
+        The master's tick whose state ends the run (default: the scenario's N; a station run for
+        ``--duration-s`` takes that many ticks, as its master does).
     """
 
-    def __init__(self, scenario: Scenario, stamp: Stamper, start: str = WAITING) -> None:
+    def __init__(self, scenario: Scenario, stamp: Stamper, start: str = WAITING,
+                 last_tick: int | None = None) -> None:
         self.core = SlaveCore(scenario)
         self._stamp = stamp
         self._watchdog_ns = round(scenario.safety.watchdog_ms * 1e6)
         self._silence = f"no master state for {scenario.safety.watchdog_ms:g} ms"
-        self._last_tick = scenario.ticks
+        self._last_tick = scenario.ticks if last_tick is None else last_tick
+        self._finished = False
         self.safety = SafetyState(start)
         self._hold_m = 0.0
         #: The master state the last tick tracked, echoed in the feedback.
@@ -80,6 +85,11 @@ class SlaveProtocol:
     def operating(self) -> bool:
         """Whether the slave operates with the master (for a run of limited length)."""
         return self.safety.state == RUNNING
+
+    @property
+    def finished(self) -> bool:
+        """Whether the master's last state of the run has come (the slave then holds, and stops)."""
+        return self._finished
 
     def publish(self) -> tuple[SlaveFeedback, SlaveTruth]:
         """The messages of the current tick boundary.
@@ -137,6 +147,7 @@ class SlaveProtocol:
             self._hold(ESTOP, "emergency stop engaged")
         elif master is not None and master.tick >= self._last_tick:
             self._hold(SAFE, f"{SHUTDOWN}: the master finished the run")
+            self._finished = True
         elif fresh:
             self.safety.enter(RUNNING, "master state received" if self.safety.state == WAITING
                               else "master state stream is back")

@@ -25,8 +25,10 @@ class SlaveStation(Station):
     protocol: SlaveProtocol
 
     def __init__(self, options: StationOptions, scenario: Scenario, session: zenoh.Session) -> None:
+        # The master's last state of the run ends the slave's: at --duration-s if given, as the master's.
+        last_tick = round(options.duration_s * scenario.timing.rate_hz) if options.duration_s else None
         super().__init__("slave", "master", options, scenario, session,
-                         lambda stamp: SlaveProtocol(scenario, stamp))
+                         lambda stamp: SlaveProtocol(scenario, stamp, last_tick=last_tick))
         self.master = self.input_stream(MASTER_STATE, MasterState)
 
     def tick(self) -> int:

@@ -8,6 +8,7 @@ arrives and publishes what they decide.
 from __future__ import annotations
 
 import math
+import threading
 
 import msgspec
 import pytest
@@ -216,3 +217,46 @@ def test_a_run_without_faults_reports_no_safety_event_even_behind_a_link_slower_
         safety = summarize(run_offline(scenario).trace, scenario, "offline")["safety"]
         quiet = all(figures["safe_entries"] == 0 and figures["safe_s"] == 0.0 for figures in safety.values())
         assert quiet, (overrides, safety)
+
+
+def test_a_slave_that_held_during_the_run_stops_at_the_masters_last_state(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # A watchdog trip leaves the slave fewer operating ticks than the master; the master's last state
+    # (tick N) must still end its run, or a hand-started slave holds until it is stopped. The run is
+    # real time (the station's own deadline loop) on a stand-in session; a timer stops a slave that
+    # did not stop by itself, which the test then reports.
+    scenario = paper("duration_s=0.3")
+    session = StandInSession()
+    station = SlaveStation(StationOptions(pair="t", quiet=True, duration_s=0.3, sched_fifo=False),
+                           scenario, session)  # type: ignore[arg-type]
+    silent, last = range(50, 130), 200  # 80 ms without master states, more than the 50 ms watchdog
+    ticks = {"k": 0}
+    tick = SlaveStation.tick
+
+    def tick_with_arrivals(self: SlaveStation) -> int:
+        k = ticks["k"]
+        if k not in silent and k <= last:
+            state = master_state(k)
+            if k == last:
+                state = msgspec.structs.replace(state, tick=scenario.ticks)
+            session.deliver(key("t", MASTER_STATE), msgspec.msgpack.encode(state))
+        ticks["k"] = k + 1
+        return tick(self)
+
+    monkeypatch.setattr(SlaveStation, "tick", tick_with_arrivals)
+    stopped = threading.Event()
+
+    def stop() -> None:
+        stopped.set()
+        station.stopping = True
+
+    timer = threading.Timer(10.0, stop)
+    timer.start()
+    try:
+        assert station.run() == 0
+    finally:
+        timer.cancel()
+    assert not stopped.is_set(), f"the slave held on after the master's last state ({ticks['k']} ticks)"
+    assert ticks["k"] == last + 1
+    assert [entry.split(" ", 1)[1] for entry in station.transitions][-1] == \
+        "running -> safe: shutdown: the master finished the run"
