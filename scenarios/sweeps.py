@@ -37,6 +37,7 @@ from typing import Any
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.prog import PROG
 from scenarios.progress import Progress
@@ -281,13 +282,14 @@ def offline_run(path: str, overrides: list[str], out: str, record: bool = False
     try:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
-        sinks = [McapSink(folder / "recording.mcap", scenario, mode="offline", pair="offline")
-                 ] if record else []
+        # The pair of run's recordings, so that a layout made on one opens every run of the grid.
+        pair = pair_from_name(scenario.name)
+        sinks = [McapSink(folder / "recording.mcap", scenario, mode="offline", pair=pair)] if record else []
         try:
             # One BLAS thread per worker: with one worker per core, OpenBLAS's own threads only fight
             # over the cores for the small matrices of the exact flow (a sweep ran 1.7x faster so).
             with single_threaded_blas():
-                run = run_offline(scenario, sinks=sinks)
+                run = run_offline(scenario, sinks=sinks, pair=pair)
         finally:
             for sink in sinks:
                 sink.close()

@@ -307,3 +307,18 @@ def test_a_failed_run_is_a_grey_cell_that_says_so() -> None:
         ax = _panel(fig, words)
         assert "failed" in _cell_texts(ax), words
         assert np.ma.getmaskarray(ax.images[0].get_array())[0, 1]  # drawn in the colour of a missing value
+
+
+def test_a_recorded_sweeps_runs_have_the_topics_of_run(tmp_path: Path) -> None:
+    # One Foxglove layout opens every recording of a scenario: run's, and each of a sweep's runs.
+    from scenarios.recording.reader import read_recording
+
+    assert main(["sweep", str(PAPER), "--set", "duration_s=0.2", "--set", "controller.K2=1,2", "--record",
+                 "--out", str(tmp_path / "sweep"), "--quiet"]) == 0
+    assert main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.2", "--out",
+                 str(tmp_path / "run"), "--quiet", "--no-report"]) == 0
+    alone = read_recording(tmp_path / "run" / "recording.mcap")
+    for i in range(2):
+        swept = read_recording(tmp_path / "sweep" / "runs" / str(i) / "recording.mcap")
+        assert swept.pair == alone.pair == "paper_example"
+        assert set(swept.messages_per_key) == set(alone.messages_per_key)

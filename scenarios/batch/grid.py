@@ -22,6 +22,7 @@ import msgspec
 
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
+from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.batch.engine import BatchRun, batches, run_many, summary_of
 from scenarios.batch.fast import run_offline_fast, send_messages
@@ -84,12 +85,14 @@ def _failed(error: Exception) -> dict[str, Any]:
 
 def _record_to(path: Path, run: BatchRun | None, scenario: Scenario) -> Any:
     """Write a run's recording (a batched run's messages, or a single run done here); its summary."""
-    sink = McapSink(path, scenario, mode="offline", pair="offline")
+    # The pair of run's recordings, so that a layout made on one opens every run of the sweep.
+    pair = pair_from_name(scenario.name)
+    sink = McapSink(path, scenario, mode="offline", pair=pair)
     try:
         if run is None:
-            done = run_offline_fast(scenario, sinks=[sink])
+            done = run_offline_fast(scenario, sinks=[sink], pair=pair)
             return summarize(done.trace, scenario, "offline")
-        send_messages(run, [sink])
+        send_messages(run, [sink], pair)
         return summary_of(run)
     finally:
         sink.close()
