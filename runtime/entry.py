@@ -3,15 +3,19 @@
 A console script imports the module of its entry point before it calls it, and ``teleop-scenario`` and
 the stations import numpy, scipy, zenoh and the rest for about half a second. A Ctrl-C in that time, or
 before a command has set up its own handling, printed a KeyboardInterrupt traceback. Here the command's
-module is imported inside the entry point, and an interrupt that reaches this level ends the command
-with one line and exit status 130, like every command's own handling of Ctrl-C. This module imports
-nothing heavy itself (:mod:`runtime.exit_codes` is constants only).
+module is imported inside the entry point with Ctrl-C held back until the import is done (raised
+inside a C extension's own import, a KeyboardInterrupt came out as numpy's ImportError and a traceback),
+and an interrupt that reaches this level ends the command with one line and exit status 130, like every
+command's own handling of Ctrl-C. This module imports nothing heavy itself (:mod:`runtime.exit_codes` is
+constants only).
 """
 
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+from types import FrameType
 
 from runtime.exit_codes import EXIT_INTERRUPTED
 
@@ -32,10 +36,30 @@ def run_command(module: str, prog: str) -> int:
         What ``main`` returned, or :data:`EXIT_INTERRUPTED`.
     """
     try:
-        return importlib.import_module(module).main()
+        return _import_holding_sigint(module).main()
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _import_holding_sigint(module: str) -> object:
+    """Import a module with SIGINT noted rather than raised; raise KeyboardInterrupt after, if one came."""
+    came = []
+
+    def note(signum: int, frame: FrameType | None) -> None:
+        came.append(signum)
+
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, cmd &): it stays so
+        return importlib.import_module(module)
+    signal.signal(signal.SIGINT, note)
+    try:
+        imported = importlib.import_module(module)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if came:
+        raise KeyboardInterrupt
+    return imported
 
 
 def teleop_scenario() -> int:

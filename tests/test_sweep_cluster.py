@@ -23,8 +23,9 @@ distributed = pytest.importorskip("distributed")
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[tuple[str, distributed.Client]]:
+    # Every port the cluster opens is a free one on loopback, its dashboard's too (None means 8787).
     with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                                  dashboard_address=None) as local, \
+                                  dashboard_address="127.0.0.1:0") as local, \
             distributed.Client(local.scheduler_address, set_as_default=False) as client:
         yield local.scheduler_address, client
 
