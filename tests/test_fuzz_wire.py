@@ -60,6 +60,7 @@ from common.messages import (
     Time,
     clock_key,
     envelope,
+    estop_ack_key,
     estop_relay_key,
     float_fields,
     key,
@@ -869,7 +870,9 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
             session.query(key(PAIR, name), payload)  # zenoh's thread: must never raise
         else:
             session.deliver(key(PAIR, name), payload)
-        replies = session.sent[sent:]
+        # The e-stop's worker thread publishes each acknowledgement on <role>/estop (for the recording)
+        # when it gets to it, which may be during a later payload: that is not a reply to this one.
+        replies = [item for item in session.sent[sent:] if item[0] != key(PAIR, estop_ack_key(role))]
         if name == control:
             offered += 1
             assert replies == []
