@@ -67,6 +67,11 @@ class Time(msgspec.Struct, frozen=True, gc=False):
         return self.sec * NS_PER_S + self.nsec
 
 
+
+#: The zero time: the clock offset and round trip before any clock exchange (and of two stations on one
+#: virtual clock), and a feedback's ``master_mono`` before it tracked any master state.
+ZERO_TIME = Time(0, 0)
+
 def _flag(description: str) -> Any:
     return Annotated[bool, Meta(description=description)]
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
-from types import FrameType
+from types import FrameType, ModuleType
 
 from runtime.exit_codes import EXIT_INTERRUPTED
 
@@ -42,7 +42,7 @@ def run_command(module: str, prog: str) -> int:
         return EXIT_INTERRUPTED
 
 
-def _import_holding_sigint(module: str) -> object:
+def _import_holding_sigint(module: str) -> ModuleType:
     """Import a module with SIGINT noted rather than raised; raise KeyboardInterrupt after, if one came."""
     came = []
 

@@ -20,7 +20,6 @@ The paper's example at three slave masses, offline, with its slave position agai
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -278,22 +277,23 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
     from runtime.pair import pair_from_name
 
     pair = pair_from_name(scenario.name)
+    # A real-time run always has a folder: its processes read the scenario file in it.
+    folder = _folder(out, "run") if out is not None or mode == "realtime" else None
+    scenario_file = None if folder is None else _scenario_file(scenario, folder)
     if mode == "realtime":
-        folder = _folder(out, "run")
         from scenarios.realtime import run_realtime
         from scenarios.recording.commands import realtime_run_summary
 
-        done = run_realtime(_scenario_file(scenario, folder), [], scenario, folder, pair=pair)
+        done = run_realtime(scenario_file, [], scenario, folder, pair=pair)
         recording, summary = realtime_run_summary(done)
         trace, interrupted, path = recording.trace, done.interrupted, recording.path
     else:
         from scenarios.recorded_run import recorded_offline_run
 
-        folder = None if out is None else _folder(out, "run")
-        done = recorded_offline_run(scenario, None if folder is None else folder / "recording.mcap", pair)
-        trace, summary, interrupted, path = done.trace, done.summary, done.interrupted, done.recording
+        offline = recorded_offline_run(scenario, None if folder is None else folder / "recording.mcap", pair)
+        trace, summary, interrupted, path = (offline.trace, offline.summary, offline.interrupted,
+                                             offline.recording)
     if folder is not None:
-        _scenario_file(scenario, folder)
         write_summary(summary, folder / "summary.json")
         if report:
             from scenarios.report.plot import write_report
@@ -439,15 +439,14 @@ def compare(scenario: Scenario, methods: Sequence[str] = ("switching", "cruise",
     KeyboardInterrupt
         On Ctrl-C, once the tables are written with the runs that finished.
     """
-    from scenarios.comparison import run_compare
+    from scenarios.comparison import check_runs, run_compare
     from scenarios.sweeps import default_jobs
 
     folder = _folder(out, "compare")
     path = _scenario_file(scenario, folder)
-    for method, mass in itertools.product(methods, masses_kg):
-        load_scenario(path, {"controller.method": method, "plant.slave_mass_kg": float(mass)})
-    rows = run_compare(path, list(methods), [float(m) for m in masses_kg], [], folder,
-                       jobs or default_jobs(), mode=mode)
+    masses = [float(m) for m in masses_kg]
+    check_runs(path, methods, masses, [])
+    rows = run_compare(path, list(methods), masses, [], folder, jobs or default_jobs(), mode=mode)
     return CompareResult(rows=rows, out=folder)
 
 

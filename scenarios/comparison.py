@@ -197,7 +197,7 @@ def run_compare(
         On Ctrl-C, once the tables are written with the runs that finished (compare.png is not drawn).
     """
     pairs = [(method, mass) for method in methods for mass in masses_kg]
-    runs = [[*sets, f"controller.method={method}", f"plant.slave_mass_kg={mass!r}"] for method, mass in pairs]
+    runs = [run_overrides(sets, method, mass) for method, mass in pairs]
     dirs = [out / run_folder(method, mass) for method, mass in pairs]
     out.mkdir(parents=True, exist_ok=True)
     (out / "compare.png").unlink(missing_ok=True)
@@ -339,13 +339,39 @@ def _check(args: argparse.Namespace) -> tuple[list[str], list[float]] | str:
         if key in OWN_KEYS:
             return f"--set {text}: {key} is what compare varies; give it with --methods or --masses"
     try:
-        for method in methods:
-            for mass in masses:
-                own = [f"controller.method={method}", f"plant.slave_mass_kg={mass!r}"]
-                load_scenario(args.file, [*args.set, *own])
+        check_runs(Path(args.file), methods, masses, args.set)
     except ConfigError as error:
         return str(error)
     return methods, masses
+
+
+def run_overrides(sets: Sequence[str], method: str, mass_kg: float) -> list[str]:
+    """The overrides of one run of a comparison: ``sets``, then its method and its slave mass."""
+    return [*sets, f"controller.method={method}", f"plant.slave_mass_kg={mass_kg!r}"]
+
+
+def check_runs(path: Path, methods: Sequence[str], masses_kg: Sequence[float], sets: Sequence[str]) -> None:
+    """Load every run of a comparison as a scenario, before any runs.
+
+    Parameters
+    ----------
+    path : Path
+        The scenario.
+    methods : sequence of str
+        The methods.
+    masses_kg : sequence of float
+        The slave masses.
+    sets : sequence of str
+        ``KEY=VALUE`` overrides of every run.
+
+    Raises
+    ------
+    ConfigError
+        For the first run that is not a valid scenario.
+    """
+    for method in methods:
+        for mass in masses_kg:
+            load_scenario(path, run_overrides(sets, method, mass))
 
 
 def command_compare(args: argparse.Namespace) -> int:

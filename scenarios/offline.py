@@ -39,9 +39,9 @@ from common.messages import (
     SLAVE_FEEDBACK,
     SLAVE_STATUS,
     SLAVE_TRUTH,
+    ZERO_TIME,
     Message,
     Status,
-    Time,
     envelope,
     key,
 )
@@ -57,8 +57,6 @@ from slave_station.protocol import SlaveProtocol
 
 #: How often (in ticks) the progress callback is called.
 PROGRESS_EVERY_TICKS = 1000
-#: The clock offset and round trip of two stations on one virtual clock.
-_ZERO = Time(0, 0)
 
 
 @dataclass(frozen=True)
@@ -109,7 +107,7 @@ class _Station:
                       lateness_p99_us=0.0, lateness_max_us=0.0, lateness_histogram=[],
                       accepted=inputs.accepted, rejected=inputs.rejected,
                       latency_p50_ms=inputs.latency_p50_ms, latency_p99_ms=inputs.latency_p99_ms,
-                      clock_offset=_ZERO, round_trip=_ZERO, peer_epoch=NO_EPOCH,
+                      clock_offset=ZERO_TIME, round_trip=ZERO_TIME, peer_epoch=NO_EPOCH,
                       transitions=list(self.transitions))
 
 

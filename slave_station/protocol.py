@@ -34,17 +34,14 @@ from common.config import Scenario
 from common.messages import (
     SLAVE_FEEDBACK,
     SLAVE_TRUTH,
+    ZERO_TIME,
     MasterState,
     SlaveFeedback,
     SlaveTruth,
     Stamper,
-    Time,
 )
 from common.safety import ESTOP, RUNNING, SAFE, SHUTDOWN, WAITING, SafetyState
 from slave_station.core import SlaveCore
-
-#: ``master_mono`` before the slave has tracked any master state.
-_NEVER = Time(0, 0)
 
 
 class SlaveProtocol:
@@ -107,7 +104,7 @@ class SlaveProtocol:
         feedback = SlaveFeedback(
             **self._stamp(SLAVE_FEEDBACK), held_estimate_N=held, display_force_N=core.display_force_N,
             phase=phase, cycle=core.cycle, slave_position_m=x_s,
-            master_seq=used.seq if used else -1, master_mono=used.mono if used else _NEVER,
+            master_seq=used.seq if used else -1, master_mono=used.mono if used else ZERO_TIME,
             valid=self.safety.state == RUNNING,
         )
         truth = SlaveTruth(

@@ -310,6 +310,18 @@ class OtherLoad:
         return self.share() < IDLE_OTHER_SHARE
 
 
+def tick_times_ns(messages: Messages, ticks: np.ndarray) -> np.ndarray:
+    """When each tick was on the master's clock: the stamp of its last master state (see MasterState.tick)."""
+    tick_ns = {m.tick: m.mono_ns for m in messages.master_states}
+    return np.array([tick_ns[k] for k in ticks.tolist()], dtype=np.int64)
+
+
+def sine_slope_N_per_s(scenario: Scenario) -> float:
+    """The largest |dF_E/dt| of a sine environment: what a display that many seconds late errs by, per s."""
+    environment = scenario.environment
+    return abs(environment.amplitude_N) * 2 * math.pi * environment.frequency_hz
+
+
 @dataclass(frozen=True)
 class DisplayedJudged:
     """A real-time run's displayed-force error where load cannot change it, and what its age allows."""
@@ -333,13 +345,11 @@ def displayed_judged(path: Path, idle: bool) -> DisplayedJudged:
     scenario, trace = recording.scenario, recording.trace
     messages = Messages.from_recording(path)
     found = stretches(messages)
-    tick_ns = {m.tick: m.mono_ns for m in messages.master_states}  # the last state of each tick
-    times_ns = np.array([tick_ns[k] for k in trace.tick], dtype=np.int64)
+    times_ns = tick_times_ns(messages, trace.tick)
     age_s = input_age_s(times_ns, messages.statuses["master"], scenario.tick_s)
     judged = (trace.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario) & np.isfinite(age_s)
     error = (trace.displayed_force_N - trace.environment_force_N)[judged]
-    environment = scenario.environment
-    slope = abs(environment.amplitude_N) * 2 * math.pi * environment.frequency_hz
+    slope = sine_slope_N_per_s(scenario)
     age = float(np.sqrt(np.mean(np.square(age_s[judged])))) if judged.any() else math.nan
     origin = messages.origin_ns()
     return DisplayedJudged(

@@ -25,7 +25,9 @@ from tests.realtime_judging import (
     input_age_s,
     outside_stretches,
     safe_state_problems,
+    sine_slope_N_per_s,
     stretches,
+    tick_times_ns,
 )
 
 pytestmark = pytest.mark.realtime
@@ -56,8 +58,7 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     found = stretches(messages)
     problems = safe_state_problems(messages, found, scenario)
     assert not problems, problems
-    tick_ns = {m.tick: m.mono_ns for m in messages.master_states}  # the last state of each tick
-    times_ns = np.array([tick_ns[k] for k in rt.tick], dtype=np.int64)
+    times_ns = tick_times_ns(messages, rt.tick)
     judged = (rt.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario)
     # The master's input, the feedback, is as old as the master measured its latency to be, plus a tick.
     age_s = input_age_s(times_ns, messages.statuses["master"], scenario.tick_s)
@@ -87,8 +88,7 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     # error at most. On an idle machine the age is a loopback latency (~1 ms) and a tick: 3.1 N/s x 2 ms
     # = 0.006 N. On a busy one it is what the master measured: the p99 latency of each Status window plus
     # a tick and its loop's lateness.
-    environment = scenario.environment
-    slope = abs(environment.amplitude_N) * 2 * math.pi * environment.frequency_hz
+    slope = sine_slope_N_per_s(scenario)
     idle, share = load.idle(), load.share()
     allowance = 0.006 if idle else slope * _rms(age_s[displayed_judged])
     displayed = [_rms(e) for e in pair(displayed_judged,

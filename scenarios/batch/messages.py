@@ -26,6 +26,7 @@ from common.messages import (
     SLAVE_FEEDBACK,
     SLAVE_STATUS,
     SLAVE_TRUTH,
+    ZERO_TIME,
     LinkDecision,
     MasterState,
     Message,
@@ -45,8 +46,6 @@ from runtime.ticker import quantiles
 from scenarios.batch.engine import STATES, BatchRun, state_changes
 from scenarios.batch.schedule import JUDGEMENTS, REASONS, LinkSchedule, StreamJudgement
 
-#: The clock offset and round trip of two stations on one virtual clock, and a master_mono before any.
-_ZERO = Time(0, 0)
 #: Messages handed to the sink at a time.
 WRITE_BATCH = 8192
 #: Which stream each station takes its input from.
@@ -102,8 +101,8 @@ class _StatusBuilder:
                       sched_fifo=False, ticks=tick, deadline_misses=0, lateness_p50_us=0.0,
                       lateness_p99_us=0.0, lateness_max_us=0.0, lateness_histogram=[],
                       accepted=self.accepted, rejected=Rejections(**self.rejected),
-                      latency_p50_ms=p50 / 1e6, latency_p99_ms=p99 / 1e6, clock_offset=_ZERO,
-                      round_trip=_ZERO, peer_epoch=NO_EPOCH, transitions=list(self.transitions))
+                      latency_p50_ms=p50 / 1e6, latency_p99_ms=p99 / 1e6, clock_offset=ZERO_TIME,
+                      round_trip=ZERO_TIME, peer_epoch=NO_EPOCH, transitions=list(self.transitions))
 
 
 def messages(run: BatchRun, pair: str = "offline") -> Iterator[tuple[str, Message, int]]:
@@ -163,7 +162,7 @@ def messages(run: BatchRun, pair: str = "offline") -> Iterator[tuple[str, Messag
         yield keys[SLAVE_FEEDBACK], SlaveFeedback(
             **stamp, held_estimate_N=held_n[k], display_force_N=display[k], phase=phase[k],
             cycle=law.cycle(k), slave_position_m=x_s[k], master_seq=used,
-            master_mono=Time.from_ns(int(now_ns[used])) if used >= 0 else _ZERO, valid=valid[k]), now
+            master_mono=Time.from_ns(int(now_ns[used])) if used >= 0 else ZERO_TIME, valid=valid[k]), now
         for decision in to_master[k]:
             yield keys[LINK_SLAVE_TO_MASTER], decision, now
         yield keys[SLAVE_TRUTH], SlaveTruth(
