@@ -9,7 +9,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-#: The public names, all from scenarios.api.
+#: The public names, all from scenarios.api (a test checks they are its __all__). Listed here so that a
+#: missing attribute, such as a submodule that ``from scenarios import cli`` looks for first, does not
+#: import the API.
 API = (
     "Certificate", "CompareResult", "Recording", "RecordingError", "RunResult", "Scenario", "ScenarioError",
     "Summary", "SweepResult", "Trace", "certify", "compare", "load_scenario", "plot_report",

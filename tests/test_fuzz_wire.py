@@ -866,6 +866,7 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
             # A forged answer to this station's own pings: see the xfail test below; not sent here.
             continue
         engaged, estimate, sent = live.estop_engaged, live.clock.estimate, len(session.sent)
+        refused = sum(live._estop.rejected.values())
         if kind is EmergencyStop:  # a command is a query
             session.query(key(PAIR, name), payload)  # zenoh's thread: must never raise
         else:
@@ -877,9 +878,11 @@ def test_the_stations_callbacks_survive_hostile_payloads_and_status_counts_them(
             offered += 1
             assert replies == []
         elif kind is EmergencyStop and depth_dependent:
-            # Decoded or not on the station's deeper stack: it keeps its state, or takes the command.
+            # Decoded or not on the station's deeper stack: refused (and counted), it keeps its state;
+            # decoded, it takes the command.
             command = decoded if not isinstance(decoded, str) else built(kind, case.original)
-            assert live.estop_engaged in (engaged, command.engaged)
+            station_refused = sum(live._estop.rejected.values()) > refused
+            assert live.estop_engaged == (engaged if station_refused else command.engaged)
         elif kind is EmergencyStop:
             assert live.estop_engaged == (engaged if isinstance(decoded, str) else decoded.engaged)
         elif kind is ClockPing:
