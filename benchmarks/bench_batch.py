@@ -1,4 +1,4 @@
-"""Speed of the batch engine against the single-run engine, measured in the same run (issue 14).
+"""Speed of the batch engine against the single-run engine, measured in the same run.
 
 Prints, for this machine and this run (on a shared machine only the ratios mean much):
 - a baseline, one numpy 2x18 matrix-vector product, for comparing machines;
@@ -50,11 +50,22 @@ def timed(function: callable, repeats: int) -> float:
     return statistics.median(walls)
 
 
+#: The commands run as a user's installation runs them: Python caches the modules' bytecode (its
+#: default), whatever this shell says. With PYTHONDONTWRITEBYTECODE set, as on some CI machines, every
+#: start compiles the project's ~90 modules again, about 0.1 s.
+COMMAND_ENV = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
+
+
 def command(*args: str) -> tuple[float, float]:
-    """Wall and CPU seconds (user + system, children included) of a command."""
+    """Wall and CPU seconds (user + system, children included) of the second of two runs of a command.
+
+    The first run also writes the bytecode caches a fresh checkout lacks; the second is a user's every
+    other run.
+    """
+    subprocess.run(args, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, env=COMMAND_ENV)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run(args, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    subprocess.run(args, check=True, cwd=ROOT, stdout=subprocess.DEVNULL, env=COMMAND_ENV)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

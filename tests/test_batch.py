@@ -156,6 +156,17 @@ def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     assert used == [scenario] and close(alone(scenario), got[0]) == []
 
 
+@pytest.mark.parametrize("runs", [1, 5, 52, 53, 256])
+def test_batches_cover_every_run_once_and_give_each_worker_a_share(runs: int) -> None:
+    scenarios = [paper()] * runs  # 10 s runs: at most BATCH_RUN_TICKS // 10001 = 52 a batch
+    largest = engine.BATCH_RUN_TICKS // (scenarios[0].ticks + 1)
+    cut, single = engine.batches(scenarios, workers=2)
+    assert single == [] and sorted(i for members in cut for i in members) == list(range(runs))
+    sizes = [len(members) for members in cut]
+    assert max(sizes) <= largest and max(sizes) - min(sizes) <= 1
+    # A whole number of rounds of two, no more rounds than batches of the largest size would take.
+    assert len(cut) == min(runs, 2 * math.ceil(math.ceil(runs / largest) / 2))
+
 class ListSink:
     """Keeps every message it is given, encoded (NaN latencies compare equal so)."""
 

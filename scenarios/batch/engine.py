@@ -528,13 +528,19 @@ def batch_key(scenario: Scenario) -> tuple[float, int, tuple[int, int]]:
     return scenario.timing.rate_hz, scenario.ticks, plan.slave_model(scenario).shape
 
 
-def batches(scenarios: Sequence[Scenario]) -> tuple[list[list[int]], list[int]]:
-    """Split runs into batches of equal keys, each of about :data:`BATCH_RUN_TICKS` run-ticks.
+def batches(scenarios: Sequence[Scenario], workers: int = 1) -> tuple[list[list[int]], list[int]]:
+    """Split runs into batches of equal keys, each of at most about :data:`BATCH_RUN_TICKS` run-ticks.
+
+    The runs of a key are cut into a whole multiple of ``workers`` batches of nearly equal size, so that
+    no worker is left with the last batch alone: 256 runs of 10 s on two workers are 6 batches of 43,
+    three rounds of two, where batches of the largest size (52) would be 5, and their third round one.
 
     Parameters
     ----------
     scenarios : sequence of Scenario
         The runs.
+    workers : int
+        How many batches run at once.
 
     Returns
     -------
@@ -550,8 +556,10 @@ def batches(scenarios: Sequence[Scenario]) -> tuple[list[list[int]], list[int]]:
             single.append(i)
     cut = []
     for members in groups.values():
-        size = max(1, BATCH_RUN_TICKS // (scenarios[members[0]].ticks + 1))
-        cut += [members[at : at + size] for at in range(0, len(members), size)]
+        largest = max(1, BATCH_RUN_TICKS // (scenarios[members[0]].ticks + 1))
+        count = -(-len(members) // largest)
+        count = min(len(members), -(-count // workers) * workers)
+        cut += [part.tolist() for part in np.array_split(np.array(members), count)]
     return cut, single
 
 
@@ -604,7 +612,7 @@ def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], A
     from concurrent.futures import ThreadPoolExecutor
 
     results = into if into is not None else [None] * len(scenarios)
-    cut, single = batches(scenarios)
+    cut, single = batches(scenarios, max(1, threads))
     cancel = threading.Event()
     done = 0
 

@@ -79,12 +79,14 @@ def report_figure(trace: Trace, summary: dict[str, Any], period_s: float) -> Fig
     """
     t = trace.time_s
     # matplotlib takes 0.4 s to import: only runs that draw a report pay for it.
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")  # no display on the stations' hosts or in CI
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(6, 1, figsize=(11, 17), constrained_layout=True)
+    # A figure of its own, not pyplot's: no backend is chosen and no display is needed (the stations'
+    # hosts, CI), and the figure is freed with its last reference. The margins are fixed, since
+    # constrained layout measures every tick label before drawing and doubles the drawing time.
+    fig = Figure(figsize=(11, 17))
+    fig.subplots_adjust(left=0.08, right=0.92, bottom=0.03, top=0.965, hspace=0.4)
+    axes = fig.subplots(6, 1)
     verdict = "stable" if summary["stable"] else f"UNSTABLE (diverged at {summary['diverged_at_s']} s)"
     fig.suptitle(
         f"{summary['scenario']} ({summary['mode']}, method {summary['method']}, "
@@ -172,8 +174,4 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
     path : Path
         The PNG to write.
     """
-    import matplotlib.pyplot as plt
-
-    fig = report_figure(trace, summary, period_s)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    report_figure(trace, summary, period_s).savefig(path, dpi=90)
