@@ -53,19 +53,63 @@ class Timing(_Section):
 
 
 class Plant(_Section):
-    """The two 1-DOF rigid robots."""
+    """The two 1-DOF rigid robots, with the friction and weight of each joint.
+
+    Each joint's friction is Coulomb's (a force of constant size against the motion), stiction (the
+    largest force a joint at rest holds; by default equal to the Coulomb friction, and never below it)
+    and viscous (proportional to the velocity); its weight is a constant force along the axis, towards
+    negative positions when positive. Every default is zero: frictionless, weightless robots.
+    """
 
     master_mass_kg: Positive = 1.0
     slave_mass_kg: Positive = 1.0
     slave_force_limit_N: Positive | None = None
+    master_coulomb_friction_N: NonNegative = 0.0
+    master_static_friction_N: NonNegative | None = None
+    master_viscous_friction_Ns_per_m: NonNegative = 0.0
+    master_gravity_N: float = 0.0
+    slave_coulomb_friction_N: NonNegative = 0.0
+    slave_static_friction_N: NonNegative | None = None
+    slave_viscous_friction_Ns_per_m: NonNegative = 0.0
+    slave_gravity_N: float = 0.0
+
+    def __post_init__(self) -> None:
+        for joint in ("master", "slave"):
+            coulomb = getattr(self, f"{joint}_coulomb_friction_N")
+            static = getattr(self, f"{joint}_static_friction_N")
+            if static is not None and static < coulomb:
+                raise ValueError(
+                    f"{joint}_static_friction_N: {static!r} N is below {joint}_coulomb_friction_N = "
+                    f"{coulomb!r} N: a joint at rest holds at least the friction it slides with (leave "
+                    "the key out for stiction equal to the Coulomb friction)")
+
+    def has_friction(self, joint: str) -> bool:
+        """Whether a joint has friction or weight (any of its keys not zero).
+
+        Parameters
+        ----------
+        joint : str
+            ``"master"`` or ``"slave"``.
+
+        Returns
+        -------
+        bool
+            True when the joint is not the frictionless, weightless one.
+        """
+        return any(getattr(self, f"{joint}_{name}") for name in FRICTION_KEYS)
+
+
+#: The friction and weight keys of each joint in ``[plant]``, after the ``master_`` or ``slave_`` prefix.
+FRICTION_KEYS = ("coulomb_friction_N", "static_friction_N", "viscous_friction_Ns_per_m", "gravity_N")
 
 
 #: The slave's control methods (:mod:`common.controller`): the paper's switching controller; ours, whose
 #: phase 1 holds the slave at the master's velocity instead of stopping it (the velocity held over the
-#: phase, or each tick's sample); a disturbance observer; a force sensor.
-Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor"]
+#: phase, or each tick's sample); a disturbance observer; a force sensor; and the friction-compensated
+#: variants of the switching controller and of the disturbance observer (:mod:`common.friction_compensation`).
+Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor", "switching_fc", "dob_fc"]
 #: The methods with the paper's two phases, for which ``feedback`` chooses what the master is shown.
-SWITCHING_METHODS = ("switching", "cruise", "cruise_tick")
+SWITCHING_METHODS = ("switching", "cruise", "cruise_tick", "switching_fc")
 
 
 class Controller(_Section):
@@ -77,8 +121,11 @@ class Controller(_Section):
     ``dob`` and ``force_sensor`` track with a PD that is always on, of stiffness K1 and damping
     ``tracking_K2`` (default :attr:`tracking_damping_Ns_per_m`);
     ``dob`` estimates with ``dob_nominal_mass_kg`` and ``dob_cutoff_rad_s``, ``force_sensor`` measures with
-    ``sensor_noise_N`` and ``sensor_cutoff_rad_s``. A key that the configured method does not use is
-    ignored.
+    ``sensor_noise_N`` and ``sensor_cutoff_rad_s``. The friction-compensated variants (``switching_fc``,
+    ``dob_fc``) take the slave joint's nominal friction and weight from ``friction_model_coulomb_N``,
+    ``friction_model_viscous_Ns_per_m`` and ``friction_model_gravity_N`` (as ``teleop-scenario identify``
+    writes them), and ``switching_fc`` probes in phase 1 at ``friction_probe_velocity_m_per_s``. A key
+    that the configured method does not use is ignored.
     """
 
     method: Method = "switching"
@@ -95,6 +142,10 @@ class Controller(_Section):
     dob_cutoff_rad_s: Positive = 500.0
     sensor_noise_N: NonNegative = 0.0
     sensor_cutoff_rad_s: Positive | None = None
+    friction_model_coulomb_N: NonNegative = 0.0
+    friction_model_viscous_Ns_per_m: NonNegative = 0.0
+    friction_model_gravity_N: float = 0.0
+    friction_probe_velocity_m_per_s: Annotated[float, Meta(gt=0.0, le=1.0)] = 1e-3
 
     def __post_init__(self) -> None:
         if self.mass_range_kg[0] > self.mass_range_kg[1]:

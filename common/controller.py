@@ -341,10 +341,16 @@ def control_law(scenario: Scenario) -> ControlLaw:
     ControlLaw
         The law.
     """
+    # Imported here: the compensated laws build on the laws of this module.
+    from common.friction_compensation import CompensatedDisturbanceObserverLaw, ProbingSwitchingLaw
+
     controller = scenario.controller
     if controller.method == "dob":
         return DisturbanceObserverLaw(controller)
+    if controller.method == "dob_fc":
+        return CompensatedDisturbanceObserverLaw(controller)
     if controller.method == "force_sensor":
         return ForceSensorLaw(controller, scenario.seed)
-    law = {"cruise": CruiseLaw, "cruise_tick": CruiseTickLaw}.get(controller.method, SwitchingLaw)
+    law = {"cruise": CruiseLaw, "cruise_tick": CruiseTickLaw, "switching_fc": ProbingSwitchingLaw}.get(
+        controller.method, SwitchingLaw)
     return law(controller, scenario.period_ticks, scenario.estimation_ticks, scenario.tick_s)

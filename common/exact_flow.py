@@ -16,6 +16,9 @@ mode that is entered and left again within one finest chunk is not seen.
 
 Breakpoints of the inputs (a step, the end of a ramp) split the tick into segments, each fitted with its
 own cubic; a breakpoint is placed on the nearest multiple of ``tick / 2**levels``.
+
+A switch may also change the state (:data:`Settle`): a sliding joint that stops and sticks ends its last
+chunk a hair past zero velocity, and sticks only with its velocity set to exactly zero.
 """
 
 from __future__ import annotations
@@ -38,6 +41,9 @@ DEFAULT_LEVELS = 16
 
 #: A mode function: (state, input values) -> mode index.
 ModeFunction = Callable[[Sequence[float], Sequence[float]], int]
+#: A switch's effect on the state: (the mode left, the state at the located switch, input values) -> the
+#: state in which the next mode starts (a joint that stops sliding and sticks has its velocity set to 0).
+Settle = Callable[[int, Sequence[float], Sequence[float]], Sequence[float]]
 
 #: Input channel kinds. A channel's *features* are what the caller supplies for one piece of a tick, in
 #: normalised time s in [0, 1]: CUBIC, its values at :data:`NODES` (4 features); AFFINE, w(0) and
@@ -373,6 +379,7 @@ class ModalFlow:
         state: Sequence[float],
         segments: Sequence[tuple[int, Sequence[float]]],
         mode_of: ModeFunction,
+        settle: Settle | None = None,
     ) -> tuple[float, ...]:
         """Advance over a whole tick made of input pieces, locating mode changes.
 
@@ -385,6 +392,9 @@ class ModalFlow:
             up to ``2**levels``.
         mode_of : callable
             ``mode_of(state, inputs)``: the mode in force for a state and input values.
+        settle : callable, optional
+            ``settle(mode_left, state, inputs)``: the state the next mode starts from, at each located
+            switch (None: the state as it is).
 
         Returns
         -------
@@ -413,6 +423,9 @@ class ModalFlow:
                     if end_mode == mode or size == 1:
                         break
                     size >>= 1
+                if end_mode != mode and settle is not None:
+                    trial = list(settle(mode, trial, inputs))
+                    end_mode = mode_of(trial, inputs)
                 state, done, mode = trial, done + size, end_mode
         return tuple(state)
 

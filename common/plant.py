@@ -23,6 +23,19 @@ the force saturates (filter, then saturation, as the paper's block diagram reads
 where F_t is the time-dependent part of the environment (:mod:`common.signals`). In a saturated mode the
 actuator gives ``u = +-u_max`` whatever the law asks for.
 
+**Friction and weight** of each joint (:class:`JointFriction`) add to the force on its mass::
+
+    F_f = -c v - W + (-F_C sign v)    sliding (v > 0 or v < 0, or leaving rest)
+    x' = v' = 0                       stuck: at rest while |F_net| <= F_S, F_f = -F_net
+
+where F_net is the force of everything else on the joint, its weight included, c the viscous, F_C the
+Coulomb and F_S the static friction, and W the weight along the axis. Sliding forward, sliding
+backward and stuck are three modes (:class:`Friction`), each linear; a joint leaves rest in the
+direction of F_net once ``|F_net|`` exceeds F_S, and a sliding joint whose velocity reaches zero sticks
+unless F_net then exceeds F_S (:meth:`JointFriction.direction`, :meth:`JointFriction.settled`).
+Without dry friction (F_C = F_S = 0) there is one mode, with the viscous friction and the weight as
+linear terms.
+
 Both robots' accelerations are ``force / mass``: :func:`slave_loop_parts` returns the slave's matrices as
 ``A = A_0 + A_1 / m_S`` (and the same for B), which the stability analysis differentiates in ``1 / m_S``.
 """
@@ -35,7 +48,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from common.config import Operator, Wall
+from common.config import Operator, Plant, Wall
 
 
 class Saturation(IntEnum):
@@ -73,6 +86,162 @@ def saturation_of(force_N: float, limit_N: float | None) -> Saturation:
     if force_N < -limit_N:
         return Saturation.LOW
     return Saturation.LINEAR
+
+
+class Friction(IntEnum):
+    """A joint's friction mode: sliding forward, sliding backward, or stuck at rest."""
+
+    FORWARD = 0
+    BACKWARD = 1
+    STUCK = 2
+
+    @property
+    def coulomb_sign(self) -> float:
+        """The sign of the Coulomb force in this mode (-1 forward, +1 backward, 0 stuck)."""
+        return (-1.0, 1.0, 0.0)[self]
+
+
+@dataclass(frozen=True)
+class JointFriction:
+    """A joint's friction and weight (see the module docstring).
+
+    Attributes
+    ----------
+    coulomb_N, static_N : float
+        F_C and F_S >= F_C.
+    viscous_Ns_per_m : float
+        c.
+    gravity_N : float
+        W, the constant force towards negative positions.
+    """
+
+    coulomb_N: float = 0.0
+    static_N: float = 0.0
+    viscous_Ns_per_m: float = 0.0
+    gravity_N: float = 0.0
+
+    @classmethod
+    def from_config(cls, plant: Plant, joint: str) -> JointFriction:
+        """One joint's friction from the scenario's ``[plant]`` table.
+
+        Parameters
+        ----------
+        plant : Plant
+            The plant settings.
+        joint : str
+            ``"master"`` or ``"slave"``.
+
+        Returns
+        -------
+        JointFriction
+            The model; stiction left out is the Coulomb friction.
+        """
+        coulomb = getattr(plant, f"{joint}_coulomb_friction_N")
+        static = getattr(plant, f"{joint}_static_friction_N")
+        return cls(coulomb, coulomb if static is None else static,
+                   getattr(plant, f"{joint}_viscous_friction_Ns_per_m"), getattr(plant, f"{joint}_gravity_N"))
+
+    @property
+    def dry(self) -> bool:
+        """Whether the joint has dry friction, and so the three modes of :class:`Friction`."""
+        return self.static_N > 0.0
+
+    @property
+    def modes(self) -> tuple[Friction, ...]:
+        """The friction modes the joint can be in: all three with dry friction, else sliding only."""
+        return tuple(Friction) if self.dry else (Friction.FORWARD,)
+
+    def direction(self, velocity_m_per_s: float, net_force_N: float) -> Friction:
+        """The friction mode of a joint at a velocity, under the net force of everything else on it.
+
+        Parameters
+        ----------
+        velocity_m_per_s : float
+            v; a joint at rest has exactly 0 (see :meth:`settled`).
+        net_force_N : float
+            F_net, the sum of the other forces on the joint (viscous friction and weight aside) at that
+            velocity.
+
+        Returns
+        -------
+        Friction
+            ``FORWARD`` for v > 0, ``BACKWARD`` for v < 0; at rest, ``STUCK`` unless the force beyond the
+            weight exceeds the static friction, then the direction it pushes.
+        """
+        if not self.dry or velocity_m_per_s > 0.0:
+            return Friction.FORWARD
+        if velocity_m_per_s < 0.0:
+            return Friction.BACKWARD
+        pushing = net_force_N - self.gravity_N
+        if pushing > self.static_N:
+            return Friction.FORWARD
+        if pushing < -self.static_N:
+            return Friction.BACKWARD
+        return Friction.STUCK
+
+    def settled(self, before: Friction, velocity_m_per_s: float, net_force_N: float) -> float:
+        """The velocity after a located switch: zero where a sliding joint stops and sticks.
+
+        A joint sliding forward whose velocity has just crossed zero sticks when the force on it at rest
+        cannot break it away; without setting its velocity to exactly zero the integrator would see it
+        slide backward, the friction turn, and chatter about zero.
+
+        Parameters
+        ----------
+        before : Friction
+            The mode the switch left.
+        velocity_m_per_s : float
+            v at the located switch (a hair past zero when a slide has ended).
+        net_force_N : float
+            F_net at the switch, the joint at rest.
+
+        Returns
+        -------
+        float
+            0.0 when the slide ended and the joint sticks; else the velocity unchanged.
+        """
+        crossed = ((before == Friction.FORWARD and velocity_m_per_s <= 0.0)
+                   or (before == Friction.BACKWARD and velocity_m_per_s >= 0.0))
+        if crossed and self.direction(0.0, net_force_N) == Friction.STUCK:
+            return 0.0
+        return velocity_m_per_s
+
+
+    def sliding_force_N(self, velocity_m_per_s: float) -> float:
+        """The force of the friction and weight on a joint moving at a velocity (at rest: the weight).
+
+        Parameters
+        ----------
+        velocity_m_per_s : float
+            v.
+
+        Returns
+        -------
+        float
+            ``-F_C sign v - c v - W``; a joint at rest holds any force up to F_S, which no model of the
+            velocity can tell, so at v = 0 only the weight is counted.
+        """
+        sign = (velocity_m_per_s > 0.0) - (velocity_m_per_s < 0.0)
+        return -self.coulomb_N * sign - self.viscous_Ns_per_m * velocity_m_per_s - self.gravity_N
+
+
+#: A frictionless, weightless joint.
+FRICTIONLESS = JointFriction()
+
+
+def _add_friction(a: np.ndarray, b: np.ndarray, friction: JointFriction, mode: Friction,
+                  inv_mass: float = 1.0) -> None:
+    """Put a joint's friction and weight, times ``inv_mass``, into the velocity row of ``(A, B)``.
+
+    Row 0 is the position and row 1 the velocity, and the constant input is B's last column. Stuck, the
+    joint's position and velocity stay as they are: both rows are zero.
+    """
+    if mode == Friction.STUCK:
+        a[:2] = 0.0
+        b[:2] = 0.0
+    elif friction != FRICTIONLESS:
+        a[1, 1] -= friction.viscous_Ns_per_m * inv_mass
+        b[1, -1] += (mode.coulomb_sign * friction.coulomb_N - friction.gravity_N) * inv_mass
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -151,9 +320,10 @@ class OperatorModel:
 
 
 def master_loop(
-    mass_kg: float, operator: OperatorModel, saturation: Saturation
+    mass_kg: float, operator: OperatorModel, saturation: Saturation,
+    friction: JointFriction = FRICTIONLESS, mode: Friction = Friction.FORWARD,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The master robot with the operator, ``m_M x_M'' = F_H + F_fb``, in one saturation mode.
+    """The master robot with the operator, ``m_M x_M'' = F_H + F_fb + F_f``, in one mode.
 
     Parameters
     ----------
@@ -163,6 +333,10 @@ def master_loop(
         The operator.
     saturation : Saturation
         Whether F_H is linear or held at one of its limits.
+    friction : JointFriction
+        The master joint's friction and weight.
+    mode : Friction
+        Its friction mode.
 
     Returns
     -------
@@ -182,6 +356,7 @@ def master_loop(
         b[1, 0] = operator.direct_N_per_m * inv_m
     else:
         b[1, 2] = saturation.sign * operator.force_limit_N * inv_m
+    _add_friction(a, b, friction, mode, inv_m)
     return a, b
 
 
@@ -318,7 +493,7 @@ class LinearControl:
 
 def slave_loop_parts(
     walls: Sequence[WallModel], contacts: int, control: LinearControl, saturation: Saturation,
-    limit_N: float | None,
+    limit_N: float | None, friction: JointFriction = FRICTIONLESS, mode: Friction = Friction.FORWARD,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The slave's closed loop in one mode, as ``A = A_0 + A_1 / m_S`` and ``B = B_0 + B_1 / m_S``.
 
@@ -334,6 +509,10 @@ def slave_loop_parts(
         ``LINEAR``: u is the law's; otherwise the actuator is held at ``+-limit_N``.
     limit_N : float or None
         The actuator limit (needed when saturated).
+    friction : JointFriction
+        The slave joint's friction and weight.
+    mode : Friction
+        Its friction mode.
 
     Returns
     -------
@@ -365,20 +544,23 @@ def slave_loop_parts(
                        + control.dynamics_environment[row] * environment_x)
         b0[2 + row] = (np.array(control.dynamics_input[row]) + control.dynamics_force[row] * force_w
                        + control.dynamics_environment[row] * environment_w)
+    _add_friction(a0, b0, FRICTIONLESS, mode)  # stuck: x_S' = 0 as well
+    _add_friction(a1, b1, friction, mode)
     return a0, b0, a1, b1
 
 
 def slave_loop(
     mass_kg: float, walls: Sequence[WallModel], contacts: int, control: LinearControl,
-    saturation: Saturation, limit_N: float | None,
+    saturation: Saturation, limit_N: float | None, friction: JointFriction = FRICTIONLESS,
+    mode: Friction = Friction.FORWARD,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The slave's closed loop ``m_S x_S'' = F_E + u`` (and the law's states) in one mode.
+    """The slave's closed loop ``m_S x_S'' = F_E + u + F_f`` (and the law's states) in one mode.
 
     Parameters
     ----------
     mass_kg : float
         m_S.
-    walls, contacts, control, saturation, limit_N
+    walls, contacts, control, saturation, limit_N, friction, mode
         As for :func:`slave_loop_parts`.
 
     Returns
@@ -386,5 +568,5 @@ def slave_loop(
     (ndarray, ndarray)
         ``A`` (n, n) on X = (x_S, v_S, c) and ``B`` (n, 4) on :data:`SLAVE_INPUTS`.
     """
-    a0, b0, a1, b1 = slave_loop_parts(walls, contacts, control, saturation, limit_N)
+    a0, b0, a1, b1 = slave_loop_parts(walls, contacts, control, saturation, limit_N, friction, mode)
     return a0 + a1 / mass_kg, b0 + b1 / mass_kg

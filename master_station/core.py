@@ -12,7 +12,15 @@ from collections.abc import Sequence
 
 from common.config import Scenario
 from common.exact_flow import CONSTANT, CUBIC, DEFAULT_LEVELS, NODES, ModalFlow, TickPieces, feature_builder
-from common.plant import MASTER_INPUTS, OperatorModel, Saturation, master_loop, saturation_of
+from common.plant import (
+    MASTER_INPUTS,
+    Friction,
+    JointFriction,
+    OperatorModel,
+    Saturation,
+    master_loop,
+    saturation_of,
+)
 from common.signals import reference_signal
 
 #: The exact integrator's input channels, :data:`common.plant.MASTER_INPUTS` with their kinds: x_ref is
@@ -35,12 +43,17 @@ class MasterCore:
         self._tick_s = scenario.tick_s
         self._operator = OperatorModel.from_config(scenario.operator)
         self._reference = reference_signal(scenario.operator.reference)
+        self._friction = JointFriction.from_config(scenario.plant, "master")
+        sliding = self._friction.modes
+        # Mode saturation * len(sliding) + friction: without dry friction, the saturation alone.
         self._flow = ModalFlow(
-            [master_loop(scenario.plant.master_mass_kg, self._operator, mode) for mode in Saturation],
+            [master_loop(scenario.plant.master_mass_kg, self._operator, saturation, self._friction, mode)
+             for saturation in Saturation for mode in sliding],
             [kind for _, kind in MASTER_CHANNELS],
             self._tick_s,
             levels,
         )
+        self._sliding = len(sliding)
         self._features = feature_builder(MASTER_CHANNELS)
         self._pieces = TickPieces(self._reference.breakpoints, self._tick_s, self._flow.units)
         self._state: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -48,7 +61,20 @@ class MasterCore:
 
     def _mode_of(self, state: Sequence[float], inputs: Sequence[float]) -> int:
         operator = self._operator
-        return saturation_of(operator.linear_force_N(inputs[0] - state[0], state[2]), operator.force_limit_N)
+        linear = operator.linear_force_N(inputs[0] - state[0], state[2])
+        saturation = saturation_of(linear, operator.force_limit_N)
+        if self._sliding == 1:
+            return saturation
+        operator_force = (linear if saturation == Saturation.LINEAR
+                          else saturation.sign * operator.force_limit_N)
+        return saturation * self._sliding + self._friction.direction(state[1], operator_force + inputs[1])
+
+    def _settle(self, left: int, state: Sequence[float], inputs: Sequence[float]) -> Sequence[float]:
+        """A master that stops sliding sticks, its velocity exactly zero (:meth:`JointFriction.settled`)."""
+        operator = self._operator
+        net = operator.force_N(inputs[0] - state[0], state[2]) + inputs[1]
+        velocity = self._friction.settled(Friction(left % self._sliding), state[1], net)
+        return (state[0], 0.0, state[2]) if velocity == 0.0 else state
 
     def step(self, feedback_force_N: float) -> None:
         """Advance one tick with the given feedback force applied to the master.
@@ -68,7 +94,8 @@ class MasterCore:
                 feedback_force_N=feedback_force_N,
                 one=1.0,
             )))
-        self._state = self._flow.advance(self._state, segments, self._mode_of)
+        self._state = self._flow.advance(self._state, segments, self._mode_of,
+                                         self._settle if self._sliding > 1 else None)
         self.tick += 1
 
     @property

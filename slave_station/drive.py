@@ -26,10 +26,20 @@ from common.exact_flow import (
     NODES,
     ModalFlow,
     ModeFunction,
+    Settle,
     TickPieces,
     feature_builder,
 )
-from common.plant import SLAVE_INPUTS, LinearControl, Saturation, WallModel, saturation_of, slave_loop
+from common.plant import (
+    SLAVE_INPUTS,
+    Friction,
+    JointFriction,
+    LinearControl,
+    Saturation,
+    WallModel,
+    saturation_of,
+    slave_loop,
+)
 from common.signals import environment_time_signal, environment_walls
 
 #: The exact integrator's input channels, :data:`common.plant.SLAVE_INPUTS` with their kinds: x_M moves
@@ -80,28 +90,57 @@ class IdealDrive:
         self.laws = dict(laws)
         self._force = environment_time_signal(scenario.environment)
         self.walls = tuple(WallModel.from_config(w) for w in environment_walls(scenario.environment))
+        #: The slave joint's friction and weight.
+        self.friction = JointFriction.from_config(scenario.plant, "slave")
         mass = scenario.plant.slave_mass_kg
         systems = []
-        self._modes: dict[tuple[int, int, Saturation], int] = {}
+        self._modes: dict[tuple[int, int, Saturation, Friction], int] = {}
+        self._friction_of: list[Friction] = []
         for mode, law in laws.items():
             saturations = (Saturation.LINEAR,) if law.limit_N is None else tuple(Saturation)
             for contacts in range(1 << len(self.walls)):
                 for saturation in saturations:
-                    self._modes[mode, contacts, saturation] = len(systems)
-                    systems.append(
-                        slave_loop(mass, self.walls, contacts, law.control, saturation, law.limit_N))
+                    for sliding in self.friction.modes:
+                        self._modes[mode, contacts, saturation, sliding] = len(systems)
+                        self._friction_of.append(sliding)
+                        systems.append(slave_loop(mass, self.walls, contacts, law.control, saturation,
+                                                  law.limit_N, self.friction, sliding))
         self.flow = ModalFlow(systems, [kind for _, kind in SLAVE_CHANNELS], self._tick_s, levels)
         self._features = feature_builder(SLAVE_CHANNELS)
         self._pieces = TickPieces(self._force.breakpoints, self._tick_s, self.flow.units)
         self._mode_functions = {mode: self._mode_function(mode, law) for mode, law in laws.items()}
-        self._state_dependent = {
-            mode: bool(self.walls) or law.limit_N is not None for mode, law in laws.items()}
+        self._settle = self._settle_function() if self.friction.dry else None
+        self._state_dependent = {mode: bool(self.walls) or law.limit_N is not None or self.friction.dry
+                                 for mode, law in laws.items()}
         self.state: tuple[float, ...] = (0.0,) * next(iter(laws.values())).control.size
 
-    def _mode_function(self, mode: int, law: ForceLaw) -> ModeFunction:
-        walls, modes, control, limit = self.walls, self._modes, law.control, law.limit_N
+    def _forces(self, law: ForceLaw, state: Sequence[float],
+                inputs: Sequence[float]) -> tuple[int, Saturation, float]:
+        """The walls in contact, the actuator's saturation, and the force on the joint but its friction."""
+        x, v = state[0], state[1]
+        contacts, environment = 0, inputs[2]
+        for i, wall in enumerate(self.walls):
+            if wall.in_contact(x, v):
+                contacts |= 1 << i
+                environment += wall.force_N(x, v)
+        force = law.control.force_N(state, inputs)
+        saturation = Saturation.LINEAR if law.limit_N is None else saturation_of(force, law.limit_N)
+        if saturation != Saturation.LINEAR:
+            force = saturation.sign * law.limit_N
+        return contacts, saturation, environment + force
 
-        def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
+    def _mode_function(self, mode: int, law: ForceLaw) -> ModeFunction:
+        walls, modes, friction = self.walls, self._modes, self.friction
+        control, limit = law.control, law.limit_N
+        if friction.dry:
+            def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
+                contacts, saturation, net = self._forces(law, state, inputs)
+                return modes[mode, contacts, saturation, friction.direction(state[1], net)]
+
+            return mode_of
+
+        def mode_of_sliding(state: Sequence[float], inputs: Sequence[float]) -> int:
+            # The forces need not be added up: only dry friction's mode depends on them.
             x, v = state[0], state[1]
             contacts = 0
             for i, wall in enumerate(walls):
@@ -109,12 +148,24 @@ class IdealDrive:
                     contacts |= 1 << i
             saturation = (Saturation.LINEAR if limit is None
                           else saturation_of(control.force_N(state, inputs), limit))
-            return modes[mode, contacts, saturation]
+            return modes[mode, contacts, saturation, Friction.FORWARD]
 
-        return mode_of
+        return mode_of_sliding
 
-    def flow_mode(self, mode: int, contacts: int = 0, saturation: Saturation = Saturation.LINEAR) -> int:
-        """The exact integrator's mode index for a force law, a set of walls in contact and a saturation.
+    def _settle_function(self) -> Settle:
+        laws = {index: self.laws[mode] for (mode, *_), index in self._modes.items()}
+
+        def settle(left: int, state: Sequence[float], inputs: Sequence[float]) -> Sequence[float]:
+            at_rest = (state[0], 0.0, *state[2:])
+            net = self._forces(laws[left], at_rest, inputs)[2]
+            velocity = self.friction.settled(self._friction_of[left], state[1], net)
+            return at_rest if velocity == 0.0 else state
+
+        return settle
+
+    def flow_mode(self, mode: int, contacts: int = 0, saturation: Saturation = Saturation.LINEAR,
+                  sliding: Friction = Friction.FORWARD) -> int:
+        """The exact integrator's mode index for a force law, walls in contact, a saturation and friction.
 
         Parameters
         ----------
@@ -124,13 +175,15 @@ class IdealDrive:
             Bit mask of the walls in contact.
         saturation : Saturation
             The actuator's saturation (only for laws with a limit).
+        sliding : Friction
+            The joint's friction mode (only with dry friction).
 
         Returns
         -------
         int
             Index into ``flow.maps``.
         """
-        return self._modes[mode, contacts, saturation]
+        return self._modes[mode, contacts, saturation, sliding]
 
     def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
         """Advance one tick under one force law, tracking the given master sample.
@@ -159,7 +212,7 @@ class IdealDrive:
             )))
         mode_of = self._mode_functions[mode]
         if self._state_dependent[mode] or len(segments) > 1:
-            self.state = self.flow.advance(self.state, segments, mode_of)
+            self.state = self.flow.advance(self.state, segments, mode_of, self._settle)
         else:
             features = segments[0][1]
             self.state = self.flow.step(mode_of(self.state, features), self.state, features)
