@@ -16,6 +16,7 @@ from runtime.exit_codes import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
 from runtime.signals import interrupt_once
 from scenarios.comparison import add_compare_parser
 from scenarios.faults.command import add_faults_parser
+from scenarios.identification import add_identify_parser
 from scenarios.prog import PROG
 from scenarios.recording.commands import add_recording_parsers
 from scenarios.recording.layout import add_layout_parser
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_parser(verbs)
     add_faults_parser(verbs)
     add_layout_parser(verbs)
+    add_identify_parser(verbs)
     return parser
 
 

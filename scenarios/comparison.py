@@ -144,11 +144,17 @@ def _flat(summary: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _linear_stability(path: Path, overrides: list[str]) -> tuple[float, float]:
-    """The linearised loop's spectral radius per period of its law, and ``period / -ln rho`` (< 0: grows)."""
+    """The linearised loop's spectral radius per period of its law, and ``period / -ln rho`` (< 0: grows).
+
+    NaN for both when the loop is not linear (friction, a compensated method): no linearisation of it
+    is made.
+    """
     from scenarios.stability.blas import single_threaded_blas
-    from scenarios.stability.loop import LinearLoop
+    from scenarios.stability.loop import LinearLoop, nonlinear_setting
 
     scenario = load_scenario(path, overrides)
+    if nonlinear_setting(scenario):
+        return math.nan, math.nan
     with single_threaded_blas():
         loop = LinearLoop(scenario)
     rho, period_s = loop.spectral_radius, loop.period_ticks * scenario.tick_s
@@ -260,6 +266,8 @@ def _number(value: Any, digits: int = 4) -> str:
 
 def _mode(time_constant_s: float) -> str:
     """The slowest mode in words: how fast it decays, or that it grows."""
+    if math.isnan(time_constant_s):
+        return "not linear"
     if not math.isfinite(time_constant_s):
         return "neither decays nor grows"
     if time_constant_s < 0:
@@ -278,7 +286,8 @@ def _write_markdown(path: Path, rows: list[dict[str, Any]], name: str, sets: Seq
     lines = [f"# compare: {name} ({mode})", "",
              "Each method at each slave mass, the scenario otherwise unchanged"
              + (f" (with {', '.join(sets)})" if sets else "") + ". Errors are RMS over the tick grid; "
-             "`slowest mode` is the time constant of the linearised loop's slowest mode (the operator's "
+             "`slowest mode` is the time constant of the linearised loop's slowest mode (`not linear` with "
+             "friction or a compensated method; the operator's "
              "own is about 1 s), which tells a growing loop whose run is too short to leave the position "
              "bound; `x best` is the tracking RMSE over the best stable run's at that mass.", ""]
     best: dict[float, float] = {}
@@ -302,7 +311,8 @@ def _write_markdown(path: Path, rows: list[dict[str, Any]], name: str, sets: Seq
               "| --- | --- | --- | --- |"]
     for method in dict.fromkeys(row["method"] for row in rows):
         own = [r for r in rows if r["method"] == method]
-        every = all(_ok(r) and float(r["linear_spectral_radius"]) < 1.0 for r in own)
+        # A loop that is not linear is judged by its runs alone.
+        every = all(_ok(r) and not float(r["linear_spectral_radius"]) >= 1.0 for r in own)
         estimate = max((float(r["estimate_rmse_N"]) if _ok(r) else math.inf) for r in own)
         ratio = max((float(r["tracking_rmse_m"]) / best[r["slave_mass_kg"]] if _ok(r) else math.inf)
                     for r in own)

@@ -137,6 +137,9 @@ def test_the_examples_run(tmp_path: Path) -> None:
     study = _example("examples/delay_study.py", "--duration-s", "0.5", "--out", str(tmp_path / "delays"))
     assert study.returncode == 0, study.stderr
     assert (tmp_path / "delays" / "sweep.csv").exists()
+    friction = _example("examples/friction_study.py", "--duration-s", "0.5", "--out", str(tmp_path / "f.png"))
+    assert friction.returncode == 0, friction.stderr
+    assert (tmp_path / "f.png").stat().st_size > 0 and "switching_fc" in friction.stdout
     api.run(api.load_scenario(PAPER, SHORT), out=tmp_path / "run")
     read = _example("examples/read_recording.py", str(tmp_path / "run" / "recording.mcap"))
     assert read.returncode == 0, read.stderr

@@ -106,12 +106,13 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
 # Processes and a signal timed against their progress: run after the parallel part, on an idle machine.
 @pytest.mark.realtime
 def test_ctrl_c_stops_a_compare_and_keeps_the_table_of_what_ran(tmp_path: Path) -> None:
-    # Four runs of 20 s one after another (--jobs 1), each a few seconds of wall time: Ctrl-C comes once the
-    # first has written its summary.
+    # Four runs of 120 s one after another (--jobs 1), each 2-4 s of wall time (20 s runs took 0.4 s, and
+    # on a busy machine all four could finish before the signal came): Ctrl-C comes once the first has
+    # written its summary.
     out = tmp_path / "compare"
     first = out / "switching_0.1kg" / "summary.json"
     with cli_process("compare", str(PAPER), "--methods", "switching,dob", "--masses", "0.1,1", "--jobs", "1",
-                     "--set", "duration_s=20", "--out", str(out)) as compare:
+                     "--set", "duration_s=120", "--out", str(out)) as compare:
         wait_while_running(compare, first.exists, 120, "the first run")
         os.killpg(compare.pid, signal.SIGINT)
         signalled = time.monotonic()

@@ -240,7 +240,25 @@ BOUNDED = [
     ("safety.stale_ms=0", "safety.stale_ms", "in (0, 1e+12] ms"),
     ("safety.hold_force_limit_N=0", "safety.hold_force_limit_N", "> 0 N"),
     ("safety.hold_damping_Ns_per_m=0", "safety.hold_damping_Ns_per_m", "> 0 N·s/m"),
+    ("plant.slave_coulomb_friction_N=-0.1", "plant.slave_coulomb_friction_N", ">= 0 N"),
+    ("plant.master_coulomb_friction_N=-0.1", "plant.master_coulomb_friction_N", ">= 0 N"),
+    ("plant.slave_static_friction_N=-0.1", "plant.slave_static_friction_N", ">= 0 N"),
+    ("plant.master_static_friction_N=-0.1", "plant.master_static_friction_N", ">= 0 N"),
+    ("plant.slave_viscous_friction_Ns_per_m=-1", "plant.slave_viscous_friction_Ns_per_m", ">= 0 N·s/m"),
+    ("plant.master_viscous_friction_Ns_per_m=-1", "plant.master_viscous_friction_Ns_per_m", ">= 0 N·s/m"),
+    ("controller.friction_model_coulomb_N=-1", "controller.friction_model_coulomb_N", ">= 0 N"),
+    ("controller.friction_model_viscous_Ns_per_m=-1", "controller.friction_model_viscous_Ns_per_m",
+     ">= 0 N·s/m"),
+    ("controller.friction_probe_velocity_m_per_s=0", "controller.friction_probe_velocity_m_per_s",
+     "in (0, 1] m/s"),
 ]
+
+
+def test_stiction_below_the_coulomb_friction_is_refused_naming_both_keys() -> None:
+    with pytest.raises(ConfigError) as raised:
+        load_scenario(PAPER, ["plant.slave_coulomb_friction_N=0.3", "plant.slave_static_friction_N=0.2"])
+    assert raised.value.key == "plant.slave_static_friction_N"
+    assert "slave_coulomb_friction_N" in raised.value.reason
 
 
 @pytest.mark.parametrize(("override", "key", "expected"), BOUNDED, ids=[c[1] for c in BOUNDED])

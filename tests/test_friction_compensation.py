@@ -16,9 +16,10 @@ import math
 
 import pytest
 
+from scenarios.cli import main
 from scenarios.offline import run_offline
 from scenarios.report.summary import summarize
-from tests.conftest import paper
+from tests.conftest import PAPER, paper
 
 JOINT = ("plant.slave_coulomb_friction_N=0.2", "plant.slave_static_friction_N=0.3",
          "plant.slave_viscous_friction_Ns_per_m=1.0")
@@ -65,3 +66,16 @@ def test_without_friction_the_probing_variant_estimates_as_the_paper_does(fricti
     # Holding the slave at r = 1 mm/s instead of stopping it changes nothing the estimate sees: it is
     # K0 (v_S - r), which obeys the same eq. (3).
     assert estimate_rmse_N("controller.method=switching_fc") == pytest.approx(frictionless_N, rel=0.02)
+
+
+@pytest.mark.parametrize(("override", "named"), [
+    ("plant.slave_coulomb_friction_N=0.2", "plant.slave_coulomb_friction_N"),
+    ("plant.master_gravity_N=1.0", "plant.master_gravity_N"),
+    ("controller.method=switching_fc", "controller.method"),
+    ("controller.method=dob_fc", "controller.method"),
+])
+def test_certify_refuses_a_loop_that_is_not_linear_naming_the_key(
+        override: str, named: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["certify", str(PAPER), "--set", override]) == 2
+    err = capsys.readouterr().err
+    assert named in err and "Traceback" not in err, err

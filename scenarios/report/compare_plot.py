@@ -8,7 +8,7 @@ from typing import Any
 
 #: A colour per method, the same in every panel.
 COLOURS = {"switching": "tab:blue", "cruise": "tab:red", "cruise_tick": "tab:orange", "dob": "tab:green",
-           "force_sensor": "tab:purple"}
+           "force_sensor": "tab:purple", "switching_fc": "tab:cyan", "dob_fc": "tab:olive"}
 #: A marker per mass in the trade-off panel (cycled).
 MARKERS = ("o", "s", "^", "D", "v", "P")
 #: Where the trade-off panel's log axis draws an exact estimate.
@@ -87,7 +87,7 @@ def write_comparison(rows: list[dict[str, Any]], path: Path) -> None:
         tracking, estimate = float(tracking), float(estimate)
         if not (math.isfinite(tracking) and math.isfinite(estimate)):
             continue
-        stable = row.get("stable") is True and float(row["linear_spectral_radius"]) < 1.0
+        stable = row.get("stable") is True and not float(row["linear_spectral_radius"]) >= 1.0
         colour = COLOURS.get(row["method"], "tab:gray")
         # An exact estimate (the ideal sensor) has no place on a log axis: it is drawn at the bottom.
         trade.scatter(tracking, max(estimate, EXACT_N), s=70, color=colour if stable else "none",

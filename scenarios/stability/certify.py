@@ -57,7 +57,7 @@ from scenarios.stability.interval import (
     IntervalAnalysis,
     analyse_interval,
 )
-from scenarios.stability.loop import delay_ticks, with_changes
+from scenarios.stability.loop import delay_ticks, nonlinear_setting, with_changes
 from scenarios.stability.margins import DEFAULT_MAX_DELAY_TICKS, DelayMargin, delay_margins
 from scenarios.stability.paper import Theorem1Result, Theorem2Result, theorem1, theorem2
 from scenarios.stability.report import format_report
@@ -322,6 +322,9 @@ def certify(
     ValueError
         When the paper's theorems reject the inputs (e.g. a mu outside (0, 1)).
     """
+    refusal = nonlinear_setting(scenario)
+    if refusal:
+        raise ValueError(refusal)
     say = progress or (lambda _stage: None)
     started = time.perf_counter()
     ctrl = scenario.controller

@@ -36,7 +36,7 @@ from functools import cached_property
 import msgspec
 import numpy as np
 
-from common.config import Scenario
+from common.config import FRICTION_KEYS, Scenario
 from common.control_law import SENSED, ControlLaw, linear_map
 from common.controller import control_law
 from common.exact_flow import augmented_map, coefficient_column
@@ -50,6 +50,41 @@ from common.plant import (
     master_loop,
     slave_loop,
 )
+
+#: The methods whose estimate is nonlinear in the slave's state (it compensates friction by sign v_S).
+NONLINEAR_METHODS = ("switching_fc", "dob_fc")
+
+
+def nonlinear_setting(scenario: Scenario) -> str | None:
+    """Why the analysis does not apply to a scenario: a setting that its linear loop does not have.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    str or None
+        The key, its value and why; None when the loop is the linear one the analysis is about.
+    """
+    plant = scenario.plant
+    for joint in ("slave", "master"):
+        for name in FRICTION_KEYS:
+            value = getattr(plant, f"{joint}_{name}")
+            if value:
+                return (f"plant.{joint}_{name} = {value!r}: certify analyses the frictionless loop, which is "
+                        "linear in each phase; with dry friction the loop switches between sliding forward, "
+                        "sliding backward and stuck with the state, and viscous friction and weight are not "
+                        "in the analysis's matrices. Its certificate without the friction keys says nothing "
+                        "about this joint; run the scenario (teleop-scenario run, sweep, compare) to see "
+                        "what the friction does")
+    if scenario.controller.method in NONLINEAR_METHODS:
+        return (f"controller.method = {scenario.controller.method!r}: its estimate compensates the friction "
+                "with the sign of the slave's velocity, which no linear analysis covers; certify the "
+                "method it compensates ('switching' or 'dob') for the loop's stability")
+    return None
+
 
 #: The master loop's feedback force is input channel 1 (held over the tick: c_0 only).
 _MASTER_FEEDBACK_COLUMN = coefficient_column(len(MASTER_STATE), len(MASTER_INPUTS), 1, 0)
