@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from common.messages import SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
+from common.messages import MASTER_STATUS, SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
 from runtime.transport import StreamClass, declare_publisher
 from runtime.transport import free_loopback_port as free_port
 from tests.stations import Processes, collector, station_args
@@ -92,15 +92,16 @@ def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
         pong.wait()
 
 
-def run_pair(seconds: float, fifo: bool) -> dict:
-    pair = f"bench-{int(time.time())}-{fifo}"
+def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
+    pair = f"bench-{int(time.time())}-{fifo}-{lock}"
     slave_port, master_port, sink_port = free_port(), free_port(), free_port()
     extra = ["--duration-s", str(seconds)] + ([] if fifo else ["--no-sched-fifo"])
     procs = Processes()
     try:
         with collector(pair, sink_port) as sink:
             procs.start("slave", "slave_station.station",
-                        *station_args(PAPER, pair, slave_port, [sink_port], *extra))
+                        *station_args(PAPER, pair, slave_port, [sink_port], *extra,
+                                      *([] if lock else ["--no-phase-lock"])))
             procs.start("master", "master_station.station",
                         *station_args(PAPER, pair, master_port, [slave_port, sink_port], *extra))
             result = {"slave_signalled": False}
@@ -122,6 +123,7 @@ def run_pair(seconds: float, fifo: bool) -> dict:
             time.sleep(0.3)
             feedback = sink.get(SLAVE_FEEDBACK)
             statuses = sink.get(SLAVE_STATUS)
+            master_statuses = sink.get(MASTER_STATUS)
     finally:
         procs.stop_all()
     first_use: dict[int, int] = {}
@@ -133,6 +135,13 @@ def run_pair(seconds: float, fifo: bool) -> dict:
     result["watchdog_trips"] = len(trips)
     arrival = [s.latency_p50_ms for s in statuses if s.latency_p50_ms == s.latency_p50_ms]
     result["arrival_p50_us"] = float(np.median(arrival)) * 1e3 if arrival else float("nan")
+    # Each Status gives its period's p50 and p99 (100 ticks): their medians, and the worst p99.
+    for name, source, field in (("use", statuses, "use_latency"), ("loop", master_statuses, "loop_delay")):
+        p50s = [getattr(s, f"{field}_p50_ms") for s in source if getattr(s, f"{field}_p50_ms") > 0]
+        p99s = [getattr(s, f"{field}_p99_ms") for s in source if getattr(s, f"{field}_p99_ms") > 0]
+        result[f"{name}_p50_us"] = float(np.median(p50s)) * 1e3 if p50s else float("nan")
+        result[f"{name}_p99_us"] = float(np.median(p99s)) * 1e3 if p99s else float("nan")
+        result[f"{name}_worst_p99_us"] = float(np.max(p99s)) * 1e3 if p99s else float("nan")
     return result
 
 
@@ -171,18 +180,22 @@ def measure(seconds: float) -> None:
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
-    for fifo in (True, False):
-        result = run_pair(seconds, fifo)
-        label = "SCHED_FIFO" if fifo else "normal scheduler"
+    half = np.percentile(raw, 50)
+    for fifo, lock in ((True, True), (True, False), (False, True)):
+        result = run_pair(seconds, fifo, lock)
+        label = ("SCHED_FIFO" if fifo else "normal") + ("" if lock else ", no lock")
         for role in ("master", "slave"):
             ticks, p50, p99, worst, misses = result[role]
             print(f"{label:16s} {role:6s}: {ticks} ticks, lateness p50 {p50} us, p99 {p99} us, "
                   f"max {worst} us, {misses} deadline misses ({misses / ticks * 1e4:.1f} per 10,000)")
         use = result["use_us"]
         print(f"{label:16s} master->slave one-way: arrival p50 {result['arrival_p50_us']:.0f} us "
-              f"({result['arrival_p50_us'] / np.percentile(raw, 50):.2f}x raw); publish-to-use p50 "
-              f"{np.percentile(use, 50):.0f} us, p99 {np.percentile(use, 99):.0f} us "
-              f"({np.percentile(use, 50) / np.percentile(raw, 50):.2f}x raw); slave watchdog trips: "
+              f"({result['arrival_p50_us'] / half:.2f}x raw); publish-to-use (the slave's Status, "
+              f"medians of its periods') p50 {result['use_p50_us']:.0f} us "
+              f"({result['use_p50_us'] / half:.2f}x raw), p99 {result['use_p99_us']:.0f} us (worst period "
+              f"{result['use_worst_p99_us']:.0f} us); loop delay (the master's Status) p50 "
+              f"{result['loop_p50_us']:.0f} us, p99 {result['loop_p99_us']:.0f} us; publish to the feedback "
+              f"that echoes it p50 {np.percentile(use, 50):.0f} us; slave watchdog trips: "
               f"{result['watchdog_trips']}"
               + ("; the master's last state never reached the slave, which was stopped with SIGINT"
                  if result["slave_signalled"] else ""))

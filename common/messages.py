@@ -13,6 +13,7 @@ Every field says what it is, in its unit, in its ``description``: ``docs/message
 them (``python -m scenarios.recording.message_docs``).
 """
 
+import math
 import typing
 from typing import Annotated, Any, Protocol
 
@@ -260,6 +261,15 @@ class Status(Message, kw_only=True):
     latency_p50_ms: _float("median one-way latency of the inputs of the last status period, once the "
                            "clocks are synchronised (ms; not finite when none)")
     latency_p99_ms: _float("99th percentile of it (ms)")
+    use_latency_p50_ms: _float("median time from the peer's publish of an input to this station's first "
+                               "use of it in a tick, over the last status period, once the clocks are "
+                               "synchronised (ms; not finite when none, and offline)") = math.nan
+    use_latency_p99_ms: _float("99th percentile of it (ms)") = math.nan
+    loop_delay_p50_ms: _float("master: median time from its publish of a state to its first use of the "
+                              "feedback that echoes it, the loop delay an operator feels, over the last "
+                              "status period, on its own clock (ms; not finite for the slave, when none, "
+                              "and offline)") = math.nan
+    loop_delay_p99_ms: _float("99th percentile of it (ms)") = math.nan
     clock_offset: _time("how far the peer's monotonic clock is ahead of this station's (zero before the "
                         "first clock exchange)")
     round_trip: _time("the round trip of the clock exchange that offset was measured with")

@@ -12,7 +12,7 @@ import sys
 import zenoh
 
 from common.config import Scenario
-from common.messages import MASTER_STATE, SLAVE_FEEDBACK, SlaveFeedback
+from common.messages import MASTER_STATE, SLAVE_FEEDBACK, Message, SlaveFeedback
 from master_station.protocol import MasterProtocol
 from runtime.station import Station, StationOptions, main_for
 from runtime.transport import StreamClass
@@ -36,6 +36,25 @@ class MasterStation(Station):
         self.send(MASTER_STATE, state, StreamClass.CONTROL)
         self.protocol.advance()
         return now
+
+    def loop_delay_ns(self, used: Message, now_ns: int) -> int | None:
+        """From the publish of the master state that a feedback echoes to this use of it, on this clock.
+
+        Parameters
+        ----------
+        used : Message
+            The feedback the tick used.
+        now_ns : int
+            When it used it.
+
+        Returns
+        -------
+        int or None
+            The loop delay; None when the feedback echoes no state (the slave not yet running).
+        """
+        if not isinstance(used, SlaveFeedback) or not used.valid or used.master_seq < 0:
+            return None
+        return now_ns - used.master_mono_ns
 
     def finish(self) -> None:
         """Publish the state at t_N = duration_s, the last sample of the run.

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -44,9 +45,10 @@ from runtime.bad_input import bad_input
 from runtime.clock_sync import ClockSync
 from runtime.emergency_stop import EmergencyStopResponder
 from runtime.exit_codes import EXIT_OK
-from runtime.latest_input import LatestInput, input_figures, input_for
+from runtime.latest_input import LATENCY_WINDOW, LatestInput, input_figures, input_for
 from runtime.pair import PAIR_HELP, pair_id
-from runtime.ticker import DeadlineTicker, enable_sched_fifo
+from runtime.phase_lock import PhaseLock
+from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import (
     StreamClass,
     ZenohConfigError,
@@ -114,6 +116,10 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                         help="on SIGUSR1, step this station's clock by MS (to test a host whose clock "
                              f"steps), -{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} "
                              "(default 0: off)")
+    parser.add_argument("--no-phase-lock", action="store_true",
+                        help="do not lock the ticks to the peer's arrivals (the slave locks by default: its "
+                             "deadlines come to fall just after the master's states arrive, and a tick "
+                             "starts as soon as its state has come; the master does not lock)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     parser.add_argument("--link-emulated", action="store_true",
                         help="a link emulator applies the scenario's [link] impairment between the stations "
@@ -145,6 +151,9 @@ class StationOptions:
         Log only warnings and errors.
     link_emulated : bool
         A link emulator applies the scenario's ``[link]`` between the stations.
+    phase_lock : bool
+        Lock the ticks to the input's arrivals, for a station that paces itself by one
+        (:attr:`Station.paced_by`).
     """
 
     pair: str = "default"
@@ -155,6 +164,7 @@ class StationOptions:
     clock_step_ms: float = 0.0
     quiet: bool = False
     link_emulated: bool = False
+    phase_lock: bool = True
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, rate_hz: float) -> StationOptions:
@@ -176,7 +186,7 @@ class StationOptions:
         spin_us = args.spin_us if args.spin_us is not None else min(DEFAULT_SPIN_US, 1e6 / rate_hz)
         return cls(pair=args.pair, duration_s=args.duration_s, sched_fifo=not args.no_sched_fifo,
                    spin_us=spin_us, clock_offset_ms=args.clock_offset_ms, clock_step_ms=args.clock_step_ms,
-                   quiet=args.quiet, link_emulated=args.link_emulated)
+                   quiet=args.quiet, link_emulated=args.link_emulated, phase_lock=not args.no_phase_lock)
 
 
 class TickProtocol(Protocol):
@@ -229,6 +239,12 @@ class Station:
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
+        #: The input whose arrivals the ticks lock to (None: the station keeps its own phase).
+        self.paced_by: LatestInput[Any] | None = None
+        #: The newest input a tick used, and the status period's use latencies and loop delays (ns).
+        self._used: Message | None = None
+        self._use_ns: list[int] = []
+        self._loop_ns: list[int] = []
         self._subscribers: list[zenoh.Subscriber] = []
         self._seq: dict[str, int] = {}
         self._publishers: dict[tuple[str, StreamClass], zenoh.Publisher] = {}
@@ -477,17 +493,44 @@ class Station:
     def finish(self) -> None:
         """Publish what belongs at the end of the run, after --duration-s (nothing by default)."""
 
+    def loop_delay_ns(self, used: Message, now_ns: int) -> int | None:
+        """The loop delay that an input used at ``now_ns`` closes (None by default: only the master's)."""
+        return None
+
+    def _note_use(self, now_ns: int) -> None:
+        """Take the use latency (and loop delay) of the station's input, if the tick used a new one."""
+        latest = self.inputs[0].latest if self.inputs else None
+        if latest is None or latest is self._used:
+            return
+        self._used = latest
+        sent = self.clock.to_local_ns(latest.mono_ns)
+        if sent is not None and len(self._use_ns) < LATENCY_WINDOW:
+            self._use_ns.append(now_ns - sent)
+        loop = self.loop_delay_ns(latest, now_ns)
+        if loop is not None and len(self._loop_ns) < LATENCY_WINDOW:
+            self._loop_ns.append(loop)
+
+    def _taken_ms(self, samples: list[int]) -> tuple[float, float]:
+        """The p50 and p99 of a status period's samples in ms (NaN for none), and a new period."""
+        if not samples:
+            return math.nan, math.nan
+        p50, p99, _ = quantiles(samples)
+        samples.clear()
+        return p50 / 1e6, p99 / 1e6
+
     def _status(self, ticker: DeadlineTicker, fifo: bool) -> None:
         p50, p99, worst = ticker.window_quantiles_us()
         inputs = input_figures(self.inputs, self._side_rejected + self._estop.rejected)
         estimate = self.clock.estimate
         peer_epoch = next((s.latest.epoch for s in self.inputs if s.latest is not None), NO_EPOCH)
+        (use_p50, use_p99), (loop_p50, loop_p99) = self._taken_ms(self._use_ns), self._taken_ms(self._loop_ns)
         status = self.publish(
             f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
             sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses, lateness_p50_us=p50,
             lateness_p99_us=p99, lateness_max_us=worst, lateness_histogram=list(ticker.histogram),
             accepted=inputs.accepted, rejected=inputs.rejected, latency_p50_ms=inputs.latency_p50_ms,
-            latency_p99_ms=inputs.latency_p99_ms,
+            latency_p99_ms=inputs.latency_p99_ms, use_latency_p50_ms=use_p50, use_latency_p99_ms=use_p99,
+            loop_delay_p50_ms=loop_p50, loop_delay_p99_ms=loop_p99,
             clock_offset=Time.from_ns(estimate.peer_ahead_ns if estimate else 0),
             round_trip=Time.from_ns(estimate.round_trip_ns if estimate else 0), peer_epoch=peer_epoch,
             transitions=list(self.transitions))
@@ -532,12 +575,27 @@ class Station:
             self.log(f"warning: the scenario's [link] asks for impairment ({', '.join(impaired)}), which "
                      "is NOT applied between stations started by hand: only teleop-scenario run applies it, "
                      "with its link emulator", warning=True)
+        paced = self.paced_by if self.options.phase_lock else None
+        lock = PhaseLock(ticker.period_ns) if paced is not None else None
+        seen: list[int | None] = [None]  # the arrival stamp of the newest input a tick has seen
+
+        def arrived() -> bool:
+            return paced is not None and paced.arrived_ns != seen[0]
+
         while not self.stopping:
-            ticker.wait()
-            self.report_changes(self.tick())
+            ticker.wait(arrived if lock is not None else None)
+            if lock is not None and arrived():
+                seen[0] = paced.arrived_ns
+                # The arrival on the ticker's clock: the station's own carries its test offset.
+                lock.arrived(paced.arrived_ns - self._offset_ns, ticker.deadline_ns)
+            decided = self.tick()
+            self._note_use(decided)
+            self.report_changes(decided)
             if ticker.tick % status_every == 0:
                 self._status(ticker, fifo)
             ticker.done()
+            if lock is not None:
+                ticker.shift(lock.shift_ns())
             if self.protocol.operating:
                 operating_ticks += 1
                 if limit_ticks and operating_ticks >= limit_ticks:
@@ -559,7 +617,8 @@ class Station:
         print(f"teleop-{self.name}[{self.pair}]: stopped after {ticker.tick} ticks "
               f"({operating_ticks} operating); lateness p50 {p50:.0f} us, p99 {p99:.0f} us, "
               f"max {worst:.0f} us; {ticker.misses} deadline misses; {accepted} messages accepted, "
-              f"{rejected} rejected",
+              f"{rejected} rejected"
+              + (f"; the phase lock moved the deadlines by {lock.shifted_ns / 1e3:+.0f} us" if lock else ""),
               file=sys.stderr, flush=True)
         return EXIT_OK
 

@@ -3,7 +3,9 @@
 Deadlines are ``start + k * period``, never "now + period", so lateness does not accumulate into drift.
 Each wait sleeps until ``spin_us`` before the deadline and spins the rest: a sleeping thread wakes
 ~90 us late on these machines, a spinning one within a few us, and spinning only the last part keeps the
-cost to a fraction of a core. A tick that overruns (its work ends after the next deadline) is a
+cost to a fraction of a core. A tick may start early, within the spin, once its input has come
+(:meth:`DeadlineTicker.wait`'s ``ready``), and a phase lock may slew the deadlines
+(:meth:`DeadlineTicker.shift`). A tick that overruns (its work ends after the next deadline) is a
 deadline miss; the loop then runs the ticks it owes back to back, so the simulated plant keeps pace with
 the wall clock through stalls.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 
 #: Upper edges (us) of the lateness histogram published in Status; a last bucket holds the rest.
 HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
@@ -66,8 +69,29 @@ class DeadlineTicker:
         self._recent: deque[int] = deque(maxlen=QUANTILE_WINDOW)
         self._window: list[int] = []
 
-    def wait(self) -> int:
-        """Wait for the current tick's deadline.
+    @property
+    def deadline_ns(self) -> int:
+        """The current tick's deadline (``CLOCK_MONOTONIC`` ns)."""
+        return self._start_ns + self.tick * self.period_ns
+
+    def shift(self, ns: int) -> None:
+        """Move every deadline from the current tick's on by ``ns`` (later when positive): a slew.
+
+        Parameters
+        ----------
+        ns : int
+            The shift; a phase lock keeps it to a few microseconds a tick.
+        """
+        self._start_ns += ns
+
+    def wait(self, ready: Callable[[], bool] | None = None) -> int:
+        """Wait for the current tick's deadline, or, within the spin before it, until ``ready()``.
+
+        Parameters
+        ----------
+        ready : callable, optional
+            Polled while spinning: the tick starts as soon as it returns true (its input has come), the
+            deadline being the latest start. Its lateness is then 0.
 
         Returns
         -------
@@ -78,9 +102,15 @@ class DeadlineTicker:
         remaining = deadline - time.monotonic_ns()
         if remaining > self._spin_ns:
             time.sleep((remaining - self._spin_ns) / 1e9)
-        while time.monotonic_ns() < deadline:
-            pass
-        lateness = time.monotonic_ns() - deadline
+        if ready is None:
+            while time.monotonic_ns() < deadline:
+                pass
+        else:
+            # sleep(0) hands the interpreter lock over at every turn: the input is decoded on zenoh's
+            # callback thread, which would otherwise wait for the switch interval to stamp its arrival.
+            while time.monotonic_ns() < deadline and not ready():
+                time.sleep(0)
+        lateness = max(0, time.monotonic_ns() - deadline)
         self._recent.append(lateness)
         self._window.append(lateness)
         self.max_lateness_ns = max(self.max_lateness_ns, lateness)

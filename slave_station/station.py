@@ -30,6 +30,7 @@ class SlaveStation(Station):
         super().__init__("slave", "master", options, scenario, session,
                          lambda stamp: SlaveProtocol(scenario, stamp, last_tick=last_tick))
         self.master = self.input_stream(MASTER_STATE, MasterState)
+        self.paced_by = self.master
 
     def tick(self) -> int:
         """One slave tick: publish the feedback and the truth, then track the newest master state."""
