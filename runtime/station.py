@@ -611,13 +611,17 @@ class Station:
         self.stopping = True
         self._estop.close()
         self._close_declarations()
+        ticker.close()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)
         print(f"teleop-{self.name}[{self.pair}]: stopped after {ticker.tick} ticks "
               f"({operating_ticks} operating); lateness p50 {p50:.0f} us, p99 {p99:.0f} us, "
               f"max {worst:.0f} us; {ticker.misses} deadline misses; {accepted} messages accepted, "
-              f"{rejected} rejected"
+              f"{rejected} rejected; misses by cause: "
+              + ", ".join(f"{cause} {count}" for cause, count in ticker.miss_causes.items())
+              + f"; {ticker.collections.count} garbage collections, the longest "
+                f"{ticker.collections.longest_ns / 1e3:.0f} us"
               + (f"; the phase lock moved the deadlines by {lock.shifted_ns / 1e3:+.0f} us" if lock else ""),
               file=sys.stderr, flush=True)
         return EXIT_OK

@@ -12,6 +12,7 @@ the wall clock through stalls.
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from collections import deque
@@ -68,6 +69,13 @@ class DeadlineTicker:
         self.histogram = [0] * (len(HISTOGRAM_EDGES_US) + 1)
         self._recent: deque[int] = deque(maxlen=QUANTILE_WINDOW)
         self._window: list[int] = []
+        #: Why each missed tick missed: it started more than half a period late (the process was held
+        #: off the CPU before it: ``late_start``), or its work outran the period with (``gc``) or
+        #: without (``long_tick``) a garbage collection in it.
+        self.miss_causes = {"late_start": 0, "long_tick": 0, "gc": 0}
+        self._lateness_ns = 0
+        #: The garbage collections since the loop started.
+        self.collections = GarbageCollections()
 
     @property
     def deadline_ns(self) -> int:
@@ -111,6 +119,8 @@ class DeadlineTicker:
             while time.monotonic_ns() < deadline and not ready():
                 time.sleep(0)
         lateness = max(0, time.monotonic_ns() - deadline)
+        self._lateness_ns = lateness
+        self.collections.since()
         self._recent.append(lateness)
         self._window.append(lateness)
         self.max_lateness_ns = max(self.max_lateness_ns, lateness)
@@ -126,7 +136,18 @@ class DeadlineTicker:
         next_deadline = self._start_ns + (self.tick + 1) * self.period_ns
         if time.monotonic_ns() > next_deadline:
             self.misses += 1
+            if self._lateness_ns > self.period_ns // 2:
+                self.miss_causes["late_start"] += 1
+            elif self.collections.since():
+                self.miss_causes["gc"] += 1
+            else:
+                self.miss_causes["long_tick"] += 1
         self.tick += 1
+
+    def close(self) -> None:
+        """Stop watching the garbage collector."""
+        self.collections.close()
+
 
     def quantiles_us(self) -> tuple[float, float, float]:
         """Lateness p50, p99 and max over the last :data:`QUANTILE_WINDOW` ticks.
@@ -150,6 +171,35 @@ class DeadlineTicker:
         """
         window, self._window = self._window, []
         return _quantiles_us(window)
+
+
+class GarbageCollections:
+    """Counts the interpreter's garbage collections and their longest pause (``gc.callbacks``)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.longest_ns = 0
+        self._seen = 0
+        self._began_ns = 0
+        gc.callbacks.append(self._callback)
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        """Time each collection."""
+        if phase == "start":
+            self._began_ns = time.monotonic_ns()
+        else:
+            self.count += 1
+            self.longest_ns = max(self.longest_ns, time.monotonic_ns() - self._began_ns)
+
+    def since(self) -> int:
+        """How many collections ran since the last call."""
+        ran, self._seen = self.count - self._seen, self.count
+        return ran
+
+    def close(self) -> None:
+        """Stop counting."""
+        if self._callback in gc.callbacks:
+            gc.callbacks.remove(self._callback)
 
 
 def _quantiles_us(samples_ns: deque[int] | list[int]) -> tuple[float, float, float]:
