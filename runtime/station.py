@@ -577,41 +577,47 @@ class Station:
                      "with its link emulator", warning=True)
         paced = self.paced_by if self.options.phase_lock else None
         lock = PhaseLock(ticker.period_ns) if paced is not None else None
-        seen: list[int | None] = [None]  # the arrival stamp of the newest input a tick has seen
+        seen: list[Any] = [None]  # the newest input a tick has seen
 
         def arrived() -> bool:
-            return paced is not None and paced.arrived_ns != seen[0]
+            return paced is not None and paced.latest is not seen[0]
 
-        while not self.stopping:
-            ticker.wait(arrived if lock is not None else None)
-            if lock is not None and arrived():
-                seen[0] = paced.arrived_ns
-                # The arrival on the ticker's clock: the station's own carries its test offset.
-                lock.arrived(paced.arrived_ns - self._offset_ns, ticker.deadline_ns)
-            decided = self.tick()
-            self._note_use(decided)
-            self.report_changes(decided)
-            if ticker.tick % status_every == 0:
-                self._status(ticker, fifo)
-            ticker.done()
-            if lock is not None:
-                ticker.shift(lock.shift_ns())
-            if self.protocol.operating:
-                operating_ticks += 1
-                if limit_ticks and operating_ticks >= limit_ticks:
-                    self.finish()
+        try:
+            while not self.stopping:
+                ticker.wait(arrived if lock is not None else None)
+                if lock is not None and paced is not None:
+                    # One read of each: zenoh's thread may hand over a newer input meanwhile.
+                    latest, arrival_ns = paced.latest, paced.arrived_ns
+                    if latest is not seen[0] and arrival_ns is not None:
+                        seen[0] = latest
+                        # The arrival on the ticker's clock: the station's own carries its test offset.
+                        lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
+                decided = self.tick()
+                self._note_use(decided)
+                self.report_changes(decided)
+                if ticker.tick % status_every == 0:
+                    self._status(ticker, fifo)
+                if lock is not None:
+                    ticker.shift(lock.shift_ns())  # before done(): it judges the tick by the next deadline
+                ticker.done()
+                if self.protocol.operating:
+                    operating_ticks += 1
+                    if limit_ticks and operating_ticks >= limit_ticks:
+                        self.finish()
+                        break
+                elif self.protocol.finished:
+                    # The peer's last message ended the run: a station that spent ticks out of running
+                    # (a watchdog trip) has fewer operating ticks than its peer, and would otherwise hold
+                    # on.
                     break
-            elif self.protocol.finished:
-                # The peer's last message ended the run: a station that spent ticks out of running
-                # (a watchdog trip) has fewer operating ticks than its peer, and would otherwise hold on.
-                break
+        finally:
+            ticker.close()
         self._status(ticker, fifo)
         # Give zenoh a moment to send what was just published before the session closes.
         time.sleep(LINGER_S)
         self.stopping = True
         self._estop.close()
         self._close_declarations()
-        ticker.close()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)

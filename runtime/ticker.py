@@ -74,7 +74,7 @@ class DeadlineTicker:
         #: without (``long_tick``) a garbage collection in it.
         self.miss_causes = {"late_start": 0, "long_tick": 0, "gc": 0}
         self._lateness_ns = 0
-        #: The garbage collections since the loop started.
+        #: The garbage collections since the loop's first wait.
         self.collections = GarbageCollections()
 
     @property
@@ -106,6 +106,7 @@ class DeadlineTicker:
         int
             How late (ns) the tick starts; 0 or more.
         """
+        self.collections.watch()
         deadline = self._start_ns + self.tick * self.period_ns
         remaining = deadline - time.monotonic_ns()
         if remaining > self._spin_ns:
@@ -145,7 +146,7 @@ class DeadlineTicker:
         self.tick += 1
 
     def close(self) -> None:
-        """Stop watching the garbage collector."""
+        """Stop watching the garbage collector (a loop that waits again watches it again)."""
         self.collections.close()
 
 
@@ -181,7 +182,11 @@ class GarbageCollections:
         self.longest_ns = 0
         self._seen = 0
         self._began_ns = 0
-        gc.callbacks.append(self._callback)
+
+    def watch(self) -> None:
+        """Start counting (again after :meth:`close`); a no-op while counting."""
+        if self._callback not in gc.callbacks:
+            gc.callbacks.append(self._callback)
 
     def _callback(self, phase: str, info: dict[str, int]) -> None:
         """Time each collection."""

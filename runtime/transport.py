@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -70,19 +71,41 @@ def free_loopback_port() -> int:
     Never the same port twice in one process: callers ask for several before binding any (the runner's
     three, a test's listeners), and the kernel may offer a probed port again as soon as the probe closes.
 
+    The port is drawn below the kernel's range of ephemeral ports where there is room (Linux:
+    ``ip_local_port_range``): a port from that range can be taken, between the probe and the listener's
+    bind, as the local end of any process's outgoing connection, and zenoh's peers open many (a fault
+    suite run on CI lost its link emulator to this).
+
     Returns
     -------
     int
         The port; another process could still take it before it is used, which the callers survive by
         failing with a clear "address in use" error.
     """
+    low = _ephemeral_low()
     while True:
         with socket.socket() as probe:
-            probe.bind(("127.0.0.1", 0))
+            try:
+                probe.bind(("127.0.0.1", random.randrange(_LISTENER_LOW, low) if low > _LISTENER_LOW else 0))
+            except OSError:
+                continue  # taken: draw again
             port = probe.getsockname()[1]
         if port not in _HANDED_OUT:
             _HANDED_OUT.add(port)
             return port
+
+
+#: The lowest port drawn for listeners (below it: the registered ports of well-known services).
+_LISTENER_LOW = 20000
+
+
+def _ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (0 where it cannot be read: draw from the kernel's)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range", encoding="ascii") as ranges:
+            return int(ranges.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:

@@ -36,8 +36,11 @@ from slave_station.drive import ForceLaw, IdealDrive
 DEFAULT_SPEEDS_M_PER_S = (0.01, 0.02, 0.05, 0.1)
 #: How long each ramp lasts; the fit takes its second half, when the PD has settled.
 DEFAULT_RAMP_S = 1.0
-#: The PD's stiffness (N/m); its damping is critical for the slave's mass.
-STIFFNESS_N_PER_M = 2000.0
+#: The longest ramp (s).
+MAX_RAMP_S = 600.0
+#: The PD's natural frequency (rad/s), whatever the slave's mass: its stiffness is m w^2 and its damping
+#: critical, so that each ramp settles in its first half at any mass (a ramp of 1 s: e^-22).
+NATURAL_RAD_S = 45.0
 
 
 @dataclass(frozen=True)
@@ -85,13 +88,14 @@ def identify_friction(scenario: Scenario, speeds_m_per_s: Sequence[float] = DEFA
     speeds = sorted({float(v) for v in speeds_m_per_s})
     if len(speeds) < 2 or speeds[0] <= 0.0 or not all(math.isfinite(v) for v in speeds):
         raise ValueError("--speeds: give at least two different positive speeds (m/s)")
+    if not (math.isfinite(ramp_s) and 4 * scenario.tick_s <= ramp_s <= MAX_RAMP_S):
+        raise ValueError(f"--ramp-s {ramp_s!r}: a ramp lasts from 4 ticks ({4 * scenario.tick_s!r} s) to "
+                         f"{MAX_RAMP_S:g} s")
     ticks = round(ramp_s / scenario.tick_s)
-    if ticks < 4:
-        raise ValueError(f"--ramp-s {ramp_s!r}: a ramp needs at least 4 ticks of {scenario.tick_s!r} s")
     free = msgspec.structs.replace(scenario, environment=NoForce())  # the joint alone
-    damping = 2.0 * math.sqrt(STIFFNESS_N_PER_M * scenario.plant.slave_mass_kg)
-    pd = LinearControl(force_state=(-STIFFNESS_N_PER_M, -damping),
-                       force_input=(STIFFNESS_N_PER_M, damping, 0.0, 0.0))
+    mass = scenario.plant.slave_mass_kg
+    stiffness, damping = mass * NATURAL_RAD_S**2, 2.0 * mass * NATURAL_RAD_S
+    pd = LinearControl(force_state=(-stiffness, -damping), force_input=(stiffness, damping, 0.0, 0.0))
     drive = IdealDrive(free, {0: ForceLaw(pd, None)})
     tick, start_m = 0, 0.0
     rows, forces = [], []
@@ -170,13 +174,14 @@ def command_identify(args: argparse.Namespace) -> int:
             return bad_input(PROG, f"--out {args.out}: cannot write: {error.strerror or error}")
     if not args.quiet:
         print(f"identified the slave joint of {args.file} from {found.samples} settled samples of "
-              f"{len(speeds)} ramp speeds each way (fit residual {found.residual_rms_N:.3g} N RMS):")
+              f"{len(set(speeds))} ramp speeds each way (fit residual {found.residual_rms_N:.3g} N RMS):")
         print(text, end="")
         if args.out:
             print(f"  wrote {args.out}; use it with --set or paste it into the scenario")
     if not fits:
         print(f"{PROG}: identify: the fit leaves {found.residual_rms_N:.3g} N RMS unexplained: the joint's "
-              "friction is not Coulomb + viscous + weight (stick-slip during the ramps?); try faster ramps",
+              "friction is not Coulomb + viscous + weight, or the ramps did not settle; try longer ramps "
+              "(--ramp-s) or other speeds",
               file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK

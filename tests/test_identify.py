@@ -15,16 +15,17 @@ from tests.conftest import PAPER, paper
 CLI = [sys.executable, "-m", "scenarios.cli"]
 
 
-@pytest.mark.parametrize(("coulomb", "static", "viscous", "gravity"), [
-    (0.2, 0.3, 1.0, 0.0),  # the example joint
-    (1.5, 2.5, 0.2, -3.0),  # a heavy vertical axis: the weight larger than the friction
-    (0.05, 0.05, 5.0, 0.4),
+@pytest.mark.parametrize(("coulomb", "static", "viscous", "gravity", "mass_kg"), [
+    (0.2, 0.3, 1.0, 0.0, 3.0),  # the example joint
+    (1.5, 2.5, 0.2, -3.0, 3.0),  # a vertical axis: the weight larger than the friction
+    (0.05, 0.05, 5.0, 0.4, 3.0),
+    (0.2, 0.3, 1.0, 0.0, 30.0),  # a heavy one: the ramps must still settle
 ])
 def test_identify_recovers_each_term_within_ten_percent(coulomb: float, static: float, viscous: float,
-                                                        gravity: float) -> None:
+                                                        gravity: float, mass_kg: float) -> None:
     scenario = paper(f"plant.slave_coulomb_friction_N={coulomb}", f"plant.slave_static_friction_N={static}",
                      f"plant.slave_viscous_friction_Ns_per_m={viscous}", f"plant.slave_gravity_N={gravity}",
-                     "plant.slave_mass_kg=3.0")
+                     "controller.mass_range_kg=[0.1, 50.0]", f"plant.slave_mass_kg={mass_kg}")
     found = identify_friction(scenario).friction
     assert found.coulomb_N == pytest.approx(coulomb, rel=0.1)
     assert found.viscous_Ns_per_m == pytest.approx(viscous, rel=0.1)
@@ -48,6 +49,8 @@ def test_the_command_writes_keys_that_a_scenario_takes(tmp_path: Path) -> None:
     (["--speeds", "0.1"], "--speeds"),
     (["--speeds", "0.1,-0.2"], "--speeds"),
     (["--ramp-s", "0.001"], "--ramp-s"),
+    (["--ramp-s", "inf"], "--ramp-s"),
+    (["--ramp-s", "nan"], "--ramp-s"),
     (["--set", "plant.slave_static_friction_N=0.1", "--set", "plant.slave_coulomb_friction_N=0.2"],
      "slave_static_friction_N"),
 ])

@@ -346,7 +346,7 @@ def test_free_loopback_ports_asked_for_together_are_distinct(monkeypatch) -> Non
             pass
 
         def bind(self, address: tuple[str, int]) -> None:
-            assert address == ("127.0.0.1", 0)
+            assert address[0] == "127.0.0.1"
 
         def getsockname(self) -> tuple[str, int]:
             return "127.0.0.1", next(offered)
@@ -354,3 +354,15 @@ def test_free_loopback_ports_asked_for_together_are_distinct(monkeypatch) -> Non
     monkeypatch.setattr(transport, "_HANDED_OUT", set())
     monkeypatch.setattr(transport.socket, "socket", Probe)
     assert [transport.free_loopback_port(), transport.free_loopback_port()] == [40001, 40002]
+
+
+def test_listener_ports_are_drawn_below_the_ephemeral_range() -> None:
+    # A port of the ephemeral range can become the local end of any outgoing connection between the
+    # probe and the listener's bind.
+    from runtime.transport import _ephemeral_low, free_loopback_port
+
+    low = _ephemeral_low()
+    if low <= 20000:
+        pytest.skip(f"no room below this kernel's ephemeral range (it starts at {low})")
+    ports = [free_loopback_port() for _ in range(50)]
+    assert len(set(ports)) == 50 and all(20000 <= port < low for port in ports)
