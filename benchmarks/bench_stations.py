@@ -101,7 +101,7 @@ def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
         with collector(pair, sink_port) as sink:
             procs.start("slave", "slave_station.station",
                         *station_args(PAPER, pair, slave_port, [sink_port], *extra,
-                                      *([] if lock else ["--no-phase-lock"])))
+                                      *(["--phase-lock"] if lock else [])))
             procs.start("master", "master_station.station",
                         *station_args(PAPER, pair, master_port, [slave_port, sink_port], *extra))
             result = {"slave_signalled": False}
@@ -183,7 +183,7 @@ def measure(seconds: float) -> None:
     half = np.percentile(raw, 50)
     for fifo, lock in ((True, True), (True, False), (False, True)):
         result = run_pair(seconds, fifo, lock)
-        label = ("SCHED_FIFO" if fifo else "normal") + ("" if lock else ", no lock")
+        label = ("SCHED_FIFO" if fifo else "normal") + (", phase lock" if lock else "")
         for role in ("master", "slave"):
             ticks, p50, p99, worst, misses = result[role]
             print(f"{label:16s} {role:6s}: {ticks} ticks, lateness p50 {p50} us, p99 {p99} us, "

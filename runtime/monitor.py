@@ -2,7 +2,8 @@
 
 ``teleop-monitor --pair ID -e ENDPOINT [--refresh-s S] [--once] [zenoh flags]`` shows, a few times a
 second, each station's presence (its liveliness token), state, loop lateness, deadline misses, input
-latency, clock offset and rejected inputs, from the Status messages the stations publish at 10 Hz; at
+latency, the loop delay (the master's: its state's publish to its use of the feedback echoing it), clock
+offset and rejected inputs, from the Status messages the stations publish at 10 Hz; at
 the start it asks each station for its newest Status (their status queryables), so that nothing waits
 for the next publication. It must reach both stations: connect to the router, or to each station's
 endpoint. ``--once`` prints one view as soon as both stations have answered (or ``--timeout`` has passed)
@@ -63,21 +64,22 @@ def _row(name: str, view: StationView, now_ns: int) -> list[str]:
     presence = {True: "up", False: "gone", None: "?"}[view.alive]
     status = view.status
     if status is None:
-        return [name, presence, "-", "-", "-", "-", "-", "-", "no status yet"]
+        return [name, presence, "-", "-", "-", "-", "-", "-", "-", "no status yet"]
     age_s = (now_ns - view.received_ns) / 1e9
     state = status.state if age_s < STALE_STATUS_S else f"{status.state} ({age_s:.0f} s ago)"
     lateness = "/".join(_number(v, 0) for v in (status.lateness_p50_us, status.lateness_p99_us,
                                                   status.lateness_max_us))
     latency = "/".join(_number(v, 2) for v in (status.latency_p50_ms, status.latency_p99_ms))
+    loop = "/".join(_number(v, 2) for v in (status.loop_delay_p50_ms, status.loop_delay_p99_ms))
     offset = "-" if status.round_trip_ns == 0 else \
         f"{status.clock_offset_ns / 1e6:+.3f} ±{status.round_trip_ns / 2e6:.3f}"
     rejected = ", ".join(f"{count} {reason}" for reason, count in status.rejected.items() if count) or "none"
-    return [name, presence, state, str(status.ticks), str(status.deadline_misses), lateness, latency, offset,
-            rejected]
+    return [name, presence, state, str(status.ticks), str(status.deadline_misses), lateness, latency, loop,
+            offset, rejected]
 
 
 HEADINGS = ["station", "up", "state", "ticks", "misses", "lateness p50/p99/max us", "latency p50/p99 ms",
-            "clock offset ms", "rejected inputs"]
+            "loop delay p50/p99 ms", "clock offset ms", "rejected inputs"]
 
 
 def render(pair: str, views: dict[str, StationView], now_ns: int) -> str:

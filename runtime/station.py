@@ -116,10 +116,11 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                         help="on SIGUSR1, step this station's clock by MS (to test a host whose clock "
                              f"steps), -{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} "
                              "(default 0: off)")
-    parser.add_argument("--no-phase-lock", action="store_true",
-                        help="do not lock the ticks to the peer's arrivals (the slave locks by default: its "
-                             "deadlines come to fall just after the master's states arrive, and a tick "
-                             "starts as soon as its state has come; the master does not lock)")
+    parser.add_argument("--phase-lock", action="store_true",
+                        help="slave: lock the ticks to the master's arrivals: the deadlines come to fall "
+                             "just after the states arrive, and a tick starts as soon as its state has come "
+                             "(less latency; more deadline misses on a host whose cores the other processes "
+                             "share; the master ignores it)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     parser.add_argument("--link-emulated", action="store_true",
                         help="a link emulator applies the scenario's [link] impairment between the stations "
@@ -164,7 +165,7 @@ class StationOptions:
     clock_step_ms: float = 0.0
     quiet: bool = False
     link_emulated: bool = False
-    phase_lock: bool = True
+    phase_lock: bool = False
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, rate_hz: float) -> StationOptions:
@@ -186,7 +187,7 @@ class StationOptions:
         spin_us = args.spin_us if args.spin_us is not None else min(DEFAULT_SPIN_US, 1e6 / rate_hz)
         return cls(pair=args.pair, duration_s=args.duration_s, sched_fifo=not args.no_sched_fifo,
                    spin_us=spin_us, clock_offset_ms=args.clock_offset_ms, clock_step_ms=args.clock_step_ms,
-                   quiet=args.quiet, link_emulated=args.link_emulated, phase_lock=not args.no_phase_lock)
+                   quiet=args.quiet, link_emulated=args.link_emulated, phase_lock=args.phase_lock)
 
 
 class TickProtocol(Protocol):
