@@ -17,6 +17,7 @@ comes.
 from __future__ import annotations
 
 import math
+import threading
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -58,6 +59,8 @@ class LatestInput(Generic[M]):
         self._max_seq_jump = max_seq_jump
         self.latest: M | None = None
         self.arrived_ns: int | None = None
+        #: Set at every accepted message: a tick waiting for its input sleeps on it.
+        self.arrival = threading.Event()
         self._latencies_ns: list[int] = []
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
@@ -87,6 +90,7 @@ class LatestInput(Generic[M]):
         if self.latest is not None and message.epoch != self.latest.epoch:
             self.epoch_changes += 1
         self.latest, self.arrived_ns = message, now_ns
+        self.arrival.set()
         self.accepted += 1
         return None
 

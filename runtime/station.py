@@ -585,14 +585,20 @@ class Station:
 
         try:
             while not self.stopping:
-                ticker.wait(arrived if lock is not None else None)
+                if lock is not None and paced is not None:
+                    lateness_ns = ticker.wait(arrived, paced.arrival)
+                else:
+                    lateness_ns = ticker.wait()
                 if lock is not None and paced is not None:
                     # One read of each: zenoh's thread may hand over a newer input meanwhile.
                     latest, arrival_ns = paced.latest, paced.arrived_ns
                     if latest is not seen[0] and arrival_ns is not None:
                         seen[0] = latest
-                        # The arrival on the ticker's clock: the station's own carries its test offset.
-                        lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
+                        # A tick the loop owes after a stall, run late, sees its input as late by the
+                        # stall: counted, it would move the deadlines later at every stall.
+                        if lateness_ns < ticker.period_ns // 2:
+                            # The arrival on the ticker's clock: the station's own carries its test offset.
+                            lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
                 decided = self.tick()
                 self._note_use(decided)
                 self.report_changes(decided)

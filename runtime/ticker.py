@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import os
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -92,7 +93,7 @@ class DeadlineTicker:
         """
         self._start_ns += ns
 
-    def wait(self, ready: Callable[[], bool] | None = None) -> int:
+    def wait(self, ready: Callable[[], bool] | None = None, woken: threading.Event | None = None) -> int:
         """Wait for the current tick's deadline, or, within the spin before it, until ``ready()``.
 
         Parameters
@@ -100,6 +101,9 @@ class DeadlineTicker:
         ready : callable, optional
             Polled while spinning: the tick starts as soon as it returns true (its input has come), the
             deadline being the latest start. Its lateness is then 0.
+        woken : threading.Event, optional
+            Set when the input comes: until the spin, the loop sleeps on it rather than for a fixed
+            time, and starts the tick when it is set and ``ready()``.
 
         Returns
         -------
@@ -109,7 +113,12 @@ class DeadlineTicker:
         self.collections.watch()
         deadline = self._start_ns + self.tick * self.period_ns
         remaining = deadline - time.monotonic_ns()
-        if remaining > self._spin_ns:
+        if woken is not None and ready is not None:
+            while remaining > self._spin_ns and not ready():
+                woken.wait((remaining - self._spin_ns) / 1e9)
+                woken.clear()
+                remaining = deadline - time.monotonic_ns()
+        elif remaining > self._spin_ns:
             time.sleep((remaining - self._spin_ns) / 1e9)
         if ready is None:
             while time.monotonic_ns() < deadline:

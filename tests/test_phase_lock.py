@@ -59,3 +59,23 @@ def test_arrivals_with_no_phase_do_not_move_the_deadlines() -> None:
         lock.arrived(k * PERIOD_NS + int(rng.uniform(0, PERIOD_NS)), (k + 1) * PERIOD_NS + lock.shifted_ns)
         lock.shift_ns()
     assert lock.shifted_ns == 0
+
+
+def test_a_tick_waiting_on_its_input_starts_when_it_comes_not_at_the_deadline() -> None:
+    import threading
+    import time
+
+    from runtime.ticker import DeadlineTicker
+
+    ticker = DeadlineTicker(2.0, spin_us=0.0)  # a deadline every 500 ms
+    ticker.done()  # the first deadline is the start itself: wait for the next
+    came, arrival = threading.Event(), threading.Event()
+    threading.Timer(0.05, lambda: (came.set(), arrival.set())).start()
+    started = time.monotonic()
+    try:
+        assert ticker.wait(came.is_set, arrival) == 0
+        # Woken by the input 50 ms in, not by the deadline at 500 ms: a busy machine can delay the
+        # wake-up, not turn it into the deadline's.
+        assert time.monotonic() - started < 0.4
+    finally:
+        ticker.close()
