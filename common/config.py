@@ -83,21 +83,6 @@ class Plant(_Section):
                     f"{coulomb!r} N: a joint at rest holds at least the friction it slides with (leave "
                     "the key out for stiction equal to the Coulomb friction)")
 
-    def has_friction(self, joint: str) -> bool:
-        """Whether a joint has friction or weight (any of its keys not zero).
-
-        Parameters
-        ----------
-        joint : str
-            ``"master"`` or ``"slave"``.
-
-        Returns
-        -------
-        bool
-            True when the joint is not the frictionless, weightless one.
-        """
-        return any(getattr(self, f"{joint}_{name}") for name in FRICTION_KEYS)
-
 
 #: The friction and weight keys of each joint in ``[plant]``, after the ``master_`` or ``slave_`` prefix.
 FRICTION_KEYS = ("coulomb_friction_N", "static_friction_N", "viscous_friction_Ns_per_m", "gravity_N")

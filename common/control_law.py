@@ -6,9 +6,11 @@ robot); and what it does at each tick boundary with the *registers* it keeps (a 
 from which the estimate and the displayed force are read. The slave core, the stability analysis and
 the message builder use nothing else of a law.
 
-Every method of a law that takes states or registers is linear in them (for fixed tick and mode). The
-core calls them with floats; the stability analysis reads their matrices by calling them on unit vectors
-(:func:`linear_map`), so each law is written once, as the arithmetic a reader checks against the paper.
+Every method of a law that takes states or registers is linear in them (for fixed tick and mode), unless
+the law says otherwise (``linear`` false: the friction-compensated laws, whose estimate takes the sign
+of the slave's velocity). The core calls them with floats; the stability analysis reads their matrices
+by calling them on unit vectors (:func:`linear_map`), so each law is written once, as the arithmetic a
+reader checks against the paper, and it refuses a law that is not linear.
 
 The laws: :mod:`common.controller` (the paper's switching controller and our cruise variants) and
 :mod:`common.observers` (a disturbance observer, a force sensor); :func:`common.controller.control_law`
@@ -51,9 +53,12 @@ class ControlLaw(Protocol):
         The names of the values it keeps between ticks, all zero at the start, slowest first.
     period_ticks : int
         The length of the law's cycle in ticks: its modes and register updates repeat with it.
+    linear : bool
+        Whether its methods are linear in the states and registers (see the module docstring).
     """
 
     name: str
+    linear: bool
     modes: tuple[int, ...]
     registers: tuple[str, ...]
     period_ticks: int

@@ -69,6 +69,7 @@ class SwitchingLaw(WithoutSensor):
 
     name = "switching"
     modes = (ESTIMATION, TRACKING)
+    linear = True
 
     def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
                  tick_s: float) -> None:

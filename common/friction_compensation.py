@@ -15,8 +15,8 @@ With a constant F_E, phase 1's steady state gives ``K0 (v_S - r) = F_E + F_f(v_S
 by r T0 each period, which phase 2's PD takes back. ``dob_fc`` compensates the disturbance observer's
 output the same way; while the tracking slave is stuck its estimate keeps the stiction's share.
 
-These laws are nonlinear in the state (the sign of v_S): ``certify`` does not analyse them, and the
-batch engine runs them one at a time.
+These laws are nonlinear in the state (the sign of v_S; their ``linear`` is false): ``certify`` does
+not analyse them, and the batch engine runs them one at a time.
 """
 
 from __future__ import annotations
@@ -60,6 +60,7 @@ class ProbingSwitchingLaw(SwitchingLaw):
     """
 
     name = "switching_fc"
+    linear = False
 
     def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
                  tick_s: float) -> None:
@@ -78,8 +79,7 @@ class ProbingSwitchingLaw(SwitchingLaw):
 
     def _tick_mean_N(self, before: Values, after: Values, sensed: Values) -> float:
         """A phase-1 tick's mean of the compensated estimate, with the friction at the mean velocity."""
-        velocity = (after[0] - before[0]) / self.tick_s
-        return self.K0 * (velocity - self.probe_m_per_s) - self.friction.sliding_force_N(velocity)
+        return self._observed_N((after[0], (after[0] - before[0]) / self.tick_s), sensed)
 
 
 class CompensatedDisturbanceObserverLaw(DisturbanceObserverLaw):
@@ -92,6 +92,7 @@ class CompensatedDisturbanceObserverLaw(DisturbanceObserverLaw):
     """
 
     name = "dob_fc"
+    linear = False
 
     def __init__(self, controller: Controller) -> None:
         super().__init__(controller)

@@ -37,6 +37,7 @@ class AlwaysOnLaw(WithoutSensor):
 
     modes = (TRACKING,)
     period_ticks = 1
+    linear = True
 
     def __init__(self, controller: Controller, law_states: int) -> None:
         k1, k2 = controller.K1, controller.tracking_damping_Ns_per_m

@@ -206,7 +206,6 @@ class JointFriction:
             return 0.0
         return velocity_m_per_s
 
-
     def sliding_force_N(self, velocity_m_per_s: float) -> float:
         """The force of the friction and weight on a joint moving at a velocity (at rest: the weight).
 

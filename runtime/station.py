@@ -153,8 +153,7 @@ class StationOptions:
     link_emulated : bool
         A link emulator applies the scenario's ``[link]`` between the stations.
     phase_lock : bool
-        Lock the ticks to the input's arrivals, for a station that paces itself by one
-        (:attr:`Station.paced_by`).
+        Lock the ticks to the input's arrivals, for a station that can (:attr:`Station.locks_phase`).
     """
 
     pair: str = "default"
@@ -226,6 +225,8 @@ class Station:
     """
 
     protocol: TickProtocol
+    #: Whether ``--phase-lock`` locks this station's ticks to its input's arrivals (the slave's do).
+    locks_phase = False
 
     def __init__(
         self, name: str, peer: str, options: StationOptions, scenario: Scenario, session: zenoh.Session,
@@ -240,9 +241,7 @@ class Station:
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
-        #: The input whose arrivals the ticks lock to (None: the station keeps its own phase).
-        self.paced_by: LatestInput[Any] | None = None
-        #: The newest input a tick used, and the status period's use latencies and loop delays (ns).
+        #: The newest input a tick has seen, and the status period's use latencies and loop delays (ns).
         self._used: Message | None = None
         self._use_ns: list[int] = []
         self._loop_ns: list[int] = []
@@ -498,12 +497,8 @@ class Station:
         """The loop delay that an input used at ``now_ns`` closes (None by default: only the master's)."""
         return None
 
-    def _note_use(self, now_ns: int) -> None:
-        """Take the use latency (and loop delay) of the station's input, if the tick used a new one."""
-        latest = self.inputs[0].latest if self.inputs else None
-        if latest is None or latest is self._used:
-            return
-        self._used = latest
+    def _note_use(self, latest: Message, now_ns: int) -> None:
+        """Take the use latency (and loop delay) of an input that a tick at ``now_ns`` is the first to use."""
         sent = self.clock.to_local_ns(latest.mono_ns)
         if sent is not None and len(self._use_ns) < LATENCY_WINDOW:
             self._use_ns.append(now_ns - sent)
@@ -576,31 +571,30 @@ class Station:
             self.log(f"warning: the scenario's [link] asks for impairment ({', '.join(impaired)}), which "
                      "is NOT applied between stations started by hand: only teleop-scenario run applies it, "
                      "with its link emulator", warning=True)
-        paced = self.paced_by if self.options.phase_lock else None
-        lock = PhaseLock(ticker.period_ns) if paced is not None else None
-        seen: list[Any] = [None]  # the newest input a tick has seen
+        # The station's input is its first (a station has one control input): the one its ticks use, and
+        # the one a locked loop paces itself by.
+        source = self.inputs[0] if self.inputs else None
+        locked = self.options.phase_lock and self.locks_phase and source is not None
+        lock = PhaseLock(ticker.period_ns) if locked else None
 
         def arrived() -> bool:
-            return paced is not None and paced.latest is not seen[0]
+            return source is not None and source.latest is not self._used
 
         try:
             while not self.stopping:
-                if lock is not None and paced is not None:
-                    lateness_ns = ticker.wait(arrived, paced.arrival)
-                else:
-                    lateness_ns = ticker.wait()
-                if lock is not None and paced is not None:
-                    # One read of each: zenoh's thread may hand over a newer input meanwhile.
-                    latest, arrival_ns = paced.latest, paced.arrived_ns
-                    if latest is not seen[0] and arrival_ns is not None:
-                        seen[0] = latest
-                        # A tick the loop owes after a stall, run late, sees its input as late by the
-                        # stall: counted, it would move the deadlines later at every stall.
-                        if lateness_ns < ticker.period_ns // 2:
-                            # The arrival on the ticker's clock: the station's own carries its test offset.
-                            lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
+                lateness_ns = ticker.wait(arrived, source.arrival) if lock and source else ticker.wait()
+                # One read of each: zenoh's thread may hand over a newer input meanwhile.
+                latest, arrival_ns = (source.latest, source.arrived_ns) if source else (None, None)
+                fresh = latest is not None and latest is not self._used
+                # A tick the loop owes after a stall, run late, sees its input as late by the stall:
+                # counted, it would move the deadlines later at every stall.
+                if lock and fresh and arrival_ns is not None and lateness_ns < ticker.period_ns // 2:
+                    # The arrival on the ticker's clock: the station's own carries its test offset.
+                    lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
                 decided = self.tick()
-                self._note_use(decided)
+                if fresh:
+                    self._used = latest
+                    self._note_use(latest, decided)
                 self.report_changes(decided)
                 if ticker.tick % status_every == 0:
                     self._status(ticker, fifo)

@@ -158,7 +158,6 @@ class DeadlineTicker:
         """Stop watching the garbage collector (a loop that waits again watches it again)."""
         self.collections.close()
 
-
     def quantiles_us(self) -> tuple[float, float, float]:
         """Lateness p50, p99 and max over the last :data:`QUANTILE_WINDOW` ticks.
 
@@ -191,11 +190,13 @@ class GarbageCollections:
         self.longest_ns = 0
         self._seen = 0
         self._began_ns = 0
+        self._watching = False
 
     def watch(self) -> None:
         """Start counting (again after :meth:`close`); a no-op while counting."""
-        if self._callback not in gc.callbacks:
+        if not self._watching:
             gc.callbacks.append(self._callback)
+            self._watching = True
 
     def _callback(self, phase: str, info: dict[str, int]) -> None:
         """Time each collection."""
@@ -212,8 +213,9 @@ class GarbageCollections:
 
     def close(self) -> None:
         """Stop counting."""
-        if self._callback in gc.callbacks:
+        if self._watching:
             gc.callbacks.remove(self._callback)
+            self._watching = False
 
 
 def _quantiles_us(samples_ns: deque[int] | list[int]) -> tuple[float, float, float]:

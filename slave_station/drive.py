@@ -26,7 +26,6 @@ from common.exact_flow import (
     NODES,
     ModalFlow,
     ModeFunction,
-    Settle,
     TickPieces,
     feature_builder,
 )
@@ -95,73 +94,70 @@ class IdealDrive:
         mass = scenario.plant.slave_mass_kg
         systems = []
         self._modes: dict[tuple[int, int, Saturation, Friction], int] = {}
-        self._friction_of: list[Friction] = []
+        #: The force law and the friction mode of each of the integrator's modes.
+        self._flow_modes: list[tuple[ForceLaw, Friction]] = []
         for mode, law in laws.items():
             saturations = (Saturation.LINEAR,) if law.limit_N is None else tuple(Saturation)
             for contacts in range(1 << len(self.walls)):
                 for saturation in saturations:
                     for sliding in self.friction.modes:
                         self._modes[mode, contacts, saturation, sliding] = len(systems)
-                        self._friction_of.append(sliding)
+                        self._flow_modes.append((law, sliding))
                         systems.append(slave_loop(mass, self.walls, contacts, law.control, saturation,
                                                   law.limit_N, self.friction, sliding))
         self.flow = ModalFlow(systems, [kind for _, kind in SLAVE_CHANNELS], self._tick_s, levels)
         self._features = feature_builder(SLAVE_CHANNELS)
         self._pieces = TickPieces(self._force.breakpoints, self._tick_s, self.flow.units)
         self._mode_functions = {mode: self._mode_function(mode, law) for mode, law in laws.items()}
-        self._settle = self._settle_function() if self.friction.dry else None
+        self._settle = self._settle_state if self.friction.dry else None
         self._state_dependent = {mode: bool(self.walls) or law.limit_N is not None or self.friction.dry
                                  for mode, law in laws.items()}
         self.state: tuple[float, ...] = (0.0,) * next(iter(laws.values())).control.size
 
-    def _forces(self, law: ForceLaw, state: Sequence[float],
-                inputs: Sequence[float]) -> tuple[int, Saturation, float]:
-        """The walls in contact, the actuator's saturation, and the force on the joint but its friction."""
-        x, v = state[0], state[1]
-        contacts, environment = 0, inputs[2]
+    def _contacts(self, position_m: float, velocity_m_per_s: float) -> int:
+        """The bit mask of the walls in contact."""
+        contacts = 0
         for i, wall in enumerate(self.walls):
-            if wall.in_contact(x, v):
+            if wall.in_contact(position_m, velocity_m_per_s):
                 contacts |= 1 << i
-                environment += wall.force_N(x, v)
+        return contacts
+
+    def _environment_N(self, time_force_N: float, position_m: float, velocity_m_per_s: float) -> float:
+        """F_E: its time part and the walls' forces."""
+        return time_force_N + sum(w.force_N(position_m, velocity_m_per_s) for w in self.walls)
+
+    @staticmethod
+    def _actuator(law: ForceLaw, state: Sequence[float], inputs: Sequence[float]) -> tuple[Saturation, float]:
+        """The actuator's saturation under a force law, and the force it applies."""
         force = law.control.force_N(state, inputs)
-        saturation = Saturation.LINEAR if law.limit_N is None else saturation_of(force, law.limit_N)
-        if saturation != Saturation.LINEAR:
-            force = saturation.sign * law.limit_N
-        return contacts, saturation, environment + force
+        if law.limit_N is None:
+            return Saturation.LINEAR, force
+        saturation = saturation_of(force, law.limit_N)
+        return saturation, force if saturation == Saturation.LINEAR else saturation.sign * law.limit_N
+
+    def _net_N(self, law: ForceLaw, state: Sequence[float], inputs: Sequence[float]) -> float:
+        """The force on the joint of everything but its friction and weight: F_E and the actuator's."""
+        return self._environment_N(inputs[2], state[0], state[1]) + self._actuator(law, state, inputs)[1]
 
     def _mode_function(self, mode: int, law: ForceLaw) -> ModeFunction:
-        walls, modes, friction = self.walls, self._modes, self.friction
-        control, limit = law.control, law.limit_N
-        if friction.dry:
-            def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
-                contacts, saturation, net = self._forces(law, state, inputs)
-                return modes[mode, contacts, saturation, friction.direction(state[1], net)]
+        modes, friction, limited = self._modes, self.friction, law.limit_N is not None
 
-            return mode_of
+        def mode_of(state: Sequence[float], inputs: Sequence[float]) -> int:
+            contacts = self._contacts(state[0], state[1])
+            # Only a limited actuator's saturation and dry friction's mode need the forces.
+            saturation = self._actuator(law, state, inputs)[0] if limited else Saturation.LINEAR
+            sliding = (friction.direction(state[1], self._net_N(law, state, inputs)) if friction.dry
+                       else Friction.FORWARD)
+            return modes[mode, contacts, saturation, sliding]
 
-        def mode_of_sliding(state: Sequence[float], inputs: Sequence[float]) -> int:
-            # The forces need not be added up: only dry friction's mode depends on them.
-            x, v = state[0], state[1]
-            contacts = 0
-            for i, wall in enumerate(walls):
-                if wall.in_contact(x, v):
-                    contacts |= 1 << i
-            saturation = (Saturation.LINEAR if limit is None
-                          else saturation_of(control.force_N(state, inputs), limit))
-            return modes[mode, contacts, saturation, Friction.FORWARD]
+        return mode_of
 
-        return mode_of_sliding
-
-    def _settle_function(self) -> Settle:
-        laws = {index: self.laws[mode] for (mode, *_), index in self._modes.items()}
-
-        def settle(left: int, state: Sequence[float], inputs: Sequence[float]) -> Sequence[float]:
-            at_rest = (state[0], 0.0, *state[2:])
-            net = self._forces(laws[left], at_rest, inputs)[2]
-            velocity = self.friction.settled(self._friction_of[left], state[1], net)
-            return at_rest if velocity == 0.0 else state
-
-        return settle
+    def _settle_state(self, left: int, state: Sequence[float], inputs: Sequence[float]) -> Sequence[float]:
+        """A slide that ends sticks, its velocity exactly zero (:meth:`JointFriction.settled`)."""
+        law, sliding = self._flow_modes[left]
+        at_rest = (state[0], 0.0, *state[2:])
+        velocity = self.friction.settled(sliding, state[1], self._net_N(law, at_rest, inputs))
+        return at_rest if velocity == 0.0 else state
 
     def flow_mode(self, mode: int, contacts: int = 0, saturation: Saturation = Saturation.LINEAR,
                   sliding: Friction = Friction.FORWARD) -> int:
@@ -230,5 +226,4 @@ class IdealDrive:
         float
             F_E in newtons.
         """
-        x, v = self.state[0], self.state[1]
-        return self._force.value(tick * self._tick_s) + sum(w.force_N(x, v) for w in self.walls)
+        return self._environment_N(self._force.value(tick * self._tick_s), self.state[0], self.state[1])

@@ -23,6 +23,7 @@ class SlaveStation(Station):
     """The slave's real-time loop around its tick protocol."""
 
     protocol: SlaveProtocol
+    locks_phase = True
 
     def __init__(self, options: StationOptions, scenario: Scenario, session: zenoh.Session) -> None:
         # The master's last state of the run ends the slave's: at --duration-s if given, as the master's.
@@ -30,7 +31,6 @@ class SlaveStation(Station):
         super().__init__("slave", "master", options, scenario, session,
                          lambda stamp: SlaveProtocol(scenario, stamp, last_tick=last_tick))
         self.master = self.input_stream(MASTER_STATE, MasterState)
-        self.paced_by = self.master
 
     def tick(self) -> int:
         """One slave tick: publish the feedback and the truth, then track the newest master state."""

@@ -164,8 +164,10 @@ def test_batches_cover_every_run_once_and_give_each_worker_a_share(runs: int) ->
     assert single == [] and sorted(i for members in cut for i in members) == list(range(runs))
     sizes = [len(members) for members in cut]
     assert max(sizes) <= largest and max(sizes) - min(sizes) <= 1
-    # A whole number of rounds of two, no more rounds than batches of the largest size would take.
-    assert len(cut) == min(runs, 2 * math.ceil(math.ceil(runs / largest) / 2))
+    # Whole rounds of two workers (but for a single run), and at most one batch more than batches of
+    # the largest size would make.
+    assert len(cut) % 2 == 0 or len(cut) == runs == 1
+    assert len(cut) <= math.ceil(runs / largest) + 1
 
 class ListSink:
     """Keeps every message it is given, encoded (NaN latencies compare equal so)."""

@@ -80,7 +80,7 @@ def test_a_sliding_block_decays_to_rest_at_the_closed_form_time_and_place_and_st
     t, x, v = run.T
     sliding = t < stop_s - TICK_S
     if viscous == 0.0:
-        assert np.max(np.abs(v[sliding] - (v0 - coulomb * t[sliding]))) < 1e-12 + 1e-9
+        assert np.max(np.abs(v[sliding] - (v0 - coulomb * t[sliding]))) < 1e-9
     at_rest = t > stop_s + TICK_S
     assert np.all(v[at_rest] == 0.0), "a joint that has stopped without a force on it stays stopped"
     assert np.max(np.abs(x[at_rest] - rest_m)) < POSITION_TOLERANCE_M

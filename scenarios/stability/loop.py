@@ -51,9 +51,6 @@ from common.plant import (
     slave_loop,
 )
 
-#: The methods whose estimate is nonlinear in the slave's state (it compensates friction by sign v_S).
-NONLINEAR_METHODS = ("switching_fc", "dob_fc")
-
 
 def nonlinear_setting(scenario: Scenario) -> str | None:
     """Why the analysis does not apply to a scenario: a setting that its linear loop does not have.
@@ -79,7 +76,7 @@ def nonlinear_setting(scenario: Scenario) -> str | None:
                         "in the analysis's matrices. Its certificate without the friction keys says nothing "
                         "about this joint; run the scenario (teleop-scenario run, sweep, compare) to see "
                         "what the friction does")
-    if scenario.controller.method in NONLINEAR_METHODS:
+    if not control_law(scenario).linear:
         return (f"controller.method = {scenario.controller.method!r}: its estimate compensates the friction "
                 "with the sign of the slave's velocity, which no linear analysis covers; certify the "
                 "method it compensates ('switching' or 'dob') for the loop's stability")
