@@ -423,6 +423,32 @@ class Safety(_Section):
         return 2.0 * math.sqrt(stiffness_N_per_m * heaviest_kg)
 
 
+class Drive(_Section):
+    """The slave's robot as its controller sees it: ideal (continuous time) or a sampled drive.
+
+    ``ideal`` closes the control law around the robot in continuous time, on the exact position and
+    velocity (an infinitely fast drive). ``sampled`` runs the law as a drive does: at ``rate_hz`` (a whole
+    multiple of ``timing.rate_hz``) it reads the encoder, quantised to ``encoder_resolution_m`` (0: not
+    quantised) with seeded Gaussian noise of ``position_noise_m``, estimates the velocity by the backward
+    difference of two samples (through a first-order filter of ``velocity_filter_hz`` unless 0), and
+    holds the force it computes until the next sample, from the sample it was computed from
+    (``computation_delay_samples = 0``) or from the next one (1). The other keys apply to a sampled drive
+    only, and must keep their defaults with ``kind = "ideal"``.
+    """
+
+    kind: Literal["ideal", "sampled"] = "ideal"
+    rate_hz: Positive = 1000.0
+    encoder_resolution_m: NonNegative = 0.0
+    position_noise_m: NonNegative = 0.0
+    velocity_filter_hz: NonNegative = 0.0
+    computation_delay_samples: Literal[0, 1] = 0
+
+    @property
+    def sample_s(self) -> float:
+        """The drive's sample period, 1 / rate_hz."""
+        return 1.0 / self.rate_hz
+
+
 class Scenario(_Section):
     """A whole scenario file."""
 
@@ -437,6 +463,14 @@ class Scenario(_Section):
     link: Link = field(default_factory=Link)
     limits: Limits = field(default_factory=Limits)
     safety: Safety = field(default_factory=Safety)
+    drive: Drive = field(default_factory=Drive)
+
+    @property
+    def samples_per_tick(self) -> int:
+        """The drive's samples per tick (1 for the ideal drive)."""
+        if self.drive.kind == "ideal":
+            return 1
+        return round(self.drive.rate_hz / self.timing.rate_hz)
 
     @property
     def tick_s(self) -> float:
@@ -625,6 +659,7 @@ def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
             errors.append((f"{where}.frequency_hz",
                            f"{sine.frequency_hz!r} Hz is not below the Nyquist rate timing.rate_hz / 2 = "
                            f"{rate / 2!r} Hz: sampled once a tick, the signal would alias"))
+    errors += _drive_errors(scenario)
     walls = [t for t in environment_terms(scenario.environment) if isinstance(t, Wall)]
     if len(walls) > MAX_WALLS:
         errors.append(("environment.terms", f"{len(walls)} walls; at most {MAX_WALLS} are supported"))
@@ -649,4 +684,33 @@ def semantic_errors(scenario: Scenario) -> list[tuple[str, str]]:
                 errors.append((f"{where}.reorder",
                                "reordering sends a message ahead of the delayed ones, so it needs "
                                f"delay_ms > 0 (as in netem); delay_ms is 0 from {from_s!r} s"))
+    return errors
+
+
+#: The most drive samples a tick may hold: each sample is a step of the slave's controller and robot.
+MAX_SAMPLES_PER_TICK = 1000
+
+
+def _drive_errors(scenario: Scenario) -> list[tuple[str, str]]:
+    """The ``[drive]`` table's relations: a sampled drive's rate and filter, an ideal drive's unused keys."""
+    drive, default = scenario.drive, Drive()
+    if drive.kind == "ideal":
+        return [(f"drive.{name}", f"{getattr(drive, name)!r} applies to a sampled drive only; set "
+                 "drive.kind = \"sampled\" (an ideal drive closes the law in continuous time, on the exact "
+                 "position, and has no rate, encoder, filter or delay)")
+                for name in drive.__struct_fields__
+                if name != "kind" and getattr(drive, name) != getattr(default, name)]
+    errors = []
+    rate, tick_rate = drive.rate_hz, scenario.timing.rate_hz
+    ratio = rate / tick_rate
+    if abs(ratio - round(ratio)) > TICK_MULTIPLE_TOLERANCE * max(1.0, ratio) or round(ratio) < 1:
+        errors.append(("drive.rate_hz", f"{rate!r} Hz is not a whole multiple of timing.rate_hz = "
+                       f"{tick_rate!r} Hz ({ratio:.6g} samples a tick): the law switches its phases at "
+                       "ticks, so every tick must hold the same whole number of samples"))
+    elif round(ratio) > MAX_SAMPLES_PER_TICK:
+        errors.append(("drive.rate_hz", f"{rate!r} Hz is {round(ratio)} samples a tick; at most "
+                       f"{MAX_SAMPLES_PER_TICK} are supported (raise timing.rate_hz)"))
+    if drive.velocity_filter_hz >= rate / 2:
+        errors.append(("drive.velocity_filter_hz", f"{drive.velocity_filter_hz!r} Hz is not below the "
+                       f"drive's Nyquist rate drive.rate_hz / 2 = {rate / 2!r} Hz"))
     return errors

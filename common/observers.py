@@ -200,23 +200,26 @@ NOISE_BLOCK = 1024
 
 
 class SensorNoise:
-    """Seeded Gaussian noise, one draw per tick boundary, the same for a boundary whatever came before.
+    """Seeded Gaussian noise, one draw per reading, the same for a reading whatever came before.
 
-    Boundary k owns the k-th 64-bit number of PCG64 seeded with ``SeedSequence([seed mod 2**64,
-    SENSOR_NOISE_STREAM])``, turned into a standard normal by the inverse CDF; blocks of
-    :data:`NOISE_BLOCK` are drawn at once, skipping earlier ones with ``PCG64.advance``.
+    Reading k (a tick boundary, or a drive's sample) owns the k-th 64-bit number of PCG64 seeded with
+    ``SeedSequence([seed mod 2**64, stream])``, turned into a standard normal by the inverse CDF; blocks
+    of :data:`NOISE_BLOCK` are drawn at once, skipping earlier ones with ``PCG64.advance``.
 
     Parameters
     ----------
     sigma_N : float
-        The standard deviation; 0 for no noise.
+        The standard deviation (in the reading's unit); 0 for no noise.
     seed : int
         The scenario seed.
+    stream : int
+        Which reading's noise: the force sensor's (:data:`SENSOR_NOISE_STREAM`) or another's, so that two
+        noises of one scenario are independent.
     """
 
-    def __init__(self, sigma_N: float, seed: int) -> None:
+    def __init__(self, sigma_N: float, seed: int, stream: int = SENSOR_NOISE_STREAM) -> None:
         self.sigma_N = sigma_N
-        self._seed = SeedSequence([seed % 2**64, SENSOR_NOISE_STREAM])
+        self._seed = SeedSequence([seed % 2**64, stream])
         self._block = -1
         self._values: list[float] = []
 
@@ -226,12 +229,12 @@ class SensorNoise:
         Parameters
         ----------
         tick : int
-            The boundary, >= 0.
+            The reading's index, >= 0.
 
         Returns
         -------
         float
-            The noise in newtons.
+            The noise.
         """
         if self.sigma_N == 0.0:
             return 0.0

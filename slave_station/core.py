@@ -5,7 +5,10 @@ newest master sample it has, and reads the outputs (the held estimate, the force
 F_E for the recording) at each tick boundary. The control law (:mod:`common.controller`) says which of
 its modes runs in each tick and what it keeps at the tick's end, from the slave's state and what it
 senses over the tick (the master sample, F_E at the tick's end and a force sensor's noise); the drive
-(:mod:`slave_station.drive`) moves the robot through the tick under that mode's force law.
+(:mod:`slave_station.drive`) moves the robot through the tick under that mode's force law: in continuous
+time on the true state, or as a drive computes it from encoder samples at its own rate
+(:mod:`slave_station.sampled_drive`, ``[drive] kind = "sampled"``), the law then updating its registers
+from what the drive sees.
 
 The safe state (``step(..., safe=True)``, used by the station's watchdog and the emergency stop) replaces
 the law by a PD hold at the given position, saturated at ``safety.hold_force_limit_N``; the law's
@@ -21,6 +24,7 @@ from common.controller import control_law
 from common.exact_flow import DEFAULT_LEVELS
 from common.plant import LinearControl
 from slave_station.drive import Drive, ForceLaw, IdealDrive
+from slave_station.sampled_drive import SampledDrive
 
 #: The mode of the safe state's hold (no law uses it).
 SAFE_HOLD = 0
@@ -73,7 +77,8 @@ class SlaveCore:
         hold = hold_control(controller.K1, safety.hold_damping(controller.K1, controller.mass_range_kg[1]),
                             law_states)
         laws[SAFE_HOLD] = ForceLaw(hold, min(hold_limit, actuator or hold_limit))
-        self.drive: Drive = IdealDrive(scenario, laws, levels)
+        self.drive: Drive = (SampledDrive(scenario, laws, levels=levels) if scenario.drive.kind == "sampled"
+                             else IdealDrive(scenario, laws, levels))
         self.registers: tuple[float, ...] = (0.0,) * len(self.law.registers)
         self.tick = 0
         self._environment_N = self.drive.environment_force_N(0)
@@ -92,7 +97,7 @@ class SlaveCore:
             Run the safe state's bounded hold instead of the control law for this tick.
         """
         tick = self.tick
-        before = self.drive.state
+        before = self.drive.sensed_state
         self.drive.advance(tick, SAFE_HOLD if safe else self.law.mode(tick), master_position_m,
                            master_velocity_m_per_s)
         # F_E at the new boundary: what a force sensor reads, and the ground truth published there.
@@ -100,7 +105,8 @@ class SlaveCore:
         if not safe:
             self._sensed = (master_position_m, master_velocity_m_per_s, self._environment_N,
                             self.law.sensor_noise_N(tick + 1))
-            self.registers = self.law.update(tick, before, self.drive.state, self.registers, self._sensed)
+            self.registers = self.law.update(tick, before, self.drive.sensed_state, self.registers,
+                                             self._sensed)
         self.tick = tick + 1
 
     @property

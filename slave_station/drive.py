@@ -47,9 +47,20 @@ SLAVE_CHANNELS = tuple(zip(SLAVE_INPUTS, (AFFINE, CONSTANT, CUBIC, CONSTANT), st
 
 
 class Drive(Protocol):
-    """What the slave core asks of its robot: run a tick under a force law; the state; the true F_E."""
+    """What the slave core asks of its robot: run a tick under a force law; the state; the true F_E.
+
+    Attributes
+    ----------
+    state : tuple of float
+        The true slave loop state X = (x_S, v_S, c) at the current boundary (ground truth).
+    sensed_state : tuple of float
+        X as the law sees it there, from which it updates its registers: the true X for the ideal drive,
+        the encoder's reading and the velocity estimate for a sampled one
+        (:class:`slave_station.sampled_drive.SampledDrive`).
+    """
 
     state: tuple[float, ...]
+    sensed_state: tuple[float, ...]
 
     def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
         """Advance one tick under the force law of ``mode``, tracking the master sample."""
@@ -79,12 +90,16 @@ class IdealDrive:
         The force law of each mode the drive will be asked to run.
     levels : int
         Binary subdivisions of a tick for locating contact and saturation changes.
+    tick_s : float, optional
+        The length of the steps :meth:`advance` takes; default the scenario's tick (the simulated robot of
+        a sampled drive steps by its samples, :class:`slave_station.robot.SimulatedRobot`).
     """
 
     def __init__(
-        self, scenario: Scenario, laws: Mapping[int, ForceLaw], levels: int = DEFAULT_LEVELS
+        self, scenario: Scenario, laws: Mapping[int, ForceLaw], levels: int = DEFAULT_LEVELS,
+        tick_s: float | None = None,
     ) -> None:
-        self._tick_s = scenario.tick_s
+        self._tick_s = scenario.tick_s if tick_s is None else tick_s
         #: The force law of each mode, as given.
         self.laws = dict(laws)
         self._force = environment_time_signal(scenario.environment)
@@ -113,6 +128,11 @@ class IdealDrive:
         self._state_dependent = {mode: bool(self.walls) or law.limit_N is not None or self.friction.dry
                                  for mode, law in laws.items()}
         self.state: tuple[float, ...] = (0.0,) * next(iter(laws.values())).control.size
+
+    @property
+    def sensed_state(self) -> tuple[float, ...]:
+        """The law sees the true state."""
+        return self.state
 
     def _contacts(self, position_m: float, velocity_m_per_s: float) -> int:
         """The bit mask of the walls in contact."""
@@ -181,7 +201,8 @@ class IdealDrive:
         """
         return self._modes[mode, contacts, saturation, sliding]
 
-    def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
+    def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float,
+                applied_force_N: float = 0.0) -> None:
         """Advance one tick under one force law, tracking the given master sample.
 
         Parameters
@@ -192,6 +213,9 @@ class IdealDrive:
             The force law in force.
         master_position_m, master_velocity_m_per_s : float
             The master sample at the tick's start.
+        applied_force_N : float
+            A force held on the joint over the tick beside the law's: it enters as the environment's time
+            force does (a cubic through constant values is that constant), so the drive's maps carry it.
         """
         t_start = tick * self._tick_s
         force, features = self._force, self._features
@@ -202,8 +226,11 @@ class IdealDrive:
                 master_position_m=(master_position_m + master_velocity_m_per_s * (t_a - t_start),
                                    master_position_m + master_velocity_m_per_s * (t_b - t_start)),
                 master_velocity_m_per_s=master_velocity_m_per_s,
-                environment_time_force_N=(force.value(t_a), force.value(t_a + NODES[1] * span),
-                                          force.value(t_a + NODES[2] * span), force.left_value(t_b)),
+                environment_time_force_N=(
+                    force.value(t_a) + applied_force_N,
+                    force.value(t_a + NODES[1] * span) + applied_force_N,
+                    force.value(t_a + NODES[2] * span) + applied_force_N,
+                    force.left_value(t_b) + applied_force_N),
                 one=1.0,
             )))
         mode_of = self._mode_functions[mode]

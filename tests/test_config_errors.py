@@ -251,6 +251,10 @@ BOUNDED = [
      ">= 0 N·s/m"),
     ("controller.friction_probe_velocity_m_per_s=0", "controller.friction_probe_velocity_m_per_s",
      "in (0, 1] m/s"),
+    ("drive.rate_hz=0", "drive.rate_hz", "> 0 Hz"),
+    ("drive.encoder_resolution_m=-1e-6", "drive.encoder_resolution_m", ">= 0 m"),
+    ("drive.position_noise_m=-1e-9", "drive.position_noise_m", ">= 0 m"),
+    ("drive.velocity_filter_hz=-5", "drive.velocity_filter_hz", ">= 0 Hz"),
 ]
 
 

@@ -61,6 +61,7 @@ from scenarios.stability.loop import delay_ticks, nonlinear_setting, with_change
 from scenarios.stability.margins import DEFAULT_MAX_DELAY_TICKS, DelayMargin, delay_margins
 from scenarios.stability.paper import Theorem1Result, Theorem2Result, theorem1, theorem2
 from scenarios.stability.report import format_report
+from scenarios.stability.sampled import certify_sampled, format_sampled_report
 from scenarios.stability.tracking import (
     DEFAULT_SLOW_S,
     TrackingSuggestion,
@@ -325,6 +326,13 @@ def certify(
     refusal = nonlinear_setting(scenario)
     if refusal:
         raise ValueError(refusal)
+    if scenario.drive.kind == "sampled":
+        doc = certify_sampled(scenario, progress=progress)
+        verdict = "stable" if doc["stable"] else "unstable"
+        doc["source"] = source
+        doc["verdict"] = {"verdict": verdict,
+                          "exit_code": EXIT_CERTIFIED if doc["stable"] else EXIT_UNSTABLE}
+        return _finite(doc)
     say = progress or (lambda _stage: None)
     started = time.perf_counter()
     ctrl = scenario.controller
@@ -537,7 +545,7 @@ def _certify_and_report(args: argparse.Namespace, scenario: Scenario) -> int:
             # Checked before the analysis, yet it can still fail (a full disk): keep the results on screen.
             problem = f"--json {args.json}: cannot write: {error.strerror or error}"
     if not args.quiet:
-        print(format_report(doc))
+        print(format_sampled_report(doc) if "drive" in doc else format_report(doc))
     if problem:
         return bad_input(PROG, problem)
     return int(doc["verdict"]["exit_code"])

@@ -37,19 +37,11 @@ import msgspec
 import numpy as np
 
 from common.config import FRICTION_KEYS, Scenario
-from common.control_law import SENSED, ControlLaw, linear_map
+from common.control_law import SENSED, linear_map
 from common.controller import control_law
 from common.exact_flow import augmented_map, coefficient_column
-from common.plant import (
-    MASTER_INPUTS,
-    MASTER_STATE,
-    SLAVE_INPUTS,
-    SLAVE_STATE,
-    OperatorModel,
-    Saturation,
-    master_loop,
-    slave_loop,
-)
+from common.plant import MASTER_INPUTS, MASTER_STATE, OperatorModel, Saturation, master_loop
+from scenarios.stability.slave_model import SlaveModel, slave_model
 
 
 def nonlinear_setting(scenario: Scenario) -> str | None:
@@ -182,50 +174,6 @@ def master_tick_map(scenario: Scenario) -> np.ndarray:
     return augmented_map(a, b, scenario.tick_s)
 
 
-def slave_columns(state_size: int) -> tuple[int, ...]:
-    """The columns of the slave's map that the homogeneous loop uses, in the order of the gather vector.
-
-    The loop's state X, then the master position (affine over the tick: c_0 = x_M, c_1 = h v_M) and
-    velocity (constant: c_0 = v_M); F_t and the constant channel are exogenous and zero.
-
-    Parameters
-    ----------
-    state_size : int
-        The size of X.
-
-    Returns
-    -------
-    tuple of int
-        ``(X..., c_0 of x_M, c_0 of v_M, c_1 of x_M)``.
-    """
-    p = len(SLAVE_INPUTS)
-    return (*range(state_size), coefficient_column(state_size, p, 0, 0),
-            coefficient_column(state_size, p, 1, 0), coefficient_column(state_size, p, 0, 1))
-
-
-def slave_tick_blocks(scenario: Scenario, law: ControlLaw) -> dict[int, np.ndarray]:
-    """The slave's used tick-map blocks per mode of the law: linear, out of contact.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        The validated scenario (its slave mass is used).
-    law : ControlLaw
-        The law.
-
-    Returns
-    -------
-    dict of int to ndarray
-        ``{mode: S}``, S of shape (n, n + 3) on :func:`slave_columns`.
-    """
-    blocks = {}
-    for mode in law.modes:
-        control = law.control(mode)
-        a, b = slave_loop(scenario.plant.slave_mass_kg, (), 0, control, Saturation.LINEAR, None)
-        blocks[mode] = augmented_map(a, b, scenario.tick_s)[:, slave_columns(control.size)]
-    return blocks
-
-
 #: Tick structures by what they depend on (see :func:`_shared_ticks`); a scan builds a few dozen.
 _TICKS: dict[bytes, list[_Tick]] = {}
 #: The most structures kept: the oldest goes first.
@@ -284,8 +232,9 @@ class LinearLoop:
         Constant one-way delays in ticks; default from ``link.*.delay_ms``.
     master_map : ndarray, optional
         The master's tick map, when the caller already has it (it does not depend on the slave's mass).
-    slave_blocks : dict, optional
-        The slave's blocks per mode, when the caller already has them for this mass (delay scans).
+    slave : SlaveModel, optional
+        The slave's model, when the caller already has it for this mass (delay scans); default the one
+        of the scenario's drive (:func:`scenarios.stability.slave_model.slave_model`).
     """
 
     def __init__(
@@ -297,7 +246,7 @@ class LinearLoop:
         master_to_slave_ticks: int | None = None,
         slave_to_master_ticks: int | None = None,
         master_map: np.ndarray | None = None,
-        slave_blocks: dict[int, np.ndarray] | None = None,
+        slave: SlaveModel | None = None,
     ) -> None:
         rate = scenario.timing.rate_hz
         self.feedback = feedback or scenario.controller.feedback
@@ -319,11 +268,11 @@ class LinearLoop:
         self.tick_s = scenario.tick_s
         self.law = control_law(self.scenario)
         self.period_ticks = self.law.period_ticks
-        self.slave_size = self.law.control(self.law.modes[0]).size
         self.master_map = master_tick_map(self.scenario) if master_map is None else master_map
-        if slave_blocks is None:
-            slave_blocks = slave_tick_blocks(self.scenario, self.law)
-        self.slave_blocks = slave_blocks
+        #: The slave's model: its blocks per mode, what the law reads of its state.
+        self.slave = slave_model(self.scenario, self.law) if slave is None else slave
+        self.slave_blocks = self.slave.blocks
+        self.slave_size = len(self.slave.names)
         self.names = self._layout()
         self.index = {name: i for i, name in enumerate(self.names)}
         self.ticks = _shared_ticks(self)
@@ -331,8 +280,7 @@ class LinearLoop:
     # -- layout ---------------------------------------------------------------------------------------
 
     def _layout(self) -> tuple[str, ...]:
-        slave = [*SLAVE_STATE, *(f"c{i}" for i in range(self.slave_size - len(SLAVE_STATE)))]
-        names = [*MASTER_STATE, *slave, *self.law.registers]
+        names = [*MASTER_STATE, *self.slave.names, *self.law.registers]
         names += [f"display[k-{j + 1}]" for j in range(self.slave_to_master_ticks)]
         for j in range(self.master_to_slave_ticks):
             names += [f"x_M[k-{j + 1}]", f"v_M[k-{j + 1}]"]
@@ -431,12 +379,14 @@ class LinearLoop:
         u[slave] = np.eye(n)
         # The law's registers: new = R_before X_k + R_after X_{k+1} + R_registers r_k + R_sensed s_k, where
         # s_k is the master sample the tick tracked; F_E and a sensor's noise are exogenous and zero.
-        law, count = self.law, len(self.law.registers)
-        update = linear_map(lambda b, a, r, s: law.update(tick, b, a, r, s), n, n, count, len(SENSED))
-        c[registers, slave] = update[:, :n]
-        u[registers] = update[:, n : 2 * n]
-        c[registers, registers] = update[:, 2 * n : 2 * n + count]
-        sensed = update[:, 2 * n + count :]
+        # The law reads the slave's state through the drive's view of it.
+        law, count, view = self.law, len(self.law.registers), self.slave.view
+        seen = view.shape[0]
+        update = linear_map(lambda b, a, r, s: law.update(tick, b, a, r, s), seen, seen, count, len(SENSED))
+        c[registers, slave] = update[:, :seen] @ view
+        u[registers] = update[:, seen : 2 * seen] @ view
+        c[registers, registers] = update[:, 2 * seen : 2 * seen + count]
+        sensed = update[:, 2 * seen + count :]
         c[registers] += np.outer(sensed[:, 0], x_m) + np.outer(sensed[:, 1], v_m)
         # Delay lines shift by one tick.
         d_sm, d_ms = self.slave_to_master_ticks, self.master_to_slave_ticks
@@ -465,6 +415,30 @@ class LinearLoop:
         """
         t = self.ticks[tick % self.period_ticks]
         return t.constant + t.output @ self.slave_blocks[t.mode] @ t.gather
+
+    def disturbance_map(self, tick: int) -> np.ndarray:
+        """How the errors of a sampled drive's readings in tick ``tick`` enter the state at ``tick + 1``.
+
+        Parameters
+        ----------
+        tick : int
+            The boundary index k (taken modulo the period).
+
+        Returns
+        -------
+        ndarray, shape (n, N)
+            E_k: the state at k + 1 gains ``E_k d`` from the errors of readings 1 ... N - 1 of the tick and
+            of boundary k + 1's reading.
+
+        Raises
+        ------
+        ValueError
+            For the ideal drive, which reads nothing.
+        """
+        if self.slave.disturbances is None:
+            raise ValueError("the ideal drive has no readings")
+        t = self.ticks[tick % self.period_ticks]
+        return t.output @ self.slave.disturbances[t.mode]
 
     @cached_property
     def period_map(self) -> np.ndarray:

@@ -107,7 +107,7 @@ def delay_margin(
             delays = {"master_to_slave_ticks": d if direction == "master_to_slave" else 0,
                       "slave_to_master_ticks": d if direction == "slave_to_master" else 0}
             loop = LinearLoop(scenario, feedback=feedback, slave_mass_kg=mass, master_map=base.master_map,
-                              slave_blocks=base.slave_blocks, **delays)
+                              slave=base.slave, **delays)
             radii.append(loop.spectral_radius)
             if not loop.spectral_radius < 1.0:
                 margin = d - 1
@@ -176,7 +176,7 @@ def delay_margins(
             checked.append(d)
             rho = LinearLoop(scenario, feedback=scanned.feedback, slave_mass_kg=scanned.slave_mass_kg,
                              master_to_slave_ticks=d, slave_to_master_ticks=0, master_map=base.master_map,
-                             slave_blocks=base.slave_blocks).spectral_radius
+                             slave=base.slave).spectral_radius
             reference = scanned.spectral_radii[d]
             agree = agree and abs(rho - reference) <= EQUIVALENCE_TOLERANCE * max(1.0, reference)
     if agree:

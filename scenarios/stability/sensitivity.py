@@ -17,7 +17,7 @@ import scipy.linalg
 from common.control_law import ControlLaw
 from common.exact_flow import CHAIN_FACTORIALS, augmented_generator
 from common.plant import SLAVE_INPUTS, LinearControl, Saturation, slave_loop_parts
-from scenarios.stability.loop import slave_columns
+from scenarios.stability.slave_model import slave_columns
 
 
 class MassSensitivity:
@@ -62,7 +62,7 @@ class MassSensitivity:
         Returns
         -------
         (ndarray, ndarray)
-            Both of shape (n, n + 3), on :func:`scenarios.stability.loop.slave_columns`.
+            Both of shape (n, n + 3), on :func:`scenarios.stability.slave_model.slave_columns`.
         """
         x = self.x0 + gamma * self.x1
         e, d = scipy.linalg.expm_frechet(x, self.x1, compute_expm=True)
@@ -147,7 +147,7 @@ def _brake_reference(control: LinearControl) -> int | None:
     """Whether a mode is a brake ``u = -c (v_S - r)``, r held over the tick: None, or r's used column.
 
     r is zero (:data:`_NO_REFERENCE`), the master's velocity sample (column n + 1 of
-    :func:`scenarios.stability.loop.slave_columns`) or one of the law's own states, which must all be
+    :func:`scenarios.stability.slave_model.slave_columns`) or one of the law's own states, which must all be
     held (no dynamics).
     """
     state, inputs = control.force_state, control.force_input

@@ -27,7 +27,8 @@ from common.controller import control_law
 from scenarios.stability.blas import single_threaded_blas
 from scenarios.stability.gains import damping, master_response
 from scenarios.stability.interval import DEFAULT_GRID, analyse_interval
-from scenarios.stability.loop import slave_tick_blocks, spectral_radius, with_changes
+from scenarios.stability.loop import spectral_radius, with_changes
+from scenarios.stability.slave_model import slave_model
 
 #: Log-spaced masses (ends included) over which the tracking time constant's worst case is taken.
 TRACKING_MASSES = 9
@@ -59,7 +60,7 @@ def tracking_time_constant_s(scenario: Scenario, mass_kg: float) -> float:
     """
     at_mass = with_changes(scenario, slave_mass_kg=mass_kg)
     law = control_law(at_mass)
-    blocks = slave_tick_blocks(at_mass, law)
+    blocks = slave_model(at_mass, law).blocks
     n = law.control(law.modes[0]).size
     product = np.eye(n)
     for tick in range(law.period_ticks):

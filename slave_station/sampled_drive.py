@@ -1,0 +1,266 @@
+"""The control law as a drive runs it: from encoder samples, at the drive's rate, with a held force.
+
+A :class:`SampledDrive` is a :class:`slave_station.drive.Drive` whose law is computed, ``rate_hz /
+timing.rate_hz`` times a tick, from what a drive has: the encoder's reading y_j of sample j (its
+:class:`slave_station.robot.Robot`), never the true state. At each sample t_j:
+
+- the velocity estimate: the backward difference ``d_j = (y_j - y_{j-1}) / h_d``, through a first-order
+  filter of cutoff f_c when one is set, ``v_j = v_{j-1} + g (d_j - v_{j-1})`` with ``g = 1 - exp(-2 pi
+  f_c h_d)`` (the filter's exact response to a difference held over the sample; g = 1 without it);
+- the force of the mode in force, ``u_j = force_state . (y_j, v_j, c_j) + force_input . (x_M(t_j), v_M, 0,
+  1)`` with the master sample extrapolated as in the ideal drive (a drive has no F_t; no law reads it),
+  limited to the actuator's force;
+- the force applied over [t_j, t_j+1): u_j, or with ``computation_delay_samples = 1``, u_{j-1};
+- the law's own states c (a cruise reference, an observer's filter) by the exact discretisation of their
+  equation with its inputs held over the sample: ``c_{j+1} = Phi c_j + G (y_j, v_j, x_M, v_M, 0, 1, u,
+  F_E)``, u the applied force and F_E the force a sensor reads at t_j.
+
+The controller's state between samples is ``(y_{j-1}, v_{j-1}, u_{j-1}, c)``. The law's registers are
+updated at the tick boundaries from what the controller sees there, ``(y, v, c)`` of the boundary's sample
+(:attr:`SampledDrive.sensed_state`): the memory takes ``K0 v`` from samples, as a drive would. The reading
+of a boundary is taken once, at the end of the tick, and is the first sample of the next.
+
+Without quantisation, noise or a limit every step is linear, which the stability analysis reads
+(:func:`SampledController.sample_map`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from common.config import Scenario
+from common.exact_flow import DEFAULT_LEVELS
+from common.plant import LinearControl
+from slave_station.drive import ForceLaw
+from slave_station.robot import Robot, SimulatedRobot
+
+#: What the controller keeps between samples before the law's own states: the last reading, the last
+#: velocity estimate and the last commanded force.
+CONTROLLER_STATE = ("y_prev", "v_hat", "u_prev")
+
+
+@dataclass(frozen=True)
+class SampledLaw:
+    """One mode's force law as the drive computes it, and its own states' exact one-sample map.
+
+    Attributes
+    ----------
+    force_state : tuple of float
+        Gains on (y, v, c).
+    force_input : tuple of float
+        Gains on (x_M, v_M, 1).
+    transition : tuple of tuple of float
+        Phi, (n_c, n_c).
+    inputs : tuple of tuple of float
+        G, (n_c, 8) on (y, v, x_M, v_M, F_t = 0, 1, u, F_E).
+    limit_N : float or None
+        The actuator's limit.
+    """
+
+    force_state: tuple[float, ...]
+    force_input: tuple[float, float, float]
+    transition: tuple[tuple[float, ...], ...]
+    inputs: tuple[tuple[float, ...], ...]
+    limit_N: float | None
+
+    @classmethod
+    def of(cls, law: ForceLaw, sample_s: float) -> SampledLaw:
+        """The sampled form of a force law.
+
+        Parameters
+        ----------
+        law : ForceLaw
+            The law's continuous form (:meth:`common.control_law.ControlLaw.control`) and limit.
+        sample_s : float
+            h_d.
+
+        Returns
+        -------
+        SampledLaw
+            The law's gains and the exact zero-order-hold map of its own states.
+        """
+        control: LinearControl = law.control
+        if control.force_input[2] != 0.0 or any(row[2] != 0.0 for row in control.dynamics_input):
+            raise ValueError("a sampled drive cannot give a law the environment's time force F_t")
+        n_c = control.size - 2
+        transition: tuple[tuple[float, ...], ...] = ()
+        inputs: tuple[tuple[float, ...], ...] = ()
+        if n_c:
+            dynamics = np.array(control.dynamics_state, dtype=float)
+            driving = np.column_stack([dynamics[:, :2], np.array(control.dynamics_input, dtype=float),
+                                       control.dynamics_force, control.dynamics_environment])
+            # exp([[A, I], [0, 0]] h) holds exp(A h) and int_0^h exp(A s) ds side by side.
+            generator = np.zeros((2 * n_c, 2 * n_c))
+            generator[:n_c, :n_c] = dynamics[:, 2:]
+            generator[:n_c, n_c:] = np.eye(n_c)
+            exponential = expm(generator * sample_s)
+            transition = tuple(map(tuple, exponential[:n_c, :n_c].tolist()))
+            inputs = tuple(map(tuple, (exponential[:n_c, n_c:] @ driving).tolist()))
+        f = control.force_input
+        return cls(tuple(control.force_state), (f[0], f[1], f[3]), transition, inputs, law.limit_N)
+
+
+class SampledController:
+    """The drive's controller: the velocity estimate, each mode's law and its states, at every sample.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario (``[drive]``).
+    laws : mapping of int to ForceLaw
+        The force law of each mode.
+    """
+
+    def __init__(self, scenario: Scenario, laws: Mapping[int, ForceLaw]) -> None:
+        drive = scenario.drive
+        self.sample_s = drive.sample_s
+        cutoff = drive.velocity_filter_hz
+        #: The velocity filter's gain g (1: the plain backward difference).
+        self.filter_gain = 1.0 - math.exp(-2.0 * math.pi * cutoff * self.sample_s) if cutoff else 1.0
+        self.delayed = drive.computation_delay_samples == 1
+        self.laws = {mode: SampledLaw.of(law, self.sample_s) for mode, law in laws.items()}
+        #: The size of the law's own states.
+        self.law_states = len(next(iter(self.laws.values())).force_state) - 2
+
+    def velocity(self, controller: Sequence[float], reading_m: float) -> float:
+        """The velocity estimate at a sample, from the controller's state and the sample's reading.
+
+        Parameters
+        ----------
+        controller : sequence of float
+            :data:`CONTROLLER_STATE` and c.
+        reading_m : float
+            y_j.
+
+        Returns
+        -------
+        float
+            v_j.
+        """
+        previous = controller[1]
+        return previous + self.filter_gain * ((reading_m - controller[0]) / self.sample_s - previous)
+
+    def sample(self, mode: int, controller: Sequence[float], reading_m: float, master_position_m: float,
+               master_velocity_m_per_s: float, environment_N: float) -> tuple[float, tuple[float, ...]]:
+        """One sample of the controller: the force to apply over it, and its state after it.
+
+        Parameters
+        ----------
+        mode : int
+            The law's mode in force.
+        controller : sequence of float
+            :data:`CONTROLLER_STATE` and c before the sample.
+        reading_m : float
+            y_j.
+        master_position_m, master_velocity_m_per_s : float
+            The master sample at t_j.
+        environment_N : float
+            F_E as a sensor reads it at t_j (only a law with a sensor's state uses it).
+
+        Returns
+        -------
+        (float, tuple of float)
+            The applied force, and the controller's state after the sample.
+        """
+        law = self.laws[mode]
+        velocity = self.velocity(controller, reading_m)
+        states = controller[3:]
+        gains, inputs = law.force_state, law.force_input
+        force = (gains[0] * reading_m + gains[1] * velocity
+                 + sum(g * c for g, c in zip(gains[2:], states, strict=True))
+                 + inputs[0] * master_position_m + inputs[1] * master_velocity_m_per_s + inputs[2])
+        if law.limit_N is not None:
+            force = min(max(force, -law.limit_N), law.limit_N)
+        applied = controller[2] if self.delayed else force
+        if states:
+            held = (reading_m, velocity, master_position_m, master_velocity_m_per_s, 0.0, 1.0, applied,
+                    environment_N)
+            states = tuple(
+                sum(p * c for p, c in zip(row, states, strict=True))
+                + sum(g * w for g, w in zip(driving, held, strict=True))
+                for row, driving in zip(law.transition, law.inputs, strict=True))
+        return applied, (reading_m, velocity, force, *states)
+
+
+class SampledDrive:
+    """The slave's robot under a law computed from encoder samples at the drive's rate (the module).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario, ``drive.kind = "sampled"``.
+    laws : mapping of int to ForceLaw
+        The force law of each mode.
+    robot : Robot, optional
+        The robot; default the simulated one (:class:`slave_station.robot.SimulatedRobot`).
+    levels : int
+        Binary subdivisions of a sample for locating contact and friction changes (simulated robot).
+    """
+
+    def __init__(self, scenario: Scenario, laws: Mapping[int, ForceLaw], robot: Robot | None = None,
+                 levels: int = DEFAULT_LEVELS) -> None:
+        self.robot: Robot = SimulatedRobot(scenario, levels) if robot is None else robot
+        self.controller = SampledController(scenario, laws)
+        self.samples_per_tick = scenario.samples_per_tick
+        self._reading_m = self.robot.read_position_m()
+        # Before the first sample: no motion seen, no force commanded, the law's states at zero.
+        self._controller: tuple[float, ...] = (self._reading_m, 0.0, 0.0,
+                                               *(0.0,) * self.controller.law_states)
+        #: What the law sees at the current boundary: (y, v, c) of its sample.
+        self.sensed_state: tuple[float, ...] = self._view()
+
+    def _view(self) -> tuple[float, ...]:
+        """(y, v, c) at the current sample, from its reading."""
+        reading, controller = self._reading_m, self._controller
+        return (reading, self.controller.velocity(controller, reading), *controller[3:])
+
+    @property
+    def state(self) -> tuple[float, ...]:
+        """The true (x_S, v_S) and the law's own states c (as the controller holds them)."""
+        x, v = self.robot.state
+        return (x, v, *self._controller[3:])
+
+    def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
+        """Run the tick's samples under one mode of the law, tracking the given master sample.
+
+        Parameters
+        ----------
+        tick : int
+            The tick about to run.
+        mode : int
+            The law's mode.
+        master_position_m, master_velocity_m_per_s : float
+            The master sample at the tick's start; at sample j the law sees ``x_M + v_M j h_d``.
+        """
+        robot, sample = self.robot, self.controller.sample
+        step = self.controller.sample_s * master_velocity_m_per_s
+        reading, controller = self._reading_m, self._controller
+        for j in range(self.samples_per_tick):
+            if j:
+                reading = robot.read_position_m()
+            force, controller = sample(mode, controller, reading, master_position_m + j * step,
+                                       master_velocity_m_per_s, robot.environment_force_N())
+            robot.command_force_N(force)
+        self._controller = controller
+        self._reading_m = robot.read_position_m()
+        self.sensed_state = self._view()
+
+    def environment_force_N(self, tick: int) -> float:
+        """The robot's true F_E at the current boundary (``tick``, the boundary the drive has reached).
+
+        Parameters
+        ----------
+        tick : int
+            The boundary index.
+
+        Returns
+        -------
+        float
+            F_E in newtons.
+        """
+        return self.robot.environment_force_N()
