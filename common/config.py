@@ -92,9 +92,10 @@ FRICTION_KEYS = ("coulomb_friction_N", "static_friction_N", "viscous_friction_Ns
 #: phase 1 holds the slave at the master's velocity instead of stopping it (the velocity held over the
 #: phase, or each tick's sample); a disturbance observer; a force sensor; and the friction-compensated
 #: variants of the switching controller and of the disturbance observer (:mod:`common.friction_compensation`).
-Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor", "switching_fc", "dob_fc"]
+Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor", "switching_fc", "dob_fc",
+                 "switching_fit"]
 #: The methods with the paper's two phases, for which ``feedback`` chooses what the master is shown.
-SWITCHING_METHODS = ("switching", "cruise", "cruise_tick", "switching_fc")
+SWITCHING_METHODS = ("switching", "cruise", "cruise_tick", "switching_fc", "switching_fit")
 
 
 class Controller(_Section):
@@ -109,7 +110,9 @@ class Controller(_Section):
     ``sensor_noise_N`` and ``sensor_cutoff_rad_s``. The friction-compensated variants (``switching_fc``,
     ``dob_fc``) take the slave joint's nominal friction and weight from ``friction_model_coulomb_N``,
     ``friction_model_viscous_Ns_per_m`` and ``friction_model_gravity_N`` (as ``teleop-scenario identify``
-    writes them), and ``switching_fc`` probes in phase 1 at ``friction_probe_velocity_m_per_s``. A key
+    writes them), and ``switching_fc`` probes in phase 1 at ``friction_probe_velocity_m_per_s``.
+    ``switching_fit`` (a sampled drive only) is the switching controller whose memory takes the force fitted
+    to phase 1's encoder samples (:mod:`common.phase_fit`) instead of ``K0 v_S``. A key
     that the configured method does not use is ignored.
     """
 
@@ -694,6 +697,9 @@ MAX_SAMPLES_PER_TICK = 1000
 def _drive_errors(scenario: Scenario) -> list[tuple[str, str]]:
     """The ``[drive]`` table's relations: a sampled drive's rate and filter, an ideal drive's unused keys."""
     drive, default = scenario.drive, Drive()
+    if scenario.controller.method == "switching_fit" and drive.kind != "sampled":
+        return [("controller.method", "'switching_fit' fits the force to phase 1's encoder samples, which "
+                 "only a sampled drive has; set drive.kind = \"sampled\" (and drive.rate_hz)")]
     if drive.kind == "ideal":
         return [(f"drive.{name}", f"{getattr(drive, name)!r} applies to a sampled drive only; set "
                  "drive.kind = \"sampled\" (an ideal drive closes the law in continuous time, on the exact "

@@ -55,10 +55,13 @@ class ControlLaw(Protocol):
         The length of the law's cycle in ticks: its modes and register updates repeat with it.
     linear : bool
         Whether its methods are linear in the states and registers (see the module docstring).
+    nonlinearity : str
+        For a law that is not linear, why, and what to analyse instead (empty for a linear one).
     """
 
     name: str
     linear: bool
+    nonlinearity: str
     modes: tuple[int, ...]
     registers: tuple[str, ...]
     period_ticks: int

@@ -20,6 +20,10 @@ v_S)``). What the master is shown:
     loop for many gains (at m = 0.1 kg: the linearised loop above K2 of about 5.4 N s/m, the paper's
     saturating step already above about 3).
 
+**The fitted switching controller** (ours, ``switching_fit``, a sampled drive only): the paper's phases,
+with the memory taking the force fitted to all of phase 1's encoder samples and applied forces
+(:mod:`common.phase_fit`) instead of ``K0 v_S`` at its end.
+
 **Cruise** (ours: ``cruise`` and ``cruise_tick``). The switching controller whose phase-1 observer acts on
 the velocity error to a reference velocity r instead of stopping the slave, ``u = -K0 (v_S - r)``, with the
 estimate ``F_hat = K0 (v_S - r)``: the slave keeps moving with the master while the force is estimated.
@@ -48,9 +52,12 @@ acceleration vanish by stopping the slave; cruise, by holding the slave at a con
 
 from __future__ import annotations
 
+import math
+
 from common.config import Controller, Scenario
 from common.control_law import ESTIMATION, TRACKING, ControlLaw, Values, WithoutSensor
 from common.observers import DisturbanceObserverLaw, ForceSensorLaw
+from common.phase_fit import PhaseFit
 from common.plant import LinearControl
 
 
@@ -70,6 +77,7 @@ class SwitchingLaw(WithoutSensor):
     name = "switching"
     modes = (ESTIMATION, TRACKING)
     linear = True
+    nonlinearity = ""
 
     def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
                  tick_s: float) -> None:
@@ -329,6 +337,67 @@ class CruiseTickLaw(SwitchingLaw):
         return self.K0 * ((after[0] - before[0]) / self.tick_s - sensed[1])
 
 
+class FittedSwitchingLaw(SwitchingLaw):
+    """``switching_fit``: the switching controller whose memory takes F_E fitted to phase 1's samples.
+
+    Phase 1 and phase 2 run as the paper's; a sampled drive gives the law's :attr:`phase_fit` every reading
+    of phase 1 and the force it applied, and at the end of phase 1 the memory takes the force the fit
+    finds (:mod:`common.phase_fit`), where the paper's takes ``K0 v_S`` of the last sample. The fit is a
+    ratio of fitted terms, so the law is not linear.
+
+    Parameters
+    ----------
+    controller : Controller
+        The gains, the feedback variant, the design mass range.
+    period_ticks, estimation_ticks : int
+        T and T0 in ticks.
+    tick_s : float
+        The tick length h.
+    sample_s : float
+        The drive's sample period.
+    """
+
+    name = "switching_fit"
+    linear = False
+    nonlinearity = ("its estimate is a least-squares fit of phase 1's samples, a ratio of fitted terms; its "
+                    "drive runs the paper's phases, so certify 'switching' on the same drive for the loop's "
+                    "stability")
+
+    def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
+                 tick_s: float, sample_s: float) -> None:
+        super().__init__(controller, period_ticks, estimation_ticks, tick_s)
+        #: The fit that the drive feeds with phase 1's samples (mode ``ESTIMATION``).
+        self.phase_fit = PhaseFit(sample_s, controller.mass_range_kg)
+
+    def update(
+        self, tick: int, before: Values, after: Values, registers: Values, sensed: Values
+    ) -> tuple[float, ...]:
+        """At the end of phase 1 the memory takes the fitted F_E; otherwise as the paper's law.
+
+        Parameters
+        ----------
+        tick : int
+            The tick that just ended.
+        before, after : sequence of float
+            The slave's state as the drive sees it at the tick's ends.
+        registers : sequence of float
+            :attr:`registers` before it.
+        sensed : sequence of float
+            :data:`common.control_law.SENSED` over the tick.
+
+        Returns
+        -------
+        tuple of float
+            The registers after it.
+        """
+        updated = super().update(tick, before, after, registers, sensed)
+        if not self.ends_estimation(tick):
+            return updated
+        fitted = self.phase_fit.fit(after[0])
+        # Too few samples to fit (a phase 1 of under five): the paper's estimate.
+        return (fitted if math.isfinite(fitted) else updated[0], *updated[1:])
+
+
 def control_law(scenario: Scenario) -> ControlLaw:
     """The control law a scenario configures (``controller.method``).
 
@@ -352,6 +421,9 @@ def control_law(scenario: Scenario) -> ControlLaw:
         return CompensatedDisturbanceObserverLaw(controller)
     if controller.method == "force_sensor":
         return ForceSensorLaw(controller, scenario.seed)
+    if controller.method == "switching_fit":
+        return FittedSwitchingLaw(controller, scenario.period_ticks, scenario.estimation_ticks,
+                                  scenario.tick_s, scenario.drive.sample_s)
     law = {"cruise": CruiseLaw, "cruise_tick": CruiseTickLaw, "switching_fc": ProbingSwitchingLaw}.get(
         controller.method, SwitchingLaw)
     return law(controller, scenario.period_ticks, scenario.estimation_ticks, scenario.tick_s)

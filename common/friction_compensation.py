@@ -27,6 +27,10 @@ from common.controller import SwitchingLaw
 from common.observers import DisturbanceObserverLaw
 from common.plant import JointFriction, LinearControl
 
+#: Why a compensated law is not linear, and what to certify instead.
+COMPENSATED = ("its estimate compensates the friction with the sign of the slave's velocity, which no linear "
+               "analysis covers; certify the method it compensates ('{}') for the loop's stability")
+
 
 def nominal_friction(controller: Controller) -> JointFriction:
     """The slave joint's friction and weight as the controller models them (``friction_model_*``).
@@ -61,6 +65,7 @@ class ProbingSwitchingLaw(SwitchingLaw):
 
     name = "switching_fc"
     linear = False
+    nonlinearity = COMPENSATED.format("switching")
 
     def __init__(self, controller: Controller, period_ticks: int, estimation_ticks: int,
                  tick_s: float) -> None:
@@ -93,6 +98,7 @@ class CompensatedDisturbanceObserverLaw(DisturbanceObserverLaw):
 
     name = "dob_fc"
     linear = False
+    nonlinearity = COMPENSATED.format("dob")
 
     def __init__(self, controller: Controller) -> None:
         super().__init__(controller)

@@ -38,6 +38,7 @@ class AlwaysOnLaw(WithoutSensor):
     modes = (TRACKING,)
     period_ticks = 1
     linear = True
+    nonlinearity = ""
 
     def __init__(self, controller: Controller, law_states: int) -> None:
         k1, k2 = controller.K1, controller.tracking_damping_Ns_per_m

@@ -77,8 +77,10 @@ class SlaveCore:
         hold = hold_control(controller.K1, safety.hold_damping(controller.K1, controller.mass_range_kg[1]),
                             law_states)
         laws[SAFE_HOLD] = ForceLaw(hold, min(hold_limit, actuator or hold_limit))
-        self.drive: Drive = (SampledDrive(scenario, laws, levels=levels) if scenario.drive.kind == "sampled"
-                             else IdealDrive(scenario, laws, levels))
+        # A law that fits phase 1's samples (switching_fit) has its fit fed by the sampled drive.
+        self.drive: Drive = (
+            SampledDrive(scenario, laws, levels=levels, phase_fit=getattr(self.law, "phase_fit", None))
+            if scenario.drive.kind == "sampled" else IdealDrive(scenario, laws, levels))
         self.registers: tuple[float, ...] = (0.0,) * len(self.law.registers)
         self.tick = 0
         self._environment_N = self.drive.environment_force_N(0)

@@ -34,7 +34,9 @@ import numpy as np
 from scipy.linalg import expm
 
 from common.config import Scenario
+from common.control_law import ESTIMATION
 from common.exact_flow import DEFAULT_LEVELS
+from common.phase_fit import PhaseFit
 from common.plant import LinearControl
 from slave_station.drive import ForceLaw
 from slave_station.robot import Robot, SimulatedRobot
@@ -200,11 +202,19 @@ class SampledDrive:
         The robot; default the simulated one (:class:`slave_station.robot.SimulatedRobot`).
     levels : int
         Binary subdivisions of a sample for locating contact and friction changes (simulated robot).
+    phase_fit : PhaseFit, optional
+        A fit to feed with the readings and applied forces of every run of ``fit_mode``'s ticks
+        (``switching_fit``'s phase 1), started afresh at each.
+    fit_mode : int
+        The mode whose samples the fit takes.
     """
 
     def __init__(self, scenario: Scenario, laws: Mapping[int, ForceLaw], robot: Robot | None = None,
-                 levels: int = DEFAULT_LEVELS) -> None:
+                 levels: int = DEFAULT_LEVELS, phase_fit: PhaseFit | None = None,
+                 fit_mode: int = ESTIMATION) -> None:
         self.robot: Robot = SimulatedRobot(scenario, levels) if robot is None else robot
+        self.phase_fit, self.fit_mode = phase_fit, fit_mode
+        self._mode: int | None = None  # the last tick's mode
         self.controller = SampledController(scenario, laws)
         self.samples_per_tick = scenario.samples_per_tick
         self._reading_m = self.robot.read_position_m()
@@ -240,12 +250,18 @@ class SampledDrive:
         robot, sample = self.robot, self.controller.sample
         step = self.controller.sample_s * master_velocity_m_per_s
         reading, controller = self._reading_m, self._controller
+        fit = self.phase_fit if mode == self.fit_mode else None
+        if fit is not None and self._mode != mode:
+            fit.start()
         for j in range(self.samples_per_tick):
             if j:
                 reading = robot.read_position_m()
             force, controller = sample(mode, controller, reading, master_position_m + j * step,
                                        master_velocity_m_per_s, robot.environment_force_N())
+            if fit is not None:
+                fit.sample(reading, force)
             robot.command_force_N(force)
+        self._mode = mode
         self._controller = controller
         self._reading_m = robot.read_position_m()
         self.sensed_state = self._view()

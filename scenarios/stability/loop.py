@@ -68,10 +68,9 @@ def nonlinear_setting(scenario: Scenario) -> str | None:
                         "in the analysis's matrices. Its certificate without the friction keys says nothing "
                         "about this joint; run the scenario (teleop-scenario run, sweep, compare) to see "
                         "what the friction does")
-    if not control_law(scenario).linear:
-        return (f"controller.method = {scenario.controller.method!r}: its estimate compensates the friction "
-                "with the sign of the slave's velocity, which no linear analysis covers; certify the "
-                "method it compensates ('switching' or 'dob') for the loop's stability")
+    law = control_law(scenario)
+    if not law.linear:
+        return f"controller.method = {scenario.controller.method!r}: {law.nonlinearity}"
     return None
 
 
