@@ -3,8 +3,8 @@
 Prints, for this machine and this run, the wall time of the paper example offline without a recording
 (``scenarios.offline.run_offline``, the single-run engine) with the ideal drive (the baseline, measured in
 the same run) and with sampled drives of ``--rates`` Hz (K0 = 1000 N s/m, stable at 0.1 kg from 5 kHz),
-its ratio to real time, its cost per drive sample, and the ratio to the ideal drive's time. The issue's
-target: at least 20x real time at 20 kHz.
+its ratio to real time, the ratio to the ideal drive's time, and what a drive sample costs beyond the
+ideal drive's tick. The target: at least 20x real time at 20 kHz.
 
 Run: ``.venv/bin/python -m benchmarks.bench_sampled_drive [--repeats N]``.
 """
@@ -42,8 +42,9 @@ def main() -> None:
     print(f"ideal drive: {ideal:.3f} s for 10 s = {10 / ideal:.0f}x real time (baseline)")
     for rate in (float(r) for r in args.rates.split(",")):
         sampled = wall_s(["drive.kind=sampled", f"drive.rate_hz={rate}"], args.repeats)
+        extra_us = (sampled - ideal) / (10 * rate) * 1e6
         print(f"sampled drive at {rate / 1e3:g} kHz: {sampled:.3f} s = {10 / sampled:.1f}x real time, "
-              f"{sampled / (10 * rate) * 1e6:.2f} us a sample, {sampled / ideal:.1f}x the ideal drive's time")
+              f"{sampled / ideal:.1f}x the ideal drive's time, {extra_us:.2f} us a sample beyond it")
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ def one_run(keys: dict[str, object]) -> tuple[bool, float, float]:
 
 
 #: switching_fit's phases, (T0, T) in seconds.
-FIT_PHASES_S = ((0.005, 0.01), (0.008, 0.01))
+FIT_PHASES_S = ((0.005, 0.01), (0.008, 0.01), (0.02, 0.025), (0.045, 0.05))
 METHODS = ("switching", "switching_fit")
 
 

@@ -251,6 +251,33 @@ class SensorNoise:
             self._block = block
         return self._values[index]
 
+    def values(self, first: int, count: int) -> list[float]:
+        """The noises of ``count`` consecutive readings from ``first`` on, as :meth:`__call__` gives them.
+
+        Parameters
+        ----------
+        first : int
+            The first reading's index, >= 0.
+        count : int
+            How many.
+
+        Returns
+        -------
+        list of float
+            The noises.
+        """
+        if self.sigma_N == 0.0:
+            return [0.0] * count
+        out: list[float] = []
+        index = first
+        while len(out) < count:
+            self(index)  # the reading's block, drawn if it is not the one held
+            at = index % NOISE_BLOCK
+            take = min(count - len(out), NOISE_BLOCK - at)
+            out += self._values[at : at + take]
+            index += take
+        return out
+
 
 class ForceSensorLaw(AlwaysOnLaw):
     """The always-on PD with a force sensor on the slave: exact, or of first-order bandwidth, plus noise.

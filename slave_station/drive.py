@@ -39,7 +39,7 @@ from common.plant import (
     saturation_of,
     slave_loop,
 )
-from common.signals import environment_time_signal, environment_walls
+from common.signals import Signal, environment_time_signal, environment_walls
 
 #: The exact integrator's input channels, :data:`common.plant.SLAVE_INPUTS` with their kinds: x_M moves
 #: linearly over the tick, v_M is held, F_t is fitted by a cubic, and the constant channel is constant.
@@ -133,6 +133,11 @@ class IdealDrive:
     def sensed_state(self) -> tuple[float, ...]:
         """The law sees the true state."""
         return self.state
+
+    @property
+    def time_force(self) -> Signal:
+        """F_t, the environment's time-dependent force."""
+        return self._force
 
     def _contacts(self, position_m: float, velocity_m_per_s: float) -> int:
         """The bit mask of the walls in contact."""

@@ -76,7 +76,8 @@ class SimulatedRobot:
         drive = scenario.drive
         self.sample_s = drive.sample_s
         self.resolution_m = drive.encoder_resolution_m
-        self._noise = SensorNoise(drive.position_noise_m, scenario.seed, ENCODER_NOISE_STREAM)
+        #: The noise of the readings, by the sample's index.
+        self.noise = SensorNoise(drive.position_noise_m, scenario.seed, ENCODER_NOISE_STREAM)
         #: The joint, stepped one sample at a time.
         self.joint = IdealDrive(scenario, {_FREE: ForceLaw(_NO_CONTROL, None)}, levels, tick_s=self.sample_s)
         #: The index of the current sample.
@@ -98,7 +99,7 @@ class SimulatedRobot:
         position = self.joint.state[0]
         if self.resolution_m > 0.0:
             position = self.resolution_m * math.floor(position / self.resolution_m)
-        return position + self._noise(self.sample)
+        return position + self.noise(self.sample)
 
     def command_force_N(self, force_N: float) -> None:
         """Hold a force over the current sample: the joint moves on to the next sample.

@@ -35,7 +35,7 @@ from scipy.linalg import expm
 
 from common.config import Scenario
 from common.control_law import ESTIMATION
-from common.exact_flow import DEFAULT_LEVELS
+from common.exact_flow import DEFAULT_LEVELS, NODES, TickPieces
 from common.phase_fit import PhaseFit
 from common.plant import LinearControl
 from slave_station.drive import ForceLaw
@@ -128,6 +128,8 @@ class SampledController:
         self.laws = {mode: SampledLaw.of(law, self.sample_s) for mode, law in laws.items()}
         #: The size of the law's own states.
         self.law_states = len(next(iter(self.laws.values())).force_state) - 2
+        #: Whether some mode's states read F_E (a force sensor's): the drive then reads it at every sample.
+        self.senses_environment = any(row[-1] != 0.0 for law in self.laws.values() for row in law.inputs)
 
     def velocity(self, controller: Sequence[float], reading_m: float) -> float:
         """The velocity estimate at a sample, from the controller's state and the sample's reading.
@@ -223,6 +225,7 @@ class SampledDrive:
                                                *(0.0,) * self.controller.law_states)
         #: What the law sees at the current boundary: (y, v, c) of its sample.
         self.sensed_state: tuple[float, ...] = self._view()
+        self._compiled = _CompiledTick.of(self.robot, self) if robot is None else None
 
     def _view(self) -> tuple[float, ...]:
         """(y, v, c) at the current sample, from its reading."""
@@ -247,21 +250,26 @@ class SampledDrive:
         master_position_m, master_velocity_m_per_s : float
             The master sample at the tick's start; at sample j the law sees ``x_M + v_M j h_d``.
         """
-        robot, sample = self.robot, self.controller.sample
-        step = self.controller.sample_s * master_velocity_m_per_s
-        reading, controller = self._reading_m, self._controller
         fit = self.phase_fit if mode == self.fit_mode else None
         if fit is not None and self._mode != mode:
             fit.start()
+        self._mode = mode
+        if self._compiled is not None and self._compiled.run(tick, mode, master_position_m,
+                                                             master_velocity_m_per_s, fit):
+            return
+        robot, sample = self.robot, self.controller.sample
+        step = self.controller.sample_s * master_velocity_m_per_s
+        reading, controller = self._reading_m, self._controller
+        senses = self.controller.senses_environment
         for j in range(self.samples_per_tick):
             if j:
                 reading = robot.read_position_m()
+            sensed_N = robot.environment_force_N() if senses else 0.0
             force, controller = sample(mode, controller, reading, master_position_m + j * step,
-                                       master_velocity_m_per_s, robot.environment_force_N())
+                                       master_velocity_m_per_s, sensed_N)
             if fit is not None:
                 fit.sample(reading, force)
             robot.command_force_N(force)
-        self._mode = mode
         self._controller = controller
         self._reading_m = robot.read_position_m()
         self.sensed_state = self._view()
@@ -280,3 +288,72 @@ class SampledDrive:
             F_E in newtons.
         """
         return self.robot.environment_force_N()
+
+
+class _CompiledTick:
+    """A drive's ticks on its simulated robot in one compiled call each (:mod:`sampled_kernel`)."""
+
+    def __init__(self, robot: SimulatedRobot, drive: SampledDrive) -> None:
+        from slave_station import sampled_kernel  # numba: only the runs that use it import it
+
+        self._kernel = sampled_kernel
+        self.robot, self.drive = robot, drive
+        joint = robot.joint
+        self._force = joint.time_force
+        self._tick_s = robot.sample_s * drive.samples_per_tick
+        self._pieces = TickPieces(self._force.breakpoints, self._tick_s, joint.flow.units)
+        self._joint = np.ascontiguousarray(joint.flow.maps[0][0])
+        self._laws = {}
+        for mode, law in drive.controller.laws.items():
+            n_c = len(law.force_state) - 2
+            self._laws[mode] = (
+                np.array(law.force_state, dtype=float), np.array(law.force_input, dtype=float),
+                np.array(law.transition, dtype=float).reshape(n_c, n_c),
+                np.array(law.inputs, dtype=float).reshape(n_c, 8),
+                math.inf if law.limit_N is None else law.limit_N)
+        samples = drive.samples_per_tick
+        self._readings = np.zeros(samples + 1)
+        self._forces = np.zeros(samples)
+        self._noise_free = np.zeros(samples)
+
+    @classmethod
+    def of(cls, robot: Robot, drive: SampledDrive) -> _CompiledTick | None:
+        """The compiled ticks of a drive where they apply: a simulated joint linear in one mode."""
+        if not isinstance(robot, SimulatedRobot) or drive.controller.senses_environment:
+            return None
+        if robot.joint.walls or robot.joint.friction.dry:
+            return None
+        return cls(robot, drive)
+
+    def run(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float,
+            fit: PhaseFit | None) -> bool:
+        """Run the tick compiled; False (nothing done) when a breakpoint of F_t falls inside it."""
+        if len(self._pieces.pieces(tick)) > 1:
+            return False
+        robot, drive = self.robot, self.drive
+        samples = drive.samples_per_tick
+        force, t_a, h = self._force, tick * self._tick_s, self._tick_s
+        nodes = np.array((force.value(t_a), force.value(t_a + NODES[1] * h), force.value(t_a + NODES[2] * h),
+                          force.left_value(t_a + h)))
+        noise = robot.noise
+        noises = (self._noise_free if noise.sigma_N == 0.0
+                  else np.array(noise.values(robot.sample + 1, samples)))
+        state = np.array(robot.joint.state, dtype=float)
+        controller = np.array(drive._controller, dtype=float)
+        readings, forces = self._readings, self._forces
+        readings[0] = drive._reading_m
+        force_state, force_input, transition, inputs, limit = self._laws[mode]
+        control = drive.controller
+        self._kernel.run_tick(self._joint, state, controller, nodes, self._kernel.FIT_MATRIX, noises,
+                              readings, forces, robot.resolution_m, control.sample_s, control.filter_gain,
+                              control.delayed, force_state, force_input, transition, inputs, limit,
+                              master_position_m, master_velocity_m_per_s)
+        robot.joint.state = (float(state[0]), float(state[1]))
+        robot.sample += samples
+        if fit is not None:
+            for reading, applied in zip(readings[:-1].tolist(), forces.tolist(), strict=True):
+                fit.sample(reading, applied)
+        drive._controller = tuple(controller.tolist())
+        drive._reading_m = float(readings[samples])
+        drive.sensed_state = drive._view()
+        return True

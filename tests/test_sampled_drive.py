@@ -13,11 +13,15 @@ import msgspec
 import numpy as np
 import pytest
 
+from common.controller import control_law
 from common.phase_fit import PhaseFit
 from common.scenario_file import ConfigError, load_scenario
 from scenarios.stability.loop import LinearLoop
 from scenarios.stability.sampled import encoder_bounds, largest_stable_K0, lowest_stable_rate
 from slave_station.core import SlaveCore
+from slave_station.drive import ForceLaw
+from slave_station.robot import SimulatedRobot
+from slave_station.sampled_drive import SampledDrive
 from tests.conftest import PAPER, ROOT
 
 CLI = [sys.executable, "-m", "scenarios.cli"]
@@ -254,3 +258,29 @@ def test_certify_refuses_switching_fit_and_says_what_to_certify() -> None:
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert "least-squares fit" in done.stderr and "'switching'" in done.stderr
+
+
+@pytest.mark.parametrize("overrides", [
+    [],
+    ["controller.method=cruise"],
+    ["drive.computation_delay_samples=1", "drive.velocity_filter_hz=2000"],
+    ["plant.slave_force_limit_N=0.3", "drive.position_noise_m=1e-7"],
+    ["plant.slave_viscous_friction_Ns_per_m=2", "plant.slave_gravity_N=0.5"],
+], ids=["switching", "cruise", "delay_and_filter", "saturated_and_noisy", "viscous_and_weight"])
+def test_the_compiled_ticks_agree_with_the_sample_by_sample_drive(overrides) -> None:
+    # The compiled loop takes each sample's F_t from the tick's cubic, the other path from the sample's
+    # own: for the paper's 1 Hz sine the two agree far below anything physical.
+    scenario = load_scenario(PAPER, ["drive.kind=sampled", "drive.rate_hz=20000", "controller.K0=1000",
+                                     *overrides])
+    law = control_law(scenario)
+    laws = {mode: ForceLaw(law.control(mode), scenario.plant.slave_force_limit_N) for mode in law.modes}
+    compiled = SampledDrive(scenario, laws)
+    stepped = SampledDrive(scenario, laws, robot=SimulatedRobot(scenario))
+    assert compiled._compiled is not None and stepped._compiled is None
+    for tick in range(300):
+        master = (0.25 * (1.0 - math.exp(-tick / 100.0)), 2.5e-3 * math.exp(-tick / 100.0) * 1e3 / 100.0)
+        for drive in (compiled, stepped):
+            drive.advance(tick, law.mode(tick), *master)
+        for a, b in zip(compiled.state + compiled.sensed_state, stepped.state + stepped.sensed_state,
+                        strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
