@@ -13,8 +13,9 @@ methods:
 - the velocity filter off, at a tenth and at a fortieth of the drive rate.
 
 ``switching_fit`` (the force fitted to all of phase 1's samples, :mod:`common.phase_fit`): K0 at a half and
-a quarter of the largest stable one without a filter, and T = 10 ms with T0 = 5 or 8 ms (the fit needs no
-convergence, so the period stays the paper's).
+a quarter of the largest stable one without a filter, and (T0, T) of (5, 10), (8, 10), (20, 25) or (45, 50)
+ms (the fit needs no convergence, so the period can stay near the paper's; a longer phase 1 averages a
+coarse encoder's counts over more samples).
 
 It runs each candidate at 0.1, 1 and 10 kg and keeps, per method, the one whose worst estimate RMSE is
 lowest among those stable at every mass. Run from the repository's root: ``.venv/bin/python -m

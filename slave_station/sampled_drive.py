@@ -315,6 +315,20 @@ class _CompiledTick:
         self._readings = np.zeros(samples + 1)
         self._forces = np.zeros(samples)
         self._noise_free = np.zeros(samples)
+        # Compiled (or loaded from the cache) here, on scratch copies: a station's first tick is not the
+        # place for it.
+        self._call(next(iter(self._laws)), np.zeros(4), np.zeros(2),
+                   np.zeros(len(drive._controller)), self._noise_free, 0.0, 0.0)
+
+    def _call(self, mode: int, nodes: np.ndarray, state: np.ndarray, controller: np.ndarray,
+              noises: np.ndarray, master_position_m: float, master_velocity_m_per_s: float) -> None:
+        """The kernel over one tick, into ``state``, ``controller`` and the readings and forces."""
+        force_state, force_input, transition, inputs, limit = self._laws[mode]
+        control = self.drive.controller
+        self._kernel.run_tick(self._joint, state, controller, nodes, self._kernel.FIT_MATRIX, noises,
+                              self._readings, self._forces, self.robot.resolution_m, control.sample_s,
+                              control.filter_gain, control.delayed, force_state, force_input, transition,
+                              inputs, limit, master_position_m, master_velocity_m_per_s)
 
     @classmethod
     def of(cls, robot: Robot, drive: SampledDrive) -> _CompiledTick | None:
@@ -342,12 +356,7 @@ class _CompiledTick:
         controller = np.array(drive._controller, dtype=float)
         readings, forces = self._readings, self._forces
         readings[0] = drive._reading_m
-        force_state, force_input, transition, inputs, limit = self._laws[mode]
-        control = drive.controller
-        self._kernel.run_tick(self._joint, state, controller, nodes, self._kernel.FIT_MATRIX, noises,
-                              readings, forces, robot.resolution_m, control.sample_s, control.filter_gain,
-                              control.delayed, force_state, force_input, transition, inputs, limit,
-                              master_position_m, master_velocity_m_per_s)
+        self._call(mode, nodes, state, controller, noises, master_position_m, master_velocity_m_per_s)
         robot.joint.state = (float(state[0]), float(state[1]))
         robot.sample += samples
         if fit is not None:
