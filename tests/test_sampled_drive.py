@@ -16,8 +16,11 @@ import pytest
 from common.controller import control_law
 from common.phase_fit import PhaseFit
 from common.scenario_file import ConfigError, load_scenario
-from scenarios.stability.loop import LinearLoop
+from scenarios.stability.interval import analyse_interval
+from scenarios.stability.loop import LinearLoop, with_changes
 from scenarios.stability.sampled import encoder_bounds, largest_stable_K0, lowest_stable_rate
+from scenarios.stability.sensitivity import SampledMassSensitivity
+from scenarios.stability.slave_model import slave_model
 from slave_station.core import SlaveCore
 from slave_station.drive import ForceLaw
 from slave_station.robot import SimulatedRobot
@@ -284,3 +287,40 @@ def test_the_compiled_ticks_agree_with_the_sample_by_sample_drive(overrides) -> 
         for a, b in zip(compiled.state + compiled.sensed_state, stepped.state + stepped.sensed_state,
                         strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
+
+
+def test_the_sampled_tick_derivative_in_the_mass_and_its_second_derivative_bound() -> None:
+    scenario = load_scenario(PAPER, ["drive.kind=sampled", "drive.rate_hz=10000", "controller.K0=1000"])
+    law = control_law(scenario)
+    step = 1e-6
+
+    def blocks(gamma: float) -> dict[int, np.ndarray]:
+        return slave_model(with_changes(scenario, slave_mass_kg=1.0 / gamma), law).blocks
+
+    for mode in law.modes:
+        model = SampledMassSensitivity(scenario, law, mode)
+        for gamma in (0.2, 1.0, 5.0):
+            block, derivative = model.block_and_derivative(gamma)
+            assert np.allclose(block, blocks(gamma)[mode], rtol=1e-9, atol=1e-9 * np.max(np.abs(block)))
+            central = ((blocks(gamma * (1 + step))[mode] - blocks(gamma * (1 - step))[mode])
+                       / (2 * gamma * step))
+            assert np.allclose(derivative, central, rtol=1e-4, atol=1e-6 * np.max(np.abs(derivative)))
+            # The bound over a cell holds the second derivative anywhere in it (by differences of S').
+            low, high = 0.9 * gamma, 1.1 * gamma
+            bound = model.second_derivative_bound(low, high, model.balance_weights(gamma))
+            for inside in np.linspace(low, high, 5)[1:-1]:
+                h = 1e-4 * inside
+                second = (model.block_and_derivative(inside + h)[1]
+                          - model.block_and_derivative(inside - h)[1]) / (2 * h)
+                assert np.all(np.abs(second) <= bound * (1 + 1e-6) + 1e-9 * np.max(bound))
+
+
+def test_certify_proves_the_sampled_loop_between_the_masses_and_finds_it_unstable_where_it_is() -> None:
+    stable = load_scenario(PAPER, ["drive.kind=sampled", "drive.rate_hz=10000", "controller.K0=1000",
+                                   "controller.mass_range_kg=[0.8, 1.25]"])
+    assert analyse_interval(stable, lyapunov=False, max_points=5000).verdict == "certified"
+    # Past the brake's limit at the light end (K0 h_d / m = 2.5 at 0.4 kg): unstable there.
+    unstable = load_scenario(PAPER, ["drive.kind=sampled", "drive.rate_hz=10000", "controller.K0=10000",
+                                     "controller.mass_range_kg=[0.4, 2.0]", "plant.slave_mass_kg=1"])
+    result = analyse_interval(unstable, lyapunov=False)
+    assert result.verdict == "unstable" and result.worst_mass_kg == pytest.approx(0.4)

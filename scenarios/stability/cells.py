@@ -39,10 +39,14 @@ import scipy.linalg
 from common.config import Scenario
 from common.controller import control_law
 from scenarios.stability.loop import LinearLoop, master_tick_map, with_changes
-from scenarios.stability.sensitivity import MassSensitivity
+from scenarios.stability.sensitivity import MassSensitivity, SampledMassSensitivity, mass_sensitivity
 
 #: Relative agreement required between the generator used for derivatives and the cores' exact maps.
 MODEL_TOLERANCE = 1e-9
+#: The same for a sampled drive, whose tick is a product of tens of sample maps with entries from the
+#: brake's K0 / h_d to the hold's h_d^2 / m: its rounding is larger. The difference is added to the bound
+#: either way; the check is for a model that is wrong, not rounded.
+SAMPLED_MODEL_TOLERANCE = 1e-6
 
 
 class GridPoint:
@@ -53,7 +57,8 @@ class GridPoint:
     :meth:`_prepare`), after a diagonal scaling of the state.
     """
 
-    def __init__(self, loop: LinearLoop, models: dict[int, MassSensitivity]) -> None:
+    def __init__(self, loop: LinearLoop,
+                 models: dict[int, MassSensitivity] | dict[int, SampledMassSensitivity]) -> None:
         self.loop = loop
         self.gamma = 1.0 / loop.slave_mass_kg
         self.models = models
@@ -67,7 +72,8 @@ class GridPoint:
             mismatch = max(mismatch, float(np.max(np.abs(block - core))) / scale)
             derivatives[mode] = derivative
             model_blocks[mode] = block
-        if mismatch > MODEL_TOLERANCE:
+        sampled = any(isinstance(model, SampledMassSensitivity) for model in models.values())
+        if mismatch > (SAMPLED_MODEL_TOLERANCE if sampled else MODEL_TOLERANCE):
             raise RuntimeError(
                 f"the slave model used for derivatives differs from the core's map by {mismatch:.3g} "
                 f"(relative) at m = {loop.slave_mass_kg:g} kg: the generator and the exact map disagree"
@@ -310,7 +316,7 @@ class Evaluator:
         self.delays = delays
         self.master_map = master_tick_map(self.scenario)
         law = control_law(self.scenario)
-        self.models = {mode: MassSensitivity(law, mode, scenario.tick_s) for mode in law.modes}
+        self.models = {mode: mass_sensitivity(self.scenario, law, mode) for mode in law.modes}
 
     def loop(self, mass_kg: float) -> LinearLoop:
         """The linear loop at one slave mass."""

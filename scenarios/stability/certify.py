@@ -327,11 +327,11 @@ def certify(
     if refusal:
         raise ValueError(refusal)
     if scenario.drive.kind == "sampled":
-        doc = certify_sampled(scenario, progress=progress)
-        verdict = "stable" if doc["stable"] else "unstable"
+        doc = certify_sampled(scenario, grid=grid, time_budget_s=time_budget_s, progress=progress)
+        verdict = doc["interval"]["verdict"]
         doc["source"] = source
-        doc["verdict"] = {"verdict": verdict,
-                          "exit_code": EXIT_CERTIFIED if doc["stable"] else EXIT_UNSTABLE}
+        doc["verdict"] = {"verdict": verdict, "certified": verdict == "certified",
+                          "exit_code": EXIT_CODES[verdict]}
         return _finite(doc)
     say = progress or (lambda _stage: None)
     started = time.perf_counter()

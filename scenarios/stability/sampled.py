@@ -5,8 +5,10 @@ The loop is :class:`scenarios.stability.loop.LinearLoop` with the sampled drive'
 maps, exact, and the same step code as the drive runs. Without quantisation and noise it is linear and
 periodic, and its period map's spectral radius decides stability at each mass. The analysis reports:
 
-- the spectral radius at log-spaced masses over ``controller.mass_range_kg`` (a grid: unlike the ideal
-  drive's certificate, nothing is proven between the masses);
+- the verdict over the whole of ``controller.mass_range_kg``, by the same analysis as the ideal drive's
+  (:func:`scenarios.stability.interval.analyse_interval`: a grid, and between its masses the rigorous cell
+  argument, with the sampled tick's derivatives in the mass from
+  :class:`scenarios.stability.sensitivity.SampledMassSensitivity`);
 - the largest K0 stable at every grid mass at this drive rate, and the lowest drive rate (a whole number
   of samples a tick) at which the configured K0 is, both by bisection (stability is taken to be lost once
   as K0 grows and as the rate falls, as it is for the phase-1 brake, stable for roughly ``K0 h_d / m <
@@ -30,10 +32,16 @@ import numpy as np
 
 from common.config import MAX_SAMPLES_PER_TICK, Scenario
 from scenarios.stability.blas import single_threaded_blas
+from scenarios.stability.interval import DEFAULT_GRID, DEFAULT_TIME_BUDGET_S, analyse_interval
 from scenarios.stability.loop import LinearLoop, with_changes
 
-#: Log-spaced masses of the grid, by default.
+#: Log-spaced masses of the gain and rate searches, by default.
 DEFAULT_MASSES = 9
+#: The most masses the interval analysis may evaluate on a sampled drive. Its tick maps vary faster with
+#: the mass than the ideal drive's (a product of tens of samples), so its cells are smaller: the paper
+#: example on a 20 kHz drive with K0 = 2000 N s/m is proven with about 9,100 masses in about 65 s, and each
+#: mass keeps about 110 kB (1 GB at the limit). The time budget usually ends it first.
+SAMPLED_MAX_POINTS = 10_000
 #: Bisection steps of the largest stable K0 (a relative bracket of about 2^-20).
 K0_STEPS = 20
 #: The response to the readings is summed back until a whole period adds less than this share of it.
@@ -209,7 +217,8 @@ def encoder_bounds(scenario: Scenario, masses: list[float]) -> dict[str, Any]:
     }
 
 
-def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES,
+def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES, grid: int = DEFAULT_GRID,
+                    time_budget_s: float = DEFAULT_TIME_BUDGET_S,
                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The sampled drive's analysis (see the module), as a JSON document.
 
@@ -218,31 +227,36 @@ def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES,
     scenario : Scenario
         The validated scenario, ``drive.kind = "sampled"``.
     masses : int
-        Log-spaced masses of the grid.
+        Log-spaced masses of the gain and rate searches.
+    grid : int
+        Initial masses of the analysis over the whole interval.
+    time_budget_s : float
+        Its wall-time budget.
     progress : callable, optional
         Called with the name of each stage as it starts.
 
     Returns
     -------
     dict
-        The document: configuration, per-mass radii, verdict, the largest stable K0, the lowest stable
-        drive rate and the encoder's bounds.
+        The document: configuration, the verdict over the mass interval, the largest stable K0, the lowest
+        stable drive rate and the encoder's bounds.
     """
     say = progress or (lambda _stage: None)
-    grid = _masses(scenario, masses)
+    search = _masses(scenario, masses)
     drive, ctrl = scenario.drive, scenario.controller
     with single_threaded_blas():
-        say(f"the sampled loop at {len(grid)} masses")
-        radii = [LinearLoop(scenario, slave_mass_kg=m).spectral_radius for m in grid]
-        stable = max(radii) < 1.0
+        say("the sampled loop over the mass interval")
+        interval = analyse_interval(scenario, grid=grid, max_points=SAMPLED_MAX_POINTS,
+                                    time_budget_s=time_budget_s, lyapunov=False)
+        stable = interval.verdict != "unstable"
         say("the largest stable K0 at this drive rate")
-        k0_max = largest_stable_K0(scenario, grid)
+        k0_max = largest_stable_K0(scenario, search)
         say("the lowest drive rate stable with this K0")
-        rate_min = lowest_stable_rate(scenario, grid)
+        rate_min = lowest_stable_rate(scenario, search)
         bounds = None
         if stable:
             say("the encoder's effect on the estimate")
-            bounds = encoder_bounds(scenario, grid)
+            bounds = encoder_bounds(scenario, search)
     return {
         "scenario": scenario.name,
         "drive": {name: getattr(drive, name) for name in drive.__struct_fields__},
@@ -251,7 +265,11 @@ def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES,
                           "estimation_s": ctrl.estimation_s,
                           "tick_s": scenario.tick_s, "mass_range_kg": list(ctrl.mass_range_kg),
                           "samples_per_tick": scenario.samples_per_tick},
-        "radii": [{"mass_kg": m, "spectral_radius": r} for m, r in zip(grid, radii, strict=True)],
+        "interval": {
+            "verdict": interval.verdict, "masses": len(interval.masses_kg), "cells": interval.cells,
+            "uncovered_kg": [list(c) for c in interval.uncovered_kg], "timed_out": interval.timed_out,
+            "max_spectral_radius": interval.max_spectral_radius, "worst_mass_kg": interval.worst_mass_kg,
+            "spectral_radius_bound": interval.spectral_radius_bound, "elapsed_s": interval.elapsed_s},
         "stable": stable,
         "largest_stable_K0_Ns_per_m": k0_max,
         "lowest_stable_rate_hz": rate_min,
@@ -278,12 +296,19 @@ def format_sampled_report(doc: dict[str, Any]) -> str:
         f"({conf['samples_per_tick']} samples a tick), method {conf['method']}, "
         f"K0 = {conf['K0_Ns_per_m']:g} N s/m",
         "",
-        "Spectral radius of the exact period map (grid masses; nothing is proven between them):",
     ]
-    lines += [f"  m = {r['mass_kg']:10.4g} kg   rho = {r['spectral_radius']:.6g}" for r in doc["radii"]]
-    lines.append("")
-    lines.append("Verdict: stable at every grid mass" if doc["stable"]
-                 else "Verdict: NOT stable (rho >= 1 at some grid mass)")
+    interval = doc["interval"]
+    low, high = conf["mass_range_kg"]
+    lines.append(f"The exact period map over m = {low:g} ... {high:g} kg ({interval['masses']} masses, "
+                 f"{interval['cells']} cells proven, {interval['elapsed_s']:.1f} s): largest rho = "
+                 f"{interval['max_spectral_radius']:.6g} at {interval['worst_mass_kg']:.4g} kg")
+    unproven = len(interval["uncovered_kg"])
+    ran_out = " when the time budget ran out (--time-budget)" if interval["timed_out"] else ""
+    verdicts = {"certified": "certified linearly stable on the whole mass interval",
+                "unstable": "NOT stable (rho >= 1 at some mass)",
+                "inconclusive": f"inconclusive: stable at every mass evaluated, {unproven} cells not proven"
+                                + ran_out}
+    lines.append(f"Verdict: {verdicts[interval['verdict']]}")
     k0 = doc["largest_stable_K0_Ns_per_m"]
     lines.append("Largest K0 stable at every grid mass at this rate: "
                  + (f"{k0:.4g} N s/m" if k0 is not None else "none found"))

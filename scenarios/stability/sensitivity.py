@@ -4,7 +4,13 @@ With gamma = 1 / m_S the slave's closed loop is ``A = A_0 + gamma A_1``
 (:func:`common.plant.slave_loop_parts`), so the generator of its exact tick map is affine in gamma,
 ``X(gamma) = X_0 + gamma X_1`` (:func:`common.exact_flow.augmented_generator`), and the map is
 ``e^{X(gamma)}``. The first derivative is one Frechet derivative of the matrix exponential; the second is
-bounded entrywise over a cell of masses.
+bounded entrywise over a cell of masses (:class:`MassSensitivity`).
+
+On a sampled drive the tick map is the product of its N sample maps, each affine in gamma (the held
+force's effect on the joint is ``gamma`` times a fixed vector, the controller does not know the mass):
+``S(gamma) = prod_j (A_j + gamma B_j)``, a polynomial of degree N. Its derivative follows from the product
+rule, and on a cell [gamma_lo, gamma_hi] its second derivative is bounded by the Bernstein coefficients of
+the product, which hold the polynomial's values in their convex hull (:class:`SampledMassSensitivity`).
 """
 
 from __future__ import annotations
@@ -14,10 +20,11 @@ import math
 import numpy as np
 import scipy.linalg
 
+from common.config import Scenario
 from common.control_law import ControlLaw
 from common.exact_flow import CHAIN_FACTORIALS, augmented_generator
 from common.plant import SLAVE_INPUTS, LinearControl, Saturation, slave_loop_parts
-from scenarios.stability.slave_model import slave_columns
+from scenarios.stability.slave_model import sample_maps, slave_columns, tick_square
 
 
 class MassSensitivity:
@@ -179,3 +186,129 @@ def _g2(x: float) -> float:
             k += 1
             term *= -x / k
     return (2.0 - math.exp(-x) * (x * x + 2.0 * x + 2.0)) / x**3
+
+
+class SampledMassSensitivity:
+    """The sampled drive's tick map for one mode of the law as a product of maps affine in gamma.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (a sampled drive).
+    law : ControlLaw
+        The control law.
+    mode : int
+        One of its modes.
+    """
+
+    def __init__(self, scenario: Scenario, law: ControlLaw, mode: int) -> None:
+        at_zero = [tick_square(m) for m in sample_maps(scenario, law, math.inf)[mode]]
+        at_one = [tick_square(m) for m in sample_maps(scenario, law, 1.0)[mode]]
+        self._constant = at_zero
+        self._slope = [one - zero for one, zero in zip(at_one, at_zero, strict=True)]
+        self.n = at_zero[0].shape[0] - 3
+
+    def _rows(self, square: np.ndarray) -> np.ndarray:
+        """The block's rows of a tick's product: X's, the boundary's reading error d_0 an input."""
+        block = square[: self.n].copy()
+        block[-1] = 0.0
+        return block
+
+    def block_and_derivative(self, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+        """The block S(gamma) and dS/dgamma, by the product rule.
+
+        Parameters
+        ----------
+        gamma : float
+            1 / m_S.
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            Both of shape (n, n + 3), as :class:`scenarios.stability.slave_model.SlaveModel` has the block.
+        """
+        product = np.eye(self.n + 3)
+        derivative = np.zeros_like(product)
+        for constant, slope in zip(self._constant, self._slope, strict=True):
+            factor = constant + gamma * slope
+            derivative = factor @ derivative + slope @ product
+            product = factor @ product
+        return self._rows(product), self._rows(derivative)
+
+    def balance_weights(self, gamma: float) -> np.ndarray:
+        """Unit weights: :meth:`second_derivative_bound` needs none.
+
+        Parameters
+        ----------
+        gamma : float
+            1 / m_S.
+
+        Returns
+        -------
+        ndarray
+            Ones, one per row of X.
+        """
+        return np.ones(self.n)
+
+    def second_derivative_bound(self, gamma_low: float, gamma_high: float, w: np.ndarray) -> np.ndarray:
+        """Entrywise bound B, ``|d^2 S / d gamma^2| <= B`` on [gamma_low, gamma_high], from Bernstein form.
+
+        With t = (gamma - gamma_low) / (gamma_high - gamma_low) each factor is ``(1 - t) L_j + t H_j``, so the
+        product's Bernstein coefficients c_0 ... c_N follow factor by factor, and the second derivative is
+        ``N (N - 1) / width^2`` times a convex combination of the second differences of the c_i: at most
+        their largest entry. A rounding allowance of a few ulps of the largest c is added.
+
+        Parameters
+        ----------
+        gamma_low, gamma_high : float
+            The cell.
+        w : ndarray
+            Unused (see :meth:`balance_weights`).
+
+        Returns
+        -------
+        ndarray, shape (n, n + 3)
+            The bound.
+        """
+        count = len(self._constant)
+        if count < 2 or gamma_high <= gamma_low:
+            return np.zeros((self.n, self.n + 3))
+        size = self.n + 3
+        coefficients = np.eye(size)[None]  # c_0 ... c_d of the product so far, stacked
+        for constant, slope in zip(self._constant, self._slope, strict=True):
+            low, high = constant + gamma_low * slope, constant + gamma_high * slope
+            degree = coefficients.shape[0]  # the new degree
+            # c'_i = ((d - i) L c_i + i H c_{i-1}) / d for i = 0 ... d, with c_{-1} = c_d = 0.
+            grown = np.zeros((degree + 1, size, size))
+            weights = np.arange(degree + 1, dtype=float) / degree
+            grown[:-1] += (1.0 - weights[:-1])[:, None, None] * (low @ coefficients)
+            grown[1:] += weights[1:, None, None] * (high @ coefficients)
+            coefficients = grown
+        stacked = coefficients[:, : self.n].copy()
+        stacked[:, -1] = 0.0  # as _rows: d_0 is an input
+        second = np.max(np.abs(stacked[2:] - 2.0 * stacked[1:-1] + stacked[:-2]), axis=0)
+        rounding = 8.0 * np.finfo(float).eps * np.max(np.abs(stacked), axis=0)
+        return count * (count - 1) * (second + rounding) / (gamma_high - gamma_low) ** 2
+
+
+def mass_sensitivity(scenario: Scenario, law: ControlLaw,
+                     mode: int) -> MassSensitivity | SampledMassSensitivity:
+    """The slave's tick map's dependence on its mass, for the scenario's drive.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    law : ControlLaw
+        The control law.
+    mode : int
+        One of its modes.
+
+    Returns
+    -------
+    MassSensitivity or SampledMassSensitivity
+        The ideal drive's exponential, or the sampled drive's product.
+    """
+    if scenario.drive.kind == "sampled":
+        return SampledMassSensitivity(scenario, law, mode)
+    return MassSensitivity(law, mode, scenario.tick_s)

@@ -112,16 +112,30 @@ def slave_columns(state_size: int) -> tuple[int, ...]:
 _NO_CONTROL = LinearControl(force_state=(0.0, 0.0), force_input=(0.0, 0.0, 0.0, 0.0))
 
 
-def _sampled_model(scenario: Scenario, law: ControlLaw) -> SlaveModel:
-    """The sampled drive's model (see the module)."""
+def sample_maps(scenario: Scenario, law: ControlLaw, mass_kg: float) -> dict[int, list[np.ndarray]]:
+    """Each mode's maps of the samples of a tick, ``z' = M_j (z, x_M, v_M, h v_M, d_j)``, for one mass.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario (a sampled drive).
+    law : ControlLaw
+        The law.
+    mass_kg : float
+        The slave's mass (``math.inf`` for 1 / m = 0: the maps are affine in 1 / m).
+
+    Returns
+    -------
+    dict of int to list of ndarray
+        Per mode, the N maps of shape (n, n + 4) on the model's X, the master sample and the sample's
+        reading error (sample 0 reads the boundary, whose error X holds as d_0).
+    """
     samples = scenario.samples_per_tick
-    sample_s = scenario.drive.sample_s
     laws = {mode: ForceLaw(law.control(mode), None) for mode in law.modes}
     controller = SampledController(scenario, laws)
-    n_c = controller.law_states
-    n = 2 + len(CONTROLLER_STATE) + n_c + 1
-    a, b = slave_loop(scenario.plant.slave_mass_kg, (), 0, _NO_CONTROL, Saturation.LINEAR, None)
-    joint_map = augmented_map(a, b, sample_s)
+    n = 2 + len(CONTROLLER_STATE) + controller.law_states + 1
+    a, b = slave_loop(mass_kg, (), 0, _NO_CONTROL, Saturation.LINEAR, None)
+    joint_map = augmented_map(a, b, scenario.drive.sample_s)
     joint = joint_map[:, :2]
     held = joint_map[:, coefficient_column(2, len(SLAVE_INPUTS), 2, 0)]
 
@@ -132,27 +146,55 @@ def _sampled_model(scenario: Scenario, law: ControlLaw) -> SlaveModel:
         x, v = joint @ np.array(z[:2]) + held * applied
         return (float(x), float(v), *after, z[-1])
 
-    blocks, disturbances = {}, {}
+    maps = {}
     for mode in law.modes:
-        tick = np.eye(n + 3)  # the tick so far, on (X, x_M, v_M, h v_M)
-        columns = np.zeros((n, samples))  # each reading's effect on X so far; the last is the boundary's
         # Only the extrapolated master position depends on j, linearly: three samples give every map.
         first, second, third = (linear_map(lambda z, w, d, j=j, mode=mode: sample(mode, j, z, w, d), n, 3, 1)
                                 for j in range(3))
-        for j in range(samples):
-            step = first if j == 0 else second + (j - 1) * (third - second)
-            square = np.eye(n + 3)
-            square[:n] = step[:, : n + 3]
+        maps[mode] = [first if j == 0 else second + (j - 1) * (third - second) for j in range(samples)]
+    return maps
+
+
+def tick_square(step: np.ndarray) -> np.ndarray:
+    """A sample's map as a square map on (X, x_M, v_M, h v_M), the master sample held, no reading error.
+
+    Parameters
+    ----------
+    step : ndarray, shape (n, n + 4)
+        A map of :func:`sample_maps`.
+
+    Returns
+    -------
+    ndarray, shape (n + 3, n + 3)
+        The square map.
+    """
+    n = step.shape[0]
+    square = np.eye(n + 3)
+    square[:n] = step[:, : n + 3]
+    return square
+
+
+def _sampled_model(scenario: Scenario, law: ControlLaw) -> SlaveModel:
+    """The sampled drive's model (see the module)."""
+    samples = scenario.samples_per_tick
+    maps = sample_maps(scenario, law, scenario.plant.slave_mass_kg)
+    n = next(iter(maps.values()))[0].shape[0]
+    blocks, disturbances = {}, {}
+    for mode, steps in maps.items():
+        tick = np.eye(n + 3)  # the tick so far, on (X, x_M, v_M, h v_M)
+        columns = np.zeros((n, samples))  # each reading's effect on X so far; the last is the boundary's
+        for j, step in enumerate(steps):
             if j:
                 columns[:, : j - 1] = step[:, :n] @ columns[:, : j - 1]
                 columns[:, j - 1] = step[:, n + 3]
-            tick = square @ tick
+            tick = tick_square(step) @ tick
         # The next boundary's reading: its error becomes d_0.
         columns[-1, -1] = 1.0
         blocks[mode] = tick[:n]
         blocks[mode][-1] = 0.0  # d_0 is replaced by the next boundary's error, an input
         disturbances[mode] = columns
-    names = (*SLAVE_STATE, *CONTROLLER_STATE, *_law_names(n_c), "d_0")
+    controller = SampledController(scenario, {mode: ForceLaw(law.control(mode), None) for mode in law.modes})
+    names = (*SLAVE_STATE, *CONTROLLER_STATE, *_law_names(controller.law_states), "d_0")
 
     def seen(z: list[float]) -> tuple[float, ...]:
         reading = z[0] + z[-1]
