@@ -20,6 +20,7 @@ The paper's example at three slave masses, offline, with its slave position agai
 from __future__ import annotations
 
 import dataclasses
+import math
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -462,7 +463,8 @@ class Certificate:
     certified : bool
         Whether the loop is certified stable over the scenario's mass range and delays.
     tracking_time_constant_s : float
-        The slowest closed-loop time constant over the mass range.
+        The slowest closed-loop time constant over the mass range (NaN on a sampled drive, whose
+        analysis does not compute it).
     warnings : list of str
         What the report warns about (slow tracking, among others).
     document : dict
@@ -502,7 +504,7 @@ def certify(scenario: Scenario, **options: Any) -> Certificate:
     document = certify_document(scenario, source=f"scenario {scenario.name!r}", **options)
     verdict = document["verdict"]
     return Certificate(verdict=verdict["verdict"], certified=bool(verdict["certified"]),
-                       tracking_time_constant_s=document["tracking"]["worst_s"],
+                       tracking_time_constant_s=document.get("tracking", {}).get("worst_s", math.nan),
                        warnings=list(document["warnings"]), document=document)
 
 

@@ -324,3 +324,13 @@ def test_certify_proves_the_sampled_loop_between_the_masses_and_finds_it_unstabl
                                      "controller.mass_range_kg=[0.4, 2.0]", "plant.slave_mass_kg=1"])
     result = analyse_interval(unstable, lyapunov=False)
     assert result.verdict == "unstable" and result.worst_mass_kg == pytest.approx(0.4)
+
+
+def test_the_python_api_certifies_a_sampled_drive() -> None:
+    from scenarios import certify
+
+    result = certify(load_scenario(PAPER, ["drive.kind=sampled", "drive.rate_hz=1000",
+                                           "plant.slave_mass_kg=0.1"]))
+    assert result.verdict == "unstable" and not result.certified
+    assert math.isnan(result.tracking_time_constant_s)
+    assert 450e3 <= result.document["lowest_stable_rate_hz"] <= 550e3

@@ -274,6 +274,7 @@ def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES, grid: int 
         "largest_stable_K0_Ns_per_m": k0_max,
         "lowest_stable_rate_hz": rate_min,
         "encoder": bounds,
+        "warnings": [],
     }
 
 
