@@ -171,7 +171,7 @@ def analyse_interval(
             gammas = done
         unstable = any(not p.rho < 1.0 for p in cover.points.values())
         if not unstable and len(gammas) > 1:
-            unstable = _refine(cover, evaluator, gammas, max_points, deadline)
+            unstable = _refine(cover, evaluator, gammas, max_points, deadline, keep_points=lyapunov)
         ordered = sorted(cover.points.items(), key=lambda item: -item[0])  # increasing mass
         mass_list = np.array([1.0 / g for g, _ in ordered])
         radii = np.array([p.rho for _, p in ordered])
@@ -219,16 +219,42 @@ def analyse_interval(
     )
 
 
+@dataclass(frozen=True)
+class _Settled:
+    """What the report needs of a grid mass whose cells are all decided: its radius and model mismatch."""
+
+    rho: float
+    model_mismatch: float
+
+
 def _refine(
-    cover: Cover, evaluator: Evaluator, gammas: list[float], max_points: int, deadline: float
+    cover: Cover, evaluator: Evaluator, gammas: list[float], max_points: int, deadline: float,
+    keep_points: bool = True,
 ) -> bool:
-    """Cover [gamma_1, gamma_N] by cells, splitting where the test fails; True if an unstable mass shows."""
+    """Cover [gamma_1, gamma_N] by cells, splitting where the test fails; True if an unstable mass shows.
+
+    Without ``keep_points`` a grid mass is cut down to :class:`_Settled` once both its cells are decided
+    (a sampled drive's analysis evaluates thousands of masses of about 110 kB each).
+    """
     stack = list(itertools.pairwise(gammas))[::-1]
+    open_cells = dict.fromkeys(gammas, 0)  # the cells of each grid mass still on the stack
+    for a, b in stack:
+        open_cells[a] += 1
+        open_cells[b] += 1
+
+    def decided(*ends: float) -> None:
+        for g in ends:
+            open_cells[g] -= 1
+            if not keep_points and open_cells[g] == 0:
+                point = cover.points[g]
+                cover.points[g] = _Settled(point.rho, point.model_mismatch)
+
     while stack:
         a, b = stack.pop()
         if time.perf_counter() > deadline:
             cover.uncovered.append((a, b))
             cover.timed_out = True
+            decided(a, b)
             continue
         mid = math.sqrt(a * b)
         left, right = cover.points[a], cover.points[b]
@@ -237,9 +263,11 @@ def _refine(
         if margin_left < 0.0 and margin_right < 0.0:
             cover.cells.append((a, mid, a, margin_left))
             cover.cells.append((mid, b, b, margin_right))
+            decided(a, b)
             continue
         if len(cover.points) >= max_points or b / a - 1.0 < 1e-9:
             cover.uncovered.append((a, b))
+            decided(a, b)
             continue
         point = evaluator.point(mid)
         cover.points[mid] = point
@@ -247,4 +275,5 @@ def _refine(
             return True
         stack.append((mid, b))
         stack.append((a, mid))
+        open_cells[mid] = 2
     return False

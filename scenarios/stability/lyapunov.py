@@ -160,7 +160,8 @@ def lyapunov_certificate(
         )
     piecewise_reason = (f"one quadratic form per cell ({len(cover.cells)} cells): the periodic Lyapunov "
                         "metric of each grid mass, proven on its cell by the derivative bound")
-    size = points[0].loop.size
+    # Without the search the cover may have kept only the radii of its masses (interval._Settled).
+    size = points[0].loop.size if search_common else 0
     if not search_common or not all(p.ready for p in points) or size > SDP_MAX_STATES:
         skipped = "" if size <= SDP_MAX_STATES else (
             f"; no common P searched: the state has {size} dimensions (delay lines), more than the SDP's "

@@ -39,9 +39,9 @@ from scenarios.stability.loop import LinearLoop, with_changes
 DEFAULT_MASSES = 9
 #: The most masses the interval analysis may evaluate on a sampled drive. Its tick maps vary faster with
 #: the mass than the ideal drive's (a product of tens of samples), so its cells are smaller: the paper
-#: example on a 20 kHz drive with K0 = 2000 N s/m is proven with about 9,100 masses in about 65 s, and each
-#: mass keeps about 110 kB (1 GB at the limit). The time budget usually ends it first.
-SAMPLED_MAX_POINTS = 10_000
+#: example on a 20 kHz drive with K0 = 2000 N s/m is proven with about 9,100 masses in about 65 s (and
+#: 90 MB: a mass whose cells are decided keeps only its radius). The time budget usually ends it first.
+SAMPLED_MAX_POINTS = 30_000
 #: Bisection steps of the largest stable K0 (a relative bracket of about 2^-20).
 K0_STEPS = 20
 #: The response to the readings is summed back until a whole period adds less than this share of it.
