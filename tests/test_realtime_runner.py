@@ -153,6 +153,25 @@ def test_the_slaves_clock_starts_one_slave_to_master_delay_before_the_masters(tm
                                                          abs=0.01)
 
 
+def test_a_sampled_drive_runs_in_real_time_and_estimates_a_constant_force(tmp_path) -> None:
+    # The slave's 10 kHz drive runs inside its process, ten samples a tick; whatever the load does to the
+    # ticks, the force fitted to each phase 1 is the constant 2 N of the environment: at 10 kg, where the
+    # paper's estimate has not converged (K0 T0 / m = 0.5), switching_fit needs no converged brake, and a
+    # safe state only restarts the phase it interrupts.
+    sampled = ["--set", "drive.kind=sampled", "--set", "drive.rate_hz=10000", "--set", "controller.K0=1000",
+               "--set", "controller.method=switching_fit", "--set", "plant.slave_mass_kg=10"]
+    assert main(["run", str(SCENARIOS / "constant_force.toml"), "--mode", "realtime", "--out", str(tmp_path),
+                 "--quiet", "--no-report", "--set", "duration_s=2", *sampled]) == 0
+    recording = read_recording(tmp_path / "recording.mcap")
+    assert recording.scenario.drive.kind == "sampled"
+    trace = recording.trace
+    held = trace.held_estimate_N[trace.time_s > 0.1]  # after the first periods' estimates
+    held = held[np.isfinite(held)]
+    assert len(held) > 1000
+    # Offline the fit is exact to 3e-9 N here, where the paper's estimate is off by tens of newtons.
+    assert np.max(np.abs(held - 2.0)) < 1e-3, np.max(np.abs(held - 2.0))
+
+
 def _start_runner(tmp_path: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "scenarios.cli", "run", str(PAPER), "--mode", "realtime", "--out",
