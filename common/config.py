@@ -713,10 +713,29 @@ def _drive_errors(scenario: Scenario) -> list[tuple[str, str]]:
         errors.append(("drive.rate_hz", f"{rate!r} Hz is not a whole multiple of timing.rate_hz = "
                        f"{tick_rate!r} Hz ({ratio:.6g} samples a tick): the law switches its phases at "
                        "ticks, so every tick must hold the same whole number of samples"))
-    elif round(ratio) > MAX_SAMPLES_PER_TICK:
-        errors.append(("drive.rate_hz", f"{rate!r} Hz is {round(ratio)} samples a tick; at most "
+    elif ratio > MAX_SAMPLES_PER_TICK:
+        errors.append(("drive.rate_hz", f"{rate!r} Hz is {ratio:.6g} samples a tick; at most "
                        f"{MAX_SAMPLES_PER_TICK} are supported (raise timing.rate_hz)"))
+    elif scenario.controller.method == "switching_fit" and round(ratio) * scenario.estimation_ticks < 5:
+        errors.append(("controller.estimation_s", f"phase 1 holds {round(ratio) * scenario.estimation_ticks} "
+                       "drive samples; switching_fit fits four terms to them and needs at least 5 (lengthen "
+                       "T0 or raise drive.rate_hz)"))
     if drive.velocity_filter_hz >= rate / 2:
         errors.append(("drive.velocity_filter_hz", f"{drive.velocity_filter_hz!r} Hz is not below the "
                        f"drive's Nyquist rate drive.rate_hz / 2 = {rate / 2!r} Hz"))
+    # The safe state's hold damps the backward-difference velocity as the phase-1 brake does, and a
+    # sampled damping D is stable only for D h_d / m < 2 (2 (sqrt 2 - 1) with a sample of delay).
+    ctrl = scenario.controller
+    lightest = ctrl.mass_range_kg[0]
+    damping = scenario.safety.hold_damping(ctrl.K1, ctrl.mass_range_kg[1])
+    bound = 2.0 if drive.computation_delay_samples == 0 else 2.0 * (math.sqrt(2.0) - 1.0)
+    if damping * drive.sample_s / lightest >= bound:
+        largest = bound * lightest / drive.sample_s
+        errors.append(("safety.hold_damping_Ns_per_m",
+                       f"the safe state's hold damps with {damping:.4g} N·s/m, and on this drive a damping "
+                       f"of the sampled velocity is stable only below {largest:.4g} N·s/m for the lightest "
+                       f"load of controller.mass_range_kg ({lightest!r} kg): D h_d / m < {bound:.3g} at "
+                       "h_d = 1 / drive.rate_hz"
+                       + (" with a sample of computation delay" if drive.computation_delay_samples else "")
+                       + "; set safety.hold_damping_Ns_per_m below it, or raise drive.rate_hz"))
     return errors

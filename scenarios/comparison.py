@@ -44,6 +44,8 @@ from scenarios.sweeps import (
 
 #: Every method, in the order the tables list them.
 METHODS: tuple[str, ...] = get_args(Method)
+#: The methods that only a sampled drive runs (they fit its samples): left out by default elsewhere.
+SAMPLED_ONLY = ("switching_fit",)
 #: The masses compared by default: the ends and the centre of the paper's range.
 DEFAULT_MASSES_KG = (0.1, 1.0, 10.0)
 #: The keys compare sets for each run; a --set may not set them too.
@@ -325,10 +327,16 @@ def _check(args: argparse.Namespace) -> tuple[list[str], list[float]] | str:
     if args.jobs < 1:
         return f"--jobs must be at least 1, not {args.jobs}"
     try:
-        methods = parse_list(args.methods, "--methods")
+        methods = parse_list(args.methods, "--methods") if args.methods is not None else None
         masses_text = parse_list(args.masses, "--masses")
     except ValueError as error:
         return str(error)
+    if methods is None:
+        try:
+            sampled = load_scenario(args.file, args.set).drive.kind == "sampled"
+        except ConfigError as error:
+            return str(error)
+        methods = [m for m in METHODS if sampled or m not in SAMPLED_ONLY]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         return (f"--methods: controller.method: unknown method {unknown[0]!r}; the methods are "
@@ -455,8 +463,9 @@ def add_compare_parser(verbs: argparse._SubParsersAction) -> None:
                     "DIR/compare.png and each run's folder DIR/<method>_<mass>kg/.",
     )
     compare.add_argument("file", metavar="FILE", help="the scenario (TOML)")
-    compare.add_argument("--methods", default=",".join(METHODS), metavar="A,B,...",
-                         help=f"the methods (default: all, {','.join(METHODS)})")
+    compare.add_argument("--methods", default=None, metavar="A,B,...",
+                         help=f"the methods (default: every one the drive runs, {','.join(METHODS)}; "
+                              f"{','.join(SAMPLED_ONLY)} on a sampled drive only)")
     masses = ",".join(f"{m:g}" for m in DEFAULT_MASSES_KG)
     compare.add_argument("--masses", default=masses, metavar="M1,M2,...",
                          help=f"slave masses in kg, inside controller.mass_range_kg (default: {masses})")

@@ -342,11 +342,14 @@ class _CompiledTick:
     def run(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float,
             fit: PhaseFit | None) -> bool:
         """Run the tick compiled; False (nothing done) when a breakpoint of F_t falls inside it."""
-        if len(self._pieces.pieces(tick)) > 1:
+        force, t_a, h = self._force, tick * self._tick_s, self._tick_s
+        pieces = self._pieces.pieces(tick)
+        # One piece, and the whole tick: a breakpoint that rounding puts a hair inside the tick's end or
+        # start still makes a piece of its own times, which the sample-by-sample path follows.
+        if len(pieces) > 1 or pieces[0][1:] != (t_a, (tick + 1) * self._tick_s):
             return False
         robot, drive = self.robot, self.drive
         samples = drive.samples_per_tick
-        force, t_a, h = self._force, tick * self._tick_s, self._tick_s
         nodes = np.array((force.value(t_a), force.value(t_a + NODES[1] * h), force.value(t_a + NODES[2] * h),
                           force.left_value(t_a + h)))
         noise = robot.noise

@@ -53,6 +53,17 @@ def test_compare_writes_its_table_its_figure_and_a_folder_per_run(tmp_path: Path
     assert (tmp_path / "compare.png").stat().st_size > 10_000
 
 
+@pytest.mark.parametrize(("drive", "fitted"),
+                         [([], False), (["drive.kind=sampled", "controller.K0=1000"], True)])
+def test_compare_runs_by_default_every_method_its_drive_runs(tmp_path: Path, drive, fitted) -> None:
+    sets = [arg for item in ["duration_s=0.02", *drive] for arg in ("--set", item)]
+    assert main(["compare", str(COMPARE), "--masses", "1", *sets, "--out", str(tmp_path), "--quiet"]) == 0
+    methods = [r["method"] for r in _rows(tmp_path)]
+    assert ("switching_fit" in methods) == fitted  # it fits a sampled drive's samples
+    others = {"switching", "cruise", "cruise_tick", "dob", "force_sensor", "switching_fc", "dob_fc"}
+    assert others <= set(methods)
+
+
 @pytest.mark.parametrize(("arguments", "expected"), [
     (["--methods", "switching,magic"], ["controller.method", "unknown method 'magic'", "cruise"]),
     (["--masses", "0.1,20"], ["plant.slave_mass_kg", "outside controller.mass_range_kg"]),

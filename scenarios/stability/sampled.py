@@ -30,7 +30,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from common.config import MAX_SAMPLES_PER_TICK, Scenario
+from common.config import MAX_SAMPLES_PER_TICK, SWITCHING_METHODS, Scenario
 from scenarios.stability.blas import single_threaded_blas
 from scenarios.stability.interval import DEFAULT_GRID, DEFAULT_TIME_BUDGET_S, analyse_interval
 from scenarios.stability.loop import LinearLoop, with_changes
@@ -42,6 +42,8 @@ DEFAULT_MASSES = 9
 #: example on a 20 kHz drive with K0 = 2000 N s/m is proven with about 9,100 masses in about 65 s (and
 #: 90 MB: a mass whose cells are decided keeps only its radius). The time budget usually ends it first.
 SAMPLED_MAX_POINTS = 30_000
+#: The search of the largest stable K0 stops at this multiple of the configured one.
+K0_CAP = 1e6
 #: Bisection steps of the largest stable K0 (a relative bracket of about 2^-20).
 K0_STEPS = 20
 #: The response to the readings is summed back until a whole period adds less than this share of it.
@@ -109,7 +111,7 @@ def largest_stable_K0(scenario: Scenario, masses: list[float]) -> float | None:
         low, high = (high, high * 4.0) if stable(high) else (None, high)
     while high is None:
         low *= 4.0
-        if low > scenario.controller.K0 * 1e6:
+        if low > scenario.controller.K0 * K0_CAP:
             return low
         low, high = (low, None) if stable(low) else (low / 4.0, low)
     for _ in range(K0_STEPS):
@@ -249,8 +251,11 @@ def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES, grid: int 
         interval = analyse_interval(scenario, grid=grid, max_points=SAMPLED_MAX_POINTS,
                                     time_budget_s=time_budget_s, lyapunov=False)
         stable = interval.verdict != "unstable"
-        say("the largest stable K0 at this drive rate")
-        k0_max = largest_stable_K0(scenario, search)
+        # The always-on methods have no phase-1 brake, so no K0 to bound.
+        uses_k0 = ctrl.method in SWITCHING_METHODS
+        if uses_k0:
+            say("the largest stable K0 at this drive rate")
+        k0_max = largest_stable_K0(scenario, search) if uses_k0 else None
         say("the lowest drive rate stable with this K0")
         rate_min = lowest_stable_rate(scenario, search)
         bounds = None
@@ -265,12 +270,14 @@ def certify_sampled(scenario: Scenario, masses: int = DEFAULT_MASSES, grid: int 
                           "estimation_s": ctrl.estimation_s,
                           "tick_s": scenario.tick_s, "mass_range_kg": list(ctrl.mass_range_kg),
                           "samples_per_tick": scenario.samples_per_tick},
+        "search_masses_kg": search,
         "interval": {
             "verdict": interval.verdict, "masses": len(interval.masses_kg), "cells": interval.cells,
             "uncovered_kg": [list(c) for c in interval.uncovered_kg], "timed_out": interval.timed_out,
             "max_spectral_radius": interval.max_spectral_radius, "worst_mass_kg": interval.worst_mass_kg,
             "spectral_radius_bound": interval.spectral_radius_bound, "elapsed_s": interval.elapsed_s},
         "stable": stable,
+        "uses_K0": uses_k0,
         "largest_stable_K0_Ns_per_m": k0_max,
         "lowest_stable_rate_hz": rate_min,
         "encoder": bounds,
@@ -294,8 +301,8 @@ def format_sampled_report(doc: dict[str, Any]) -> str:
     drive, conf = doc["drive"], doc["configuration"]
     lines = [
         f"certify: {doc['scenario']} on a sampled drive at {drive['rate_hz']:g} Hz "
-        f"({conf['samples_per_tick']} samples a tick), method {conf['method']}, "
-        f"K0 = {conf['K0_Ns_per_m']:g} N s/m",
+        f"({conf['samples_per_tick']} samples a tick), method {conf['method']}"
+        + (f", K0 = {conf['K0_Ns_per_m']:g} N s/m" if doc["uses_K0"] else ""),
         "",
     ]
     interval = doc["interval"]
@@ -311,10 +318,16 @@ def format_sampled_report(doc: dict[str, Any]) -> str:
                                 + ran_out}
     lines.append(f"Verdict: {verdicts[interval['verdict']]}")
     k0 = doc["largest_stable_K0_Ns_per_m"]
-    lines.append("Largest K0 stable at every grid mass at this rate: "
-                 + (f"{k0:.4g} N s/m" if k0 is not None else "none found"))
+    if not doc["uses_K0"]:
+        k0_text = f"not applicable ({conf['method']} has no phase-1 brake)"
+    elif k0 is None:
+        k0_text = "none found"
+    else:
+        k0_text = f"{k0:.4g} N s/m" + (" (the search's cap)" if k0 >= K0_CAP * conf["K0_Ns_per_m"] else "")
+    lines.append(f"Largest K0 stable at {len(doc['search_masses_kg'])} masses at this rate: {k0_text}")
     rate = doc["lowest_stable_rate_hz"]
-    lines.append(f"Lowest drive rate stable with K0 = {conf['K0_Ns_per_m']:g} N s/m: "
+    gains = f"K0 = {conf['K0_Ns_per_m']:g} N s/m" if doc["uses_K0"] else "the configured gains"
+    lines.append(f"Lowest drive rate stable with {gains}: "
                  + (f"{rate:g} Hz" if rate is not None else
                     "none up to the most samples a tick supported"))
     encoder = doc["encoder"]

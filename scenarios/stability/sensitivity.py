@@ -256,7 +256,7 @@ class SampledMassSensitivity:
         With t = (gamma - gamma_low) / (gamma_high - gamma_low) each factor is ``(1 - t) L_j + t H_j``, so the
         product's Bernstein coefficients c_0 ... c_N follow factor by factor, and the second derivative is
         ``N (N - 1) / width^2`` times a convex combination of the second differences of the c_i: at most
-        their largest entry. A rounding allowance of a few ulps of the largest c is added.
+        their largest entry. A bound on the recursion's rounding is added.
 
         Parameters
         ----------
@@ -275,6 +275,7 @@ class SampledMassSensitivity:
             return np.zeros((self.n, self.n + 3))
         size = self.n + 3
         coefficients = np.eye(size)[None]  # c_0 ... c_d of the product so far, stacked
+        magnitude = np.eye(size)  # >= |c_i| for every i, entrywise: the product of max(|L|, |H|)
         for constant, slope in zip(self._constant, self._slope, strict=True):
             low, high = constant + gamma_low * slope, constant + gamma_high * slope
             degree = coefficients.shape[0]  # the new degree
@@ -284,10 +285,14 @@ class SampledMassSensitivity:
             grown[:-1] += (1.0 - weights[:-1])[:, None, None] * (low @ coefficients)
             grown[1:] += weights[1:, None, None] * (high @ coefficients)
             coefficients = grown
+            magnitude = np.maximum(np.abs(low), np.abs(high)) @ magnitude
         stacked = coefficients[:, : self.n].copy()
         stacked[:, -1] = 0.0  # as _rows: d_0 is an input
         second = np.max(np.abs(stacked[2:] - 2.0 * stacked[1:-1] + stacked[:-2]), axis=0)
-        rounding = 8.0 * np.finfo(float).eps * np.max(np.abs(stacked), axis=0)
+        # Each factor's products round by at most (size + 2) eps of |factor| |c|, and the errors carry
+        # through the later factors' magnitudes: every c_i is off by at most N (size + 2) eps times the
+        # magnitude's entry, and a second difference by four times that.
+        rounding = 4.0 * count * (size + 2) * np.finfo(float).eps * magnitude[: self.n]
         return count * (count - 1) * (second + rounding) / (gamma_high - gamma_low) ** 2
 
 
