@@ -343,4 +343,6 @@ def format_sampled_report(doc: dict[str, Any]) -> str:
         worst = max(encoder["per_mass"], key=lambda p: p["l1_N_per_m"])
         lines.append(f"  sum |g| = {worst['l1_N_per_m']:.4g} N/m, sqrt(sum g^2) = "
                      f"{worst['l2_N_per_m']:.4g} N/m at m = {worst['mass_kg']:.4g} kg")
+    lines += ["", "Not computed on a sampled drive: the paper's theorems, delay margins, gain suggestions, "
+              "tracking times, and the other feedback variant (docs/drive.md)."]
     return "\n".join(lines)
