@@ -10,7 +10,6 @@ incremental encoder's quantisation and a seeded noise. A real drive replaces it 
 
 from __future__ import annotations
 
-import math
 from typing import Protocol
 
 from common.config import Scenario
@@ -73,6 +72,9 @@ class SimulatedRobot:
     """
 
     def __init__(self, scenario: Scenario, levels: int = DEFAULT_LEVELS) -> None:
+        from slave_station.sampled_kernel import encoder_reading  # numba: only sampled drives import it
+
+        self._encoder = encoder_reading
         drive = scenario.drive
         self.sample_s = drive.sample_s
         self.resolution_m = drive.encoder_resolution_m
@@ -96,10 +98,7 @@ class SimulatedRobot:
         float
             The quantised, noisy position in metres.
         """
-        position = self.joint.state[0]
-        if self.resolution_m > 0.0:
-            position = self.resolution_m * math.floor(position / self.resolution_m)
-        return position + self.noise(self.sample)
+        return self._encoder(self.joint.state[0], self.resolution_m) + self.noise(self.sample)
 
     def command_force_N(self, force_N: float) -> None:
         """Hold a force over the current sample: the joint moves on to the next sample.

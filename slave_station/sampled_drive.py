@@ -20,8 +20,10 @@ updated at the tick boundaries from what the controller sees there, ``(y, v, c)`
 (:attr:`SampledDrive.sensed_state`): the memory takes ``K0 v`` from samples, as a drive would. The reading
 of a boundary is taken once, at the end of the tick, and is the first sample of the next.
 
-Without quantisation, noise or a limit every step is linear, which the stability analysis reads
-(:func:`SampledController.sample_map`).
+The arithmetic of each step is written once, in :mod:`slave_station.sampled_kernel` (compiled), and
+called from here sample by sample, by the stability analysis on unit vectors (without quantisation,
+noise or a limit every step is linear: :meth:`SampledController.sample`), and over whole ticks on the
+simulated robot (:class:`_CompiledTick`).
 """
 
 from __future__ import annotations
@@ -52,23 +54,23 @@ class SampledLaw:
 
     Attributes
     ----------
-    force_state : tuple of float
+    force_state : ndarray
         Gains on (y, v, c).
-    force_input : tuple of float
+    force_input : ndarray
         Gains on (x_M, v_M, 1).
-    transition : tuple of tuple of float
+    transition : ndarray
         Phi, (n_c, n_c).
-    inputs : tuple of tuple of float
+    inputs : ndarray
         G, (n_c, 8) on (y, v, x_M, v_M, F_t = 0, 1, u, F_E).
-    limit_N : float or None
-        The actuator's limit.
+    limit_N : float
+        The actuator's limit (infinite for none).
     """
 
-    force_state: tuple[float, ...]
-    force_input: tuple[float, float, float]
-    transition: tuple[tuple[float, ...], ...]
-    inputs: tuple[tuple[float, ...], ...]
-    limit_N: float | None
+    force_state: np.ndarray
+    force_input: np.ndarray
+    transition: np.ndarray
+    inputs: np.ndarray
+    limit_N: float
 
     @classmethod
     def of(cls, law: ForceLaw, sample_s: float) -> SampledLaw:
@@ -90,8 +92,7 @@ class SampledLaw:
         if control.force_input[2] != 0.0 or any(row[2] != 0.0 for row in control.dynamics_input):
             raise ValueError("a sampled drive cannot give a law the environment's time force F_t")
         n_c = control.size - 2
-        transition: tuple[tuple[float, ...], ...] = ()
-        inputs: tuple[tuple[float, ...], ...] = ()
+        transition, inputs = np.zeros((n_c, n_c)), np.zeros((n_c, 8))
         if n_c:
             dynamics = np.array(control.dynamics_state, dtype=float)
             driving = np.column_stack([dynamics[:, :2], np.array(control.dynamics_input, dtype=float),
@@ -101,14 +102,22 @@ class SampledLaw:
             generator[:n_c, :n_c] = dynamics[:, 2:]
             generator[:n_c, n_c:] = np.eye(n_c)
             exponential = expm(generator * sample_s)
-            transition = tuple(map(tuple, exponential[:n_c, :n_c].tolist()))
-            inputs = tuple(map(tuple, (exponential[:n_c, n_c:] @ driving).tolist()))
+            transition = np.ascontiguousarray(exponential[:n_c, :n_c])
+            inputs = np.ascontiguousarray(exponential[:n_c, n_c:] @ driving)
         f = control.force_input
-        return cls(tuple(control.force_state), (f[0], f[1], f[3]), transition, inputs, law.limit_N)
+        return cls(np.array(control.force_state, dtype=float), np.array((f[0], f[1], f[3])), transition,
+                   inputs, math.inf if law.limit_N is None else law.limit_N)
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """The law as :func:`slave_station.sampled_kernel.control_sample` takes it."""
+        return self.force_state, self.force_input, self.transition, self.inputs, self.limit_N
 
 
 class SampledController:
     """The drive's controller: the velocity estimate, each mode's law and its states, at every sample.
+
+    The arithmetic is :mod:`slave_station.sampled_kernel`'s, compiled.
 
     Parameters
     ----------
@@ -119,6 +128,9 @@ class SampledController:
     """
 
     def __init__(self, scenario: Scenario, laws: Mapping[int, ForceLaw]) -> None:
+        from slave_station import sampled_kernel  # numba: only sampled drives import it
+
+        self.kernel = sampled_kernel
         drive = scenario.drive
         self.sample_s = drive.sample_s
         cutoff = drive.velocity_filter_hz
@@ -129,7 +141,24 @@ class SampledController:
         #: The size of the law's own states.
         self.law_states = len(next(iter(self.laws.values())).force_state) - 2
         #: Whether some mode's states read F_E (a force sensor's): the drive then reads it at every sample.
-        self.senses_environment = any(row[-1] != 0.0 for law in self.laws.values() for row in law.inputs)
+        self.senses_environment = any(bool(np.any(law.inputs[:, -1])) for law in self.laws.values())
+
+    def initial(self, reading_m: float) -> np.ndarray:
+        """The controller's state before the first sample: no motion seen, no force, the law's states zero.
+
+        Parameters
+        ----------
+        reading_m : float
+            The first reading.
+
+        Returns
+        -------
+        ndarray
+            :data:`CONTROLLER_STATE` and c.
+        """
+        controller = np.zeros(len(CONTROLLER_STATE) + self.law_states)
+        controller[0] = reading_m
+        return controller
 
     def velocity(self, controller: Sequence[float], reading_m: float) -> float:
         """The velocity estimate at a sample, from the controller's state and the sample's reading.
@@ -146,12 +175,38 @@ class SampledController:
         float
             v_j.
         """
-        previous = controller[1]
-        return previous + self.filter_gain * ((reading_m - controller[0]) / self.sample_s - previous)
+        return self.kernel.estimated_velocity(np.asarray(controller, dtype=float), reading_m, self.sample_s,
+                                              self.filter_gain)
+
+    def step(self, mode: int, controller: np.ndarray, reading_m: float, master_position_m: float,
+             master_velocity_m_per_s: float, environment_N: float) -> float:
+        """One sample of the controller, its state updated in place: the force to apply over it.
+
+        Parameters
+        ----------
+        mode : int
+            The law's mode in force.
+        controller : ndarray
+            :data:`CONTROLLER_STATE` and c before the sample; after it on return.
+        reading_m : float
+            y_j.
+        master_position_m, master_velocity_m_per_s : float
+            The master sample at t_j.
+        environment_N : float
+            F_E as a sensor reads it at t_j (only a law with a sensor's state uses it).
+
+        Returns
+        -------
+        float
+            The applied force.
+        """
+        return self.kernel.control_sample(*self.laws[mode].arrays, self.delayed, self.sample_s,
+                                          self.filter_gain, controller, reading_m, master_position_m,
+                                          master_velocity_m_per_s, environment_N)
 
     def sample(self, mode: int, controller: Sequence[float], reading_m: float, master_position_m: float,
                master_velocity_m_per_s: float, environment_N: float) -> tuple[float, tuple[float, ...]]:
-        """One sample of the controller: the force to apply over it, and its state after it.
+        """:meth:`step` on a copy: the applied force and the state after the sample (the analysis's form).
 
         Parameters
         ----------
@@ -164,31 +219,16 @@ class SampledController:
         master_position_m, master_velocity_m_per_s : float
             The master sample at t_j.
         environment_N : float
-            F_E as a sensor reads it at t_j (only a law with a sensor's state uses it).
+            F_E as a sensor reads it at t_j.
 
         Returns
         -------
         (float, tuple of float)
             The applied force, and the controller's state after the sample.
         """
-        law = self.laws[mode]
-        velocity = self.velocity(controller, reading_m)
-        states = controller[3:]
-        gains, inputs = law.force_state, law.force_input
-        force = (gains[0] * reading_m + gains[1] * velocity
-                 + sum(g * c for g, c in zip(gains[2:], states, strict=True))
-                 + inputs[0] * master_position_m + inputs[1] * master_velocity_m_per_s + inputs[2])
-        if law.limit_N is not None:
-            force = min(max(force, -law.limit_N), law.limit_N)
-        applied = controller[2] if self.delayed else force
-        if states:
-            held = (reading_m, velocity, master_position_m, master_velocity_m_per_s, 0.0, 1.0, applied,
-                    environment_N)
-            states = tuple(
-                sum(p * c for p, c in zip(row, states, strict=True))
-                + sum(g * w for g, w in zip(driving, held, strict=True))
-                for row, driving in zip(law.transition, law.inputs, strict=True))
-        return applied, (reading_m, velocity, force, *states)
+        after = np.array(controller, dtype=float)
+        applied = self.step(mode, after, reading_m, master_position_m, master_velocity_m_per_s, environment_N)
+        return applied, tuple(after.tolist())
 
 
 class SampledDrive:
@@ -220,9 +260,7 @@ class SampledDrive:
         self.controller = SampledController(scenario, laws)
         self.samples_per_tick = scenario.samples_per_tick
         self._reading_m = self.robot.read_position_m()
-        # Before the first sample: no motion seen, no force commanded, the law's states at zero.
-        self._controller: tuple[float, ...] = (self._reading_m, 0.0, 0.0,
-                                               *(0.0,) * self.controller.law_states)
+        self._controller = self.controller.initial(self._reading_m)
         #: What the law sees at the current boundary: (y, v, c) of its sample.
         self.sensed_state: tuple[float, ...] = self._view()
         self._compiled = _CompiledTick.of(self.robot, self) if robot is None else None
@@ -230,13 +268,13 @@ class SampledDrive:
     def _view(self) -> tuple[float, ...]:
         """(y, v, c) at the current sample, from its reading."""
         reading, controller = self._reading_m, self._controller
-        return (reading, self.controller.velocity(controller, reading), *controller[3:])
+        return (reading, self.controller.velocity(controller, reading), *controller[3:].tolist())
 
     @property
     def state(self) -> tuple[float, ...]:
         """The true (x_S, v_S) and the law's own states c (as the controller holds them)."""
         x, v = self.robot.state
-        return (x, v, *self._controller[3:])
+        return (x, v, *self._controller[3:].tolist())
 
     def advance(self, tick: int, mode: int, master_position_m: float, master_velocity_m_per_s: float) -> None:
         """Run the tick's samples under one mode of the law, tracking the given master sample.
@@ -257,7 +295,7 @@ class SampledDrive:
         if self._compiled is not None and self._compiled.run(tick, mode, master_position_m,
                                                              master_velocity_m_per_s, fit):
             return
-        robot, sample = self.robot, self.controller.sample
+        robot, sample = self.robot, self.controller.step
         step = self.controller.sample_s * master_velocity_m_per_s
         reading, controller = self._reading_m, self._controller
         senses = self.controller.senses_environment
@@ -265,12 +303,11 @@ class SampledDrive:
             if j:
                 reading = robot.read_position_m()
             sensed_N = robot.environment_force_N() if senses else 0.0
-            force, controller = sample(mode, controller, reading, master_position_m + j * step,
-                                       master_velocity_m_per_s, sensed_N)
+            force = sample(mode, controller, reading, master_position_m + j * step, master_velocity_m_per_s,
+                           sensed_N)
             if fit is not None:
                 fit.sample(reading, force)
             robot.command_force_N(force)
-        self._controller = controller
         self._reading_m = robot.read_position_m()
         self.sensed_state = self._view()
 
@@ -291,44 +328,33 @@ class SampledDrive:
 
 
 class _CompiledTick:
-    """A drive's ticks on its simulated robot in one compiled call each (:mod:`sampled_kernel`)."""
+    """A drive's ticks on its simulated robot in one compiled call each (:func:`sampled_kernel.run_tick`)."""
 
     def __init__(self, robot: SimulatedRobot, drive: SampledDrive) -> None:
-        from slave_station import sampled_kernel  # numba: only the runs that use it import it
-
-        self._kernel = sampled_kernel
         self.robot, self.drive = robot, drive
         joint = robot.joint
         self._force = joint.time_force
         self._tick_s = robot.sample_s * drive.samples_per_tick
         self._pieces = TickPieces(self._force.breakpoints, self._tick_s, joint.flow.units)
         self._joint = np.ascontiguousarray(joint.flow.maps[0][0])
-        self._laws = {}
-        for mode, law in drive.controller.laws.items():
-            n_c = len(law.force_state) - 2
-            self._laws[mode] = (
-                np.array(law.force_state, dtype=float), np.array(law.force_input, dtype=float),
-                np.array(law.transition, dtype=float).reshape(n_c, n_c),
-                np.array(law.inputs, dtype=float).reshape(n_c, 8),
-                math.inf if law.limit_N is None else law.limit_N)
         samples = drive.samples_per_tick
         self._readings = np.zeros(samples + 1)
         self._forces = np.zeros(samples)
         self._noise_free = np.zeros(samples)
         # Compiled (or loaded from the cache) here, on scratch copies: a station's first tick is not the
         # place for it.
-        self._call(next(iter(self._laws)), np.zeros(4), np.zeros(2),
-                   np.zeros(len(drive._controller)), self._noise_free, 0.0, 0.0)
+        self._call(next(iter(drive.controller.laws)), np.zeros(4), np.zeros(2),
+                   np.zeros_like(drive._controller), self._noise_free, 0.0, 0.0)
 
     def _call(self, mode: int, nodes: np.ndarray, state: np.ndarray, controller: np.ndarray,
               noises: np.ndarray, master_position_m: float, master_velocity_m_per_s: float) -> None:
         """The kernel over one tick, into ``state``, ``controller`` and the readings and forces."""
-        force_state, force_input, transition, inputs, limit = self._laws[mode]
         control = self.drive.controller
-        self._kernel.run_tick(self._joint, state, controller, nodes, self._kernel.FIT_MATRIX, noises,
-                              self._readings, self._forces, self.robot.resolution_m, control.sample_s,
-                              control.filter_gain, control.delayed, force_state, force_input, transition,
-                              inputs, limit, master_position_m, master_velocity_m_per_s)
+        force_state, force_input, transition, inputs, limit = control.laws[mode].arrays
+        control.kernel.run_tick(self._joint, state, controller, nodes, control.kernel.FIT_MATRIX, noises,
+                                self._readings, self._forces, self.robot.resolution_m, control.sample_s,
+                                control.filter_gain, control.delayed, force_state, force_input, transition,
+                                inputs, limit, master_position_m, master_velocity_m_per_s)
 
     @classmethod
     def of(cls, robot: Robot, drive: SampledDrive) -> _CompiledTick | None:
@@ -356,16 +382,14 @@ class _CompiledTick:
         noises = (self._noise_free if noise.sigma_N == 0.0
                   else np.array(noise.values(robot.sample + 1, samples)))
         state = np.array(robot.joint.state, dtype=float)
-        controller = np.array(drive._controller, dtype=float)
         readings, forces = self._readings, self._forces
         readings[0] = drive._reading_m
-        self._call(mode, nodes, state, controller, noises, master_position_m, master_velocity_m_per_s)
+        self._call(mode, nodes, state, drive._controller, noises, master_position_m, master_velocity_m_per_s)
         robot.joint.state = (float(state[0]), float(state[1]))
         robot.sample += samples
         if fit is not None:
             for reading, applied in zip(readings[:-1].tolist(), forces.tolist(), strict=True):
                 fit.sample(reading, applied)
-        drive._controller = tuple(controller.tolist())
         drive._reading_m = float(readings[samples])
         drive.sensed_state = drive._view()
         return True
