@@ -241,7 +241,9 @@ class SampledDrive:
     laws : mapping of int to ForceLaw
         The force law of each mode.
     robot : Robot, optional
-        The robot; default the simulated one (:class:`slave_station.robot.SimulatedRobot`).
+        The robot, stepped sample by sample; by default the simulated one
+        (:class:`slave_station.robot.SimulatedRobot`), whose ticks run compiled where they can
+        (:class:`_CompiledTick`).
     levels : int
         Binary subdivisions of a sample for locating contact and friction changes (simulated robot).
     phase_fit : PhaseFit, optional
@@ -338,23 +340,27 @@ class _CompiledTick:
         self._pieces = TickPieces(self._force.breakpoints, self._tick_s, joint.flow.units)
         self._joint = np.ascontiguousarray(joint.flow.maps[0][0])
         samples = drive.samples_per_tick
+        # The tick's arrays, filled in place at every tick.
         self._readings = np.zeros(samples + 1)
         self._forces = np.zeros(samples)
         self._noise_free = np.zeros(samples)
-        # Compiled (or loaded from the cache) here, on scratch copies: a station's first tick is not the
-        # place for it.
-        self._call(next(iter(drive.controller.laws)), np.zeros(4), np.zeros(2),
-                   np.zeros_like(drive._controller), self._noise_free, 0.0, 0.0)
+        self._nodes = np.zeros(4)
+        self._state = np.zeros(2)
+        # Compiled (or loaded from the cache) here, on a scratch controller: a station's first tick is not
+        # the place for it.
+        self._call(next(iter(drive.controller.laws)), np.zeros_like(drive._controller), self._noise_free,
+                   0.0, 0.0)
 
-    def _call(self, mode: int, nodes: np.ndarray, state: np.ndarray, controller: np.ndarray,
-              noises: np.ndarray, master_position_m: float, master_velocity_m_per_s: float) -> None:
-        """The kernel over one tick, into ``state``, ``controller`` and the readings and forces."""
+    def _call(self, mode: int, controller: np.ndarray, noises: np.ndarray, master_position_m: float,
+              master_velocity_m_per_s: float) -> None:
+        """The kernel over one tick, from and into the tick's arrays and ``controller``."""
         control = self.drive.controller
         force_state, force_input, transition, inputs, limit = control.laws[mode].arrays
-        control.kernel.run_tick(self._joint, state, controller, nodes, control.kernel.FIT_MATRIX, noises,
-                                self._readings, self._forces, self.robot.resolution_m, control.sample_s,
-                                control.filter_gain, control.delayed, force_state, force_input, transition,
-                                inputs, limit, master_position_m, master_velocity_m_per_s)
+        control.kernel.run_tick(self._joint, self._state, controller, self._nodes, control.kernel.FIT_MATRIX,
+                                noises, self._readings, self._forces, self.robot.resolution_m,
+                                control.sample_s, control.filter_gain, control.delayed, force_state,
+                                force_input, transition, inputs, limit, master_position_m,
+                                master_velocity_m_per_s)
 
     @classmethod
     def of(cls, robot: Robot, drive: SampledDrive) -> _CompiledTick | None:
@@ -376,15 +382,16 @@ class _CompiledTick:
             return False
         robot, drive = self.robot, self.drive
         samples = drive.samples_per_tick
-        nodes = np.array((force.value(t_a), force.value(t_a + NODES[1] * h), force.value(t_a + NODES[2] * h),
-                          force.left_value(t_a + h)))
+        self._nodes[:] = (force.value(t_a), force.value(t_a + NODES[1] * h), force.value(t_a + NODES[2] * h),
+                          force.left_value(t_a + h))
         noise = robot.noise
         noises = (self._noise_free if noise.sigma_N == 0.0
                   else np.array(noise.values(robot.sample + 1, samples)))
-        state = np.array(robot.joint.state, dtype=float)
+        state = self._state
+        state[:] = robot.joint.state
         readings, forces = self._readings, self._forces
         readings[0] = drive._reading_m
-        self._call(mode, nodes, state, drive._controller, noises, master_position_m, master_velocity_m_per_s)
+        self._call(mode, drive._controller, noises, master_position_m, master_velocity_m_per_s)
         robot.joint.state = (float(state[0]), float(state[1]))
         robot.sample += samples
         if fit is not None:

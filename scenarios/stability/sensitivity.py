@@ -24,7 +24,7 @@ from common.config import Scenario
 from common.control_law import ControlLaw
 from common.exact_flow import CHAIN_FACTORIALS, augmented_generator
 from common.plant import SLAVE_INPUTS, LinearControl, Saturation, slave_loop_parts
-from scenarios.stability.slave_model import sample_maps, slave_columns, tick_square
+from scenarios.stability.slave_model import sample_maps, slave_columns, tick_block, tick_square
 
 
 class MassSensitivity:
@@ -208,12 +208,6 @@ class SampledMassSensitivity:
         self._slope = [one - zero for one, zero in zip(at_one, at_zero, strict=True)]
         self.n = at_zero[0].shape[0] - 3
 
-    def _rows(self, square: np.ndarray) -> np.ndarray:
-        """The block's rows of a tick's product: X's, the boundary's reading error d_0 an input."""
-        block = square[: self.n].copy()
-        block[-1] = 0.0
-        return block
-
     def block_and_derivative(self, gamma: float) -> tuple[np.ndarray, np.ndarray]:
         """The block S(gamma) and dS/dgamma, by the product rule.
 
@@ -233,7 +227,7 @@ class SampledMassSensitivity:
             factor = constant + gamma * slope
             derivative = factor @ derivative + slope @ product
             product = factor @ product
-        return self._rows(product), self._rows(derivative)
+        return tick_block(product, self.n), tick_block(derivative, self.n)
 
     def balance_weights(self, gamma: float) -> np.ndarray:
         """Unit weights: :meth:`second_derivative_bound` needs none.
@@ -286,8 +280,7 @@ class SampledMassSensitivity:
             grown[1:] += weights[1:, None, None] * (high @ coefficients)
             coefficients = grown
             magnitude = np.maximum(np.abs(low), np.abs(high)) @ magnitude
-        stacked = coefficients[:, : self.n].copy()
-        stacked[:, -1] = 0.0  # as _rows: d_0 is an input
+        stacked = np.stack([tick_block(c, self.n) for c in coefficients])
         second = np.max(np.abs(stacked[2:] - 2.0 * stacked[1:-1] + stacked[:-2]), axis=0)
         # Each factor's products round by at most (size + 2) eps of |factor| |c|, and the errors carry
         # through the later factors' magnitudes: every c_i is off by at most N (size + 2) eps times the

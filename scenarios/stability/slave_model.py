@@ -112,6 +112,11 @@ def slave_columns(state_size: int) -> tuple[int, ...]:
 _NO_CONTROL = LinearControl(force_state=(0.0, 0.0), force_input=(0.0, 0.0, 0.0, 0.0))
 
 
+def _controller(scenario: Scenario, law: ControlLaw) -> SampledController:
+    """The drive's controller as the analysis takes it: the actuator unsaturated."""
+    return SampledController(scenario, {mode: ForceLaw(law.control(mode), None) for mode in law.modes})
+
+
 def sample_maps(scenario: Scenario, law: ControlLaw, mass_kg: float) -> dict[int, list[np.ndarray]]:
     """Each mode's maps of the samples of a tick, ``z' = M_j (z, x_M, v_M, h v_M, d_j)``, for one mass.
 
@@ -131,8 +136,7 @@ def sample_maps(scenario: Scenario, law: ControlLaw, mass_kg: float) -> dict[int
         reading error (sample 0 reads the boundary, whose error X holds as d_0).
     """
     samples = scenario.samples_per_tick
-    laws = {mode: ForceLaw(law.control(mode), None) for mode in law.modes}
-    controller = SampledController(scenario, laws)
+    controller = _controller(scenario, law)
     n = 2 + len(CONTROLLER_STATE) + controller.law_states + 1
     a, b = slave_loop(mass_kg, (), 0, _NO_CONTROL, Saturation.LINEAR, None)
     joint_map = augmented_map(a, b, scenario.drive.sample_s)
@@ -174,6 +178,26 @@ def tick_square(step: np.ndarray) -> np.ndarray:
     return square
 
 
+def tick_block(square: np.ndarray, n: int) -> np.ndarray:
+    """The block of a tick's product of :func:`tick_square` maps: X's rows, the boundary's error an input.
+
+    Parameters
+    ----------
+    square : ndarray, shape (n + 3, n + 3)
+        The product.
+    n : int
+        The size of X.
+
+    Returns
+    -------
+    ndarray, shape (n, n + 3)
+        The block; d_0's row is zero, as the next boundary's reading error replaces it.
+    """
+    block = square[:n].copy()
+    block[-1] = 0.0
+    return block
+
+
 def _sampled_model(scenario: Scenario, law: ControlLaw) -> SlaveModel:
     """The sampled drive's model (see the module)."""
     samples = scenario.samples_per_tick
@@ -190,10 +214,9 @@ def _sampled_model(scenario: Scenario, law: ControlLaw) -> SlaveModel:
             tick = tick_square(step) @ tick
         # The next boundary's reading: its error becomes d_0.
         columns[-1, -1] = 1.0
-        blocks[mode] = tick[:n]
-        blocks[mode][-1] = 0.0  # d_0 is replaced by the next boundary's error, an input
+        blocks[mode] = tick_block(tick, n)
         disturbances[mode] = columns
-    controller = SampledController(scenario, {mode: ForceLaw(law.control(mode), None) for mode in law.modes})
+    controller = _controller(scenario, law)
     names = (*SLAVE_STATE, *CONTROLLER_STATE, *_law_names(controller.law_states), "d_0")
 
     def seen(z: list[float]) -> tuple[float, ...]:
