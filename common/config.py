@@ -96,6 +96,8 @@ Method = Literal["switching", "cruise", "cruise_tick", "dob", "force_sensor", "s
                  "switching_fit"]
 #: The methods with the paper's two phases, for which ``feedback`` chooses what the master is shown.
 SWITCHING_METHODS = ("switching", "cruise", "cruise_tick", "switching_fc", "switching_fit")
+#: The methods that fit a sampled drive's samples, and so need one.
+SAMPLED_METHODS = ("switching_fit",)
 
 
 class Controller(_Section):
@@ -697,8 +699,9 @@ MAX_SAMPLES_PER_TICK = 1000
 def _drive_errors(scenario: Scenario) -> list[tuple[str, str]]:
     """The ``[drive]`` table's relations: a sampled drive's rate and filter, an ideal drive's unused keys."""
     drive, default = scenario.drive, Drive()
-    if scenario.controller.method == "switching_fit" and drive.kind != "sampled":
-        return [("controller.method", "'switching_fit' fits the force to phase 1's encoder samples, which "
+    method = scenario.controller.method
+    if method in SAMPLED_METHODS and drive.kind != "sampled":
+        return [("controller.method", f"{method!r} fits the force to phase 1's encoder samples, which "
                  "only a sampled drive has; set drive.kind = \"sampled\" (and drive.rate_hz)")]
     if drive.kind == "ideal":
         return [(f"drive.{name}", f"{getattr(drive, name)!r} applies to a sampled drive only; set "
@@ -716,9 +719,9 @@ def _drive_errors(scenario: Scenario) -> list[tuple[str, str]]:
     elif ratio > MAX_SAMPLES_PER_TICK:
         errors.append(("drive.rate_hz", f"{rate!r} Hz is {ratio:.6g} samples a tick; at most "
                        f"{MAX_SAMPLES_PER_TICK} are supported (raise timing.rate_hz)"))
-    elif scenario.controller.method == "switching_fit" and round(ratio) * scenario.estimation_ticks < 5:
+    elif method in SAMPLED_METHODS and round(ratio) * scenario.estimation_ticks < 5:
         errors.append(("controller.estimation_s", f"phase 1 holds {round(ratio) * scenario.estimation_ticks} "
-                       "drive samples; switching_fit fits four terms to them and needs at least 5 (lengthen "
+                       f"drive samples; {method} fits four terms to them and needs at least 5 (lengthen "
                        "T0 or raise drive.rate_hz)"))
     if drive.velocity_filter_hz >= rate / 2:
         errors.append(("drive.velocity_filter_hz", f"{drive.velocity_filter_hz!r} Hz is not below the "

@@ -25,7 +25,7 @@ from typing import Any, get_args
 
 import numpy as np
 
-from common.config import Method
+from common.config import SAMPLED_METHODS, Method
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
@@ -44,8 +44,6 @@ from scenarios.sweeps import (
 
 #: Every method, in the order the tables list them.
 METHODS: tuple[str, ...] = get_args(Method)
-#: The methods that only a sampled drive runs (they fit its samples): left out by default elsewhere.
-SAMPLED_ONLY = ("switching_fit",)
 #: The masses compared by default: the ends and the centre of the paper's range.
 DEFAULT_MASSES_KG = (0.1, 1.0, 10.0)
 #: The keys compare sets for each run; a --set may not set them too.
@@ -336,7 +334,7 @@ def _check(args: argparse.Namespace) -> tuple[list[str], list[float]] | str:
             sampled = load_scenario(args.file, args.set).drive.kind == "sampled"
         except ConfigError as error:
             return str(error)
-        methods = [m for m in METHODS if sampled or m not in SAMPLED_ONLY]
+        methods = [m for m in METHODS if sampled or m not in SAMPLED_METHODS]
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         return (f"--methods: controller.method: unknown method {unknown[0]!r}; the methods are "
@@ -465,7 +463,7 @@ def add_compare_parser(verbs: argparse._SubParsersAction) -> None:
     compare.add_argument("file", metavar="FILE", help="the scenario (TOML)")
     compare.add_argument("--methods", default=None, metavar="A,B,...",
                          help=f"the methods (default: every one the drive runs, {','.join(METHODS)}; "
-                              f"{','.join(SAMPLED_ONLY)} on a sampled drive only)")
+                              f"{','.join(SAMPLED_METHODS)} on a sampled drive only)")
     masses = ",".join(f"{m:g}" for m in DEFAULT_MASSES_KG)
     compare.add_argument("--masses", default=masses, metavar="M1,M2,...",
                          help=f"slave masses in kg, inside controller.mass_range_kg (default: {masses})")

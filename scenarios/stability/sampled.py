@@ -65,8 +65,8 @@ def _with_drive(scenario: Scenario, **drive: float) -> Scenario:
     return msgspec.structs.replace(scenario, drive=msgspec.structs.replace(scenario.drive, **drive))
 
 
-def worst_radius(scenario: Scenario, masses: list[float]) -> tuple[float, float]:
-    """The largest spectral radius over the masses, and the mass where it is.
+def worst_radius(scenario: Scenario, masses: list[float]) -> float:
+    """The largest spectral radius of the loop's period map over the masses.
 
     Parameters
     ----------
@@ -77,11 +77,10 @@ def worst_radius(scenario: Scenario, masses: list[float]) -> tuple[float, float]
 
     Returns
     -------
-    (float, float)
-        rho and its mass.
+    float
+        rho.
     """
-    radii = [(LinearLoop(scenario, slave_mass_kg=m).spectral_radius, m) for m in masses]
-    return max(radii)
+    return max(LinearLoop(scenario, slave_mass_kg=m).spectral_radius for m in masses)
 
 
 def largest_stable_K0(scenario: Scenario, masses: list[float]) -> float | None:
@@ -100,7 +99,7 @@ def largest_stable_K0(scenario: Scenario, masses: list[float]) -> float | None:
         K0 in N s/m to the bisection's resolution; None when no K0 down to 1e-6 of the configured one is.
     """
     def stable(k0: float) -> bool:
-        return worst_radius(with_changes(scenario, K0=k0), masses)[0] < 1.0
+        return worst_radius(with_changes(scenario, K0=k0), masses) < 1.0
 
     k0 = scenario.controller.K0
     low, high = (k0, None) if stable(k0) else (None, k0)
@@ -138,7 +137,7 @@ def lowest_stable_rate(scenario: Scenario, masses: list[float]) -> float | None:
     tick_rate = scenario.timing.rate_hz
 
     def stable(samples: int) -> bool:
-        return worst_radius(_with_drive(scenario, rate_hz=samples * tick_rate), masses)[0] < 1.0
+        return worst_radius(_with_drive(scenario, rate_hz=samples * tick_rate), masses) < 1.0
 
     if not stable(MAX_SAMPLES_PER_TICK):
         return None
