@@ -19,6 +19,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol
 
@@ -45,6 +46,7 @@ from runtime.bad_input import bad_input
 from runtime.clock_sync import ClockSync
 from runtime.emergency_stop import EmergencyStopResponder
 from runtime.exit_codes import EXIT_OK
+from runtime.journal import Journal
 from runtime.latest_input import LATENCY_WINDOW, LatestInput, input_figures, input_for
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.phase_lock import PhaseLock
@@ -121,6 +123,9 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                              "just after the states arrive, and a tick starts as soon as its state has come "
                              "(less latency; more deadline misses on a host whose cores the other processes "
                              "share; the master ignores it)")
+    parser.add_argument("--journal-dir", type=Path, default=None, metavar="DIR",
+                        help="keep every message sent in DIR/<station>-<epoch>.journal, for a recorder "
+                             "given --journals DIR to merge what it did not receive (default: no journal)")
     parser.add_argument("--quiet", action="store_true", help="log only warnings and errors")
     parser.add_argument("--link-emulated", action="store_true",
                         help="a link emulator applies the scenario's [link] impairment between the stations "
@@ -154,6 +159,8 @@ class StationOptions:
         A link emulator applies the scenario's ``[link]`` between the stations.
     phase_lock : bool
         Lock the ticks to the input's arrivals, for a station that can (:attr:`Station.locks_phase`).
+    journal_dir : Path or None
+        Where to keep the journal of what the station sends (:mod:`runtime.journal`); None: no journal.
     """
 
     pair: str = "default"
@@ -165,6 +172,7 @@ class StationOptions:
     quiet: bool = False
     link_emulated: bool = False
     phase_lock: bool = False
+    journal_dir: Path | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, rate_hz: float) -> StationOptions:
@@ -186,7 +194,8 @@ class StationOptions:
         spin_us = args.spin_us if args.spin_us is not None else min(DEFAULT_SPIN_US, 1e6 / rate_hz)
         return cls(pair=args.pair, duration_s=args.duration_s, sched_fifo=not args.no_sched_fifo,
                    spin_us=spin_us, clock_offset_ms=args.clock_offset_ms, clock_step_ms=args.clock_step_ms,
-                   quiet=args.quiet, link_emulated=args.link_emulated, phase_lock=args.phase_lock)
+                   quiet=args.quiet, link_emulated=args.link_emulated, phase_lock=args.phase_lock,
+                   journal_dir=args.journal_dir)
 
 
 class TickProtocol(Protocol):
@@ -236,6 +245,9 @@ class Station:
         self.options, self.scenario, self.session = options, scenario, session
         self.pair = options.pair
         self.epoch = os.urandom(8).hex()
+        # First: a directory it cannot write to is the user's mistake, reported before anything is declared.
+        self.journal = (Journal(options.journal_dir, self.pair, name, self.epoch)
+                        if options.journal_dir is not None else None)
         self._offset_ns = round(options.clock_offset_ms * 1e6)
         self.clock = ClockSync()
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
@@ -321,7 +333,10 @@ class Station:
         if publisher is None:
             publisher = self._publishers[name, stream] = declare_publisher(
                 self.session, key(self.pair, name), stream, type(message))
-        publisher.put(encode(message))
+        payload = encode(message)
+        publisher.put(payload)
+        if self.journal is not None:
+            self.journal.append(name, message.seq, payload)
 
     def publish(self, name: str, kind: type[Message], stream: StreamClass, **fields: Any) -> Message:
         """Stamp a message with :meth:`stamp` and send it.
@@ -535,6 +550,16 @@ class Station:
         if len(self._pings_sent) >= PINGS_REMEMBERED:
             self._pings_sent.clear()
         self._pings_sent.add(ping.mono_ns)
+        self._flush_journal()
+
+    def _flush_journal(self) -> None:
+        """Write the journal's buffer to its file; say once, as a warning, if the journal had to end."""
+        if self.journal is None:
+            return
+        self.journal.flush()
+        if self.journal.problem:
+            self.log(f"warning: {self.journal.problem}", warning=True)
+            self.journal = None
 
     def run(self) -> int:
         """Run the deadline loop until a signal, or --duration-s of operation.
@@ -619,6 +644,9 @@ class Station:
         self.stopping = True
         self._estop.close()
         self._close_declarations()
+        self._flush_journal()
+        if self.journal is not None:
+            self.journal.close()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)
@@ -675,4 +703,10 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
     except ConnectionError as error:
         return bad_input(name, f"cannot open the zenoh session: {error}")
     with session:
-        return station_class(StationOptions.from_args(args, scenario.timing.rate_hz), scenario, session).run()
+        station_options = StationOptions.from_args(args, scenario.timing.rate_hz)
+        try:
+            station = station_class(station_options, scenario, session)
+        except OSError as error:  # the journal is the only file a station opens
+            return bad_input(name, f"--journal-dir {args.journal_dir}: cannot create the journal: "
+                                   f"{error.strerror or error}")
+        return station.run()

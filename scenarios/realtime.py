@@ -9,7 +9,11 @@ If a process dies or fails to start, the others are stopped, the recording is ke
 which process it was and why (its exit code and the end of its log); the run then counts as failed.
 Ctrl-C stops everything in the same order and keeps the recording. Each process's standard error is
 kept in ``DIR/logs/<process>.log`` (``recorder``, ``link_emulator``, ``slave``, ``master``), and their
-process ids in ``DIR/logs/processes.json``.
+process ids in ``DIR/logs/processes.json``. Each station process keeps a journal of what it sends in
+``DIR/logs/<station>-<epoch>.journal`` (:mod:`runtime.journal`), which the recorder merges into the
+recording when it stops, so that the recording misses nothing the network dropped; the journals are
+deleted once the recorder has finished cleanly (the recording then holds all they held), and kept
+otherwise.
 
 A run may be given :class:`TimedAction`s, which the fault suite (:mod:`scenarios.faults`) uses to kill,
 restart or signal a process, or to load a core, at given times; what was done when (on
@@ -33,6 +37,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from common.config import Scenario
+from runtime.journal import journal_files
 from runtime.pair import pair_from_name
 from runtime.transport import free_loopback_port
 
@@ -354,6 +359,7 @@ def run_realtime(
         Where the recording is, what failed if anything did, and the actions done.
     """
     recording = out / "recording.mcap"
+    journals = out / "logs"
     run = RunProcesses(scenario_file, overrides, scenario, out, pair or pair_from_name(scenario.name))
     result = RealtimeRun(recording=recording)
     record_port, master_port, slave_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
@@ -364,7 +370,8 @@ def run_realtime(
         # the recording misses nothing and the stations' first connection attempt succeeds.
         run.ready([
             run.spawn("recorder", "scenarios.recording.recorder",
-                      [*common, "--out", str(recording), "-l", _endpoint(record_port),
+                      [*common, "--out", str(recording), "--journals", str(journals), "-l",
+                       _endpoint(record_port),
                        *(() if live_port is None else ("--live", str(live_port)))],
                       wait_ready=True),
             run.spawn("link emulator", "scenarios.link.emulator",
@@ -376,10 +383,12 @@ def run_realtime(
         # samples cover every master tick, and is then stopped.
         extra = station_args or {}
         run.spawn("slave", "slave_station.station",
-                  [*common, "--quiet", "--link-emulated", "-e", _endpoint(slave_port), "-e",
+                  [*common, "--journal-dir", str(journals), "--quiet", "--link-emulated", "-e",
+                   _endpoint(slave_port), "-e",
                    _endpoint(record_port), *extra.get("slave", ())], wait_ready=False)
         run.spawn("master", "master_station.station",
-                  [*common, "--duration-s", str(scenario.duration_s), "--quiet", "--link-emulated", "-e",
+                  [*common, "--journal-dir", str(journals), "--duration-s", str(scenario.duration_s),
+                   "--quiet", "--link-emulated", "-e",
                    _endpoint(master_port), "-e", _endpoint(record_port), *extra.get("master", ())],
                   wait_ready=False)
         started = time.monotonic()
@@ -413,6 +422,10 @@ def run_realtime(
     recorder_failed = recorder is not None and recorder.proc.returncode not in (0, -signal.SIGTERM)
     if result.failure is None and recorder_failed:
         result.failure = f"the recorder failed (exit code {recorder.proc.returncode}):\n{recorder.tail()}"
+    if recorder is not None and recorder.proc.returncode == 0:
+        # The recording now holds every message of the journals: they would only double the run's size.
+        for journal in journal_files([journals]):
+            journal.unlink()
     return result
 
 

@@ -37,19 +37,23 @@ def _stop_everything(suite: subprocess.Popen, out: Path) -> None:
 
 
 #: The suite's criteria that the machine's load changes by nature: how soon a starved station notices
-#: a silence and recovers, how long another stall lasts, whether zenoh dropped a message for a starved
-#: recorder (congestion control DROP) and how late a starved recorder last flushed. These are judged on
-#: an idle machine; on a busy one a failure of them is reported, and every other criterion (the run
-#: stable, the fault injected, a killed recorder named and its file salvaged) must still pass, unless
-#: the fault came before the stations had run (see _before_operation): a case is then only stable.
-LOAD_SENSITIVE = ("recording", "recovery", "no other stretch", "cut-off file read")
+#: a silence and recovers, how long another stall lasts, and how late a starved recorder last flushed
+#: before it was killed (the killed recorder's "recording"). These are judged on an idle machine; on a
+#: busy one a failure of them is reported, and every other criterion (the run stable, the fault
+#: injected, the recording complete, which the stations' journals make it whatever the network dropped,
+#: a killed recorder named and its file salvaged) must still pass, unless the fault came before the
+#: stations had run (see _before_operation): a case is then only stable.
+LOAD_SENSITIVE = ("recovery", "no other stretch", "cut-off file read")
+#: Load-sensitive in one case only.
+LOAD_SENSITIVE_IN = {"kill_recorder": ("recording",)}
 #: The quick cases judged by tests/realtime_judging.py as well (its times are the stations' own stamps:
 #: not for a case that steps a station's clock; and a killed recorder leaves too little to judge).
 SAFE_STATE_JUDGED = ("outage", "delay_spike", "kill_slave")
 
 
-def _load_sensitive(check: str) -> bool:
-    return check in LOAD_SENSITIVE or check.endswith(" safe entry")
+def _load_sensitive(fault: str, check: str) -> bool:
+    return (check in LOAD_SENSITIVE or check in LOAD_SENSITIVE_IN.get(fault, ())
+            or check.endswith(" safe entry"))
 
 
 def _before_operation(result: dict) -> bool:
@@ -88,7 +92,7 @@ def test_the_quick_fault_suite_passes(tmp_path: Path) -> None:
     else:
         early = {r["fault"] for r in results if r["fault"] in failed and _before_operation(r)}
         excused = {f: [c for c in checks
-                       if _load_sensitive(c["name"]) or (f in early and c["name"] != "stable")]
+                       if _load_sensitive(f, c["name"]) or (f in early and c["name"] != "stable")]
                    for f, checks in failed.items()}
         other = {f: [c for c in checks if c not in excused[f]] for f, checks in failed.items()}
         assert not any(other.values()), f"{table}\n{other}\n{log[-3000:]}"

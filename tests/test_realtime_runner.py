@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from runtime.station import STATUS_RATE_HZ
 from scenarios.cli import main
 from scenarios.recording.reader import RecordingScan, read_recording
 from tests.conftest import PAPER, SCENARIOS
@@ -50,6 +51,10 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     assert realtime["link"]["master_to_slave"]["dropped"] == 0
     recording = read_recording(tmp_path / "rt" / "recording.mcap")
     scenario, rt = recording.scenario, recording.trace
+    # The recorder merged both stations' journals, which then went: the recording holds all they held.
+    assert sorted(name.split("-")[0] for name in json.loads(recording.metadata["journals"]["files"])) == \
+        ["master", "slave"]
+    assert not list((tmp_path / "rt" / "logs").glob("*.journal"))
     offline = read_recording(tmp_path / "off" / "recording.mcap").trace
 
     # Load may trip a watchdog (a station starved of input for 50 ms): each such stretch must be the
@@ -244,12 +249,18 @@ def test_killed_slave_fails_the_run_and_keeps_the_recording(tmp_path) -> None:
     assert len(seqs) > 2000
     assert len(set(seqs)) == len(seqs), "slave samples recorded twice"
     # A station's zenoh drops a sample for a subscriber whose queue is full (congestion control DROP,
-    # by design): only a starved recorder's is, on a busy machine.
+    # by design), as it may for a starved recorder on a busy machine; the recorder then takes it from the
+    # slave's journal. The journal reaches its file at every Status, every 0.1 s of ticks, so a killed
+    # slave's last 0.1 s may lack what the network dropped: complete before that whatever the load, and
+    # to the end on an idle machine.
+    journaled = seqs[-1] - max(1, round(recording.scenario.timing.rate_hz / STATUS_RATE_HZ))
+    before = [seq for seq in seqs if seq <= journaled]
+    assert before[-1] - before[0] + 1 == len(before), "slave samples missing from the recording"
     missing = seqs[-1] - seqs[0] + 1 - len(seqs)
     if load.idle():
         assert missing == 0, f"{missing} slave samples missing before the kill"
     else:
-        print(f"{missing} slave samples missing before the kill, other processes using "
+        print(f"{missing} slave samples missing in the last 0.1 s before the kill, other processes using "
               f"{load.share():.0%} of the machine")
 
 
@@ -267,6 +278,9 @@ def test_killed_recorder_fails_the_run_and_the_partial_file_is_readable(tmp_path
     partial = tmp_path / "recording.mcap"
     recording = read_recording(partial)
     assert recording.truncated
+    # No recorder merged the journals: they stay, with what the stations sent after the recorder died.
+    assert sorted(path.name.split("-")[0] for path in (tmp_path / "logs").glob("*.journal")) == \
+        ["master", "slave"]
     assert recording.messages_read > 1000
     assert main(["report", str(partial), "--out", str(tmp_path / "report")]) in (0, 1)
     assert main(["salvage", str(partial), str(tmp_path / "salvaged.mcap")]) == 0

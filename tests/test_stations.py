@@ -6,6 +6,7 @@ import math
 import signal
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from common.messages import (
 )
 from common.scenario_file import load_scenario
 from common.wire import encode
+from runtime.journal import index_records, journal_files, read_header
 from runtime.transport import free_loopback_port as free_port
 from runtime.transport import peer_config
 from tests.conftest import SCENARIOS
@@ -58,24 +60,48 @@ def _published(sink: Collector) -> Messages:
     return Messages.of(message for name in names for message in sink.get(name))
 
 
+def _check_journals(directory: Path, pair: str, sink: Collector) -> None:
+    """Each station's journal holds every message it sent, from seq 0 on, as the collector received them."""
+    files = journal_files([directory])
+    assert sorted(path.name.split("-")[0] for path in files) == ["master", "slave"]
+    for path in files:
+        data = path.read_bytes()
+        header, start = read_header(data, path)
+        assert header.pair == pair
+        index = index_records(data, start)
+        for number, stream in enumerate(index.streams):
+            rows = np.flatnonzero(index.stream == number)
+            assert index.seq[rows].tolist() == list(range(rows.size)), f"{stream}: a seq missing or repeated"
+            ends = index.offset + index.length
+            kept = {int(index.seq[row]): data[int(index.offset[row]):int(ends[row])] for row in rows}
+            received = [m for m in sink.get(stream) if m.epoch == header.epoch]
+            assert received, stream
+            # As bytes: a Status's latencies are NaN before its first input, and NaN equals nothing.
+            differ = [m.seq for m in received if kept.get(m.seq) != encode(m)]
+            assert not differ, (stream, differ[:5], len(received))
+
+
 def _both_running(sink) -> bool:
     master, slave = sink.latest_status("master"), sink.latest_status("slave")
     return bool(master and slave and master.state == "running" and slave.state == "running")
 
 
-def test_stations_track_and_display_the_estimate(processes) -> None:
+def test_stations_track_and_display_the_estimate(processes, tmp_path) -> None:
     load = OtherLoad()
     scenario = load_scenario(LIGHT)
     pair, slave_port, master_port, sink_port = _pair(), free_port(), free_port(), free_port()
+    journals = ("--journal-dir", str(tmp_path))
     with collector(pair, sink_port) as sink:
-        _start(processes, "slave", LIGHT, pair, slave_port, [sink_port], "--duration-s", "3")
-        _start(processes, "master", LIGHT, pair, master_port, [slave_port, sink_port], "--duration-s", "3")
+        _start(processes, "slave", LIGHT, pair, slave_port, [sink_port], "--duration-s", "3", *journals)
+        _start(processes, "master", LIGHT, pair, master_port, [slave_port, sink_port], "--duration-s", "3",
+               *journals)
         for role in ("master", "slave"):
             code, err = processes.output(role, timeout_s=60)
             assert code == 0, err
             assert "stopped after" in err
         time.sleep(0.2)
         published = _published(sink)
+    _check_journals(tmp_path, pair, sink)
     states, truth = published.master_states, published.truth
     running = [s for s in states if s.feedback_force_N != 0.0 or s.position_m != 0.0]
     assert len(running) > 2500, "the master published fewer than 2.5 s of operation"

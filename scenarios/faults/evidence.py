@@ -13,12 +13,15 @@ runner's events and the link emulator's decisions are on too):
 - the link emulator's decisions on the two control streams. The emulator subscribes to them beside the
   recorder, so a control message missing from the recording that the emulator did not see either never
   left its sender (zenoh drops a message that finds its transmission queue full); one that the emulator
-  saw was lost by the recorder;
+  saw was lost by the recorder. A recorder given the stations' journals has merged both kinds back into
+  the recording; how many is in its ``journals`` metadata record;
 - the largest position of either robot, and whether any was not finite.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
 from array import array
 from collections import defaultdict
@@ -38,7 +41,7 @@ from common.messages import (
 )
 from common.safety import parse_entry
 from scenarios.recording.reader import RecordingScan
-from scenarios.recording.schemas import METADATA_RUN
+from scenarios.recording.schemas import METADATA_JOURNALS, METADATA_RUN
 from scenarios.recording.timeline import WALL_MINUS_MONOTONIC
 
 STATIONS = ("master", "slave")
@@ -141,6 +144,8 @@ class Evidence:
     last_ns: int = 0
     #: When the master published its last state (the run's end, for the stations).
     master_last_ns: int = 0
+    #: Messages the recorder did not receive and took from the stations' journals when it stopped.
+    recovered_from_journals: int = 0
 
     def excursions(self, station: str) -> list[Excursion]:
         """The station's stretches out of ``running`` after it first ran, in order.
@@ -341,6 +346,9 @@ def gather(path: Path) -> Evidence:
             if at >= last_status_ns.get(message.station, 0):
                 evidence.last_status[message.station], last_status_ns[message.station] = message, at
     evidence.truncated, evidence.problem = scan.truncated, scan.problem
+    recovered = scan.metadata.get(METADATA_JOURNALS, {}).get("recovered", "{}")
+    with contextlib.suppress(ValueError, TypeError, AttributeError):
+        evidence.recovered_from_journals = sum(int(count) for count in json.loads(recovered).values())
     for station in STATIONS:
         evidence.transitions[station].sort(key=lambda t: t.at_ns)
         statuses = [s for (name, _), s in newest_by_epoch.items() if name == station]

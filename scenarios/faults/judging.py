@@ -125,9 +125,12 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
         return checks, figures
     gaps = evidence.gaps(start_ns)
     figures["lost_before_fault"], figures["sender_dropped"] = gaps.missing, gaps.sender_dropped
+    figures["recovered_from_journals"] = evidence.recovered_from_journals
     checks.append(Check("recording", not gaps.missing and not gaps.repeated,
                         f"{gaps.missing} missing, {gaps.repeated} repeated before the fault "
-                        f"({gaps.sender_dropped} never left their sender)"
+                        f"({gaps.sender_dropped} never left their sender; "
+                        f"{evidence.recovered_from_journals} in the run recovered from the stations' "
+                        "journals)"
                         + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
     if run.failure:
         checks.append(Check("run", False, run.failure.splitlines()[0]))

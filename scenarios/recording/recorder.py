@@ -1,8 +1,8 @@
 """The recorder: every message of a pair into one MCAP file (``teleop-record``), or to the live view.
 
-``teleop-record --pair ID --config FILE [--set KEY=VALUE]... --out FILE.mcap [--live [PORT]] [zenoh
-flags]`` (also ``python -m scenarios.recording.recorder``, as the scenario runner starts it), and
-``teleop-view --pair ID [--port PORT] [zenoh flags]``, which serves the live view
+``teleop-record --pair ID --config FILE [--set KEY=VALUE]... --out FILE.mcap [--live [PORT]]
+[--journals DIR]... [zenoh flags]`` (also ``python -m scenarios.recording.recorder``, as the scenario
+runner starts it), and ``teleop-view --pair ID [--port PORT] [zenoh flags]``, which serves the live view
 (:mod:`scenarios.recording.live`) without a file.
 
 It subscribes to ``teleop/<pair>/**``, decodes each sample by its stream name (``master/state``,
@@ -25,7 +25,9 @@ It prints ``ready`` on standard output once subscribed. Chunks are closed at mos
 oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
 last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT (Ctrl-C) or SIGTERM, or after
 ``--duration-s``, it closes the session, writes what is still queued, finishes the file and prints how
-many messages it wrote per key. It never forks (a child of a process with a zenoh session hangs).
+many messages it wrote per key. With ``--journals DIR`` it first merges into the file what the
+stations' journals in DIR hold and it did not receive (:mod:`scenarios.recording.journal_merge`), and
+says how many it recovered. It never forks (a child of a process with a zenoh session hangs).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
 from runtime.bad_input import bad_input, help_from_docstring
 from runtime.exit_codes import EXIT_OK
+from runtime.journal import journal_files
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.presence import watch_presence
 from runtime.signals import stop_on_signals
@@ -57,6 +60,7 @@ from runtime.transport import (
     zenoh_config,
     zenoh_options,
 )
+from scenarios.recording.journal_merge import MergeReport, Received, merge_journals
 from scenarios.recording.mcap_file import MAX_CHANNELS
 from scenarios.recording.sink import FLUSH_POLL_NS, McapSink
 from scenarios.recording.timeline import ReceiptTimeline
@@ -112,11 +116,18 @@ class Recorder:
         Where the messages go: each is given every batch.
     pair : str
         The pair id.
+    received : Received, optional
+        Where to note every message recorded, for merging the stations' journals at the end.
     """
 
-    def __init__(self, sinks: Sequence[McapSink | LiveView], pair: str) -> None:
+    def __init__(self, sinks: Sequence[McapSink | LiveView], pair: str,
+                 received: Received | None = None) -> None:
         self.sinks = list(sinks)
+        self.pair = pair
         self.prefix = f"teleop/{pair}/"
+        self.received = received
+        #: What merging the journals recovered (None: no journals were given, or nothing was recorded).
+        self.merged: MergeReport | None = None
         self.stopping = False
         # A deque, because zenoh's threads append while the main thread pops (both atomic in CPython).
         self._queue: deque[tuple[str, bytes, int]] = deque()
@@ -129,8 +140,22 @@ class Recorder:
         #: Samples refused because MAX_QUEUED were already waiting.
         self.overflowed = 0
 
-    def _decoder(self, key: str) -> WireDecoder[Message] | str:
-        """The decoder of a key seen for the first time, or why it is not recorded."""
+    def decoder(self, key: str) -> WireDecoder[Message] | str:
+        """The decoder of a key, or why it is not recorded.
+
+        Parameters
+        ----------
+        key : str
+            The whole key.
+
+        Returns
+        -------
+        WireDecoder or str
+            Its decoder, made on first use, or the reason (:data:`UNKNOWN_KEY`, :data:`TOO_MANY_KEYS`).
+        """
+        known = self._decoders.get(key)
+        if known is not None:
+            return known
         name = key[len(self.prefix):] if key.startswith(self.prefix) else ""
         kind = stream_type(name) if name else None
         if kind is None:
@@ -174,11 +199,12 @@ class Recorder:
         queue = self._queue
         taken = len(queue)  # what arrives meanwhile waits for the next call
         batch: list[tuple[str, Message, int]] = []
+        received = self.received
         for _ in range(taken):
             key, payload, arrival_ns = queue.popleft()
             decoder = self._decoders.get(key)
             if decoder is None:
-                decoder = self._decoder(key)
+                decoder = self.decoder(key)
             if isinstance(decoder, str):
                 self.skipped[key][decoder] += 1
                 continue
@@ -187,12 +213,35 @@ class Recorder:
                 self.skipped[key][message] += 1
                 continue
             batch.append((key, message, arrival_ns))
+            if received is not None:
+                received.note(key, message)
         if batch:
             # Zenoh's threads take their arrival times and queue in either order: the oldest may not be first.
             oldest_ns = min(arrival_ns for _, _, arrival_ns in batch)
             for sink in self.sinks:
                 sink.write_many(batch, received_ns=oldest_ns)
         return taken
+
+    def merge_journals(self, directories: Sequence[Path], wall_minus_mono_ns: int) -> None:
+        """Write into the recording what the stations' journals hold and it did not receive.
+
+        Call it once the recorder has stopped receiving and has drained its queue, before the sinks close
+        (see :mod:`scenarios.recording.journal_merge`).
+
+        Parameters
+        ----------
+        directories : sequence of Path
+            Where the journals are.
+        wall_minus_mono_ns : int
+            The recorder's wall clock minus its ``CLOCK_MONOTONIC``.
+        """
+        recording = next((sink for sink in self.sinks if isinstance(sink, McapSink)), None)
+        if self.received is None or recording is None:
+            return
+        if self.received.stop_ns is None:
+            self.received.stop_ns = time.monotonic_ns()
+        self.merged = merge_journals(journal_files(directories), self.pair, self.received,
+                                     wall_minus_mono_ns, self.decoder, recording)
 
     def flush_if_due(self) -> None:
         """Close the recording's open chunk if it is due (see :meth:`McapSink.flush_if_due`)."""
@@ -232,6 +281,11 @@ def recorder_parser(prog: str, record: bool) -> argparse.ArgumentParser:
     else:
         parser.add_argument("--port", type=live_port, default=DEFAULT_PORT, metavar="PORT",
                             help=f"serve the live view on PORT (default {DEFAULT_PORT}; 0: any free port)")
+    if record:
+        parser.add_argument("--journals", type=Path, action="append", default=[], metavar="DIR",
+                            help="when stopping, merge into the recording what the stations' journals in DIR "
+                                 "(their --journal-dir) hold and it did not receive, sent while it recorded "
+                                 "(repeatable)")
     parser.add_argument("--host", default="127.0.0.1", metavar="ADDRESS",
                         help="the address the live view listens on (default 127.0.0.1; 0.0.0.0 for every "
                              "interface)")
@@ -303,7 +357,8 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
             for sink in sinks:
                 sink.close()
             return bad_input(prog, f"--out {out}: cannot create the recording: {error.strerror or error}")
-    recorder = Recorder(sinks, args.pair)
+    journals: list[Path] = args.journals if record else []
+    recorder = Recorder(sinks, args.pair, Received(time.monotonic_ns()) if journals else None)
     try:
         try:
             session = open_session(config, options.config_file)
@@ -322,8 +377,11 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
                 if deadline is not None and time.monotonic() >= deadline:
                     break
             recorder.stopping = True
+            if recorder.received is not None:
+                recorder.received.stop_ns = time.monotonic_ns()
         # Callbacks may fire while the session closes; what they queued before stopping is recorded.
         recorder.drain()
+        recorder.merge_journals(journals, timeline.wall_minus_mono_ns)
     finally:
         recorder.stopping = True
         for sink in sinks:
@@ -344,6 +402,16 @@ def _report(prog: str, recorder: Recorder) -> None:
     for topic, reasons in sorted(recorder.skipped.items()):
         detail = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
         print(f"{prog}: not recorded from {topic}: {detail}", file=sys.stderr)
+    if recorder.merged is not None:
+        merged = recorder.merged
+        recovered = ", ".join(f"{stream} {count}" for stream, count in sorted(merged.recovered.items()))
+        line = (f"recovered from {len(merged.files)} journals: {sum(merged.recovered.values())} messages"
+                + (f" ({recovered})" if recovered else ""))
+        print(line)
+        if recovered:  # the network dropped something: worth a line in the log too
+            print(f"{prog}: {line}, which it had not received", file=sys.stderr)
+        for problem in merged.problems:
+            print(f"{prog}: journal: {problem}", file=sys.stderr)
     if recorder.overflowed:
         print(f"{prog}: {recorder.overflowed} samples lost: the writer fell {MAX_QUEUED} samples behind",
               file=sys.stderr)

@@ -46,6 +46,7 @@ METADATA_SCENARIO = "scenario"
 METADATA_RUN = "run"
 METADATA_VERSIONS = "versions"
 METADATA_SALVAGE = "salvage"
+METADATA_JOURNALS = "journals"
 
 _ENCODE = msgspec.json.Encoder().encode
 #: What msgspec raises for a payload it cannot decode (RecursionError: absurdly deep nesting).

@@ -270,6 +270,27 @@ class McapSink:
         with self._lock:
             return self._file.chunk_count
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record after the messages so far (their open chunk is closed first).
+
+        Parameters
+        ----------
+        name : str
+            The record's name.
+        data : dict
+            Its entries.
+
+        Raises
+        ------
+        ValueError
+            When the sink is closed.
+        """
+        with self._lock:
+            if self._stream is None:
+                raise ValueError(f"{self.path}: the recording is closed")
+            self._file.finish_chunk()
+            self._file.add_metadata(name, data)
+
     def close(self) -> None:
         """Write the last chunk, the indexes and the footer, and close the file (idempotent)."""
         with self._lock:

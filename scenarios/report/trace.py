@@ -269,7 +269,10 @@ class TraceBuilder:
         elif isinstance(message, LinkDecision) and key.endswith(f"link/{message.direction}"):
             self._decisions.setdefault(message.direction, []).append(message)
         elif isinstance(message, Status):
-            self._status.setdefault(message.station, {})[message.epoch] = message
+            # The newest by seq: messages merged from the stations' journals come after the rest.
+            newest = self._status.setdefault(message.station, {})
+            if message.epoch not in newest or newest[message.epoch].seq < message.seq:
+                newest[message.epoch] = message
             changes = self._changes.setdefault(message.station, {})
             for entry in message.transitions:
                 parsed = parse_entry(entry)

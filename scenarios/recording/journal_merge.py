@@ -1,0 +1,148 @@
+"""The stations' journals merged into a recording: the messages that never reached the recorder.
+
+A station given ``--journal-dir`` keeps every message it sends in a journal (:mod:`runtime.journal`). A
+recorder given ``--journals DIR`` notes the (stream, epoch, seq) of every message it records, and when
+it stops, before it finishes the file, it writes from the journals of its pair every message that it did
+not receive and that was sent while it was recording (from its start to its stop: a journal of an
+earlier run in the same directory adds nothing, nor does what a station sent before the recorder
+started). So the recording holds everything that was sent, whatever the network dropped.
+
+A recovered message's log time is its send time: on the recorder's ``CLOCK_MONOTONIC`` when the journal
+was kept on the recorder's host (the same boot id), otherwise through the two hosts' wall clocks, which
+is as good as their synchronisation. The recording's ``journals`` metadata record says which files were
+read and how many messages each stream got back, so that a reader can tell a complete network from a
+complete record.
+"""
+
+from __future__ import annotations
+
+import json
+from array import array
+from collections import Counter, defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common.messages import Message
+from common.wire import WireDecoder
+from runtime.journal import JournalError, boot_id, index_records, read_header
+from scenarios.recording.schemas import METADATA_JOURNALS
+from scenarios.recording.sink import McapSink
+
+#: Messages written to the sink at a time (each batch is a few chunks).
+BATCH = 10_000
+
+
+def _seq_table() -> defaultdict[tuple[str, str], array[int]]:
+    """An empty table of sequence numbers by (key, epoch)."""
+    return defaultdict(lambda: array("q"))
+
+
+@dataclass
+class Received:
+    """The sequence numbers a recorder received, by (key, epoch), and the window it recorded in."""
+
+    start_ns: int
+    stop_ns: int | None = None
+    seqs: defaultdict[tuple[str, str], array[int]] = field(default_factory=_seq_table)
+
+    def note(self, key: str, message: Message) -> None:
+        """Note one recorded message."""
+        self.seqs[key, message.epoch].append(message.seq)
+
+
+@dataclass
+class MergeReport:
+    """What a merge read and recovered."""
+
+    files: list[str] = field(default_factory=list)
+    recovered: Counter[str] = field(default_factory=Counter)
+    #: Journals that could not be read, or held a message that does not decode, with the reason.
+    problems: list[str] = field(default_factory=list)
+
+
+def merge_journals(
+    paths: Sequence[Path],
+    pair: str,
+    received: Received,
+    recorder_wall_minus_mono_ns: int,
+    decoder: Callable[[str], WireDecoder[Message] | str],
+    sink: McapSink,
+) -> MergeReport:
+    """Write into ``sink`` every message of ``pair``'s journals that the recorder did not receive.
+
+    Parameters
+    ----------
+    paths : sequence of Path
+        The journals (see :func:`runtime.journal.journal_files`); those of another pair are passed over.
+    pair : str
+        The recorder's pair.
+    received : Received
+        What it recorded, and when it started and stopped (on its ``CLOCK_MONOTONIC``).
+    recorder_wall_minus_mono_ns : int
+        The recorder's wall clock minus its ``CLOCK_MONOTONIC``.
+    decoder : callable
+        The recorder's decoder of a key, or why the key is not recorded.
+    sink : McapSink
+        The open recording.
+
+    Returns
+    -------
+    MergeReport
+        What was read and recovered; the same goes into the recording's ``journals`` metadata.
+    """
+    report = MergeReport()
+    here = boot_id()
+    prefix = f"teleop/{pair}/"
+    stop_ns = received.stop_ns if received.stop_ns is not None else np.iinfo(np.int64).max
+    for path in paths:
+        try:
+            data = path.read_bytes()
+            header, start = read_header(data, path)
+        except (OSError, JournalError) as error:
+            report.problems.append(str(error) if isinstance(error, JournalError)
+                                   else f"{path}: {error.strerror or error}")
+            continue
+        if header.pair != pair:
+            continue
+        report.files.append(path.name)
+        shift_ns = 0 if here and header.boot_id == here else (
+            int(header.wall_minus_monotonic_ns) - recorder_wall_minus_mono_ns)
+        index = index_records(data, start)
+        at_ns = index.sent_ns + shift_ns
+        wanted = (at_ns >= received.start_ns) & (at_ns <= stop_ns)
+        for number, stream in enumerate(index.streams):
+            key = prefix + stream
+            have = np.frombuffer(received.seqs.get((key, header.epoch), array("q")), dtype=np.int64)
+            wanted[index.stream == number] &= ~np.isin(index.seq[index.stream == number], have)
+        batch: list[tuple[str, Message, int]] = []
+        refused: Counter[str] = Counter()
+        for row in np.flatnonzero(wanted):
+            stream = index.streams[index.stream[row]]
+            key = prefix + stream
+            decode = decoder(key)
+            offset, length = int(index.offset[row]), int(index.length[row])
+            message = decode if isinstance(decode, str) else decode.decode(data[offset:offset + length])
+            if isinstance(message, str) or message.epoch != header.epoch:
+                refused[f"{stream}: {message if isinstance(message, str) else 'another epoch'}"] += 1
+                continue
+            batch.append((key, message, int(at_ns[row])))
+            report.recovered[stream] += 1
+            if len(batch) >= BATCH:
+                sink.write_many(batch)
+                batch = []
+        if batch:
+            sink.write_many(batch)
+        report.problems.extend(f"{path}: {count} messages of {reason} not recorded"
+                               for reason, count in sorted(refused.items()))
+    sink.add_metadata(METADATA_JOURNALS, {
+        "files": json.dumps(report.files),
+        "recovered": json.dumps(dict(sorted(report.recovered.items()))),
+        "problems": json.dumps(report.problems),
+        "log_time": "of a recovered message: its send time on the station's host, on the recorder's "
+                    "CLOCK_MONOTONIC where that host is the recorder's, otherwise through the hosts' wall "
+                    "clocks (it was never received)",
+    })
+    return report
