@@ -25,6 +25,8 @@ The runner itself opens no zenoh session, so it can start its children with ``su
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import select
 import signal
@@ -47,6 +49,9 @@ READY_TIMEOUT_S = 30.0
 GRACE_S = 30.0
 #: How long a process may take to stop after SIGTERM before it is killed.
 STOP_TIMEOUT_S = 10.0
+#: How long the recorder may take: it merges the stations' journals before it finishes the file, about
+#: 2.5 s for 10 minutes of a 1 kHz pair on this project's VM.
+RECORDER_STOP_TIMEOUT_S = 300.0
 POLL_S = 0.05
 #: How long the slave and the recorder keep going after the master exits (which it does 0.1 s after
 #: its last message, runtime.station.LINGER_S): by then the slave has answered the last master tick.
@@ -56,6 +61,22 @@ SETTLE_S = 0.05
 #: processes of a stage are stopped together.
 STOP_STAGES = (("master", "slave", "cpu hog"), ("link emulator",), ("recorder",))
 STOP_ORDER = tuple(name for stage in STOP_STAGES for name in stage)
+#: prctl's option that sends the calling process a signal when its parent dies (linux/prctl.h).
+_PR_SET_PDEATHSIG = 1
+
+
+def _stop_with_the_runner() -> None:
+    """In a child, before it runs: SIGTERM it when the runner dies, however the runner dies.
+
+    A runner killed outright (SIGKILL, a crash) would otherwise leave its children running: stations and
+    a link emulator holding their ports, and a recorder that never finishes its file. With this they stop
+    as on the runner's own SIGTERM, the recorder finishing the recording. Where the C library cannot be
+    asked (not Linux), nothing is done.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 #: A process that spins on one core (the fault suite's CPU hog); it pins itself to the core it is given.
 _HOG = "import os, sys; os.sched_setaffinity(0, {int(sys.argv[1])})\nwhile True: pass"
 
@@ -153,7 +174,8 @@ class RunProcesses:
         log = log_path.open("w")
         command = [sys.executable, "-m", module, *args] if module else [sys.executable, "-c", *args]
         proc = subprocess.Popen(command, stdout=subprocess.PIPE if wait_ready else subprocess.DEVNULL,
-                                stderr=log, stdin=subprocess.DEVNULL, text=True)
+                                stderr=log, stdin=subprocess.DEVNULL, text=True,
+                                preexec_fn=_stop_with_the_runner)
         child = _Child(name, proc, log_path, log)
         self.children.append(child)
         # Who is who, for a user (or a test) who wants to look at or signal one of them.
@@ -303,7 +325,8 @@ class RunProcesses:
         for child in children:
             if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + STOP_TIMEOUT_S
+        recorder = any(child.name == "recorder" for child in children)
+        deadline = time.monotonic() + (RECORDER_STOP_TIMEOUT_S if recorder else STOP_TIMEOUT_S)
         for child in children:
             try:
                 child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))

@@ -286,3 +286,32 @@ def test_killed_recorder_fails_the_run_and_the_partial_file_is_readable(tmp_path
     assert main(["salvage", str(partial), str(tmp_path / "salvaged.mcap")]) == 0
     salvaged = read_recording(tmp_path / "salvaged.mcap")
     assert not salvaged.truncated and salvaged.messages_read == recording.messages_read
+
+
+def test_a_runner_killed_outright_stops_its_processes_and_the_recording_is_finished(tmp_path) -> None:
+    runner = _start_runner(tmp_path)
+    try:
+        pids = _wait_for_pids(tmp_path, {"slave", "master", "recorder", "link emulator"})
+        _wait_for_operation(tmp_path, 1000)
+        runner.kill()  # SIGKILL: the runner stops nothing itself
+        runner.wait()
+        deadline = time.monotonic() + 60
+        alive = set(pids.values())
+        while alive and time.monotonic() < deadline:
+            for pid in list(alive):
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    alive.discard(pid)
+                else:
+                    # A child that has exited stays a zombie until its parent (gone: now init) reaps it.
+                    with contextlib.suppress(FileNotFoundError):
+                        if Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1].startswith("Z"):
+                            alive.discard(pid)
+            time.sleep(0.1)
+        assert not alive, f"still running after the runner's death: {alive} of {pids}"
+    finally:
+        _kill_all(runner, tmp_path)
+    # Each child was told to stop as if the runner had: the recorder finished its file.
+    recording = read_recording(tmp_path / "recording.mcap")
+    assert not recording.truncated and recording.messages_read > 1000
