@@ -34,7 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from common.scenario_file import ConfigError, load_scenario
+from common.config import Scenario
+from common.scenario_file import ConfigError, load_scenario, load_scenarios
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from runtime.pair import pair_from_name
@@ -208,15 +209,16 @@ def refused_combination(path: Path, runs: Sequence[list[str]]) -> str | None:
         The first error (the file, the overrides, the key and the reason), with how many of the
         combinations are refused; None when every one is valid.
     """
-    errors = []
-    for overrides in runs:
-        try:
-            load_scenario(path, overrides)
-        except ConfigError as error:
-            errors.append(error)
+    return _refusal(load_scenarios(path, runs))
+
+
+def _refusal(loaded: Sequence[Scenario | ConfigError]) -> str | None:
+    """:func:`refused_combination`'s answer from the combinations as :func:`load_scenarios` loaded them."""
+    errors = [found for found in loaded if isinstance(found, ConfigError)]
     if not errors:
         return None
-    return f"{errors[0]} ({len(errors)} of the {len(runs)} combinations of the sweep are not valid scenarios)"
+    return (f"{errors[0]} ({len(errors)} of the {len(loaded)} combinations of the sweep are not valid "
+            "scenarios)")
 
 
 def _ignore_sigint() -> None:
@@ -513,8 +515,8 @@ def _so_far(results: list[dict[str, Any] | None], dirs: list[Path]) -> list[dict
 
 
 def _in_batches(path: Path, runs: list[list[str]], out: Path, dirs: list[Path], jobs: int,
-                progress: Callable[[float], None] | None, record: bool, scheduler: str | None
-                ) -> list[dict[str, Any]]:
+                progress: Callable[[float], None] | None, record: bool, scheduler: str | None,
+                loaded: Sequence[Scenario | ConfigError] | None) -> list[dict[str, Any]]:
     """A sweep's offline runs in the batch engine; on Ctrl-C, GridInterrupted with what finished."""
     from scenarios.batch.grid import run_grid as run_batches  # the batch engine: numba, numpy
 
@@ -522,7 +524,8 @@ def _in_batches(path: Path, runs: list[list[str]], out: Path, dirs: list[Path], 
         (folder / "summary.json").unlink(missing_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(runs)
     try:
-        run_batches(path, runs, out, jobs, results, progress, record=record, scheduler=scheduler)
+        run_batches(path, runs, out, jobs, results, progress, record=record, scheduler=scheduler,
+                    loaded=loaded)
     except KeyboardInterrupt:
         raise GridInterrupted(_so_far(results, dirs)) from None
     return [result or {} for result in results]
@@ -538,6 +541,7 @@ def run_sweep(
     zips: Sequence[str] = (),
     record: bool = False,
     scheduler: str | None = None,
+    loaded: Sequence[Scenario | ConfigError] | None = None,
 ) -> list[dict[str, Any]]:
     """Run the whole grid and write sweep.csv (and sweep.png for one or two swept axes).
 
@@ -565,6 +569,9 @@ def run_sweep(
         Offline: also write each run's ``recording.mcap``.
     scheduler : str, optional
         Offline: a Dask scheduler's address, to run the batches on its cluster.
+    loaded : sequence of Scenario or ConfigError, optional
+        Offline: every combination of the grid, in order, as :func:`common.scenario_file.load_scenarios`
+        loaded them (the command has, to refuse a bad one), so that they are not loaded again.
 
     Returns
     -------
@@ -587,7 +594,7 @@ def run_sweep(
     dirs = [out / "runs" / str(i) for i in range(len(runs))]
     try:
         if run_one is None:
-            results = _in_batches(path, runs, out, dirs, jobs, progress, record, scheduler)
+            results = _in_batches(path, runs, out, dirs, jobs, progress, record, scheduler, loaded)
         else:
             results = run_grid(path, runs, dirs, jobs, run_one, False, progress)
     except GridInterrupted as stopped:
@@ -663,7 +670,8 @@ def command_sweep(args: argparse.Namespace) -> int:
         load_scenario(args.file)
     except (ValueError, ConfigError) as error:
         return bad_input(PROG, str(error))
-    refused = refused_combination(Path(args.file), runs)
+    loaded = load_scenarios(args.file, runs)
+    refused = _refusal(loaded)
     if refused:
         return bad_input(PROG, refused)
     out = Path(args.out)
@@ -688,7 +696,8 @@ def command_sweep(args: argparse.Namespace) -> int:
     swept = _swept_keys(axes)
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
-                         zips=args.zip, record=args.record, scheduler=args.scheduler)
+                         zips=args.zip, record=args.record, scheduler=args.scheduler,
+                         loaded=None if run_one else loaded)
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)

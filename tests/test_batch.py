@@ -198,3 +198,31 @@ def test_the_batch_publishes_the_single_runs_messages(overrides: tuple[str, ...]
     batched = [(k, msgspec.json.encode(m), t) for k, m, t in messages(simulate([scenario])[0])]
     assert len(batched) == len(sink.items)
     assert batched == sink.items
+
+
+def test_a_law_that_divides_by_zero_fails_its_batch_whose_runs_then_run_alone(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from scenarios.batch import plan, program
+
+    built = plan.slave_model
+
+    def dividing(scenario: msgspec.Struct) -> plan.SlaveModel:
+        # The live estimate's program becomes x_S / 0, a division whose divisor only the data shows.
+        model = built(scenario)
+        ops, values, outputs, sizes = (array.copy() for array in model.programs)
+        live = program.record(lambda state: state[0] / 0.0, model.shape[0])
+        q = 2 * model.law_mode.size + 1
+        assert ops.shape[1] >= live.values.size
+        ops[q, : live.values.size], values[q, : live.values.size] = live.ops, live.values
+        outputs[q, 0], sizes[q] = live.outputs[0], (live.inputs, live.values.size, live.outputs.size)
+        return dataclasses.replace(model, programs=(ops, values, outputs, sizes))
+
+    monkeypatch.setattr(plan, "slave_model", dividing)
+    scenario = paper("duration_s=0.05")
+    with pytest.raises(ZeroDivisionError):
+        simulate([scenario])
+    used = []
+    assert run_many([scenario], alone=lambda _, s: used.append(s) or "alone") == ["alone"]
+    assert used == [scenario]

@@ -322,3 +322,36 @@ def test_a_recorded_sweeps_runs_have_the_topics_of_run(tmp_path: Path) -> None:
         swept = read_recording(tmp_path / "sweep" / "runs" / str(i) / "recording.mcap")
         assert swept.pair == alone.pair == "paper_example"
         assert set(swept.messages_per_key) == set(alone.messages_per_key)
+
+
+def test_loading_a_grid_at_once_gives_what_loading_each_combination_gives() -> None:
+    from common.scenario_file import ConfigError, load_scenario, load_scenarios
+
+    table = "link.master_to_slave={delay_ms = 2.0, loss = 0.1}"
+    runs = [["controller.K2=1"], ["controller.K2=2", "plant.slave_mass_kg=0.5"], [],
+            # A table set whole, then a key inside it: the second run must not see the first's change.
+            [table, "link.master_to_slave.loss=0.3"], [table],
+            ["plant.slave_mass_kg=20"], ["controller.k2=1"], ["controller.K2"], ["controller.K2=1"]]
+    for overrides, got in zip(runs, load_scenarios(PAPER, runs), strict=True):
+        try:
+            expected: object = load_scenario(PAPER, overrides)
+        except ConfigError as error:
+            assert isinstance(got, ConfigError) and str(got) == str(error), overrides
+        else:
+            assert got == expected, overrides
+    missing = load_scenarios(PAPER.with_name("no_such.toml"), [[], ["controller.K2=1"]])
+    assert [str(e) for e in missing] == [f"{PAPER.with_name('no_such.toml')}: no such file"] * 2
+
+
+def test_a_sweep_validates_each_combination_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import common.scenario_file as scenario_file
+
+    validated = []
+    validate = scenario_file.scenario_from_document
+    monkeypatch.setattr(scenario_file, "scenario_from_document",
+                        lambda document, *args, **kwargs: validated.append(1) or validate(document, *args,
+                                                                                        **kwargs))
+    assert main(["sweep", str(PAPER), "--set", "duration_s=0.05", "--set", "controller.K2=1,2,3", "--set",
+                 "seed=0,1", "--out", str(tmp_path), "--quiet"]) == 0
+    # The base scenario once (its errors come before the grid's), then each of the 6 combinations.
+    assert len(validated) == 1 + 6 and len(_rows(tmp_path)) == 6

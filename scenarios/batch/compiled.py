@@ -31,10 +31,15 @@ REASON_NONE, REASON_LOSS, REASON_GE, REASON_OUTAGE, REASON_REORDERED = 0, 1, 2, 
 ACCEPTED, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE, SEQ_JUMP = 0, 1, 2, 3, 4, 5
 #: The slave's safe hold (:data:`slave_station.core.SAFE_HOLD`).
 SAFE_HOLD = 0
-#: What :func:`run_ticks` returns when it ran every tick it was asked to.
-DONE = -1
+#: What :func:`run_ticks` returns when it ran every tick it was asked to, and when a run's law divided
+#: by zero (the batch then fails, as it did when numba raised the ZeroDivisionError itself).
+DONE, DIVIDED_BY_ZERO = -1, -2
 
-_JIT = {"cache": True, "nogil": True}
+# numba's default error model checks every division for a zero divisor, to raise ZeroDivisionError; in
+# the tick loop those checks cost as much as the arithmetic (0.93 against 0.46 ms for 43 runs of 55
+# ticks). Under numpy's a division by zero gives inf or NaN, as the same IEEE division does elsewhere:
+# the only divisor the data decides is a law's recorded DIV, which _replay reports instead of raising.
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**_JIT)
@@ -170,8 +175,12 @@ def _saturation(force, limit):
 
 @numba.njit(inline="always")
 def _replay(ops, values, outputs, sizes, inputs, slots, result):
-    """Replay a recorded law method (:mod:`scenarios.batch.program`) on ``inputs`` into ``result``."""
+    """Replay a recorded law method (:mod:`scenarios.batch.program`) on ``inputs`` into ``result``.
+
+    Returns whether it divided by zero.
+    """
     count = sizes[0]
+    zero = False
     for i in range(count):
         slots[i] = inputs[i]
     for i in range(sizes[1]):
@@ -185,11 +194,13 @@ def _replay(ops, values, outputs, sizes, inputs, slots, result):
         elif code == 3:
             slots[count + i] = slots[a] * slots[b]
         elif code == 4:
+            zero = zero or slots[b] == 0.0
             slots[count + i] = slots[a] / slots[b]
         else:
             slots[count + i] = -slots[a]
     for j in range(sizes[2]):
         result[j] = slots[outputs[j]]
+    return zero
 
 
 @numba.njit(inline="always")
@@ -243,7 +254,8 @@ def run_ticks(k_from, k_to, resume, n_last,
 
     Returns :data:`DONE`, or the tick at which some runs need their scalar flow (``need_master``,
     ``need_slave``): the caller puts their end-of-tick states into ``xm_next`` and ``xs_next`` and calls
-    again from that tick with ``resume`` true, which finishes it.
+    again from that tick with ``resume`` true, which finishes it; or :data:`DIVIDED_BY_ZERO` at the end of
+    the tick in which a run's law divided by zero.
 
     Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
     ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[k, r]`` = (x_M, v_M, F_H,
@@ -261,6 +273,7 @@ def run_ticks(k_from, k_to, resume, n_last,
     before_after = np.empty(2 * n + registers.shape[1])
     slots = np.empty(prog_sizes[:, :, 0].max() + prog_ops.shape[2])
     out = np.empty(max(prog_outputs.shape[2], 1))
+    zero = False
     for k in range(k_from, k_to):
         now = now_ns[k]
         if not (resume and k == k_from):
@@ -272,12 +285,12 @@ def run_ticks(k_from, k_to, resume, n_last,
                 # -- the slave publishes its feedback and truth (SlaveProtocol.publish) ---------------
                 reg = registers[r]
                 q = 2 * period_r
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
-                        out)
+                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
+                                reg, slots, out)
                 held = out[0]
                 q = period_r + p
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
-                        out)
+                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
+                                reg, slots, out)
                 shown = out[0]
                 x_s = xs[r]
                 wall_force = 0.0
@@ -292,8 +305,8 @@ def run_ticks(k_from, k_to, resume, n_last,
                 tr_slave[k, r, 2] = env_value[env_group[r], k] + wall_force
                 tr_slave[k, r, 3] = held
                 q = 2 * period_r + 1
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], x_s, slots,
-                        out)
+                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
+                                x_s, slots, out)
                 tr_slave[k, r, 4] = out[0]
                 tr_display[k, r] = shown
                 tr_phase[k, r] = law_mode[r, p]
@@ -389,6 +402,8 @@ def run_ticks(k_from, k_to, resume, n_last,
                         _map_dot(slave_maps[r, modes[r, mode, 0, 0]], x_s, features_s, end)
                         xs_next[r, :] = end
                 flagged = flagged or need_master[r] or need_slave[r]
+            if zero:
+                return DIVIDED_BY_ZERO
             if flagged:
                 return k
         # -- both cores advance; the law updates its registers (SlaveCore.step) ----------------------
@@ -402,9 +417,11 @@ def run_ticks(k_from, k_to, resume, n_last,
                 before_after[n : 2 * n] = xs_next[r]
                 before_after[2 * n :] = registers[r]
                 q = k % period[r]
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], before_after,
-                        slots, registers[r])
+                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
+                                before_after, slots, registers[r])
             xs[r, :] = xs_next[r]
+        if zero:
+            return DIVIDED_BY_ZERO
     return DONE
 
 

@@ -391,6 +391,8 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
                 raise BatchCancelled
             stop = min(k + SLICE_TICKS, count)
             at = compiled.run_ticks(k, stop, resume, ticks, **arrays, **state)
+            if at == compiled.DIVIDED_BY_ZERO:
+                raise ZeroDivisionError("a run's control law divided by zero")
             if at == compiled.DONE:
                 k, resume, recorded = stop, False, stop - 1
                 if progress is not None:

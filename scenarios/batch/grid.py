@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import socket
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import msgspec
 
 from common.config import Scenario
-from common.scenario_file import ConfigError, load_scenario
+from common.scenario_file import ConfigError, load_scenarios
 from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.batch.engine import BatchRun, batches, run_many, summary_of
@@ -107,6 +107,7 @@ def run_grid(
     progress: Callable[[float], None] | None = None,
     record: bool = False,
     scheduler: str | None = None,
+    loaded: Sequence[Scenario | ConfigError] | None = None,
 ) -> None:
     """Run a sweep's combinations and store each one's summary (or error) into ``results`` as it comes.
 
@@ -128,25 +129,28 @@ def run_grid(
         Also write ``out/runs/<i>/recording.mcap``.
     scheduler : str, optional
         A Dask scheduler's address: run the batches on its cluster.
+    loaded : sequence of Scenario or ConfigError, optional
+        The combinations already loaded (:func:`common.scenario_file.load_scenarios` of ``path`` and
+        ``runs``); by default they are loaded here.
 
     Raises
     ------
     SchedulerError
         When the scheduler cannot be reached or used.
     """
-    loaded: list[tuple[int, Scenario]] = []
-    for i, overrides in enumerate(runs):
-        try:
-            loaded.append((i, load_scenario(path, overrides)))
-        except ConfigError as error:
-            results[i] = {"error": str(error)}
-    scenarios = [scenario for _, scenario in loaded]
+    valid: list[tuple[int, Scenario]] = []
+    for i, found in enumerate(load_scenarios(path, runs) if loaded is None else loaded):
+        if isinstance(found, ConfigError):
+            results[i] = {"error": str(found)}
+        else:
+            valid.append((i, found))
+    scenarios = [scenario for _, scenario in valid]
     if scheduler is not None:
-        _on_cluster(scheduler, loaded, out, results, progress, record)
+        _on_cluster(scheduler, valid, out, results, progress, record)
         return
 
     def keep(j: int, run: BatchRun | None, scenario: Scenario) -> dict[str, Any]:
-        i = loaded[j][0]
+        i = valid[j][0]
         try:
             folder = _run_dir(out, i)
             if record:

@@ -32,11 +32,11 @@ from scenarios.link.impairment import (
     _JITTER,
     _LOSS,
     _REORDER,
-    _UNIT_JITTER,
     DIRECTION_IDS,
     DRAWS,
     _Phase,
     _phases,
+    unit_jitter,
 )
 
 #: A decision's ``reason`` by the code :func:`link_schedule` gives it.
@@ -129,7 +129,7 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
     offsets = np.zeros((count, 2))
     if random and names:
         jitter = uniforms[:, [base + _JITTER for base in _COPY_BASE]]
-        unit = {name: _UNIT_JITTER[name](jitter) for name in names}
+        unit = {name: unit_jitter(name)(jitter) for name in names}
         for i, p in enumerate(phases):
             if p.jitter_ns:
                 offsets[phase == i] = unit[p.distribution][phase == i]

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.random import PCG64, Generator, SeedSequence
-from scipy.special import ndtri
 
 from common.config import LinkDirection
 from common.messages import LinkDecision, Message, Time
@@ -49,15 +48,33 @@ _LOSS, _GE_MOVE, _GE_LOSS, _JITTER, _REORDER = range(_PER_COPY)
 #: drawing a block stays a short pause in a 1 kHz loop.
 BLOCK = 128
 
-#: Jitter in units of ``jitter_ms`` as a function of a uniform u in [0, 1): each is increasing in u, so
-#: a change of distribution maps a message to the same quantile.
-_UNIT_JITTER: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "uniform": lambda u: 2.0 * u - 1.0,
-    # u = 0 would give -inf.
-    "normal": lambda u: ndtri(np.maximum(u, np.finfo(float).tiny)),
-    # netem's table: (4/3) (X - 3/2) with X = (1 - u)^(-1/3) Pareto of shape 3 and minimum 1.
-    "pareto": lambda u: (4.0 / 3.0) * ((1.0 - u) ** (-1.0 / 3.0) - 1.5),
-}
+
+def unit_jitter(distribution: str) -> Callable[[np.ndarray], np.ndarray]:
+    """Jitter in units of ``jitter_ms`` as a function of a uniform u in [0, 1), for one distribution.
+
+    Each is increasing in u, so that a change of distribution maps a message to the same quantile.
+
+    Parameters
+    ----------
+    distribution : str
+        ``"uniform"``, ``"normal"`` or ``"pareto"`` (:class:`common.config.LinkDirection`).
+
+    Returns
+    -------
+    callable
+        The function, elementwise on an array of uniforms.
+    """
+    if distribution == "normal":
+        # Imported when a link with normal jitter is made (before its loop, not in it), and only then:
+        # scipy.special takes about 0.1 s to import, which a run without normal jitter need not pay.
+        from scipy.special import ndtri
+
+        # u = 0 would give -inf.
+        return lambda u: ndtri(np.maximum(u, np.finfo(float).tiny))
+    if distribution == "pareto":
+        # netem's table: (4/3) (X - 3/2) with X = (1 - u)^(-1/3) Pareto of shape 3 and minimum 1.
+        return lambda u: (4.0 / 3.0) * ((1.0 - u) ** (-1.0 / 3.0) - 1.5)
+    return lambda u: 2.0 * u - 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +155,8 @@ class ImpairedLink:
         self._generator = Generator(self._bit_generator)
         self._phases = _phases(settings)
         self._cuts = [0 if index == 0 else phase.start_ns for index, phase in enumerate(self._phases)]
-        self._distributions = sorted({p.distribution for p in self._phases if p.jitter_ns})
+        distributions = {phase.distribution for phase in self._phases if phase.jitter_ns}
+        self._units = {name: unit_jitter(name) for name in distributions}
         self._phase = self._phases[0]
         self._start_ns, self._end_ns = self._phase.start_ns, self._phase.end_ns
         self._sent = 0  # messages sent, the index of the next one
@@ -247,7 +265,7 @@ class ImpairedLink:
         self._block_start = index
         self._uniforms = block.ravel().tolist()
         jitter = block[:, [base + _JITTER for base in _COPY_BASE]]
-        self._offsets = {name: _UNIT_JITTER[name](jitter).ravel().tolist() for name in self._distributions}
+        self._offsets = {name: unit(jitter).ravel().tolist() for name, unit in self._units.items()}
 
     def _copy(self, message: Message, sent_ns: int, phase: _Phase, row: int, copy: int) -> LinkDecision:
         """Decide the fate of one copy, with the uniforms of its message's ``row`` in the block."""
