@@ -226,3 +226,15 @@ def test_a_law_that_divides_by_zero_fails_its_batch_whose_runs_then_run_alone(
     used = []
     assert run_many([scenario], alone=lambda _, s: used.append(s) or "alone") == ["alone"]
     assert used == [scenario]
+
+
+def test_compiled_events_give_the_single_runs_summaries_to_a_billionth() -> None:
+    # Sweeps locate events by the compiled bisection (to rounding, not to the bit): walls, saturations of
+    # the actuator and of the operator's force, on impaired links, several runs sharing a master and a
+    # slave so that the compiled loop meets each one's events after its first.
+    runs = mixed_runs()
+    runs += [paper("duration_s=1.2", f"seed={seed}", "plant.slave_force_limit_N=0.8", "controller.K1=400",
+                   "link.slave_to_master.loss=0.2") for seed in range(3)]
+    batched = run_many(runs, events="compiled", threads=2)
+    for scenario, got in zip(runs, batched, strict=True):
+        assert close(alone(scenario), got) == [], scenario

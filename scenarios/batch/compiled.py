@@ -9,7 +9,8 @@ to):
 
 - :func:`link_copies` decides each message's copies as :class:`scenarios.link.impairment.ImpairedLink`
   does, from the same uniforms;
-- :func:`judge_stream` judges the delivered copies as :class:`runtime.latest_input.LatestInput` does;
+- :func:`judge_stream` delivers the copies as ``ImpairedLink.deliver`` does and judges them as
+  :class:`runtime.latest_input.LatestInput` does;
 - :func:`run_ticks` runs the tick protocols (:mod:`master_station.protocol`,
   :mod:`slave_station.protocol`) and both cores' exact flows for every run of a batch.
 
@@ -117,15 +118,33 @@ def link_copies(phase, sent_ns, plain, outage, delay_ns, jitter_ns, keep_order, 
 
 
 @numba.njit(**_JIT)
-def judge_stream(order, boundary, message, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
-    """Judge the delivered copies in delivery order; the newest accepted message at every boundary.
+def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
+    """Deliver a stream's kept copies at the tick boundaries and judge them in delivery order.
 
-    ``order`` lists the delivered copies by due time, then decision order; ``boundary[c]`` is the tick
-    at which copy c is handed to the station (beyond the last tick: never). Returns, per tick, the
-    message held (-1: none) and how long ago it was accepted, and per copy its judgement (-1: not
-    delivered during the run) and its age when it was accepted.
+    A copy is handed over at the first boundary at or after its due time (beyond the last: never), by
+    due time, then decision order, as ``ImpairedLink.deliver`` hands them out, and judged as
+    ``LatestInput.offer`` judges it. Returns, per tick, the message held (-1: none) and how long ago it
+    was accepted, and per copy the tick it was handed over (-1: never), its judgement (-1: not handed
+    over) and its age when it was accepted.
     """
     ticks = now_ns.size
+    kept = np.flatnonzero(~dropped)
+    due = due_ns[kept]
+    in_order = True
+    for i in range(1, due.size):
+        if due[i] < due[i - 1]:
+            in_order = False
+            break
+    # Most streams are delivered in decision order already; a stable sort puts the others in it.
+    order = kept if in_order else kept[np.argsort(due, kind="mergesort")]
+    boundary = np.full(message.size, -1, np.int64)
+    k = 0
+    for c in order:
+        while k < ticks and now_ns[k] < due_ns[c]:
+            k += 1
+        if k == ticks:
+            break
+        boundary[c] = k
     latest = np.full(ticks, -1, np.int64)
     silent = np.full(ticks, -1, np.int64)
     judged = np.full(message.size, -1, np.int8)
@@ -158,7 +177,7 @@ def judge_stream(order, boundary, message, sent_ns, now_ns, stale_ns, silence_ns
         if held >= 0:
             latest[k] = held
             silent[k] = now - arrived
-    return latest, silent, judged, age_ns
+    return latest, silent, boundary, judged, age_ns
 
 
 @numba.njit(inline="always")
@@ -246,6 +265,8 @@ def run_ticks(k_from, k_to, resume, n_last,
               slave_maps, modes, state_dependent, force_state, force_input, force_limit, walls, wall_count,
               env_group, env_value, env_features, env_special, period, law_mode, prog_ops, prog_values,
               prog_outputs, prog_sizes, safety_ns, bound,
+              master_group, master_ready, master_levels, slave_group, slave_ready, slave_levels, master_kinds,
+              slave_kinds, fit, levels,
               fb_latest, fb_silent, ms_latest, ms_silent,
               xm, xs, registers, xm_next, xs_next, fader, fade_start, m_state, s_state, hold_m, active,
               end_tick, need_master, need_slave, applied, step_mode, sample,
@@ -256,6 +277,10 @@ def run_ticks(k_from, k_to, resume, n_last,
     ``need_slave``): the caller puts their end-of-tick states into ``xm_next`` and ``xs_next`` and calls
     again from that tick with ``resume`` true, which finishes it; or :data:`DIVIDED_BY_ZERO` at the end of
     the tick in which a run's law divided by zero.
+
+    A tick whose mode changes inside it is located here by :func:`locate` when the run's master (or
+    slave) has its maps over the binary fractions of the tick: ``master_ready[master_group[r]]``, with
+    the maps at ``master_levels[master_group[r]]`` (``slave_...`` likewise); else it is flagged.
 
     Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
     ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[k, r]`` = (x_M, v_M, F_H,
@@ -371,6 +396,10 @@ def run_ticks(k_from, k_to, resume, n_last,
                     stop = _saturation(direct * (features_m[3] - end_m[0]) + filtered * end_m[2], limit)
                     if stop == start:
                         xm_next[r, :] = end_m
+                    elif master_ready[master_group[r]]:
+                        xm_next[r, :] = locate(master_levels[master_group[r]], master_kinds, fit, levels, x_m,
+                                               features_m, True, operator[r], 0, walls, wall_count,
+                                               force_state, force_input, force_limit, modes, r)
                     else:
                         need_master[r] = True
                 # -- the slave's tick (IdealDrive.advance) --------------------------------------------
@@ -396,6 +425,11 @@ def run_ticks(k_from, k_to, resume, n_last,
                                            force_input, force_limit, modes)
                         if stop == start:
                             xs_next[r, :] = end
+                        elif slave_ready[slave_group[r]]:
+                            xs_next[r, :] = locate(slave_levels[slave_group[r]], slave_kinds, fit, levels,
+                                                   x_s, features_s, False, operator[r], mode, walls,
+                                                   wall_count, force_state, force_input, force_limit, modes,
+                                                   r)
                         else:
                             need_slave[r] = True
                     else:

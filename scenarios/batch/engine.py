@@ -22,7 +22,7 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -36,6 +36,7 @@ from master_station.core import MASTER_CHANNELS, MasterCore
 from scenarios.batch import plan
 from scenarios.batch.program import NotRecordableError
 from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
+from scenarios.link.impairment import DRAWS
 from scenarios.report.summary import summarize
 from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
 from scenarios.stability.blas import single_threaded_blas
@@ -51,6 +52,7 @@ BATCH_RUN_TICKS = 1 << 19
 #: The safety states by the compiled loop's codes.
 STATES = {1: RUNNING, 2: FADING, 3: SAFE}
 _DIRECTIONS = ("master_to_slave", "slave_to_master")
+T = TypeVar("T")
 
 
 def unsupported(scenario: Scenario) -> str | None:
@@ -332,9 +334,12 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     dt = (k_float + 1.0) * tick_s - k_float * tick_s
     masters = [plan.master_model(s) for s in scenarios]
     slaves = [plan.slave_model(s) for s in scenarios]
+    master_models, master_group = _groups(masters)
+    slave_models, slave_group = _groups(slaves)
     references, ref_group = _groups([plan.reference_table(s) for s in scenarios])
     environments, env_group = _groups([plan.environment_table(s) for s in scenarios])
-    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns) for d in _DIRECTIONS}
+    scratch = np.empty((count, DRAWS))
+    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns, scratch) for d in _DIRECTIONS}
                  for s in scenarios]
     judgements = [{d: judge(per[d], s, now_ns) for d in _DIRECTIONS} for s, per in zip(scenarios, schedules,
                                                                                         strict=True)]
@@ -364,6 +369,13 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         safety_ns=np.array([[round(s.safety.watchdog_ms * 1e6), round(s.safety.fade_ms * 1e6)]
                             for s in scenarios], dtype=np.int64),
         bound=np.array([s.limits.position_bound_m for s in scenarios]),
+        # Each distinct master's and slave's maps over the tick's binary fractions, built at its first
+        # event (_fall_back), after which the compiled loop locates its events itself.
+        master_group=master_group, master_ready=np.zeros(len(master_models), dtype=np.bool_),
+        master_levels=np.zeros((len(master_models), 0, 0, 0, 0)),
+        slave_group=slave_group, slave_ready=np.zeros(len(slave_models), dtype=np.bool_),
+        slave_levels=np.zeros((len(slave_models), 0, 0, 0, 0)),
+        master_kinds=_KINDS[0], slave_kinds=_KINDS[1], fit=FIT, levels=DEFAULT_LEVELS,
         fb_latest=_tick_major([j["slave_to_master"].latest for j in judgements]),
         fb_silent=_tick_major([j["slave_to_master"].silent_ns for j in judgements]),
         ms_latest=_tick_major([j["master_to_slave"].latest for j in judgements]),
@@ -433,10 +445,10 @@ def _programs(slaves: Sequence[plan.SlaveModel]) -> dict[str, np.ndarray]:
             "prog_sizes": _stack(parts[3], (programs, 3))}
 
 
-def _groups(tables: list[plan.SignalTable]) -> tuple[list[plan.SignalTable], np.ndarray]:
-    """The distinct tables (by identity: the cache shares them) and each run's index among them."""
+def _groups(tables: list[T]) -> tuple[list[T], np.ndarray]:
+    """The distinct tables or models (by identity: the cache shares them) and each run's index among them."""
     distinct: dict[int, int] = {}
-    unique: list[plan.SignalTable] = []
+    unique: list[T] = []
     index = []
     for table in tables:
         if id(table) not in distinct:
@@ -452,7 +464,9 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
 
     ``events="scalar"``: by the run's own scalar flow, which locates the event by bisection; else by the
     compiled bisection over the same maps (:func:`scenarios.batch.compiled.locate`), except in a tick
-    that an input breakpoint splits, which only the scalar flow splits.
+    that an input breakpoint splits, which only the scalar flow splits. A run met here with compiled
+    events has its master's (or slave's) maps built for the bisection, so that the compiled loop
+    locates that master's later events itself.
     """
     from scenarios.batch.compiled import locate
 
@@ -466,9 +480,10 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
             core.step(float(state["applied"][r]))
             state["xm_next"][r] = core.state
             continue
+        maps = _levels(arrays, "master", r, lambda scenario=scenario: plan.master_levels(scenario))
         reference = arrays["ref_features"][arrays["ref_group"][r], tick]
         features = np.append(reference, (state["applied"][r], 1.0))
-        state["xm_next"][r] = locate(plan.master_levels(scenario), kinds_m, FIT, DEFAULT_LEVELS,
+        state["xm_next"][r] = locate(maps, kinds_m, FIT, DEFAULT_LEVELS,
                                      state["xm"][r], features, True, arrays["operator"][r], 0,
                                      *_slave_mode_arrays(arrays), r)
     for r in np.flatnonzero(state["need_slave"]):
@@ -480,11 +495,30 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
             drive.advance(tick, mode, x_m, v_m)
             state["xs_next"][r] = drive.state
             continue
+        maps = _levels(arrays, "slave", r, lambda scenario=scenario: plan.slave_levels(scenario))
         features = np.array([x_m + v_m * 0.0, x_m + v_m * float(arrays["dt"][tick]), v_m,
                              *arrays["env_features"][arrays["env_group"][r], tick], 1.0])
-        state["xs_next"][r] = locate(plan.slave_levels(scenario), kinds_s, FIT, DEFAULT_LEVELS,
+        state["xs_next"][r] = locate(maps, kinds_s, FIT, DEFAULT_LEVELS,
                                      state["xs"][r], features, False, arrays["operator"][r], mode,
                                      *_slave_mode_arrays(arrays), r)
+
+
+def _levels(arrays: dict[str, np.ndarray], station: str, r: int,
+            build: Callable[[], np.ndarray]) -> np.ndarray:
+    """Run r's master's or slave's maps for the bisection, put into the batch's arrays at first use."""
+    group = arrays[f"{station}_group"][r]
+    if not arrays[f"{station}_ready"][group]:
+        maps, stacked = build(), arrays[f"{station}_levels"]
+        # The stack starts empty, and the slaves of a batch may have different numbers of drive modes:
+        # it grows to hold the largest maps built.
+        shape = tuple(int(size) for size in np.maximum(stacked.shape[1:], maps.shape))
+        if shape != stacked.shape[1:]:
+            grown = np.zeros((stacked.shape[0], *shape))
+            grown[(slice(None), *(slice(0, size) for size in stacked.shape[1:]))] = stacked
+            stacked = arrays[f"{station}_levels"] = grown
+        stacked[(group, *(slice(0, size) for size in maps.shape))] = maps
+        arrays[f"{station}_ready"][group] = True
+    return arrays[f"{station}_levels"][group]
 
 
 #: The kinds of the master's and the slave's input channels, as the compiled bisection takes them.

@@ -94,7 +94,8 @@ def _phase_table(key: bytes) -> tuple[np.ndarray, list[_Phase], dict[str, np.nda
     return cuts, phases, columns
 
 
-def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: np.ndarray) -> LinkSchedule:
+def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: np.ndarray,
+                  scratch: np.ndarray | None = None) -> LinkSchedule:
     """The fate of message n sent at ``sent_ns[n]``, n = 0 ... M-1, as ImpairedLink decides it.
 
     Parameters
@@ -107,6 +108,10 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
         The scenario seed.
     sent_ns : ndarray of int64
         The send times, not decreasing.
+    scratch : ndarray, optional
+        A float64 array of at least ``(M, DRAWS)`` to draw the uniforms into, which a batch reuses for all
+        its streams: drawing 10,000 messages' uniforms into new memory costs as much in page faults as
+        the drawing itself.
 
     Returns
     -------
@@ -121,10 +126,10 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
     # Send times do not decrease, so the phases met are those from the first message's to the last's.
     used = phases[phase[0] : phase[-1] + 1] if count else []
     random = any(not p.plain and not p.outage for p in used)
-    uniforms = np.zeros((count if random else 0, DRAWS))
+    uniforms = np.empty((0, DRAWS))
     if random:
         generator = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]])))
-        uniforms = generator.random((count, DRAWS))
+        uniforms = generator.random((count, DRAWS), out=None if scratch is None else scratch[:count])
     names = sorted({p.distribution for p in used if p.jitter_ns})
     offsets = np.zeros((count, 2))
     if random and names:
@@ -159,13 +164,7 @@ def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> Str
     from scenarios.batch.compiled import judge_stream
 
     reference = input_for(scenario, ClockSync())
-    kept = np.flatnonzero(~schedule.dropped)
-    order = kept[np.argsort(schedule.due_ns[kept], kind="stable")]
-    boundary = np.full(schedule.message.size, -1, dtype=np.int64)
-    at = np.searchsorted(now_ns, schedule.due_ns[kept], side="left")
-    boundary[kept] = np.where(at < now_ns.size, at, -1)
-    order = order[boundary[order] >= 0]
-    latest, silent, judged, age = judge_stream(
-        order, boundary, schedule.message, now_ns, now_ns, reference._stale_ns, reference._silence_ns,
-        reference._max_seq_jump)
+    latest, silent, boundary, judged, age = judge_stream(
+        schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, reference._stale_ns,
+        reference._silence_ns, reference._max_seq_jump)
     return StreamJudgement(latest, silent, boundary, judged, age)
