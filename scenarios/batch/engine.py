@@ -620,7 +620,8 @@ def run_many(
         The runs, in any mix.
     result : callable
         ``result(i, run)``: what to keep of batched run i (by default its summary); the batch's arrays
-        are dropped once every run of it has been taken. Called on the batch's thread.
+        are dropped once every run of it has been taken. Called on the calling thread, as each batch
+        finishes, while the threads run the next batches.
     alone : callable
         ``alone(i, scenario)``: the same for a run the batch does not support, by default its summary
         from :func:`scenarios.offline.run_offline`.
@@ -645,7 +646,7 @@ def run_many(
 def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], Any],
               alone: Callable[[int, Scenario], Any], threads: int, progress: Callable[[float], None] | None,
               into: list[Any] | None, events: str) -> list[Any]:
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor, as_completed
 
     results = into if into is not None else [None] * len(scenarios)
     cut, single = batches(scenarios, max(1, threads))
@@ -658,27 +659,32 @@ def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], A
         if progress is not None:
             progress(done / len(scenarios))
 
-    def run_batch(members: list[int]) -> None:
+    def run_batch(members: list[int]) -> list[BatchRun] | None:
         try:
-            runs = simulate([scenarios[i] for i in members], cancel=cancel, events=events)
-        except BatchCancelled:
-            return
-        except Exception:  # one run's failure must not take its batch with it: run each alone
-            for i in members:
-                results[i] = alone(i, scenarios[i])
-            return
-        for i, run in zip(members, runs, strict=True):
-            results[i] = result(i, run)
+            return simulate([scenarios[i] for i in members], cancel=cancel, events=events)
+        except BatchCancelled:  # after Ctrl-C, which no longer takes results
+            raise
+        except Exception:  # one run's failure must not take its batch with it: each will run alone
+            return None
 
     pool = ThreadPoolExecutor(max_workers=max(1, threads))
     try:
-        futures = [(pool.submit(run_batch, members), len(members)) for members in cut]
+        futures = {pool.submit(run_batch, members): members for members in cut}
         for i in single:
             results[i] = alone(i, scenarios[i])
             finished(1)
-        for future, count in futures:
-            future.result()
-            finished(count)
+        # The results are taken here while the pool's threads go on to the next batches: taking them is
+        # Python (the summary, its file), which would otherwise hold the interpreter lock on a batch's
+        # thread while the other threads' compiled loops wait for the lock between their calls.
+        for future in as_completed(futures):
+            members, runs = futures[future], future.result()
+            if runs is None:
+                for i in members:
+                    results[i] = alone(i, scenarios[i])
+            else:
+                for i, run in zip(members, runs, strict=True):
+                    results[i] = result(i, run)
+            finished(len(members))
     except KeyboardInterrupt:
         cancel.set()
         raise
