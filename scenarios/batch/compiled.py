@@ -11,6 +11,7 @@ to):
   does, from the same uniforms;
 - :func:`judge_stream` delivers the copies as ``ImpairedLink.deliver`` does and judges them as
   :class:`runtime.latest_input.LatestInput` does;
+- :func:`stream_figures` counts what a stream did, for the trace and the stations' Status;
 - :func:`run_ticks` runs the tick protocols (:mod:`master_station.protocol`,
   :mod:`slave_station.protocol`) and both cores' exact flows for every run of a batch.
 
@@ -178,6 +179,38 @@ def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns
             latest[k] = held
             silent[k] = now - arrived
     return latest, silent, boundary, judged, age_ns
+
+
+@numba.njit(**_JIT)
+def stream_figures(message, dropped, due_ns, boundary, judged, now_ns, end_tick, judgements):
+    """One stream's figures over ticks 0 ... ``end_tick``, as the trace and the station's Status count them.
+
+    Returns, in decision order, the send times of the copies sent by then and the latencies of those
+    delivered by then, how many of those sent were dropped and how many were still in flight, and how
+    many copies the station was handed by then with each of the ``judgements`` codes.
+    """
+    end_ns = now_ns[end_tick]
+    sent_ns = np.empty(message.size, np.int64)
+    latency_ns = np.empty(message.size, np.int64)
+    sent = delivered = lost = flying = 0
+    for c in range(message.size):
+        if message[c] > end_tick:
+            continue
+        at = now_ns[message[c]]
+        sent_ns[sent] = at
+        sent += 1
+        if dropped[c]:
+            lost += 1
+        elif due_ns[c] <= end_ns:
+            latency_ns[delivered] = due_ns[c] - at
+            delivered += 1
+        else:
+            flying += 1
+    counts = np.zeros(judgements, np.int64)
+    for c in range(message.size):
+        if 0 <= boundary[c] <= end_tick:
+            counts[judged[c]] += 1
+    return sent_ns[:sent], latency_ns[:delivered], lost, flying, counts
 
 
 @numba.njit(inline="always")

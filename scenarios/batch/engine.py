@@ -145,23 +145,24 @@ def trace_of(run: BatchRun) -> Trace:
     truth = {"slave_position_m": run.slave[0, :count], "slave_velocity_m_per_s": run.slave[1, :count],
              "environment_force_N": run.slave[2, :count], "held_estimate_N": run.slave[3, :count],
              "instantaneous_estimate_N": run.slave[4, :count], "phase": run.phase[:count].astype(float)}
-    links = {d: _link_record(run.schedules[d], run.now_ns, run.end_tick) for d in _DIRECTIONS}
+    links = {d: _link_record(run, d) for d in _DIRECTIONS}
     return assemble_trace(now, np.arange(count, dtype=np.int64), master, now, truth, links=links,
                           stations=station_records(run))
 
 
-def _link_record(schedule: LinkSchedule, now_ns: np.ndarray, end_tick: int) -> LinkRecord:
-    """The trace's record of one direction: the copies sent by ``end_tick``, as TraceBuilder counts them."""
-    sent = schedule.message <= end_tick
-    kept = sent & ~schedule.dropped
-    delivered = kept & (schedule.due_ns <= now_ns[end_tick])
-    sent_ns = now_ns[schedule.message]
-    return LinkRecord(
-        sent_ns=sent_ns[sent],
-        latency_ns=(schedule.due_ns - sent_ns)[delivered],
-        dropped=int(np.count_nonzero(sent & schedule.dropped)),
-        in_flight=int(np.count_nonzero(kept & ~delivered)),
-    )
+def _link_record(run: BatchRun, direction: str) -> LinkRecord:
+    """The trace's record of one direction: the copies sent by the run's end, as TraceBuilder counts them."""
+    sent_ns, latency_ns, dropped, in_flight, _ = _figures(run, direction)
+    return LinkRecord(sent_ns=sent_ns, latency_ns=latency_ns, dropped=dropped, in_flight=in_flight)
+
+
+def _figures(run: BatchRun, direction: str) -> tuple[np.ndarray, np.ndarray, int, int, np.ndarray]:
+    """:func:`scenarios.batch.compiled.stream_figures` of one direction of a run."""
+    from scenarios.batch.compiled import stream_figures
+
+    schedule, judgement = run.schedules[direction], run.judgements[direction]
+    return stream_figures(schedule.message, schedule.dropped, schedule.due_ns, judgement.boundary,
+                          judgement.judged, run.now_ns, run.end_tick, len(JUDGEMENTS))
 
 
 def state_changes(run: BatchRun) -> dict[str, list[tuple[int, StateChange]]]:
@@ -218,9 +219,7 @@ def rejections(run: BatchRun, direction: str) -> dict[str, int]:
     dict
         Every reason of :data:`common.wire.REJECTIONS`.
     """
-    judgement = run.judgements[direction]
-    handed = (judgement.boundary >= 0) & (judgement.boundary <= run.end_tick)
-    counts = np.bincount(judgement.judged[handed].astype(np.int64), minlength=len(JUDGEMENTS))
+    *_, counts = _figures(run, direction)
     found = {name: int(counts[i]) for i, name in enumerate(JUDGEMENTS) if name is not None}
     return {reason: found.get(reason, 0) for reason in REJECTIONS}
 
