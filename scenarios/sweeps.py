@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import csv
+import gc
 import itertools
 import json
 import multiprocessing
@@ -723,6 +724,10 @@ def command_sweep(args: argparse.Namespace) -> int:
               + (f" and {out / 'sweep.png'}" if _draws_maps(axes) else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
+    # The command ends the process, whose exit would walk every object still alive for garbage cycles:
+    # numba's typing and target tables and the modules of an offline sweep, 0.25-0.3 s of a 2 s command
+    # (the sweep's own garbage is gone by now). Frozen, they are left alone.
+    gc.freeze()
     return EXIT_FAILED if failed or unstable else EXIT_OK
 
 
