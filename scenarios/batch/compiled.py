@@ -226,19 +226,24 @@ def _saturation(force, limit):
 
 
 @numba.njit(inline="always")
-def _replay(ops, values, outputs, sizes, inputs, slots, result):
-    """Replay a recorded law method (:mod:`scenarios.batch.program`) on ``inputs`` into ``result``.
-
-    Returns whether it divided by zero.
-    """
-    count = sizes[0]
-    zero = False
+def _load(slots, at, rows, r, count):
+    """Put ``rows[r, :count]`` into ``slots[at:]``, element by element."""
     for i in range(count):
-        slots[i] = inputs[i]
-    for i in range(sizes[1]):
-        code, a, b = ops[i, 0], ops[i, 1], ops[i, 2]
+        slots[at + i] = rows[r, i]
+
+
+@numba.njit(inline="always")
+def _replay(ops, values, outputs, sizes, r, q, slots, result):
+    """Replay run r's recorded law method q (:mod:`scenarios.batch.program`) into ``result``.
+
+    Its inputs are in ``slots`` (put there by the caller); returns whether it divided by zero.
+    """
+    count = sizes[r, q, 0]
+    zero = False
+    for i in range(sizes[r, q, 1]):
+        code, a, b = ops[r, q, i, 0], ops[r, q, i, 1], ops[r, q, i, 2]
         if code == 0:
-            slots[count + i] = values[i]
+            slots[count + i] = values[r, q, i]
         elif code == 1:
             slots[count + i] = slots[a] + slots[b]
         elif code == 2:
@@ -250,21 +255,21 @@ def _replay(ops, values, outputs, sizes, inputs, slots, result):
             slots[count + i] = slots[a] / slots[b]
         else:
             slots[count + i] = -slots[a]
-    for j in range(sizes[2]):
-        result[j] = slots[outputs[j]]
+    for j in range(sizes[r, q, 2]):
+        result[j] = slots[outputs[r, q, j]]
     return zero
 
 
 @numba.njit(inline="always")
-def _map_dot(matrix, state, features, out):
-    """``ModalFlow.step``: each row times (*state, *features), summed left to right."""
+def _map_dot(maps, r, mode, state, features, out):
+    """``ModalFlow.step`` by run r's map of ``mode``: each row times (*state, *features), left to right."""
     n = state.size
-    for i in range(matrix.shape[0]):
-        acc = matrix[i, 0] * state[0]
+    for i in range(maps.shape[2]):
+        acc = maps[r, mode, i, 0] * state[0]
         for j in range(1, n):
-            acc = acc + matrix[i, j] * state[j]
+            acc = acc + maps[r, mode, i, j] * state[j]
         for j in range(features.size):
-            acc = acc + matrix[i, n + j] * features[j]
+            acc = acc + maps[r, mode, i, n + j] * features[j]
         out[i] = acc
 
 
@@ -280,14 +285,12 @@ def _slave_mode(r, mode, x, inputs, walls, wall_count, force_state, force_input,
     limit = force_limit[r, mode]
     saturation = 0
     if limit == limit:
-        gains = force_state[r, mode]
-        total = gains[0] * x[0] + gains[1] * x[1]
+        total = force_state[r, mode, 0] * x[0] + force_state[r, mode, 1] * x[1]
         for j in range(2, x.size):
-            total += gains[j] * x[j]
-        weights = force_input[r, mode]
-        inner = 0.0 + weights[0] * inputs[0]
+            total += force_state[r, mode, j] * x[j]
+        inner = 0.0 + force_input[r, mode, 0] * inputs[0]
         for j in range(1, 4):
-            inner = inner + weights[j] * inputs[j]
+            inner = inner + force_input[r, mode, j] * inputs[j]
         saturation = _saturation(total + inner, limit)
     return modes[r, mode, contacts, saturation]
 
@@ -327,8 +330,11 @@ def run_ticks(k_from, k_to, resume, n_last,
     features_s = np.empty(8)
     inputs = np.empty(4)
     end = np.empty(n)
-    end_m = np.empty(3)
-    before_after = np.empty(2 * n + registers.shape[1])
+    end_m = np.empty(xm.shape[1])
+    # Run r's states at the tick's start, copied: a view of a row of xs or xm (xs[r]) costs two atomic
+    # reference counts, which were a third of the loop's time (numba's NRT_incref and NRT_decref).
+    x_s = np.empty(n)
+    x_m = np.empty(xm.shape[1])
     slots = np.empty(prog_sizes[:, :, 0].max() + prog_ops.shape[2])
     out = np.empty(max(prog_outputs.shape[2], 1))
     zero = False
@@ -340,17 +346,19 @@ def run_ticks(k_from, k_to, resume, n_last,
                 if not active[r]:
                     continue
                 p, period_r = k % period[r], period[r]
+                for i in range(n):
+                    x_s[i] = xs[r, i]
+                for i in range(x_m.size):
+                    x_m[i] = xm[r, i]
                 # -- the slave publishes its feedback and truth (SlaveProtocol.publish) ---------------
-                reg = registers[r]
                 q = 2 * period_r
-                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
-                                reg, slots, out)
+                _load(slots, 0, registers, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 held = out[0]
                 q = period_r + p
-                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
-                                reg, slots, out)
+                _load(slots, 0, registers, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 shown = out[0]
-                x_s = xs[r]
                 wall_force = 0.0
                 for i in range(wall_count[r]):
                     position, stiffness, damping, side = (walls[r, i, 0], walls[r, i, 1], walls[r, i, 2],
@@ -363,8 +371,8 @@ def run_ticks(k_from, k_to, resume, n_last,
                 tr_slave[k, r, 2] = env_value[env_group[r], k] + wall_force
                 tr_slave[k, r, 3] = held
                 q = 2 * period_r + 1
-                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
-                                x_s, slots, out)
+                _load(slots, 0, xs, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 tr_slave[k, r, 4] = out[0]
                 tr_display[k, r] = shown
                 tr_phase[k, r] = law_mode[r, p]
@@ -387,7 +395,6 @@ def run_ticks(k_from, k_to, resume, n_last,
                 force = fader[r, 0] if j >= 0 else 0.0
                 applied[r] = force
                 tr_m_state[k, r] = m_state[r]
-                x_m = xm[r]
                 direct, filtered, limit = operator[r, 0], operator[r, 1], operator[r, 2]
                 g = ref_group[r]
                 linear = direct * (ref_value[g, k] - x_m[0]) + filtered * x_m[2]
@@ -425,10 +432,11 @@ def run_ticks(k_from, k_to, resume, n_last,
                         features_m[c] = ref_features[g, k, c]
                     features_m[4], features_m[5] = force, 1.0
                     start = _saturation(direct * (features_m[0] - x_m[0]) + filtered * x_m[2], limit)
-                    _map_dot(master_maps[r, start], x_m, features_m, end_m)
+                    _map_dot(master_maps, r, start, x_m, features_m, end_m)
                     stop = _saturation(direct * (features_m[3] - end_m[0]) + filtered * end_m[2], limit)
                     if stop == start:
-                        xm_next[r, :] = end_m
+                        for i in range(end_m.size):
+                            xm_next[r, i] = end_m[i]
                     elif master_ready[master_group[r]]:
                         xm_next[r, :] = locate(master_levels[master_group[r]], master_kinds, fit, levels, x_m,
                                                features_m, True, operator[r], 0, walls, wall_count,
@@ -452,12 +460,13 @@ def run_ticks(k_from, k_to, resume, n_last,
                                                                       1.0)
                         start = _slave_mode(r, mode, x_s, inputs, walls, wall_count, force_state,
                                             force_input, force_limit, modes)
-                        _map_dot(slave_maps[r, start], x_s, features_s, end)
+                        _map_dot(slave_maps, r, start, x_s, features_s, end)
                         inputs[0], inputs[2] = features_s[1], features_s[6]
                         stop = _slave_mode(r, mode, end, inputs, walls, wall_count, force_state,
                                            force_input, force_limit, modes)
                         if stop == start:
-                            xs_next[r, :] = end
+                            for i in range(n):
+                                xs_next[r, i] = end[i]
                         elif slave_ready[slave_group[r]]:
                             xs_next[r, :] = locate(slave_levels[slave_group[r]], slave_kinds, fit, levels,
                                                    x_s, features_s, False, operator[r], mode, walls,
@@ -466,8 +475,9 @@ def run_ticks(k_from, k_to, resume, n_last,
                         else:
                             need_slave[r] = True
                     else:
-                        _map_dot(slave_maps[r, modes[r, mode, 0, 0]], x_s, features_s, end)
-                        xs_next[r, :] = end
+                        _map_dot(slave_maps, r, modes[r, mode, 0, 0], x_s, features_s, end)
+                        for i in range(n):
+                            xs_next[r, i] = end[i]
                 flagged = flagged or need_master[r] or need_slave[r]
             if zero:
                 return DIVIDED_BY_ZERO
@@ -478,15 +488,19 @@ def run_ticks(k_from, k_to, resume, n_last,
             if not active[r]:
                 continue
             need_master[r] = need_slave[r] = False
-            xm[r, :] = xm_next[r]
+            for i in range(xm.shape[1]):
+                xm[r, i] = xm_next[r, i]
             if step_mode[r] != SAFE_HOLD:
-                before_after[:n] = xs[r]
-                before_after[n : 2 * n] = xs_next[r]
-                before_after[2 * n :] = registers[r]
+                # The update reads X before, X after and the registers, in this order.
                 q = k % period[r]
-                zero |= _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q],
-                                before_after, slots, registers[r])
-            xs[r, :] = xs_next[r]
+                _load(slots, 0, xs, r, n)
+                _load(slots, n, xs_next, r, n)
+                _load(slots, 2 * n, registers, r, prog_sizes[r, q, 0] - 2 * n)
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
+                for j in range(prog_sizes[r, q, 2]):
+                    registers[r, j] = out[j]
+            for i in range(n):
+                xs[r, i] = xs_next[r, i]
         if zero:
             return DIVIDED_BY_ZERO
     return DONE
