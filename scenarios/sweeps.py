@@ -694,6 +694,11 @@ def command_sweep(args: argparse.Namespace) -> int:
             return bad_input(PROG, problem)
     progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
     run_one = run_one_realtime if mode == "realtime" else None
+    if run_one is None:
+        import scenarios.batch.grid  # noqa: F401 (numba and the engine, imported before the freeze below)
+    # Every object of the modules lives until the process ends: frozen, they are not walked again by
+    # the collections of the run (the oldest generation's took 0.1 s of an offline sweep, 0.03 s frozen).
+    gc.freeze()
     swept = _swept_keys(axes)
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
@@ -724,9 +729,9 @@ def command_sweep(args: argparse.Namespace) -> int:
               + (f" and {out / 'sweep.png'}" if _draws_maps(axes) else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
-    # The command ends the process, whose exit would walk every object still alive for garbage cycles:
-    # numba's typing and target tables and the modules of an offline sweep, 0.25-0.3 s of a 2 s command
-    # (the sweep's own garbage is gone by now). Frozen, they are left alone.
+    # The command ends the process, whose exit would walk every object still alive for garbage cycles,
+    # numba's typing and target tables made during the run among them: 0.25-0.3 s of a 2 s command (the
+    # sweep's own garbage is gone by now). Frozen, they are left alone.
     gc.freeze()
     return EXIT_FAILED if failed or unstable else EXIT_OK
 
