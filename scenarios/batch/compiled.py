@@ -11,7 +11,8 @@ to):
   does, from the same uniforms;
 - :func:`judge_stream` delivers the copies as ``ImpairedLink.deliver`` does and judges them as
   :class:`runtime.latest_input.LatestInput` does;
-- :func:`stream_figures` counts what a stream did, for the trace and the stations' Status;
+- :func:`stream_record` and :func:`judgement_counts` count what a stream did, for the trace and the
+  stations' Status;
 - :func:`run_ticks` runs the tick protocols (:mod:`master_station.protocol`,
   :mod:`slave_station.protocol`) and both cores' exact flows for every run of a batch.
 
@@ -182,12 +183,11 @@ def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns
 
 
 @numba.njit(**_JIT)
-def stream_figures(message, dropped, due_ns, boundary, judged, now_ns, end_tick, judgements):
-    """One stream's figures over ticks 0 ... ``end_tick``, as the trace and the station's Status count them.
+def stream_record(message, dropped, due_ns, now_ns, end_tick):
+    """One stream's copies sent by tick ``end_tick``, as the trace counts them.
 
-    Returns, in decision order, the send times of the copies sent by then and the latencies of those
-    delivered by then, how many of those sent were dropped and how many were still in flight, and how
-    many copies the station was handed by then with each of the ``judgements`` codes.
+    Returns, in decision order, their send times and the latencies of those delivered by then, and how
+    many of them were dropped and how many were still in flight.
     """
     end_ns = now_ns[end_tick]
     sent_ns = np.empty(message.size, np.int64)
@@ -206,11 +206,17 @@ def stream_figures(message, dropped, due_ns, boundary, judged, now_ns, end_tick,
             delivered += 1
         else:
             flying += 1
+    return sent_ns[:sent], latency_ns[:delivered], lost, flying
+
+
+@numba.njit(**_JIT)
+def judgement_counts(boundary, judged, end_tick, judgements):
+    """How many copies of a stream the station was handed by tick ``end_tick`` with each judgement code."""
     counts = np.zeros(judgements, np.int64)
-    for c in range(message.size):
+    for c in range(boundary.size):
         if 0 <= boundary[c] <= end_tick:
             counts[judged[c]] += 1
-    return sent_ns[:sent], latency_ns[:delivered], lost, flying, counts
+    return counts
 
 
 @numba.njit(inline="always")

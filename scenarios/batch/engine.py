@@ -152,17 +152,12 @@ def trace_of(run: BatchRun) -> Trace:
 
 def _link_record(run: BatchRun, direction: str) -> LinkRecord:
     """The trace's record of one direction: the copies sent by the run's end, as TraceBuilder counts them."""
-    sent_ns, latency_ns, dropped, in_flight, _ = _figures(run, direction)
+    from scenarios.batch.compiled import stream_record
+
+    schedule = run.schedules[direction]
+    sent_ns, latency_ns, dropped, in_flight = stream_record(schedule.message, schedule.dropped,
+                                                            schedule.due_ns, run.now_ns, run.end_tick)
     return LinkRecord(sent_ns=sent_ns, latency_ns=latency_ns, dropped=dropped, in_flight=in_flight)
-
-
-def _figures(run: BatchRun, direction: str) -> tuple[np.ndarray, np.ndarray, int, int, np.ndarray]:
-    """:func:`scenarios.batch.compiled.stream_figures` of one direction of a run."""
-    from scenarios.batch.compiled import stream_figures
-
-    schedule, judgement = run.schedules[direction], run.judgements[direction]
-    return stream_figures(schedule.message, schedule.dropped, schedule.due_ns, judgement.boundary,
-                          judgement.judged, run.now_ns, run.end_tick, len(JUDGEMENTS))
 
 
 def state_changes(run: BatchRun) -> dict[str, list[tuple[int, StateChange]]]:
@@ -219,7 +214,10 @@ def rejections(run: BatchRun, direction: str) -> dict[str, int]:
     dict
         Every reason of :data:`common.wire.REJECTIONS`.
     """
-    *_, counts = _figures(run, direction)
+    from scenarios.batch.compiled import judgement_counts
+
+    judgement = run.judgements[direction]
+    counts = judgement_counts(judgement.boundary, judgement.judged, run.end_tick, len(JUDGEMENTS))
     found = {name: int(counts[i]) for i, name in enumerate(JUDGEMENTS) if name is not None}
     return {reason: found.get(reason, 0) for reason in REJECTIONS}
 
