@@ -1,6 +1,7 @@
 """Speed of the batch engine against the single-run engine, measured in the same run.
 
-Prints, for this machine and this run (on a shared machine only the ratios mean much):
+Prints, for this machine and this run (on a shared machine only the ratios mean much), with the load
+average at the start and before the sweep's line:
 - a baseline, one numpy 2x18 matrix-vector product, for comparing machines;
 - the single-run engine (:func:`scenarios.offline.run_offline`) on the paper example: us per tick;
 - the batch engine on the same run alone, without a recording: events located by each run's own
@@ -82,6 +83,8 @@ def main() -> None:
     paper = load_scenario(PAPER)
     seconds, ticks = paper.duration_s, paper.ticks
 
+    # On a shared machine the other jobs' load is what the figures vary with most: it is printed with them.
+    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     matrix, vector = np.random.default_rng(0).random((2, 18)), np.random.default_rng(1).random(18)
     start = time.perf_counter()
     for _ in range(20000):
@@ -130,6 +133,7 @@ def main() -> None:
                             "controller.K2=0,0.5,1,1.5,2,3,4,5", "--set", "seed=0,1,2,3", "--out", out,
                             "--quiet")
     simulated = 256 * 10.0
+    print(f"load average (1, 5, 15 min): {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"teleop-scenario sweep, 256 runs of 10 s: {wall:.2f} s wall, {cpu:.2f} s cpu, "
           f"{simulated / wall:.0f}x real time in aggregate (target 2000x; the single-run engine on "
           f"{os.cpu_count()} cores: {os.cpu_count() * seconds / single:.0f}x)")
