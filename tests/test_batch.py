@@ -238,3 +238,23 @@ def test_compiled_events_give_the_single_runs_summaries_to_a_billionth() -> None
     batched = run_many(runs, events="compiled", threads=2)
     for scenario, got in zip(runs, batched, strict=True):
         assert close(alone(scenario), got) == [], scenario
+
+
+@pytest.mark.parametrize("seed", [0, 7, 2**63 + 12345, -3])
+@pytest.mark.parametrize("direction", ["master_to_slave", "slave_to_master"])
+def test_the_compiled_pcg64_draws_numpys_uniforms(seed: int, direction: str) -> None:
+    from numpy.random import PCG64, Generator, SeedSequence
+
+    from scenarios.batch.compiled import pcg64_uniforms
+    from scenarios.batch.schedule import _pcg64
+    from scenarios.link.impairment import DIRECTION_IDS, DRAWS
+
+    expected = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]]))).random((3000, DRAWS))
+    state, maps = _pcg64(seed, direction)
+    got = np.full((3000, DRAWS), -1.0)
+    pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & (2**64 - 1)), maps, np.arange(DRAWS), got)
+    assert np.array_equal(got, expected)
+    # Only the draws read are made; the others are left as they were.
+    some = np.full((3000, DRAWS), -1.0)
+    pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & (2**64 - 1)), maps, np.array([1, 9]), some)
+    assert np.array_equal(some[:, [1, 9]], expected[:, [1, 9]]) and np.all(np.delete(some, [1, 9], 1) == -1.0)

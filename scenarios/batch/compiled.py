@@ -7,8 +7,9 @@ the single-run engine to the last bit where they can be (a left-to-right sum is 
 IEEE arithmetic whatever the language; numba contracts nothing into fused multiply-adds unless told
 to):
 
-- :func:`link_copies` decides each message's copies as :class:`scenarios.link.impairment.ImpairedLink`
-  does, from the same uniforms;
+- :func:`pcg64_uniforms` draws a stream's uniforms as numpy's PCG64 does, only those it reads, and
+  :func:`link_copies` decides each message's copies from them as
+  :class:`scenarios.link.impairment.ImpairedLink` does;
 - :func:`judge_stream` delivers the copies as ``ImpairedLink.deliver`` does and judges them as
   :class:`runtime.latest_input.LatestInput` does;
 - :func:`stream_record` and :func:`judgement_counts` count what a stream did, for the trace and the
@@ -117,6 +118,54 @@ def link_copies(phase, sent_ns, plain, outage, delay_ns, jitter_ns, keep_order, 
             due[count] = -1 if lost else at
             count += 1
     return message[:count], is_copy[:count], dropped[:count], reason[:count], due[:count]
+
+
+_LOW32, _BITS32 = np.uint64(0xFFFFFFFF), np.uint64(32)
+
+
+@numba.njit(inline="always")
+def _high_product(a, b):
+    """The high 64 bits of the 128-bit product of two 64-bit integers, from their 32-bit halves."""
+    a_low, a_high, b_low, b_high = a & _LOW32, a >> _BITS32, b & _LOW32, b >> _BITS32
+    low_low, low_high, high_low = a_low * b_low, a_low * b_high, a_high * b_low
+    carry = (low_low >> _BITS32) + (low_high & _LOW32) + (high_low & _LOW32)
+    return a_high * b_high + (low_high >> _BITS32) + (high_low >> _BITS32) + (carry >> _BITS32)
+
+
+@numba.njit(inline="always")
+def _affine(high, low, map_row):
+    """``A s + C`` mod 2**128 of the state s = (high, low), ``map_row`` = (A high, A low, C high, C low)."""
+    a_high, a_low, c_high, c_low = map_row[0], map_row[1], map_row[2], map_row[3]
+    product = low * a_low
+    out_low = product + c_low
+    out_high = _high_product(low, a_low) + low * a_high + high * a_low + c_high
+    return out_high + (np.uint64(1) if out_low < product else np.uint64(0)), out_low
+
+
+@numba.njit(inline="always")
+def _uniform(high, low):
+    """The double numpy's PCG64 draws from a state: its XSL-RR output's top 53 bits over 2**53."""
+    word = high ^ low
+    turn = high >> np.uint64(58)
+    word = (word >> turn) | (word << ((np.uint64(64) - turn) & np.uint64(63)))
+    return np.float64(word >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(**_JIT)
+def pcg64_uniforms(state_high, state_low, maps, read, out):
+    """Uniforms ``read`` of messages 0 ... len(out) - 1 into ``out[n, j]``, as numpy's PCG64 draws them.
+
+    Message n's draw j is uniform n * D + j of the stream (D = ``len(maps)``): the output of the state
+    after n * D + j + 1 steps. ``maps[j - 1]`` is the map of j steps (see ``schedule._pcg64``), so each
+    draw read costs one map, and the next message one more, where numpy's generator steps D times.
+    """
+    last = maps.shape[0] - 1
+    high, low = state_high, state_low
+    for n in range(out.shape[0]):
+        for j in read:
+            at_high, at_low = _affine(high, low, maps[j])
+            out[n, j] = _uniform(at_high, at_low)
+        high, low = _affine(high, low, maps[last])
 
 
 @numba.njit(**_JIT)

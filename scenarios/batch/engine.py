@@ -335,7 +335,7 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     slave_models, slave_group = _groups(slaves)
     references, ref_group = _groups([plan.reference_table(s) for s in scenarios])
     environments, env_group = _groups([plan.environment_table(s) for s in scenarios])
-    scratch = np.empty((count, DRAWS))
+    scratch = np.zeros((count, DRAWS))
     schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns, scratch) for d in _DIRECTIONS}
                  for s in scenarios]
     judgements = [{d: judge(per[d], s, now_ns) for d in _DIRECTIONS} for s, per in zip(scenarios, schedules,

@@ -5,11 +5,12 @@ The link's decisions depend only on the send times and the seeded draws, never o
 numbers, send times and arrival times (:mod:`runtime.latest_input`). In the offline runtime every stream
 sends one message a tick, numbered from 0, at the tick boundaries. So before any physics runs, a run's
 two streams can be decided whole: :func:`link_schedule` makes the decisions
-:class:`~scenarios.link.impairment.ImpairedLink` makes, decision for decision, drawing the same
-uniforms in one block (message n owns draws n * DRAWS ... (n + 1) * DRAWS - 1 of its stream, whoever
-draws them); :func:`judge` then hands each copy to the station at the first tick boundary at or after
-its due time, in due-time then decision order as ``ImpairedLink.deliver`` does, and judges it as
-``LatestInput.offer`` does.
+:class:`~scenarios.link.impairment.ImpairedLink` makes, decision for decision, from the same uniforms
+(message n owns draws n * DRAWS ... (n + 1) * DRAWS - 1 of its stream, whoever draws them), of which it
+computes only those the stream's settings can read: a compiled PCG64 jumps from one message's draws to
+the next, where numpy's generator would make all eleven; :func:`judge` then hands each copy to the
+station at the first tick boundary at or after its due time, in due-time then decision order as
+``ImpairedLink.deliver`` does, and judges it as ``LatestInput.offer`` does.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 
 import msgspec
 import numpy as np
-from numpy.random import PCG64, Generator, SeedSequence
+from numpy.random import PCG64, SeedSequence
 
 from common.config import LinkDirection, Scenario
 from common.wire import DUPLICATE, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
@@ -38,6 +39,12 @@ from scenarios.link.impairment import (
     _phases,
     unit_jitter,
 )
+
+#: PCG64's multiplier (numpy's ``pcg64.h``): a step takes the 128-bit state s to s * multiplier + the
+#: stream's increment, and a uniform is drawn from the state after its step.
+_PCG64_MULTIPLIER = 0x2360ED051FC65DA44385DF649FCCF645
+_LOW64 = (1 << 64) - 1
+_MOD128 = (1 << 128) - 1
 
 #: A decision's ``reason`` by the code :func:`link_schedule` gives it.
 REASONS = ("", "loss", "gilbert_elliott", "outage", "reordered")
@@ -109,16 +116,17 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
     sent_ns : ndarray of int64
         The send times, not decreasing.
     scratch : ndarray, optional
-        A float64 array of at least ``(M, DRAWS)`` to draw the uniforms into, which a batch reuses for all
-        its streams: drawing 10,000 messages' uniforms into new memory costs as much in page faults as
-        the drawing itself.
+        A float64 array of at least ``(M, DRAWS)``, of values in [0, 1) (zeros at first), to draw the
+        uniforms into, which a batch reuses for all its streams: 10,000 messages' uniforms in new memory
+        cost more in page faults than the drawing. Those the stream does not draw keep their values,
+        which decide nothing (they meet a probability of 0).
 
     Returns
     -------
     LinkSchedule
         One entry per copy.
     """
-    from scenarios.batch.compiled import link_copies
+    from scenarios.batch.compiled import link_copies, pcg64_uniforms
 
     cuts, phases, columns = _phase_table(msgspec.json.encode(settings))
     phase = np.maximum(np.searchsorted(cuts, sent_ns, side="right") - 1, 0)
@@ -128,8 +136,9 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
     random = any(not p.plain and not p.outage for p in used)
     uniforms = np.empty((0, DRAWS))
     if random:
-        generator = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]])))
-        uniforms = generator.random((count, DRAWS), out=None if scratch is None else scratch[:count])
+        uniforms = np.zeros((count, DRAWS)) if scratch is None else scratch[:count]
+        state, jumps = _pcg64(seed, direction)
+        pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & _LOW64), jumps, _read(used), uniforms)
     names = sorted({p.distribution for p in used if p.jitter_ns})
     offsets = np.zeros((count, 2))
     if random and names:
@@ -142,6 +151,40 @@ def link_schedule(direction: str, settings: LinkDirection, seed: int, sent_ns: n
         phase, sent_ns, *columns.values(), uniforms, offsets, np.array(_COPY_BASE, dtype=np.int64),
         _LOSS, _GE_MOVE, _GE_LOSS, _REORDER)
     return LinkSchedule(message, duplicate, dropped, reason, due)
+
+
+def _read(used: list[_Phase]) -> np.ndarray:
+    """The uniforms of a message (0 ... DRAWS - 1) that the phases met can read with a chance above 0.
+
+    ``link_copies`` compares a uniform with a probability of 0 (no duplication, no loss, no reordering)
+    to the same end whatever its value, and reads the Gilbert-Elliott ones only where the model is on.
+    """
+    read: set[int] = set()
+    for p in used:
+        if p.plain or p.outage:
+            continue
+        if p.duplicate:
+            read.add(0)
+        for base in _COPY_BASE if p.duplicate else _COPY_BASE[:1]:
+            read |= {base + _LOSS} if p.loss else set()
+            read |= {base + _GE_MOVE, base + _GE_LOSS} if p.gilbert_elliott is not None else set()
+            read |= {base + _JITTER} if p.jitter_ns else set()
+            read |= {base + _REORDER} if p.reorder else set()
+    return np.array(sorted(read), dtype=np.int64)
+
+
+def _pcg64(seed: int, direction: str) -> tuple[int, np.ndarray]:
+    """A stream's PCG64 state, seeded as ImpairedLink seeds it, and its maps over 1 ... DRAWS steps.
+
+    A step is affine mod 2**128, so j steps are one: s -> A_j s + C_j. Row j - 1 holds (A_j, C_j) in
+    64-bit halves, high first.
+    """
+    state = PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]])).state["state"]
+    maps, a, c = [], 1, 0
+    for _ in range(DRAWS):
+        a, c = a * _PCG64_MULTIPLIER & _MOD128, (c * _PCG64_MULTIPLIER + state["inc"]) & _MOD128
+        maps.append((a >> 64, a & _LOW64, c >> 64, c & _LOW64))
+    return state["state"], np.array(maps, dtype=np.uint64)
 
 
 def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> StreamJudgement:
