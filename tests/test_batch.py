@@ -198,3 +198,63 @@ def test_the_batch_publishes_the_single_runs_messages(overrides: tuple[str, ...]
     batched = [(k, msgspec.json.encode(m), t) for k, m, t in messages(simulate([scenario])[0])]
     assert len(batched) == len(sink.items)
     assert batched == sink.items
+
+
+def test_a_law_that_divides_by_zero_fails_its_batch_whose_runs_then_run_alone(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from scenarios.batch import plan, program
+
+    built = plan.slave_model
+
+    def dividing(scenario: msgspec.Struct) -> plan.SlaveModel:
+        # The live estimate's program becomes x_S / 0, a division whose divisor only the data shows.
+        model = built(scenario)
+        ops, values, outputs, sizes = (array.copy() for array in model.programs)
+        live = program.record(lambda state: state[0] / 0.0, model.shape[0])
+        q = 2 * model.law_mode.size + 1
+        assert ops.shape[1] >= live.values.size
+        ops[q, : live.values.size], values[q, : live.values.size] = live.ops, live.values
+        outputs[q, 0], sizes[q] = live.outputs[0], (live.inputs, live.values.size, live.outputs.size)
+        return dataclasses.replace(model, programs=(ops, values, outputs, sizes))
+
+    monkeypatch.setattr(plan, "slave_model", dividing)
+    scenario = paper("duration_s=0.05")
+    with pytest.raises(ZeroDivisionError):
+        simulate([scenario])
+    used = []
+    assert run_many([scenario], alone=lambda _, s: used.append(s) or "alone") == ["alone"]
+    assert used == [scenario]
+
+
+def test_compiled_events_give_the_single_runs_summaries_to_a_billionth() -> None:
+    # Sweeps locate events by the compiled bisection (to rounding, not to the bit): walls, saturations of
+    # the actuator and of the operator's force, on impaired links, several runs sharing a master and a
+    # slave so that the compiled loop meets each one's events after its first.
+    runs = mixed_runs()
+    runs += [paper("duration_s=1.2", f"seed={seed}", "plant.slave_force_limit_N=0.8", "controller.K1=400",
+                   "link.slave_to_master.loss=0.2") for seed in range(3)]
+    batched = run_many(runs, events="compiled", threads=2)
+    for scenario, got in zip(runs, batched, strict=True):
+        assert close(alone(scenario), got) == [], scenario
+
+
+@pytest.mark.parametrize("seed", [0, 7, 2**63 + 12345, -3])
+@pytest.mark.parametrize("direction", ["master_to_slave", "slave_to_master"])
+def test_the_compiled_pcg64_draws_numpys_uniforms(seed: int, direction: str) -> None:
+    from numpy.random import PCG64, Generator, SeedSequence
+
+    from scenarios.batch.compiled import pcg64_uniforms
+    from scenarios.batch.schedule import _pcg64
+    from scenarios.link.impairment import DIRECTION_IDS, DRAWS
+
+    expected = Generator(PCG64(SeedSequence([seed % 2**64, DIRECTION_IDS[direction]]))).random((3000, DRAWS))
+    state, maps = _pcg64(seed, direction)
+    got = np.full((3000, DRAWS), -1.0)
+    pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & (2**64 - 1)), maps, np.arange(DRAWS), got)
+    assert np.array_equal(got, expected)
+    # Only the draws read are made; the others are left as they were.
+    some = np.full((3000, DRAWS), -1.0)
+    pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & (2**64 - 1)), maps, np.array([1, 9]), some)
+    assert np.array_equal(some[:, [1, 9]], expected[:, [1, 9]]) and np.all(np.delete(some, [1, 9], 1) == -1.0)

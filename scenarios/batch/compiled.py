@@ -7,9 +7,13 @@ the single-run engine to the last bit where they can be (a left-to-right sum is 
 IEEE arithmetic whatever the language; numba contracts nothing into fused multiply-adds unless told
 to):
 
-- :func:`link_copies` decides each message's copies as :class:`scenarios.link.impairment.ImpairedLink`
-  does, from the same uniforms;
-- :func:`judge_stream` judges the delivered copies as :class:`runtime.latest_input.LatestInput` does;
+- :func:`pcg64_uniforms` draws a stream's uniforms as numpy's PCG64 does, only those it reads, and
+  :func:`link_copies` decides each message's copies from them as
+  :class:`scenarios.link.impairment.ImpairedLink` does;
+- :func:`judge_stream` delivers the copies as ``ImpairedLink.deliver`` does and judges them as
+  :class:`runtime.latest_input.LatestInput` does;
+- :func:`stream_record` and :func:`judgement_counts` count what a stream did, for the trace and the
+  stations' Status;
 - :func:`run_ticks` runs the tick protocols (:mod:`master_station.protocol`,
   :mod:`slave_station.protocol`) and both cores' exact flows for every run of a batch.
 
@@ -31,10 +35,15 @@ REASON_NONE, REASON_LOSS, REASON_GE, REASON_OUTAGE, REASON_REORDERED = 0, 1, 2, 
 ACCEPTED, DUPLICATE, OUT_OF_ORDER, STALE, FROM_FUTURE, SEQ_JUMP = 0, 1, 2, 3, 4, 5
 #: The slave's safe hold (:data:`slave_station.core.SAFE_HOLD`).
 SAFE_HOLD = 0
-#: What :func:`run_ticks` returns when it ran every tick it was asked to.
-DONE = -1
+#: What :func:`run_ticks` returns when it ran every tick it was asked to, and when a run's law divided
+#: by zero (the batch then fails, as it did when numba raised the ZeroDivisionError itself).
+DONE, DIVIDED_BY_ZERO = -1, -2
 
-_JIT = {"cache": True, "nogil": True}
+# numba's default error model checks every division for a zero divisor, to raise ZeroDivisionError; in
+# the tick loop those checks cost as much as the arithmetic (0.93 against 0.46 ms for 43 runs of 55
+# ticks). Under numpy's a division by zero gives inf or NaN, as the same IEEE division does elsewhere:
+# the only divisor the data decides is a law's recorded DIV, which _replay reports instead of raising.
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 @numba.njit(**_JIT)
@@ -111,16 +120,82 @@ def link_copies(phase, sent_ns, plain, outage, delay_ns, jitter_ns, keep_order, 
     return message[:count], is_copy[:count], dropped[:count], reason[:count], due[:count]
 
 
-@numba.njit(**_JIT)
-def judge_stream(order, boundary, message, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
-    """Judge the delivered copies in delivery order; the newest accepted message at every boundary.
+_LOW32, _BITS32 = np.uint64(0xFFFFFFFF), np.uint64(32)
 
-    ``order`` lists the delivered copies by due time, then decision order; ``boundary[c]`` is the tick
-    at which copy c is handed to the station (beyond the last tick: never). Returns, per tick, the
-    message held (-1: none) and how long ago it was accepted, and per copy its judgement (-1: not
-    delivered during the run) and its age when it was accepted.
+
+@numba.njit(inline="always")
+def _high_product(a, b):
+    """The high 64 bits of the 128-bit product of two 64-bit integers, from their 32-bit halves."""
+    a_low, a_high, b_low, b_high = a & _LOW32, a >> _BITS32, b & _LOW32, b >> _BITS32
+    low_low, low_high, high_low = a_low * b_low, a_low * b_high, a_high * b_low
+    carry = (low_low >> _BITS32) + (low_high & _LOW32) + (high_low & _LOW32)
+    return a_high * b_high + (low_high >> _BITS32) + (high_low >> _BITS32) + (carry >> _BITS32)
+
+
+@numba.njit(inline="always")
+def _affine(high, low, map_row):
+    """``A s + C`` mod 2**128 of the state s = (high, low), ``map_row`` = (A high, A low, C high, C low)."""
+    a_high, a_low, c_high, c_low = map_row[0], map_row[1], map_row[2], map_row[3]
+    product = low * a_low
+    out_low = product + c_low
+    out_high = _high_product(low, a_low) + low * a_high + high * a_low + c_high
+    return out_high + (np.uint64(1) if out_low < product else np.uint64(0)), out_low
+
+
+@numba.njit(inline="always")
+def _uniform(high, low):
+    """The double numpy's PCG64 draws from a state: its XSL-RR output's top 53 bits over 2**53."""
+    word = high ^ low
+    turn = high >> np.uint64(58)
+    word = (word >> turn) | (word << ((np.uint64(64) - turn) & np.uint64(63)))
+    return np.float64(word >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@numba.njit(**_JIT)
+def pcg64_uniforms(state_high, state_low, maps, read, out):
+    """Uniforms ``read`` of messages 0 ... len(out) - 1 into ``out[n, j]``, as numpy's PCG64 draws them.
+
+    Message n's draw j is uniform n * D + j of the stream (D = ``len(maps)``): the output of the state
+    after n * D + j + 1 steps. ``maps[j - 1]`` is the map of j steps (see ``schedule._pcg64``), so each
+    draw read costs one map, and the next message one more, where numpy's generator steps D times.
+    """
+    last = maps.shape[0] - 1
+    high, low = state_high, state_low
+    for n in range(out.shape[0]):
+        for j in read:
+            at_high, at_low = _affine(high, low, maps[j])
+            out[n, j] = _uniform(at_high, at_low)
+        high, low = _affine(high, low, maps[last])
+
+
+@numba.njit(**_JIT)
+def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
+    """Deliver a stream's kept copies at the tick boundaries and judge them in delivery order.
+
+    A copy is handed over at the first boundary at or after its due time (beyond the last: never), by
+    due time, then decision order, as ``ImpairedLink.deliver`` hands them out, and judged as
+    ``LatestInput.offer`` judges it. Returns, per tick, the message held (-1: none) and how long ago it
+    was accepted, and per copy the tick it was handed over (-1: never), its judgement (-1: not handed
+    over) and its age when it was accepted.
     """
     ticks = now_ns.size
+    kept = np.flatnonzero(~dropped)
+    due = due_ns[kept]
+    in_order = True
+    for i in range(1, due.size):
+        if due[i] < due[i - 1]:
+            in_order = False
+            break
+    # Most streams are delivered in decision order already; a stable sort puts the others in it.
+    order = kept if in_order else kept[np.argsort(due, kind="mergesort")]
+    boundary = np.full(message.size, -1, np.int64)
+    k = 0
+    for c in order:
+        while k < ticks and now_ns[k] < due_ns[c]:
+            k += 1
+        if k == ticks:
+            break
+        boundary[c] = k
     latest = np.full(ticks, -1, np.int64)
     silent = np.full(ticks, -1, np.int64)
     judged = np.full(message.size, -1, np.int8)
@@ -153,7 +228,44 @@ def judge_stream(order, boundary, message, sent_ns, now_ns, stale_ns, silence_ns
         if held >= 0:
             latest[k] = held
             silent[k] = now - arrived
-    return latest, silent, judged, age_ns
+    return latest, silent, boundary, judged, age_ns
+
+
+@numba.njit(**_JIT)
+def stream_record(message, dropped, due_ns, now_ns, end_tick):
+    """One stream's copies sent by tick ``end_tick``, as the trace counts them.
+
+    Returns, in decision order, their send times and the latencies of those delivered by then, and how
+    many of them were dropped and how many were still in flight.
+    """
+    end_ns = now_ns[end_tick]
+    sent_ns = np.empty(message.size, np.int64)
+    latency_ns = np.empty(message.size, np.int64)
+    sent = delivered = lost = flying = 0
+    for c in range(message.size):
+        if message[c] > end_tick:
+            continue
+        at = now_ns[message[c]]
+        sent_ns[sent] = at
+        sent += 1
+        if dropped[c]:
+            lost += 1
+        elif due_ns[c] <= end_ns:
+            latency_ns[delivered] = due_ns[c] - at
+            delivered += 1
+        else:
+            flying += 1
+    return sent_ns[:sent], latency_ns[:delivered], lost, flying
+
+
+@numba.njit(**_JIT)
+def judgement_counts(boundary, judged, end_tick, judgements):
+    """How many copies of a stream the station was handed by tick ``end_tick`` with each judgement code."""
+    counts = np.zeros(judgements, np.int64)
+    for c in range(boundary.size):
+        if 0 <= boundary[c] <= end_tick:
+            counts[judged[c]] += 1
+    return counts
 
 
 @numba.njit(inline="always")
@@ -169,15 +281,24 @@ def _saturation(force, limit):
 
 
 @numba.njit(inline="always")
-def _replay(ops, values, outputs, sizes, inputs, slots, result):
-    """Replay a recorded law method (:mod:`scenarios.batch.program`) on ``inputs`` into ``result``."""
-    count = sizes[0]
+def _load(slots, at, rows, r, count):
+    """Put ``rows[r, :count]`` into ``slots[at:]``, element by element."""
     for i in range(count):
-        slots[i] = inputs[i]
-    for i in range(sizes[1]):
-        code, a, b = ops[i, 0], ops[i, 1], ops[i, 2]
+        slots[at + i] = rows[r, i]
+
+
+@numba.njit(inline="always")
+def _replay(ops, values, outputs, sizes, r, q, slots, result):
+    """Replay run r's recorded law method q (:mod:`scenarios.batch.program`) into ``result``.
+
+    Its inputs are in ``slots`` (put there by the caller); returns whether it divided by zero.
+    """
+    count = sizes[r, q, 0]
+    zero = False
+    for i in range(sizes[r, q, 1]):
+        code, a, b = ops[r, q, i, 0], ops[r, q, i, 1], ops[r, q, i, 2]
         if code == 0:
-            slots[count + i] = values[i]
+            slots[count + i] = values[r, q, i]
         elif code == 1:
             slots[count + i] = slots[a] + slots[b]
         elif code == 2:
@@ -185,23 +306,25 @@ def _replay(ops, values, outputs, sizes, inputs, slots, result):
         elif code == 3:
             slots[count + i] = slots[a] * slots[b]
         elif code == 4:
+            zero = zero or slots[b] == 0.0
             slots[count + i] = slots[a] / slots[b]
         else:
             slots[count + i] = -slots[a]
-    for j in range(sizes[2]):
-        result[j] = slots[outputs[j]]
+    for j in range(sizes[r, q, 2]):
+        result[j] = slots[outputs[r, q, j]]
+    return zero
 
 
 @numba.njit(inline="always")
-def _map_dot(matrix, state, features, out):
-    """``ModalFlow.step``: each row times (*state, *features), summed left to right."""
+def _map_dot(maps, r, mode, state, features, out):
+    """``ModalFlow.step`` by run r's map of ``mode``: each row times (*state, *features), left to right."""
     n = state.size
-    for i in range(matrix.shape[0]):
-        acc = matrix[i, 0] * state[0]
+    for i in range(maps.shape[2]):
+        acc = maps[r, mode, i, 0] * state[0]
         for j in range(1, n):
-            acc = acc + matrix[i, j] * state[j]
+            acc = acc + maps[r, mode, i, j] * state[j]
         for j in range(features.size):
-            acc = acc + matrix[i, n + j] * features[j]
+            acc = acc + maps[r, mode, i, n + j] * features[j]
         out[i] = acc
 
 
@@ -217,14 +340,12 @@ def _slave_mode(r, mode, x, inputs, walls, wall_count, force_state, force_input,
     limit = force_limit[r, mode]
     saturation = 0
     if limit == limit:
-        gains = force_state[r, mode]
-        total = gains[0] * x[0] + gains[1] * x[1]
+        total = force_state[r, mode, 0] * x[0] + force_state[r, mode, 1] * x[1]
         for j in range(2, x.size):
-            total += gains[j] * x[j]
-        weights = force_input[r, mode]
-        inner = 0.0 + weights[0] * inputs[0]
+            total += force_state[r, mode, j] * x[j]
+        inner = 0.0 + force_input[r, mode, 0] * inputs[0]
         for j in range(1, 4):
-            inner = inner + weights[j] * inputs[j]
+            inner = inner + force_input[r, mode, j] * inputs[j]
         saturation = _saturation(total + inner, limit)
     return modes[r, mode, contacts, saturation]
 
@@ -235,6 +356,8 @@ def run_ticks(k_from, k_to, resume, n_last,
               slave_maps, modes, state_dependent, force_state, force_input, force_limit, walls, wall_count,
               env_group, env_value, env_features, env_special, period, law_mode, prog_ops, prog_values,
               prog_outputs, prog_sizes, safety_ns, bound,
+              master_group, master_ready, master_levels, slave_group, slave_ready, slave_levels, master_kinds,
+              slave_kinds, fit, levels,
               fb_latest, fb_silent, ms_latest, ms_silent,
               xm, xs, registers, xm_next, xs_next, fader, fade_start, m_state, s_state, hold_m, active,
               end_tick, need_master, need_slave, applied, step_mode, sample,
@@ -243,7 +366,12 @@ def run_ticks(k_from, k_to, resume, n_last,
 
     Returns :data:`DONE`, or the tick at which some runs need their scalar flow (``need_master``,
     ``need_slave``): the caller puts their end-of-tick states into ``xm_next`` and ``xs_next`` and calls
-    again from that tick with ``resume`` true, which finishes it.
+    again from that tick with ``resume`` true, which finishes it; or :data:`DIVIDED_BY_ZERO` at the end of
+    the tick in which a run's law divided by zero.
+
+    A tick whose mode changes inside it is located here by :func:`locate` when the run's master (or
+    slave) has its maps over the binary fractions of the tick: ``master_ready[master_group[r]]``, with
+    the maps at ``master_levels[master_group[r]]`` (``slave_...`` likewise); else it is flagged.
 
     Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
     ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[k, r]`` = (x_M, v_M, F_H,
@@ -257,10 +385,14 @@ def run_ticks(k_from, k_to, resume, n_last,
     features_s = np.empty(8)
     inputs = np.empty(4)
     end = np.empty(n)
-    end_m = np.empty(3)
-    before_after = np.empty(2 * n + registers.shape[1])
+    end_m = np.empty(xm.shape[1])
+    # Run r's states at the tick's start, copied: a view of a row of xs or xm (xs[r]) costs two atomic
+    # reference counts, which were a third of the loop's time (numba's NRT_incref and NRT_decref).
+    x_s = np.empty(n)
+    x_m = np.empty(xm.shape[1])
     slots = np.empty(prog_sizes[:, :, 0].max() + prog_ops.shape[2])
     out = np.empty(max(prog_outputs.shape[2], 1))
+    zero = False
     for k in range(k_from, k_to):
         now = now_ns[k]
         if not (resume and k == k_from):
@@ -269,17 +401,19 @@ def run_ticks(k_from, k_to, resume, n_last,
                 if not active[r]:
                     continue
                 p, period_r = k % period[r], period[r]
+                for i in range(n):
+                    x_s[i] = xs[r, i]
+                for i in range(x_m.size):
+                    x_m[i] = xm[r, i]
                 # -- the slave publishes its feedback and truth (SlaveProtocol.publish) ---------------
-                reg = registers[r]
                 q = 2 * period_r
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
-                        out)
+                _load(slots, 0, registers, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 held = out[0]
                 q = period_r + p
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], reg, slots,
-                        out)
+                _load(slots, 0, registers, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 shown = out[0]
-                x_s = xs[r]
                 wall_force = 0.0
                 for i in range(wall_count[r]):
                     position, stiffness, damping, side = (walls[r, i, 0], walls[r, i, 1], walls[r, i, 2],
@@ -292,8 +426,8 @@ def run_ticks(k_from, k_to, resume, n_last,
                 tr_slave[k, r, 2] = env_value[env_group[r], k] + wall_force
                 tr_slave[k, r, 3] = held
                 q = 2 * period_r + 1
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], x_s, slots,
-                        out)
+                _load(slots, 0, xs, r, prog_sizes[r, q, 0])
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
                 tr_slave[k, r, 4] = out[0]
                 tr_display[k, r] = shown
                 tr_phase[k, r] = law_mode[r, p]
@@ -316,7 +450,6 @@ def run_ticks(k_from, k_to, resume, n_last,
                 force = fader[r, 0] if j >= 0 else 0.0
                 applied[r] = force
                 tr_m_state[k, r] = m_state[r]
-                x_m = xm[r]
                 direct, filtered, limit = operator[r, 0], operator[r, 1], operator[r, 2]
                 g = ref_group[r]
                 linear = direct * (ref_value[g, k] - x_m[0]) + filtered * x_m[2]
@@ -354,10 +487,15 @@ def run_ticks(k_from, k_to, resume, n_last,
                         features_m[c] = ref_features[g, k, c]
                     features_m[4], features_m[5] = force, 1.0
                     start = _saturation(direct * (features_m[0] - x_m[0]) + filtered * x_m[2], limit)
-                    _map_dot(master_maps[r, start], x_m, features_m, end_m)
+                    _map_dot(master_maps, r, start, x_m, features_m, end_m)
                     stop = _saturation(direct * (features_m[3] - end_m[0]) + filtered * end_m[2], limit)
                     if stop == start:
-                        xm_next[r, :] = end_m
+                        for i in range(end_m.size):
+                            xm_next[r, i] = end_m[i]
+                    elif master_ready[master_group[r]]:
+                        xm_next[r, :] = locate(master_levels[master_group[r]], master_kinds, fit, levels, x_m,
+                                               features_m, True, operator[r], 0, walls, wall_count,
+                                               force_state, force_input, force_limit, modes, r)
                     else:
                         need_master[r] = True
                 # -- the slave's tick (IdealDrive.advance) --------------------------------------------
@@ -377,18 +515,27 @@ def run_ticks(k_from, k_to, resume, n_last,
                                                                       1.0)
                         start = _slave_mode(r, mode, x_s, inputs, walls, wall_count, force_state,
                                             force_input, force_limit, modes)
-                        _map_dot(slave_maps[r, start], x_s, features_s, end)
+                        _map_dot(slave_maps, r, start, x_s, features_s, end)
                         inputs[0], inputs[2] = features_s[1], features_s[6]
                         stop = _slave_mode(r, mode, end, inputs, walls, wall_count, force_state,
                                            force_input, force_limit, modes)
                         if stop == start:
-                            xs_next[r, :] = end
+                            for i in range(n):
+                                xs_next[r, i] = end[i]
+                        elif slave_ready[slave_group[r]]:
+                            xs_next[r, :] = locate(slave_levels[slave_group[r]], slave_kinds, fit, levels,
+                                                   x_s, features_s, False, operator[r], mode, walls,
+                                                   wall_count, force_state, force_input, force_limit, modes,
+                                                   r)
                         else:
                             need_slave[r] = True
                     else:
-                        _map_dot(slave_maps[r, modes[r, mode, 0, 0]], x_s, features_s, end)
-                        xs_next[r, :] = end
+                        _map_dot(slave_maps, r, modes[r, mode, 0, 0], x_s, features_s, end)
+                        for i in range(n):
+                            xs_next[r, i] = end[i]
                 flagged = flagged or need_master[r] or need_slave[r]
+            if zero:
+                return DIVIDED_BY_ZERO
             if flagged:
                 return k
         # -- both cores advance; the law updates its registers (SlaveCore.step) ----------------------
@@ -396,15 +543,21 @@ def run_ticks(k_from, k_to, resume, n_last,
             if not active[r]:
                 continue
             need_master[r] = need_slave[r] = False
-            xm[r, :] = xm_next[r]
+            for i in range(xm.shape[1]):
+                xm[r, i] = xm_next[r, i]
             if step_mode[r] != SAFE_HOLD:
-                before_after[:n] = xs[r]
-                before_after[n : 2 * n] = xs_next[r]
-                before_after[2 * n :] = registers[r]
+                # The update reads X before, X after and the registers, in this order.
                 q = k % period[r]
-                _replay(prog_ops[r, q], prog_values[r, q], prog_outputs[r, q], prog_sizes[r, q], before_after,
-                        slots, registers[r])
-            xs[r, :] = xs_next[r]
+                _load(slots, 0, xs, r, n)
+                _load(slots, n, xs_next, r, n)
+                _load(slots, 2 * n, registers, r, prog_sizes[r, q, 0] - 2 * n)
+                zero |= _replay(prog_ops, prog_values, prog_outputs, prog_sizes, r, q, slots, out)
+                for j in range(prog_sizes[r, q, 2]):
+                    registers[r, j] = out[j]
+            for i in range(n):
+                xs[r, i] = xs_next[r, i]
+        if zero:
+            return DIVIDED_BY_ZERO
     return DONE
 
 

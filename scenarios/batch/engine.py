@@ -22,7 +22,7 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import msgspec
 import numpy as np
@@ -36,6 +36,7 @@ from master_station.core import MASTER_CHANNELS, MasterCore
 from scenarios.batch import plan
 from scenarios.batch.program import NotRecordableError
 from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
+from scenarios.link.impairment import DRAWS
 from scenarios.report.summary import summarize
 from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
 from scenarios.stability.blas import single_threaded_blas
@@ -51,6 +52,7 @@ BATCH_RUN_TICKS = 1 << 19
 #: The safety states by the compiled loop's codes.
 STATES = {1: RUNNING, 2: FADING, 3: SAFE}
 _DIRECTIONS = ("master_to_slave", "slave_to_master")
+T = TypeVar("T")
 
 
 def unsupported(scenario: Scenario) -> str | None:
@@ -143,23 +145,19 @@ def trace_of(run: BatchRun) -> Trace:
     truth = {"slave_position_m": run.slave[0, :count], "slave_velocity_m_per_s": run.slave[1, :count],
              "environment_force_N": run.slave[2, :count], "held_estimate_N": run.slave[3, :count],
              "instantaneous_estimate_N": run.slave[4, :count], "phase": run.phase[:count].astype(float)}
-    links = {d: _link_record(run.schedules[d], run.now_ns, run.end_tick) for d in _DIRECTIONS}
+    links = {d: _link_record(run, d) for d in _DIRECTIONS}
     return assemble_trace(now, np.arange(count, dtype=np.int64), master, now, truth, links=links,
                           stations=station_records(run))
 
 
-def _link_record(schedule: LinkSchedule, now_ns: np.ndarray, end_tick: int) -> LinkRecord:
-    """The trace's record of one direction: the copies sent by ``end_tick``, as TraceBuilder counts them."""
-    sent = schedule.message <= end_tick
-    kept = sent & ~schedule.dropped
-    delivered = kept & (schedule.due_ns <= now_ns[end_tick])
-    sent_ns = now_ns[schedule.message]
-    return LinkRecord(
-        sent_ns=sent_ns[sent],
-        latency_ns=(schedule.due_ns - sent_ns)[delivered],
-        dropped=int(np.count_nonzero(sent & schedule.dropped)),
-        in_flight=int(np.count_nonzero(kept & ~delivered)),
-    )
+def _link_record(run: BatchRun, direction: str) -> LinkRecord:
+    """The trace's record of one direction: the copies sent by the run's end, as TraceBuilder counts them."""
+    from scenarios.batch.compiled import stream_record
+
+    schedule = run.schedules[direction]
+    sent_ns, latency_ns, dropped, in_flight = stream_record(schedule.message, schedule.dropped,
+                                                            schedule.due_ns, run.now_ns, run.end_tick)
+    return LinkRecord(sent_ns=sent_ns, latency_ns=latency_ns, dropped=dropped, in_flight=in_flight)
 
 
 def state_changes(run: BatchRun) -> dict[str, list[tuple[int, StateChange]]]:
@@ -216,9 +214,10 @@ def rejections(run: BatchRun, direction: str) -> dict[str, int]:
     dict
         Every reason of :data:`common.wire.REJECTIONS`.
     """
+    from scenarios.batch.compiled import judgement_counts
+
     judgement = run.judgements[direction]
-    handed = (judgement.boundary >= 0) & (judgement.boundary <= run.end_tick)
-    counts = np.bincount(judgement.judged[handed].astype(np.int64), minlength=len(JUDGEMENTS))
+    counts = judgement_counts(judgement.boundary, judgement.judged, run.end_tick, len(JUDGEMENTS))
     found = {name: int(counts[i]) for i, name in enumerate(JUDGEMENTS) if name is not None}
     return {reason: found.get(reason, 0) for reason in REJECTIONS}
 
@@ -332,9 +331,12 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     dt = (k_float + 1.0) * tick_s - k_float * tick_s
     masters = [plan.master_model(s) for s in scenarios]
     slaves = [plan.slave_model(s) for s in scenarios]
+    master_models, master_group = _groups(masters)
+    slave_models, slave_group = _groups(slaves)
     references, ref_group = _groups([plan.reference_table(s) for s in scenarios])
     environments, env_group = _groups([plan.environment_table(s) for s in scenarios])
-    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns) for d in _DIRECTIONS}
+    scratch = np.zeros((count, DRAWS))
+    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns, scratch) for d in _DIRECTIONS}
                  for s in scenarios]
     judgements = [{d: judge(per[d], s, now_ns) for d in _DIRECTIONS} for s, per in zip(scenarios, schedules,
                                                                                         strict=True)]
@@ -364,6 +366,13 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         safety_ns=np.array([[round(s.safety.watchdog_ms * 1e6), round(s.safety.fade_ms * 1e6)]
                             for s in scenarios], dtype=np.int64),
         bound=np.array([s.limits.position_bound_m for s in scenarios]),
+        # Each distinct master's and slave's maps over the tick's binary fractions, built at its first
+        # event (_fall_back), after which the compiled loop locates its events itself.
+        master_group=master_group, master_ready=np.zeros(len(master_models), dtype=np.bool_),
+        master_levels=np.zeros((len(master_models), 0, 0, 0, 0)),
+        slave_group=slave_group, slave_ready=np.zeros(len(slave_models), dtype=np.bool_),
+        slave_levels=np.zeros((len(slave_models), 0, 0, 0, 0)),
+        master_kinds=_KINDS[0], slave_kinds=_KINDS[1], fit=FIT, levels=DEFAULT_LEVELS,
         fb_latest=_tick_major([j["slave_to_master"].latest for j in judgements]),
         fb_silent=_tick_major([j["slave_to_master"].silent_ns for j in judgements]),
         ms_latest=_tick_major([j["master_to_slave"].latest for j in judgements]),
@@ -391,6 +400,8 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
                 raise BatchCancelled
             stop = min(k + SLICE_TICKS, count)
             at = compiled.run_ticks(k, stop, resume, ticks, **arrays, **state)
+            if at == compiled.DIVIDED_BY_ZERO:
+                raise ZeroDivisionError("a run's control law divided by zero")
             if at == compiled.DONE:
                 k, resume, recorded = stop, False, stop - 1
                 if progress is not None:
@@ -431,10 +442,10 @@ def _programs(slaves: Sequence[plan.SlaveModel]) -> dict[str, np.ndarray]:
             "prog_sizes": _stack(parts[3], (programs, 3))}
 
 
-def _groups(tables: list[plan.SignalTable]) -> tuple[list[plan.SignalTable], np.ndarray]:
-    """The distinct tables (by identity: the cache shares them) and each run's index among them."""
+def _groups(tables: list[T]) -> tuple[list[T], np.ndarray]:
+    """The distinct tables or models (by identity: the cache shares them) and each run's index among them."""
     distinct: dict[int, int] = {}
-    unique: list[plan.SignalTable] = []
+    unique: list[T] = []
     index = []
     for table in tables:
         if id(table) not in distinct:
@@ -450,7 +461,9 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
 
     ``events="scalar"``: by the run's own scalar flow, which locates the event by bisection; else by the
     compiled bisection over the same maps (:func:`scenarios.batch.compiled.locate`), except in a tick
-    that an input breakpoint splits, which only the scalar flow splits.
+    that an input breakpoint splits, which only the scalar flow splits. A run met here with compiled
+    events has its master's (or slave's) maps built for the bisection, so that the compiled loop
+    locates that master's later events itself.
     """
     from scenarios.batch.compiled import locate
 
@@ -464,9 +477,10 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
             core.step(float(state["applied"][r]))
             state["xm_next"][r] = core.state
             continue
+        maps = _levels(arrays, "master", r, lambda scenario=scenario: plan.master_levels(scenario))
         reference = arrays["ref_features"][arrays["ref_group"][r], tick]
         features = np.append(reference, (state["applied"][r], 1.0))
-        state["xm_next"][r] = locate(plan.master_levels(scenario), kinds_m, FIT, DEFAULT_LEVELS,
+        state["xm_next"][r] = locate(maps, kinds_m, FIT, DEFAULT_LEVELS,
                                      state["xm"][r], features, True, arrays["operator"][r], 0,
                                      *_slave_mode_arrays(arrays), r)
     for r in np.flatnonzero(state["need_slave"]):
@@ -478,11 +492,30 @@ def _fall_back(tick: int, scenarios: Sequence[Scenario], state: dict[str, np.nda
             drive.advance(tick, mode, x_m, v_m)
             state["xs_next"][r] = drive.state
             continue
+        maps = _levels(arrays, "slave", r, lambda scenario=scenario: plan.slave_levels(scenario))
         features = np.array([x_m + v_m * 0.0, x_m + v_m * float(arrays["dt"][tick]), v_m,
                              *arrays["env_features"][arrays["env_group"][r], tick], 1.0])
-        state["xs_next"][r] = locate(plan.slave_levels(scenario), kinds_s, FIT, DEFAULT_LEVELS,
+        state["xs_next"][r] = locate(maps, kinds_s, FIT, DEFAULT_LEVELS,
                                      state["xs"][r], features, False, arrays["operator"][r], mode,
                                      *_slave_mode_arrays(arrays), r)
+
+
+def _levels(arrays: dict[str, np.ndarray], station: str, r: int,
+            build: Callable[[], np.ndarray]) -> np.ndarray:
+    """Run r's master's or slave's maps for the bisection, put into the batch's arrays at first use."""
+    group = arrays[f"{station}_group"][r]
+    if not arrays[f"{station}_ready"][group]:
+        maps, stacked = build(), arrays[f"{station}_levels"]
+        # The stack starts empty, and the slaves of a batch may have different numbers of drive modes:
+        # it grows to hold the largest maps built.
+        shape = tuple(int(size) for size in np.maximum(stacked.shape[1:], maps.shape))
+        if shape != stacked.shape[1:]:
+            grown = np.zeros((stacked.shape[0], *shape))
+            grown[(slice(None), *(slice(0, size) for size in stacked.shape[1:]))] = stacked
+            stacked = arrays[f"{station}_levels"] = grown
+        stacked[(group, *(slice(0, size) for size in maps.shape))] = maps
+        arrays[f"{station}_ready"][group] = True
+    return arrays[f"{station}_levels"][group]
 
 
 #: The kinds of the master's and the slave's input channels, as the compiled bisection takes them.
@@ -584,7 +617,8 @@ def run_many(
         The runs, in any mix.
     result : callable
         ``result(i, run)``: what to keep of batched run i (by default its summary); the batch's arrays
-        are dropped once every run of it has been taken. Called on the batch's thread.
+        are dropped once every run of it has been taken. Called on the calling thread, as each batch
+        finishes, while the threads run the next batches.
     alone : callable
         ``alone(i, scenario)``: the same for a run the batch does not support, by default its summary
         from :func:`scenarios.offline.run_offline`.
@@ -609,7 +643,7 @@ def run_many(
 def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], Any],
               alone: Callable[[int, Scenario], Any], threads: int, progress: Callable[[float], None] | None,
               into: list[Any] | None, events: str) -> list[Any]:
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor, as_completed
 
     results = into if into is not None else [None] * len(scenarios)
     cut, single = batches(scenarios, max(1, threads))
@@ -622,27 +656,32 @@ def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], A
         if progress is not None:
             progress(done / len(scenarios))
 
-    def run_batch(members: list[int]) -> None:
+    def run_batch(members: list[int]) -> list[BatchRun] | None:
         try:
-            runs = simulate([scenarios[i] for i in members], cancel=cancel, events=events)
-        except BatchCancelled:
-            return
-        except Exception:  # one run's failure must not take its batch with it: run each alone
-            for i in members:
-                results[i] = alone(i, scenarios[i])
-            return
-        for i, run in zip(members, runs, strict=True):
-            results[i] = result(i, run)
+            return simulate([scenarios[i] for i in members], cancel=cancel, events=events)
+        except BatchCancelled:  # after Ctrl-C, which no longer takes results
+            raise
+        except Exception:  # one run's failure must not take its batch with it: each will run alone
+            return None
 
     pool = ThreadPoolExecutor(max_workers=max(1, threads))
     try:
-        futures = [(pool.submit(run_batch, members), len(members)) for members in cut]
+        futures = {pool.submit(run_batch, members): members for members in cut}
         for i in single:
             results[i] = alone(i, scenarios[i])
             finished(1)
-        for future, count in futures:
-            future.result()
-            finished(count)
+        # The results are taken here while the pool's threads go on to the next batches: taking them is
+        # Python (the summary, its file), which would otherwise hold the interpreter lock on a batch's
+        # thread while the other threads' compiled loops wait for the lock between their calls.
+        for future in as_completed(futures):
+            members, runs = futures[future], future.result()
+            if runs is None:
+                for i in members:
+                    results[i] = alone(i, scenarios[i])
+            else:
+                for i, run in zip(members, runs, strict=True):
+                    results[i] = result(i, run)
+            finished(len(members))
     except KeyboardInterrupt:
         cancel.set()
         raise
