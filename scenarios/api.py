@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from common.config import Scenario
-from common.scenario_file import ConfigError, scenario_from_text, scenario_toml, toml_value
+from common.scenario_file import ConfigError, load_scenarios, scenario_from_text, scenario_toml, toml_value
 from common.scenario_file import load_scenario as _load_file
 from scenarios.recording.reader import Recording, RecordingError
 from scenarios.recording.reader import read_recording as _read_recording
@@ -383,11 +383,14 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence[Any]], jobs: int | Non
     folder = _folder(out, "sweep")
     path = _scenario_file(scenario, folder)
     _, runs = grid(sets, zips)
-    refused = refused_combination(path, runs)
+    loaded = load_scenarios(path, runs)
+    refused = refused_combination(loaded)
     if refused:
         raise ConfigError(str(path), "", refused)
+    offline = mode == "offline"
     rows = run_sweep(path, sets, folder, jobs or default_jobs(),
-                     run_one=run_one_realtime if mode == "realtime" else None, zips=zips, record=record)
+                     run_one=None if offline else run_one_realtime, zips=zips, record=record,
+                     loaded=loaded if offline else None)
     return SweepResult(rows=rows, out=folder)
 
 

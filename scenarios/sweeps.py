@@ -191,18 +191,17 @@ def _swept_keys(axes: Sequence[Axis]) -> list[str]:
     return [key for axis in axes for key in axis.keys]
 
 
-def refused_combination(path: Path, runs: Sequence[list[str]]) -> str | None:
+def refused_combination(loaded: Sequence[Scenario | ConfigError]) -> str | None:
     """Why the grid cannot run, from the first combination that is not a valid scenario (None if all are).
 
-    Every combination is loaded as ``run`` would load it, so that a mistyped key, a value out of range or
-    a combination that breaks a rule between keys is refused before any run, not found in the table after.
+    Every combination is loaded as ``run`` would load it (:func:`common.scenario_file.load_scenarios`),
+    so that a mistyped key, a value out of range or a combination that breaks a rule between keys is
+    refused before any run, not found in the table after.
 
     Parameters
     ----------
-    path : Path
-        The base scenario.
-    runs : sequence of list of str
-        The override list of each run, from :func:`grid`.
+    loaded : sequence of Scenario or ConfigError
+        Each run's scenario, or why it is not one, from ``load_scenarios(path, runs)``.
 
     Returns
     -------
@@ -210,11 +209,6 @@ def refused_combination(path: Path, runs: Sequence[list[str]]) -> str | None:
         The first error (the file, the overrides, the key and the reason), with how many of the
         combinations are refused; None when every one is valid.
     """
-    return _refusal(load_scenarios(path, runs))
-
-
-def _refusal(loaded: Sequence[Scenario | ConfigError]) -> str | None:
-    """:func:`refused_combination`'s answer from the combinations as :func:`load_scenarios` loaded them."""
     errors = [found for found in loaded if isinstance(found, ConfigError)]
     if not errors:
         return None
@@ -672,7 +666,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError) as error:
         return bad_input(PROG, str(error))
     loaded = load_scenarios(args.file, runs)
-    refused = _refusal(loaded)
+    refused = refused_combination(loaded)
     if refused:
         return bad_input(PROG, refused)
     out = Path(args.out)
