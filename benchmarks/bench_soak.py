@@ -14,7 +14,8 @@ Runs a scenario (the paper example by default) as ``teleop-scenario run --mode r
   only by the scenario's own impairment: the paper example has none, so any drop is a loss);
 - the recording's completeness: for every station stream and epoch, the sequence numbers from the
   first to the last recorded, and how many of them are missing (lost somewhere between the station and
-  the file) or repeated.
+  the file) or repeated, and how many the recorder took from the stations' journals because it had not
+  received them.
 
 Run: ``.venv/bin/python -m benchmarks.bench_soak [--minutes 10] [--scenario FILE] [--out DIR]``. The
 figures depend on the machine's load: run it with nothing else running.
@@ -149,7 +150,9 @@ def main() -> None:
     print(f"  {evidence.messages} messages ({recorded} from the stations), "
           f"{gaps.missing} missing, {gaps.repeated} repeated: "
           f"{100.0 * recorded / max(recorded + gaps.missing, 1):.4f} % complete; "
-          f"{gaps.sender_dropped} control messages never left their sender"
+          f"{gaps.sender_dropped} control messages never left their sender; "
+          f"{evidence.recovered_from_journals} recovered from the stations' journals (the network or the "
+          "recorder lost them)"
           + (" (cut off: " + evidence.problem + ")" if evidence.truncated else ""))
     for line in gaps.where:
         print(f"    {line}")
