@@ -148,6 +148,8 @@ class MadeUpRun:
     unsent_master_seq: int | None = None
     #: The recorder also lost the link emulator's decision on the lost master state.
     lost_its_decision: bool = False
+    #: The recorder missed the link emulator's first decisions in each direction (it subscribed late).
+    first_decisions_lost: int = 0
     stall: tuple[int, int] | None = None  # a slave stretch in safe, away from the fault
     slave_clock_ahead_ns: int = 0
     #: A station's clock steps by ``step_ns`` at ``at_ns``: (station, at_ns, step_ns).
@@ -232,6 +234,8 @@ class MadeUpRun:
                         continue  # the emulator never saw it, so it decided nothing
                     decision = decisions[direction]
                     decisions[direction] += 1
+                    if decision < self.first_decisions_lost:
+                        continue
                     if to_slave and first_master and k == self.lost_master_seq and self.lost_its_decision:
                         continue
                     sink.write(f"teleop/test/link/{direction}", LinkDecision(
@@ -406,6 +410,15 @@ def test_the_link_origin_and_the_last_delivery_before_the_fault(tmp_path: Path) 
     assert evidence.link_origin_ns() == ORIGIN_NS
     assert evidence.last_delivered_ns("master_to_slave", FAULT_START_NS) == FAULT_START_NS - PERIOD_NS + MS
     assert evidence.decision_counts["outage"] == 2 * 50  # 0.5 s at 100 Hz, both directions
+
+
+def test_a_recording_without_the_emulators_first_decision_cannot_place_a_link_fault(tmp_path: Path) -> None:
+    # The next decision recorded would place the fault late by as much as was missed, and then judge the
+    # stations' safe entries against the wrong instant.
+    evidence = gather(MadeUpRun(first_decisions_lost=12).write(tmp_path / "recording.mcap"))
+    assert evidence.link_origin_ns() is None
+    assert MadeUpRun(first_decisions_lost=12).verdict(tmp_path / "again") == {
+        "stable": True, "injected": True, "fault located": False}
 
 
 def test_a_change_stamped_just_before_a_clock_step_stays_between_its_two_status_messages(

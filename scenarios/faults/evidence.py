@@ -278,8 +278,12 @@ class Evidence:
         return max(times) if times else None
 
     def link_origin_ns(self) -> int | None:
-        """The link emulator's time origin: when it saw the first master state (its link time 0)."""
-        sent = [d.sent_ns for d in self.deliveries["master_to_slave"]]
+        """The link emulator's time origin: when it saw the first master state (its link time 0).
+
+        That is the emulator's first decision on the master's states; None when the recording lacks it
+        (a later decision would place every link fault late by as much).
+        """
+        sent = [d.sent_ns for d in self.deliveries["master_to_slave"] if d.decision_seq == 0]
         return min(sent) if sent else None
 
 

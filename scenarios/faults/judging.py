@@ -117,7 +117,8 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
     checks.append(Check("injected", injected, how))
     span = _fault_span_ns(case, evidence, run)
     if span is None:
-        checks.append(Check("fault located", False, "no link decisions or runner events to place the fault"))
+        checks.append(Check("fault located", False, "no runner events, or not the link emulator's first "
+                                                    "decision on the master's states, to place the fault by"))
         return checks, figures
     start_ns, end_ns = span
     if case.kills_recorder:

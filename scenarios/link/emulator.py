@@ -52,6 +52,8 @@ _QOS_BY_PLACE = (StreamClass.CONTROL, StreamClass.BULK, StreamClass.CLOCK, Strea
 
 #: Seeds of the non-control streams are offset so that they never share a random stream.
 _STREAM_SEED_STRIDE = 1_000_003
+#: How long the emulator waits for the recorder to subscribe to its decisions before it is ready.
+MATCH_TIMEOUT_S = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +165,24 @@ def run(scenario: Scenario, pair: str, master_side: str, slave_side: str, record
             log.close()
 
 
+def _await_recorder(publishers: list[zenoh.Publisher], stop: threading.Event) -> None:
+    """Wait until the recorder has subscribed to every stream of decisions, for :data:`MATCH_TIMEOUT_S`.
+
+    A decision published before the recorder's subscription has reached this session is lost, and the
+    fault suite places a link fault from the first decision recorded: the emulator is ready only once
+    the recorder would receive its first one. After the timeout it warns and goes on.
+    """
+    deadline = time.monotonic() + MATCH_TIMEOUT_S
+    while not all(publisher.matching_status.matching for publisher in publishers):
+        if stop.is_set():
+            return
+        if time.monotonic() > deadline:
+            print(f"teleop-link-emulator: warning: no recorder subscribed to the decisions within "
+                  f"{MATCH_TIMEOUT_S:g} s; going on without waiting", file=sys.stderr, flush=True)
+            return
+        time.sleep(0.01)
+
+
 def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, log: zenoh.Session | None,
              stop: threading.Event) -> dict[str, int]:
     with _session(master_side, listen=True) as to_master, _session(slave_side, listen=True) as to_slave:
@@ -171,6 +191,7 @@ def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, l
         streams: list[_Stream] = []
         wake = threading.Event()
         subscribers = []
+        recorded: list[zenoh.Publisher] = []  # the decisions' publishers, to the recorder
         for direction, names in LINK_STREAMS.items():
             source, sink = sides[direction]
             settings = getattr(scenario.link, direction)
@@ -179,6 +200,8 @@ def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, l
                 model = link_from_config(direction, settings, scenario.seed + index * _STREAM_SEED_STRIDE)
                 decisions = (None if log is None else declare_publisher(
                     log, key(pair, decision_stream(direction, name)), StreamClass.BULK, LinkDecision))
+                if decisions is not None:
+                    recorded.append(decisions)
                 out = declare_publisher(sink, key(pair, name), stream_class, kind)
                 stream = _Stream(name, kind, model, out, decisions, origin)
                 streams.append(stream)
@@ -190,6 +213,7 @@ def _forward(scenario: Scenario, pair: str, master_side: str, slave_side: str, l
 
                 subscribers.append(source.declare_subscriber(
                     key(pair, name), zenoh.handlers.Callback(on_sample, indirect=False)))
+        _await_recorder(recorded, stop)
         print("ready", flush=True)
         while not stop.is_set():
             now = time.monotonic_ns()
