@@ -22,6 +22,7 @@ stream's name (under ``teleop/<pair>/``), in UTF-8.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -129,7 +130,6 @@ class Journal:
         self._lock = threading.Lock()
         self._buffer = bytearray(MAGIC + _LENGTH.pack(len(text)) + text)
         self._streams: dict[str, int] = {}
-        self.records = 0
         #: Why the journal stopped taking messages (a failed write), or empty.
         self.problem = ""
 
@@ -155,7 +155,6 @@ class Journal:
                 self._buffer += encoded
             self._buffer += RECORD.pack(index, len(payload), seq, sent_ns)
             self._buffer += payload
-            self.records += 1
 
     def flush(self) -> None:
         """Write what was appended since the last call; a failed write ends the journal, not the station.
@@ -172,15 +171,19 @@ class Journal:
                 view = view[os.write(self._fd, view):]
         except OSError as error:
             self.problem = f"{self.path}: {error.strerror or error}; the journal ends here"
-            self.close()
+            self._release()
 
     def close(self) -> None:
         """Write what is left and close the file (idempotent)."""
-        if self._fd is not None and not self.problem:
-            self.flush()
+        self.flush()
+        self._release()
+
+    def _release(self) -> None:
+        """Close the file, once; later appends are dropped by :meth:`flush`."""
         if self._fd is not None:
             fd, self._fd = self._fd, None
-            os.close(fd)
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
 
 class JournalError(ValueError):

@@ -616,3 +616,21 @@ def test_a_run_whose_station_log_does_not_show_the_step_fails_injected_only(tmp_
     # running is there, but nothing shows that the fault was injected.
     run = stepped_run(case, case.recovery_s / 2, f"teleop-{case.step}[test]: running\n")
     assert run.verdict(tmp_path) == {**PASSING_STEP, "injected": False}
+
+
+def test_a_status_merged_from_a_journal_at_the_files_end_is_read_where_it_was_received(
+        tmp_path: Path) -> None:
+    # The recorder missed the Status that first listed a change and took it from the journal when it
+    # stopped: it sits after every other message in the file, but its change happened before the next
+    # Status, and the newest Status of the process is the one with the highest seq.
+    second = 1_000_000_000
+    entry = f"{int(1.5 * second)} running -> safe: no master state for 50 ms"
+    path = tmp_path / "recording.mcap"
+    with McapSink(path, paper(), mode="realtime", pair="test", timeline=ReceiptTimeline(0)) as sink:
+        topic = "teleop/test/slave/status"
+        sink.write_many([(topic, _status("slave", "5", 0, 1 * second, [], 0), 1 * second),
+                         (topic, _status("slave", "5", 2, 3 * second, [entry], 0), 3 * second)])
+        sink.write_many([(topic, _status("slave", "5", 1, 2 * second, [entry], 0), 2 * second)])
+    evidence = gather(path)
+    assert [(t.at_ns, t.new) for t in evidence.transitions["slave"]] == [(int(1.5 * second), "safe")]
+    assert evidence.last_status["slave"].seq == 2

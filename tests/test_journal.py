@@ -77,7 +77,6 @@ def test_a_journal_holds_every_message_appended_in_order(tmp_path: Path) -> None
            zip(index.stream, index.seq, index.offset, index.length, strict=True)]
     assert got == sent
     assert (index.sent_ns[1:] >= index.sent_ns[:-1]).all()
-    assert journal.records == len(sent)
 
 
 def test_a_cut_off_or_damaged_journal_is_read_to_its_last_whole_record(tmp_path: Path) -> None:

@@ -311,6 +311,7 @@ def gather(path: Path) -> Evidence:
     seen_changes: dict[str, set[str]] = {s: set() for s in STATIONS}
     newest_by_epoch: dict[tuple[str, str], Status] = {}
     last_status_ns: dict[str, int] = {}
+    statuses: list[tuple[int, Status]] = []
     wall_minus_mono_ns: int | None = None
     for recorded in scan:
         if wall_minus_mono_ns is None:  # the metadata records come before the first message
@@ -342,13 +343,16 @@ def gather(path: Path) -> Evidence:
             if stream == MASTER_STATE:
                 evidence.master_last_ns = max(evidence.master_last_ns, at)
         elif isinstance(message, Status) and message.station in STATIONS:
-            station = message.station
-            _take_status(evidence, message, at, last_status_ns.get(station), seen_changes[station])
-            key = (message.station, message.epoch)
-            if key not in newest_by_epoch or newest_by_epoch[key].seq < message.seq:
-                newest_by_epoch[key] = message
-            if at >= last_status_ns.get(message.station, 0):
-                evidence.last_status[message.station], last_status_ns[message.station] = message, at
+            statuses.append((at, message))
+    # In the order received: the messages merged from the stations' journals come at the file's end, and
+    # a state change is placed between the Status that first lists it and the one before.
+    for at, message in sorted(statuses, key=lambda item: item[0]):
+        station = message.station
+        _take_status(evidence, message, at, last_status_ns.get(station), seen_changes[station])
+        key = (station, message.epoch)
+        if key not in newest_by_epoch or newest_by_epoch[key].seq < message.seq:
+            newest_by_epoch[key] = message
+        evidence.last_status[station], last_status_ns[station] = message, at
     evidence.truncated, evidence.problem = scan.truncated, scan.problem
     recovered = scan.metadata.get(METADATA_JOURNALS, {}).get("recovered", "{}")
     with contextlib.suppress(ValueError, TypeError, AttributeError):
