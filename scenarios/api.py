@@ -387,10 +387,9 @@ def sweep(scenario: Scenario, axes: Mapping[str, Sequence[Any]], jobs: int | Non
     refused = refused_combination(loaded)
     if refused:
         raise ConfigError(str(path), "", refused)
-    offline = mode == "offline"
     rows = run_sweep(path, sets, folder, jobs or default_jobs(),
-                     run_one=None if offline else run_one_realtime, zips=zips, record=record,
-                     loaded=loaded if offline else None)
+                     run_one=run_one_realtime if mode == "realtime" else None, zips=zips, record=record,
+                     loaded=loaded)
     return SweepResult(rows=rows, out=folder)
 
 

@@ -697,7 +697,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     try:
         rows = run_sweep(Path(args.file), args.set, out, args.jobs, progress=progress, run_one=run_one,
                          zips=args.zip, record=args.record, scheduler=args.scheduler,
-                         loaded=None if run_one else loaded)
+                         loaded=loaded)
     except SweepInterrupted as interrupted:
         progress.finish()
         stopped = sum(1 for row in interrupted.rows if row["error"] == INTERRUPTED)

@@ -166,10 +166,14 @@ def _read(used: list[_Phase]) -> np.ndarray:
         if p.duplicate:
             read.add(0)
         for base in _COPY_BASE if p.duplicate else _COPY_BASE[:1]:
-            read |= {base + _LOSS} if p.loss else set()
-            read |= {base + _GE_MOVE, base + _GE_LOSS} if p.gilbert_elliott is not None else set()
-            read |= {base + _JITTER} if p.jitter_ns else set()
-            read |= {base + _REORDER} if p.reorder else set()
+            if p.loss:
+                read.add(base + _LOSS)
+            if p.gilbert_elliott is not None:
+                read |= {base + _GE_MOVE, base + _GE_LOSS}
+            if p.jitter_ns:
+                read.add(base + _JITTER)
+            if p.reorder:
+                read.add(base + _REORDER)
     return np.array(sorted(read), dtype=np.int64)
 
 
