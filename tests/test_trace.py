@@ -62,3 +62,20 @@ def test_one_master_run_is_one_epoch() -> None:
     trace = builder.trace()
     assert trace.master_epochs == 1 and len(trace) == 10
     assert summarize(trace, paper("duration_s=0.01"), "offline")["master_restarts"] == 0
+
+
+@pytest.mark.parametrize("offset_ns", [0, MS // 2])
+def test_the_slave_at_the_master_instants_is_its_sample_or_between_two(offset_ns: int) -> None:
+    # The slave runs away: finite up to tick 5, then infinite. At the master's instants (the slave's own,
+    # or halfway between two of its samples) a finite sample is itself and a half is the mean, up to
+    # the last sample whose interval is finite: the run diverges where the slave does, not before.
+    builder = TraceBuilder()
+    for k in range(10):
+        builder.write("teleop/p/slave/truth", _truth(k, k * MS, float(k) if k <= 5 else np.inf), k * MS)
+    for k in range(9):
+        builder.write("teleop/p/master/state", _master(1, k, k * MS + offset_ns, 0.0), k * MS)
+    trace = builder.trace()
+    expected = np.arange(9) + offset_ns / MS
+    finite = 5 if offset_ns else 6
+    assert np.array_equal(trace.slave_position_m[:finite], expected[:finite])
+    assert not np.any(np.isfinite(trace.slave_position_m[finite:]))

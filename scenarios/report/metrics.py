@@ -44,7 +44,8 @@ def latency_quantiles_ms(latencies_ns: np.ndarray) -> dict[str, float]:
     if latencies_ns.size == 0:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     ms = latencies_ns.astype(float) / 1e6
-    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
+    p50, p99 = np.percentile(ms, (50, 99))
+    return {"p50": float(p50), "p99": float(p99), "max": float(ms.max())}
 
 
 def first_unstable_index(

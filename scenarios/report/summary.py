@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 from pathlib import Path
 from typing import Any
+
+import msgspec
+import numpy as np
 
 from common.config import Scenario
 from common.safety import ESTOP, FADING, SAFE
@@ -187,13 +189,15 @@ def describe(summary: dict[str, Any], wall_s: float) -> str:
     ])
 
 
-def _finite_or_none(value: Any) -> Any:
-    """JSON has no NaN or infinity: write them as null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    return value
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not a summary figure")
+
+
+#: JSON has no NaN or infinity: msgspec writes them as null.
+_ENCODER = msgspec.json.Encoder(enc_hook=_plain)
 
 
 #: What :func:`write_summary` writes first, next to the summary, before renaming it into place.
@@ -220,7 +224,7 @@ def write_summary(summary: dict[str, Any], path: Path) -> None:
     """
     partial = path.with_name(path.name + PARTIAL_SUFFIX)
     try:
-        partial.write_text(json.dumps(_finite_or_none(summary), indent=2) + "\n", encoding="utf-8")
+        partial.write_bytes(msgspec.json.format(_ENCODER.encode(summary), indent=2) + b"\n")
         os.replace(partial, path)
     except OSError as error:
         with contextlib.suppress(OSError):

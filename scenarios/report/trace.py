@@ -209,11 +209,24 @@ def assemble_trace(
     Trace
         The trace; the slave's signals interpolated (or held) at the master's instants.
     """
-    before, after, weight = _bracket(truth_ns, master_ns)
+    if np.array_equal(truth_ns, master_ns):  # offline: both stations sampled the same instants
+        def interpolated(name: str) -> np.ndarray:
+            return truth[name]
 
-    def interpolated(name: str) -> np.ndarray:
-        values = truth[name]
-        return values[before] + weight * (values[after] - values[before])
+        def held(name: str) -> np.ndarray:
+            return truth[name]
+    else:
+        before, after, weight = _bracket(truth_ns, master_ns)
+        between = weight > 0
+
+        def interpolated(name: str) -> np.ndarray:
+            # At a sample's own instant the sample itself: weight 0 times a following infinity is NaN.
+            start = truth[name][before]
+            with np.errstate(invalid="ignore"):
+                return np.where(between, start + weight * (truth[name][after] - start), start)
+
+        def held(name: str) -> np.ndarray:
+            return truth[name][before]
 
     return Trace(
         tick=master_tick,
@@ -226,10 +239,10 @@ def assemble_trace(
         slave_position_m=interpolated("slave_position_m"),
         slave_velocity_m_per_s=interpolated("slave_velocity_m_per_s"),
         environment_force_N=interpolated("environment_force_N"),
-        held_estimate_N=truth["held_estimate_N"][before],
-        estimate_error_N=(truth["held_estimate_N"] - truth["environment_force_N"])[before],
+        held_estimate_N=held("held_estimate_N"),
+        estimate_error_N=held("held_estimate_N") - held("environment_force_N"),
         instantaneous_estimate_N=interpolated("instantaneous_estimate_N"),
-        phase=truth["phase"][before],
+        phase=held("phase"),
         links=links,
         master_epochs=master_epochs,
         stations=stations or {},
