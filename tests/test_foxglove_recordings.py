@@ -75,7 +75,7 @@ def test_a_salvaged_recording_passes_foxglove_check(tmp_path) -> None:
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(recording.read_bytes()[: recording.stat().st_size * 2 // 3])
     fixed = tmp_path / "salvaged.mcap"
-    assert salvage(cut, fixed) > 0
+    assert salvage(cut, fixed).messages > 0
     foxglove_check(fixed, tmp_path)
 
 

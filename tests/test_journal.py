@@ -3,7 +3,8 @@
 A recording that misses a message the network dropped cannot answer what happened; the journal makes it
 complete. These tests hold the journal's file to what was appended (whole, cut off, damaged, a failed
 disk), and the merge to its rule: exactly the messages the recorder did not receive, sent while it
-recorded, of its pair, at their send times; and ``teleop-record --journals`` does it as a process.
+recorded, of its pair, at their send times; ``teleop-record --journals`` does it as a process, and
+``salvage --journals`` does it for a killed recorder's file.
 """
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ from runtime import journal as journal_module
 from runtime.journal import RECORD, Journal, JournalError, index_records, journal_files, read_header
 from runtime.transport import free_loopback_port
 from scenarios.recording.journal_merge import Received, merge_journals
-from scenarios.recording.reader import RecordingScan
+from scenarios.recording.reader import RecordingError, RecordingScan
 from scenarios.recording.recorder import Recorder
-from scenarios.recording.schemas import METADATA_JOURNALS
+from scenarios.recording.salvage import salvage
+from scenarios.recording.schemas import METADATA_JOURNALS, METADATA_SALVAGE
 from scenarios.recording.sink import McapSink
 from scenarios.recording.timeline import ReceiptTimeline
 from tests.conftest import PAPER, paper
@@ -215,6 +217,56 @@ def test_a_journal_from_another_host_is_placed_through_the_wall_clocks(tmp_path:
     assert sorted(times) == [0, 1, 2]
     for seq in range(3):
         assert abs(times[seq] - (int(index.sent_ns[seq]) - 50_000_000)) < 1_000_000
+
+
+def test_salvage_adds_what_a_killed_recorder_never_wrote_from_the_journals(tmp_path: Path) -> None:
+    pair, logs = "pair-a", tmp_path / "logs"
+    earlier = _journal(logs, pair, "0000aaaa", range(30))  # an earlier run's, before the recorder started
+    time.sleep(0.002)
+    timeline = ReceiptTimeline()
+    recording = tmp_path / "recording.mcap"
+    sink = McapSink(recording, paper(), mode="realtime", pair=pair, timeline=timeline, chunk_size_bytes=2_000)
+    journal = _journal(logs, pair, EPOCH, range(300))  # what the station sent
+    data = journal.path.read_bytes()
+    sent_ns = index_records(data, read_header(data, journal.path)[1]).sent_ns
+    topic = key(pair, MASTER_STATE)
+    # The recorder got every message but each seventh, in batches of 20 (a chunk each), until it was
+    # killed after the 200th: its file ends in the middle of a chunk.
+    for first in range(0, 200, 20):
+        sink.write_many([(topic, state(seq), int(sent_ns[seq]) + 5_000) for seq in range(first, first + 20)
+                         if seq % 7])
+    sink.close()
+    with recording.open("rb") as file:
+        chunks = make_reader(file).get_summary().chunk_indexes
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(recording.read_bytes()[:chunks[len(chunks) // 2].chunk_start_offset + 10])
+    copied = {m.message.seq: m.log_time_ns for m in RecordingScan(cut)}
+    assert 20 < len(copied) < 171 - 20
+    fixed = tmp_path / "fixed.mcap"
+    result = salvage(cut, fixed, [logs])
+    assert result.messages == len(copied)
+    assert result.merged is not None and result.merged.recovered == {MASTER_STATE: 300 - len(copied)}
+    assert sorted(result.merged.files) == sorted([earlier.path.name, journal.path.name])
+    with fixed.open("rb") as file:
+        reader = make_reader(file)
+        rows = [(channel.topic, message.sequence, message.log_time) for _, channel, message
+                in reader.iter_messages(log_time_order=False)]
+        metadata = {record.name: record.metadata for record in reader.iter_metadata()}
+    assert [seq for _, seq, _ in rows] == sorted(copied) + sorted(set(range(300)) - set(copied))
+    assert {topic_name for topic_name, _, _ in rows} == {topic}
+    for _, seq, log_time in rows:  # a copied message keeps its log time; a recovered one is its send time
+        expected = copied[seq] if seq in copied else int(sent_ns[seq]) + timeline.wall_minus_mono_ns
+        assert log_time == expected
+    assert json.loads(metadata[METADATA_JOURNALS]["recovered"]) == {MASTER_STATE: 300 - len(copied)}
+    assert metadata[METADATA_SALVAGE]["messages"] == str(len(copied))
+
+
+def test_salvage_with_journals_needs_a_real_time_recording_of_a_pair(tmp_path: Path) -> None:
+    offline = tmp_path / "offline.mcap"
+    McapSink(offline, paper(), mode="offline").close()
+    with pytest.raises(RecordingError, match=r"offline\.mcap: not a real-time recording of a pair"):
+        salvage(offline, tmp_path / "fixed.mcap", [tmp_path])
+    assert not (tmp_path / "fixed.mcap").exists()
 
 
 def _ready(proc: subprocess.Popen) -> None:

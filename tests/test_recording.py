@@ -435,7 +435,7 @@ def test_a_file_cut_anywhere_is_read_through_its_complete_chunks_and_salvaged(tm
     assert recording.truncated and recording.problem
     assert recording.messages_read == expected > 0
     fixed = tmp_path / "fixed.mcap"
-    assert salvage(damaged, fixed) == expected
+    assert salvage(damaged, fixed).messages == expected
     assert raw_messages(fixed) == raw_messages(path)[:expected]
     salvaged = read_recording(fixed)
     assert not salvaged.truncated and salvaged.salvaged and salvaged.messages_read == expected
@@ -461,7 +461,7 @@ def test_salvage_keeps_the_profile_channel_metadata_and_attachments_of_any_mcap_
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(source.read_bytes()[: last_chunk + 20])
     fixed = tmp_path / "fixed.mcap"
-    copied = salvage(cut, fixed)
+    copied = salvage(cut, fixed).messages
     assert 20 <= copied < 40
     with fixed.open("rb") as stream:
         reader = SeekingReader(stream, validate_crcs=True)
@@ -583,7 +583,7 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
     assert code == 0 and (tmp_path / "report" / "summary.json").exists()
 
     fixed = tmp_path / "salvaged.mcap"
-    assert salvage(killed_file, fixed) == partial.messages_read
+    assert salvage(killed_file, fixed).messages == partial.messages_read
     states = [(t, log, s, json.loads(d)["seq"]) for t, log, _, s, d in raw_messages(fixed)
               if t == f"teleop/{pair}/master/state"]
     seqs = [seq for *_, seq in states]

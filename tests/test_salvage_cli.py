@@ -120,3 +120,12 @@ def test_a_fifo_given_as_the_recording_exits_2_at_once(tmp_path: Path, command: 
 def test_a_directory_given_as_the_recording_is_named_as_one(tmp_path: Path, capsys) -> None:
     assert main(["report", str(tmp_path)]) == 2
     assert capsys.readouterr().err == f"teleop-scenario: error: {tmp_path}: a directory, not a recording\n"
+
+
+def test_journals_that_are_not_a_directory_exit_2_naming_them(tmp_path: Path, cut_recording, capsys) -> None:
+    missing = tmp_path / "no-logs"
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["salvage", str(cut_recording), str(fixed), "--journals", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert f"--journals {missing}: no such directory" in err and "Traceback" not in err, err
+    assert not (tmp_path / "fixed.mcap").exists()

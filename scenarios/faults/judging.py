@@ -32,7 +32,7 @@ from mcap.reader import make_reader
 
 from common.config import Scenario
 from scenarios.faults.cases import STALL_S, FaultCase
-from scenarios.faults.evidence import RUNNING, STATIONS, Evidence
+from scenarios.faults.evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import RecordingError
 from scenarios.recording.salvage import salvage
@@ -215,14 +215,29 @@ def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: 
                         f"(bound {FLUSH_LOSS_S * 1e3:.0f} ms); {gaps.missing} missing, {gaps.repeated} "
                         f"repeated before that ({gaps.sender_dropped} never left their sender)"
                         + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
-    salvaged = out / "salvaged.mcap"
-    try:
-        copied = salvage(run.recording, salvaged)
-        with salvaged.open("rb") as stream:
-            reader = make_reader(stream)
-            count = sum(1 for _ in reader.iter_messages())
-        ok = count == evidence.messages == copied
-        checks.append(Check("salvage", ok, f"{count} messages in the salvaged file, standard reader"))
-    except (RecordingError, McapError, OSError, ValueError) as error:
-        checks.append(Check("salvage", False, str(error)))
+    checks.append(_salvage_check(evidence, run, killed_ns, out / "salvaged.mcap", figures))
     return checks
+
+
+def _salvage_check(evidence: Evidence, run: RealtimeRun, killed_ns: int, salvaged: Path,
+                   figures: dict[str, Any]) -> Check:
+    # The runner keeps the stations' journals when the recorder died: the salvaged file, with them,
+    # must hold every message the stations sent, the time after the kill included.
+    try:
+        result = salvage(run.recording, salvaged, [run.recording.parent / "logs"])
+        with salvaged.open("rb") as stream:
+            count = sum(1 for _ in make_reader(stream).iter_messages())
+        fixed = gather(salvaged)
+    except (RecordingError, McapError, OSError, ValueError) as error:
+        return Check("salvage", False, str(error))
+    recovered = sum(result.merged.recovered.values()) if result.merged is not None else 0
+    figures["salvage_recovered_from_journals"] = recovered
+    gaps = fixed.gaps(fixed.last_ns + 1)
+    after_s = (fixed.master_last_ns - killed_ns) / 1e9
+    ok = (count == evidence.messages + recovered and result.messages == evidence.messages
+          and not gaps.missing and not gaps.repeated and after_s > 0)
+    return Check("salvage", ok, f"{count} messages in the salvaged file, standard reader: {result.messages} "
+                                f"copied, {recovered} from the stations' journals; {gaps.missing} missing, "
+                                f"{gaps.repeated} repeated; the master's last state "
+                                f"{after_s * 1e3:.0f} ms after the kill"
+                                + (": " + "; ".join(gaps.where[:3]) if gaps.where else ""))

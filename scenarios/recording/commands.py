@@ -161,8 +161,11 @@ def command_salvage(args: argparse.Namespace) -> int:
     int
         0 when the output was written, 2 for bad input, 130 when interrupted (Ctrl-C).
     """
+    for directory in args.journals:
+        if not directory.is_dir():
+            return bad_input(PROG, f"--journals {directory}: no such directory")
     try:
-        messages = salvage(args.recording, args.output)
+        salvaged = salvage(args.recording, args.output, args.journals)
     except RecordingError as error:
         return bad_input(PROG, str(error))
     except KeyboardInterrupt:
@@ -170,7 +173,16 @@ def command_salvage(args: argparse.Namespace) -> int:
         print(f"{PROG}: interrupted; {args.output} was not written", file=sys.stderr)
         return EXIT_INTERRUPTED
     if not args.quiet:
-        print(f"salvaged {messages} messages from {args.recording} into {args.output}")
+        print(f"salvaged {salvaged.messages} messages from {args.recording} into {args.output}")
+    merged = salvaged.merged
+    if merged is not None:
+        if not args.quiet:
+            print(merged.describe())
+        if not merged.files:
+            print(f"{PROG}: warning: no journal of the recording's pair in "
+                  f"{', '.join(map(str, args.journals))}", file=sys.stderr)
+        for problem in merged.problems:
+            print(f"{PROG}: journal: {problem}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -198,9 +210,14 @@ def add_recording_parsers(verbs: argparse._SubParsersAction) -> None:
         "salvage",
         help="rewrite a cut-off recording as a valid MCAP file",
         description="Copy every readable message, schema, channel and metadata record of a recording "
-                    "that was cut off (a killed recorder) into a valid MCAP file.",
+                    "that was cut off (a killed recorder) into a valid MCAP file. With --journals, add "
+                    "what the killed recorder never wrote: the messages of its pair, sent from its start "
+                    "on, that the stations' journals hold and the file lacks.",
     )
     repair.add_argument("recording", metavar="IN.mcap", help="the cut-off recording")
     repair.add_argument("output", metavar="OUT.mcap", help="the file to write")
+    repair.add_argument("--journals", metavar="DIR", type=Path, action="append", default=[],
+                        help="a directory of the stations' journals (a real-time run's OUT/logs, which "
+                             "the runner keeps when the recorder died); repeatable")
     repair.add_argument("--quiet", action="store_true", help="print nothing but errors")
     repair.set_defaults(handler=command_salvage)

@@ -19,9 +19,10 @@ from __future__ import annotations
 import json
 from array import array
 from collections import Counter, defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -29,7 +30,6 @@ from common.messages import Message
 from common.wire import WireDecoder
 from runtime.journal import JournalError, boot_id, index_records, read_header
 from scenarios.recording.schemas import METADATA_JOURNALS
-from scenarios.recording.sink import McapSink
 
 #: Messages written to the sink at a time (each batch is a few chunks).
 BATCH = 10_000
@@ -53,6 +53,18 @@ class Received:
         self.seqs[key, message.epoch].append(message.seq)
 
 
+class RecordingWriter(Protocol):
+    """Where the merge writes: the recorder's open recording, or a salvaged one being written."""
+
+    def write_many(self, messages: Iterable[tuple[str, Message, int]]) -> None:
+        """Record (key, message, log time on the recorder's ``CLOCK_MONOTONIC``), in order."""
+        ...
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a metadata record after the messages so far."""
+        ...
+
+
 @dataclass
 class MergeReport:
     """What a merge read and recovered."""
@@ -62,6 +74,12 @@ class MergeReport:
     #: Journals that could not be read, or held a message that does not decode, with the reason.
     problems: list[str] = field(default_factory=list)
 
+    def describe(self) -> str:
+        """One line: how many journals were read and how many messages each stream got back."""
+        streams = ", ".join(f"{stream} {count}" for stream, count in sorted(self.recovered.items()))
+        return (f"recovered from {len(self.files)} journals: {sum(self.recovered.values())} messages"
+                + (f" ({streams})" if streams else ""))
+
 
 def merge_journals(
     paths: Sequence[Path],
@@ -69,7 +87,7 @@ def merge_journals(
     received: Received,
     recorder_wall_minus_mono_ns: int,
     decoder: Callable[[str], WireDecoder[Message] | str],
-    sink: McapSink,
+    sink: RecordingWriter,
 ) -> MergeReport:
     """Write into ``sink`` every message of ``pair``'s journals that the recorder did not receive.
 
@@ -85,8 +103,8 @@ def merge_journals(
         The recorder's wall clock minus its ``CLOCK_MONOTONIC``.
     decoder : callable
         The recorder's decoder of a key, or why the key is not recorded.
-    sink : McapSink
-        The open recording.
+    sink : RecordingWriter
+        The recording being written (an open :class:`scenarios.recording.sink.McapSink`).
 
     Returns
     -------

@@ -404,12 +404,9 @@ def _report(prog: str, recorder: Recorder) -> None:
         print(f"{prog}: not recorded from {topic}: {detail}", file=sys.stderr)
     if recorder.merged is not None:
         merged = recorder.merged
-        recovered = ", ".join(f"{stream} {count}" for stream, count in sorted(merged.recovered.items()))
-        line = (f"recovered from {len(merged.files)} journals: {sum(merged.recovered.values())} messages"
-                + (f" ({recovered})" if recovered else ""))
-        print(line)
-        if recovered:  # the network dropped something: worth a line in the log too
-            print(f"{prog}: {line}, which it had not received", file=sys.stderr)
+        print(merged.describe())
+        if merged.recovered:  # the network dropped something: worth a line in the log too
+            print(f"{prog}: {merged.describe()}, which it had not received", file=sys.stderr)
         for problem in merged.problems:
             print(f"{prog}: journal: {problem}", file=sys.stderr)
     if recorder.overflowed:

@@ -53,6 +53,62 @@ class MessageSink(Protocol):
         ...
 
 
+class ChannelTable:
+    """The channels of a recording being written: one per topic and message type, with its type's schema.
+
+    Parameters
+    ----------
+    file : McapFile
+        The file they are registered in.
+    """
+
+    def __init__(self, file: McapFile) -> None:
+        self._file = file
+        self._schemas: dict[type[Message], int] = {}
+        self._channels: dict[tuple[str, type[Message]], int] = {}
+
+    def adopt(self, topic: str, kind: type[Message], schema_id: int, channel_id: int) -> None:
+        """Take a channel already in the file (one copied from another recording) as ``topic``'s for ``kind``.
+
+        Parameters
+        ----------
+        topic : str
+            Its topic.
+        kind : type
+            The message type of its schema.
+        schema_id, channel_id : int
+            Their ids in the file.
+        """
+        self._schemas.setdefault(kind, schema_id)
+        self._channels.setdefault((topic, kind), channel_id)
+
+    def channel(self, topic: str, kind: type[Message]) -> int:
+        """The channel of ``topic`` for messages of ``kind``, registered (with its schema) on first use.
+
+        Parameters
+        ----------
+        topic : str
+            The key.
+        kind : type
+            The message type.
+
+        Returns
+        -------
+        int
+            The channel id.
+        """
+        channel_id = self._channels.get((topic, kind))
+        if channel_id is None:
+            schema_id = self._schemas.get(kind)
+            if schema_id is None:
+                data = msgspec.json.encode(json_schema(kind))
+                schema_id = self._schemas[kind] = self._file.register_schema(
+                    kind.__name__, SCHEMA_ENCODING, data)
+            channel_id = self._channels[topic, kind] = self._file.register_channel(
+                topic, MESSAGE_ENCODING, schema_id)
+        return channel_id
+
+
 def versions() -> dict[str, str]:
     """The versions of Python and of the packages a recording depends on.
 
@@ -142,9 +198,8 @@ class McapSink:
         })
         self._file.add_metadata(METADATA_VERSIONS, versions())
         self._encode = JsonForm().encode
-        self._schemas: dict[type[Message], int] = {}
+        self._table = ChannelTable(self._file)
         self._channels: dict[str, tuple[type[Message], int]] = {}
-        self._typed_channels: dict[tuple[str, type[Message]], int] = {}
         # The wall-clock rule closes a chunk one poll early, so that a poll every FLUSH_POLL_NS keeps
         # every message within flush_interval_ns of the disk.
         self._wall_interval_ns = max(flush_interval_ns - FLUSH_POLL_NS, 0)
@@ -157,15 +212,7 @@ class McapSink:
 
     def _channel(self, topic: str, kind: type[Message]) -> int:
         """Register the channel of a key (and its type's schema) on first use."""
-        channel_id = self._typed_channels.get((topic, kind))
-        if channel_id is None:
-            schema_id = self._schemas.get(kind)
-            if schema_id is None:
-                data = msgspec.json.encode(json_schema(kind))
-                schema_id = self._schemas[kind] = self._file.register_schema(
-                    kind.__name__, SCHEMA_ENCODING, data)
-            channel_id = self._file.register_channel(topic, MESSAGE_ENCODING, schema_id)
-            self._typed_channels[(topic, kind)] = channel_id
+        channel_id = self._table.channel(topic, kind)
         self._channels[topic] = (kind, channel_id)
         return channel_id
 
