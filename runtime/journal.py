@@ -30,7 +30,7 @@ import struct
 import threading
 import time
 from array import array
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -112,6 +112,9 @@ class Journal:
         Where the file goes (created if absent).
     pair, station, epoch : str
         Whose it is.
+    clock : callable
+        The send times' clock: ``CLOCK_MONOTONIC`` (the default), which the recorder's is on the same
+        host; a test's made-up run gives its own.
 
     Raises
     ------
@@ -119,9 +122,11 @@ class Journal:
         When the file cannot be created.
     """
 
-    def __init__(self, directory: Path, pair: str, station: str, epoch: str) -> None:
+    def __init__(self, directory: Path, pair: str, station: str, epoch: str,
+                 clock: Callable[[], int] = time.monotonic_ns) -> None:
         directory.mkdir(parents=True, exist_ok=True)
         self.path = directory / f"{station}-{epoch}{SUFFIX}"
+        self._clock = clock
         header = JournalHeader(pair, station, epoch, socket.gethostname(), boot_id(),
                                time.time_ns() - time.monotonic_ns())
         text = json.dumps(asdict(header)).encode()
@@ -145,7 +150,7 @@ class Journal:
         payload : bytes
             What was sent.
         """
-        sent_ns = time.monotonic_ns()
+        sent_ns = self._clock()
         with self._lock:
             index = self._streams.get(name)
             if index is None:

@@ -24,7 +24,9 @@ import pytest
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 
-from common.messages import LinkDecision, MasterState, Rejections, SlaveTruth, Status, Time, envelope
+from common.messages import LinkDecision, MasterState, Message, Rejections, SlaveTruth, Status, Time, envelope
+from common.wire import encode
+from runtime.journal import Journal
 from runtime.station import Station
 from scenarios.faults.cases import CASES, PROCESS_FAULT_AT_S, STALL_S, FaultCase
 from scenarios.faults.evidence import STATIONS, gather
@@ -163,6 +165,8 @@ class MadeUpRun:
     lost_from_ns: int | None = None
     #: The processes' logs under ``logs/``, by name.
     logs: dict[str, str] = field(default_factory=dict)
+    #: The stations' journals, written when the recorder is killed, are left for the judge.
+    journals_kept: bool = True
     end_ns: int = END_NS
     failure: str | None = None
     master_positions_m: dict[int, float] = field(default_factory=dict)
@@ -205,26 +209,42 @@ class MadeUpRun:
 
     def write(self, path: Path) -> Path:
         decisions = {"master_to_slave": 0, "slave_to_master": 0}
-        # A killed recorder records nothing from its death on.
+        # A killed recorder records nothing from its death on; the stations' journals (kept for such a
+        # run only) go on to the end. The made-up send times are on the recorder's clock, as on one host.
         recorded_until_ns = self.events[0][0] if self.case.kills_recorder else self.end_ns
+        now = [ORIGIN_NS]
+        journals = {station: Journal(path.parent / "logs", "test", station, EPOCHS[station], lambda: now[0])
+                    for station in STATIONS} if self.case.kills_recorder else {}
         with McapSink(path, paper(), mode="realtime", pair="test", timeline=RECORDER_CLOCKS) as sink:
-            for k, at in enumerate(range(ORIGIN_NS, recorded_until_ns, PERIOD_NS)):
+
+            def send(station: str, stream: str, message: Message, at: int) -> None:
+                if at < recorded_until_ns:
+                    sink.write(f"teleop/test/{station}/{stream}", message, at)
+                if station in journals:
+                    journals[station].append(f"{station}/{stream}", message.seq, encode(message))
+
+            for k, at in enumerate(range(ORIGIN_NS, self.end_ns, PERIOD_NS)):
+                now[0] = at
+                if at >= recorded_until_ns and not journals:
+                    break
                 processes = {station: self._process(station, k) for station in STATIONS}
                 master, slave = processes["master"], processes["slave"]
                 first_master = master is not None and master[0] == EPOCHS["master"]
                 if master is not None and not (first_master and k in (self.lost_master_seq,
                                                                       self.unsent_master_seq)):
                     x = self.master_positions_m.get(k, 0.1)
-                    sink.write("teleop/test/master/state", MasterState(
+                    send("master", "state", MasterState(
                         **envelope(k - master[1], at + self._ahead_ns("master", at), 0, master[0]),
                         position_m=x, velocity_m_per_s=0.0, operator_force_N=0.0,
                         feedback_force_N=0.0, reference_m=0.25, tick=k - master[1]), at)
                 if slave is not None:
-                    sink.write("teleop/test/slave/truth", SlaveTruth(
+                    send("slave", "truth", SlaveTruth(
                         **envelope(k - slave[1], at + self._ahead_ns("slave", at), 0, slave[0]),
                         environment_force_N=0.0, slave_position_m=0.1, slave_velocity_m_per_s=0.0,
                         instantaneous_estimate_N=0.0, held_estimate_N=0.0, phase=2, estimate_error_N=0.0,
                         tracking_error_m=0.0), at)
+                if at >= recorded_until_ns:
+                    continue  # the emulator's decisions and the Status: only what the recorder got
                 sent_in_outage = self.case is OUTAGE and FAULT_START_NS <= at < FAULT_END_NS
                 for direction, sender in (("master_to_slave", master), ("slave_to_master", slave)):
                     if sender is None:
@@ -252,6 +272,10 @@ class MadeUpRun:
                     sink.write(f"teleop/test/{station}/status", _status(
                         station, process[0], (k - process[1]) // 10, at, listed[-8:],
                         self._ahead_ns(station, at)), at)
+        for journal in journals.values():
+            journal.close()
+            if not self.journals_kept:
+                journal.path.unlink()
         if self.case.kills_recorder:
             _cut_off(path, self.lost_from_ns)
         return path
@@ -289,10 +313,12 @@ def killed_run(case: FaultCase, back_after_restart_s: float | None = 1.0,
     return run
 
 
-def recorder_run(failure: str | None = RECORDER_DIED, lost_from_ns: int | None = None) -> MadeUpRun:
+def recorder_run(failure: str | None = RECORDER_DIED, lost_from_ns: int | None = None,
+                 journals_kept: bool = True) -> MadeUpRun:
     """A run of ``kill_recorder``: the stations stay running; the recorder's file is cut off at its death."""
     return MadeUpRun(case=KILL_RECORDER, slave_safe_ns=None, slave_back_ns=None, master_fading_ns=None,
-                     master_back_ns=None, failure=failure, lost_from_ns=lost_from_ns)
+                     master_back_ns=None, failure=failure, lost_from_ns=lost_from_ns,
+                     journals_kept=journals_kept)
 
 
 def stepped_run(case: FaultCase, back_after_fault_s: float, log: str) -> MadeUpRun:
@@ -537,13 +563,23 @@ def test_a_recorder_killed_while_writing_a_chunk_passes_and_its_file_is_salvaged
     assert evidence.truncated
     killed_ns = _played(KILL_RECORDER)[0][0]
     assert 0 < killed_ns - evidence.last_ns <= FLUSH_LOSS_S * 1e9
-    # The judge salvaged it for real: a complete file next to the run, that the standard reader opens.
+    # The judge salvaged it for real, with the stations' journals: a complete file next to the run, that
+    # the standard reader opens, with every state and truth the stations sent to the run's end.
     with (tmp_path / "salvaged.mcap").open("rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == evidence.messages
-        assert sum(1 for _ in reader.iter_messages()) == evidence.messages
+        seqs: dict[str, list[int]] = {}
+        for _, channel, message in reader.iter_messages():
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == sum(map(len, seqs.values())) > evidence.messages
+    ticks = (END_NS - ORIGIN_NS) // PERIOD_NS
+    for stream in ("master/state", "slave/truth"):
+        assert sorted(seqs[f"teleop/test/{stream}"]) == list(range(ticks))
+
+
+def test_a_killed_recorder_s_file_salvaged_without_the_journals_fails_salvage(tmp_path: Path) -> None:
+    assert recorder_run(journals_kept=False).verdict(tmp_path) == {**PASSING_RECORDER, "salvage": False}
 
 
 @pytest.mark.parametrize("failure", [None, "the master did not finish within duration_s + 30 s"],

@@ -147,6 +147,7 @@ def _copy(walk: LinearWalk, out: IO[bytes], src: Path, journals: Sequence[Path])
     run: dict[str, str] = {}
     received = Received(0)
     envelope = msgspec.json.Decoder(_Envelope)
+    first_log_ns = 2**64  # the earliest log time copied
     for record in walk.records():
         if isinstance(record, Header):
             file = McapFile(out, f"{record.library}; salvaged by sensorless-teleop",
@@ -161,6 +162,7 @@ def _copy(walk: LinearWalk, out: IO[bytes], src: Path, journals: Sequence[Path])
             channel = channel_ids.get(record.channel_id)
             if channel is not None:
                 batch.append((channel, record.sequence, record.log_time, record.publish_time, record.data))
+                first_log_ns = min(first_log_ns, record.log_time)
                 topic = topics.get(channel)
                 if topic is not None and journals:
                     _note(received, topic, envelope, record.data)
@@ -191,7 +193,7 @@ def _copy(walk: LinearWalk, out: IO[bytes], src: Path, journals: Sequence[Path])
     if file is None or table is None:
         raise RecordingError(f"{src}: {walk.problem or 'no MCAP header'}")
     messages += _write(file, batch)
-    merged = _merge(file, table, run, received, journals, src) if journals else None
+    merged = _merge(file, table, run, received, first_log_ns, journals, src) if journals else None
     file.add_metadata(METADATA_SALVAGE, {
         "source": str(src),
         "source_complete": str(walk.complete).lower(),
@@ -211,9 +213,13 @@ def _note(received: Received, topic: str, envelope: msgspec.json.Decoder, data: 
     received.seqs[topic, found.epoch].append(found.seq)
 
 
-def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: Received,
+def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: Received, first_log_ns: int,
            journals: Sequence[Path], src: Path) -> MergeReport:
-    """Write what the journals hold and the file lacks, sent from the recorder's start on."""
+    """Write what the journals hold and the file lacks, sent from the recorder's start on.
+
+    Or from the file's earliest log time, if that is earlier: a message as late as one the recording
+    holds belongs to its run, whatever the start its writer noted.
+    """
     pair = run.get("pair", "")
     try:
         wall_minus_mono_ns = int(run[WALL_MINUS_MONOTONIC])
@@ -223,8 +229,8 @@ def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: R
     if not pair:
         raise RecordingError(f"{src}: not a real-time recording of a pair (its '{METADATA_RUN}' metadata "
                              "lacks the pair and the recorder's clocks), so no journal can be matched to it")
-    # The recorder's start on its CLOCK_MONOTONIC; it was killed, so the window has no end.
-    received.start_ns = started_wall_ns - wall_minus_mono_ns
+    # On the recorder's CLOCK_MONOTONIC; it was killed, so the window has no end.
+    received.start_ns = min(started_wall_ns, first_log_ns) - wall_minus_mono_ns
     decoders: dict[str, WireDecoder[Message] | str] = {}
     prefix = f"teleop/{pair}/"
 
