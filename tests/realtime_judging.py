@@ -327,19 +327,21 @@ class DisplayedJudged:
     """A real-time run's displayed-force error where load cannot change it, and what its age allows."""
 
     rmse_N: float  # displayed - F_E over the ticks away from every stretch out of running
-    allowance_N: float  # |dF_E/dt| x the feedback's age: 2 ms idle, the measured age on a busy machine
+    allowance_N: float  # |dF_E/dt| x the feedback's age: as the master measured it, at least 2 ms
     ticks: int  # how many ticks were judged
     problems: list[str]  # what the stretches out of running did wrong (safe_state_problems)
     report: str
 
 
-def displayed_judged(path: Path, idle: bool) -> DisplayedJudged:
+def displayed_judged(path: Path) -> DisplayedJudged:
     """Judge the displayed force of a real-time run of a sine environment (see DisplayedJudged).
 
-    On an idle machine the feedback is a loopback latency and a tick old, about 2 ms; on a busy one it
-    is as old as the master measured (input_age_s). A stretch out of running (a watchdog tripped by the
-    load) fades the display, which is right, so the error is taken away from them, and the stretches are
-    judged by safe_state_problems.
+    The feedback is a loopback latency and a tick old on an idle machine, about 2 ms, and as old as the
+    master measured (input_age_s) when it arrived later: on a busy machine, or one that a test's own
+    processes keep busy, which an idle check of the other processes does not see. So the allowance is
+    that age, at least 2 ms. A stretch out of running (a watchdog tripped by the load) fades the
+    display, which is right, so the error is taken away from them, and the stretches are judged by
+    safe_state_problems.
     """
     recording = read_recording(path)
     scenario, trace = recording.scenario, recording.trace
@@ -354,7 +356,7 @@ def displayed_judged(path: Path, idle: bool) -> DisplayedJudged:
     origin = messages.origin_ns()
     return DisplayedJudged(
         rmse_N=float(np.sqrt(np.mean(np.square(error)))) if error.size else math.nan,
-        allowance_N=slope * 2e-3 if idle else slope * age, ticks=int(judged.sum()),
+        allowance_N=slope * max(2e-3, age), ticks=int(judged.sum()),
         problems=safe_state_problems(messages, found, scenario),
         report=f"judged {judged.sum()} of {scenario.ticks} ticks; rms age {age * 1e3:.2f} ms; out of "
                f"running: {[s.describe(origin) for s in found]}")

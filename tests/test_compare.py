@@ -15,7 +15,7 @@ import pytest
 from scenarios.cli import main
 from scenarios.recording.reader import read_recording
 from tests.conftest import PAPER, SCENARIOS, cli_process, wait_while_running
-from tests.realtime_judging import OtherLoad, displayed_judged
+from tests.realtime_judging import displayed_judged
 
 COMPARE = SCENARIOS / "compare_methods.toml"
 
@@ -87,7 +87,6 @@ def test_compare_refuses_bad_input_before_any_run(tmp_path: Path, capsys, argume
 
 @pytest.mark.realtime
 def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
-    load = OtherLoad()
     arguments = ["--methods", "switching,force_sensor", "--masses", "1", "--set", "duration_s=3", "--quiet"]
     assert main(["compare", str(COMPARE), "--out", str(tmp_path / "off"), *arguments]) == 0
     assert main(["compare", str(COMPARE), "--mode", "realtime", "--out", str(tmp_path / "rt"),
@@ -105,8 +104,7 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
         # (tests/realtime_judging.py).
         assert rt["tracking_rmse_m"] == pytest.approx(off["tracking_rmse_m"], rel=0.10, abs=1e-3)
         assert rt["estimate_rmse_N"] <= off["estimate_rmse_N"] + 0.006
-        displayed = displayed_judged(tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap",
-                                     load.idle())
+        displayed = displayed_judged(tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap")
         assert not displayed.problems, displayed.problems
         assert displayed.ticks > 1000, displayed.report  # a second of the 3 s run, at least
         assert displayed.rmse_N <= off["displayed_rmse_N"] + displayed.allowance_N, displayed.report
