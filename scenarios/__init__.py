@@ -15,7 +15,7 @@ from typing import Any
 API = (
     "Certificate", "CompareResult", "Recording", "RecordingError", "RunResult", "Scenario", "ScenarioError",
     "Summary", "SweepResult", "Trace", "certify", "compare", "load_scenario", "plot_report",
-    "read_recording", "run", "sweep",
+    "read_recording", "run", "salvage", "sweep",
 )
 
 

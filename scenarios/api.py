@@ -31,6 +31,8 @@ from common.scenario_file import ConfigError, load_scenarios, scenario_from_text
 from common.scenario_file import load_scenario as _load_file
 from scenarios.recording.reader import Recording, RecordingError
 from scenarios.recording.reader import read_recording as _read_recording
+from scenarios.recording.salvage import Salvaged
+from scenarios.recording.salvage import salvage as _salvage
 from scenarios.report.summary import summarize, write_summary
 from scenarios.report.trace import Trace
 
@@ -54,6 +56,7 @@ __all__ = [
     "plot_report",
     "read_recording",
     "run",
+    "salvage",
     "sweep",
 ]
 
@@ -530,6 +533,34 @@ def read_recording(path: str | Path) -> Recording:
         When the file holds nothing that can be read.
     """
     return _read_recording(path)
+
+
+def salvage(recording: str | Path, output: str | Path, journals: Sequence[str | Path] = ()) -> Salvaged:
+    """Rewrite a cut-off recording (a killed recorder) as a valid one, as ``teleop-scenario salvage`` does.
+
+    Parameters
+    ----------
+    recording : str or Path
+        The cut-off recording.
+    output : str or Path
+        The file to write (written beside itself and renamed into place); not ``recording``.
+    journals : sequence of str or Path
+        Directories of the stations' journals (a real-time run's ``logs`` folder, which the runner keeps
+        when the recorder died): what they hold of the recording's pair and it lacks is added.
+
+    Returns
+    -------
+    Salvaged
+        ``messages`` (copied from the recording) and ``merged`` (what the journals gave back: ``files``,
+        ``recovered`` per stream, ``problems``; None without journals).
+
+    Raises
+    ------
+    RecordingError
+        When the recording cannot be read, the output cannot be written, a journal directory is not one,
+        or journals are given for a recording that is not a real-time one of a pair.
+    """
+    return _salvage(recording, output, [Path(d) for d in journals])
 
 
 def plot_report(result: RunResult | Recording) -> Figure:

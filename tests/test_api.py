@@ -84,6 +84,26 @@ def test_a_run_gives_the_commands_summary_and_its_trace(tmp_path: Path) -> None:
     assert result.summary.stable and math.isclose(result.summary.duration_s, 1.0)
 
 
+def test_salvage_rewrites_a_cut_off_recording_and_refuses_journals_it_cannot_match(tmp_path: Path) -> None:
+    result = api.run(api.load_scenario(PAPER, SHORT), out=tmp_path / "run")
+    data = result.recording.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    readable = api.read_recording(cut)
+    assert readable.truncated
+    salvaged = scenarios.salvage(cut, tmp_path / "fixed.mcap")
+    assert salvaged.messages == readable.messages_read and salvaged.merged is None
+    fixed = api.read_recording(tmp_path / "fixed.mcap")
+    assert not fixed.truncated and fixed.messages_read == readable.messages_read
+    # An offline run has no stations' journals: none can be matched to it, and a folder that is not one
+    # is named.
+    with pytest.raises(api.RecordingError, match="not a real-time recording of a pair"):
+        scenarios.salvage(cut, tmp_path / "again.mcap", [tmp_path])
+    with pytest.raises(api.RecordingError, match="no-logs: no such directory"):
+        scenarios.salvage(cut, tmp_path / "again.mcap", [tmp_path / "no-logs"])
+    assert not (tmp_path / "again.mcap").exists()
+
+
 def test_the_typed_summary_has_every_key_of_summary_json() -> None:
     scenario = api.load_scenario(PAPER, SHORT)
     keys = set(summarize(api.run(scenario).trace, scenario, "offline"))

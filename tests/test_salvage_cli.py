@@ -127,5 +127,5 @@ def test_journals_that_are_not_a_directory_exit_2_naming_them(tmp_path: Path, cu
     fixed = tmp_path / "fixed.mcap"
     assert main(["salvage", str(cut_recording), str(fixed), "--journals", str(missing)]) == 2
     err = capsys.readouterr().err
-    assert f"--journals {missing}: no such directory" in err and "Traceback" not in err, err
+    assert f"error: {missing}: no such directory" in err and "Traceback" not in err, err
     assert not (tmp_path / "fixed.mcap").exists()

@@ -161,9 +161,6 @@ def command_salvage(args: argparse.Namespace) -> int:
     int
         0 when the output was written, 2 for bad input, 130 when interrupted (Ctrl-C).
     """
-    for directory in args.journals:
-        if not directory.is_dir():
-            return bad_input(PROG, f"--journals {directory}: no such directory")
     try:
         salvaged = salvage(args.recording, args.output, args.journals)
     except RecordingError as error:

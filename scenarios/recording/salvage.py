@@ -83,8 +83,9 @@ def salvage(src: Path | str, dst: Path | str, journals: Sequence[Path] = ()) -> 
     Raises
     ------
     RecordingError
-        When ``src`` cannot be read or is not MCAP, is not a real-time recording when ``journals`` are
-        given, or ``dst`` is ``src`` or cannot be written.
+        When ``src`` cannot be read or is not MCAP, a directory of ``journals`` is not one, ``src`` is not
+        a real-time recording of a pair when ``journals`` are given, or ``dst`` is ``src`` or cannot be
+        written.
     """
     if not os.fspath(dst):
         # Path("") is ".", which would be reported as a directory the user never named.
@@ -92,6 +93,9 @@ def salvage(src: Path | str, dst: Path | str, journals: Sequence[Path] = ()) -> 
     if os.fspath(dst).endswith(os.sep):
         raise RecordingError(f"{dst}: names a directory (it ends with {os.sep}); give the file to write")
     src, dst = Path(src), Path(dst)
+    for directory in journals:
+        if not directory.is_dir():
+            raise RecordingError(f"{directory}: no such directory (of the stations' journals)")
     if dst.is_dir():
         raise RecordingError(f"{dst}: cannot write: it is a directory; give the file to write")
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
