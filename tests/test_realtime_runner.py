@@ -286,6 +286,16 @@ def test_killed_recorder_fails_the_run_and_the_partial_file_is_readable(tmp_path
     assert main(["salvage", str(partial), str(tmp_path / "salvaged.mcap")]) == 0
     salvaged = read_recording(tmp_path / "salvaged.mcap")
     assert not salvaged.truncated and salvaged.messages_read == recording.messages_read
+    # The run names the salvage that adds the journals; with them, the master's states go on past the
+    # recorder's death, every one of them once.
+    logs = tmp_path / "logs"
+    assert f"--journals {logs}" in err, err
+    assert main(["salvage", str(partial), str(tmp_path / "complete.mcap"), "--journals", str(logs)]) == 0
+    complete = RecordingScan(tmp_path / "complete.mcap")
+    states = sorted(m.message.seq for m in complete if m.key.endswith("/master/state"))
+    assert states == list(range(states[0], states[-1] + 1))
+    assert len(states) > recording.messages_per_key[next(k for k in recording.messages_per_key
+                                                         if k.endswith("/master/state"))]
 
 
 def test_a_runner_killed_outright_stops_its_processes_and_the_recording_is_finished(tmp_path) -> None:
