@@ -91,11 +91,12 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     assert estimate[0] <= estimate[1] + 0.006, (estimate, report)
     # The displayed force is the held estimate as old as the feedback it came in: |dF_E/dt| x age more
     # error at most. On an idle machine the age is a loopback latency (~1 ms) and a tick: 3.1 N/s x 2 ms
-    # = 0.006 N. On a busy one it is what the master measured: the p99 latency of each Status window plus
-    # a tick and its loop's lateness.
+    # = 0.006 N. When the feedback came later (a busy machine, or one whose host holds it back, which no
+    # process in it shows) it is what the master measured: the p99 latency of each Status window plus a
+    # tick and its loop's lateness (as displayed_judged takes it).
     slope = sine_slope_N_per_s(scenario)
-    idle, share = load.idle(), load.share()
-    allowance = 0.006 if idle else slope * _rms(age_s[displayed_judged])
+    share = load.share()
+    allowance = slope * max(2e-3, _rms(age_s[displayed_judged]))
     displayed = [_rms(e) for e in pair(displayed_judged,
                                        lambda t: t.displayed_force_N - t.environment_force_N)]
     print(f"other processes used {share:.0%} of the machine; tracking {tracking} over {until.sum()} ticks, "

@@ -531,7 +531,7 @@ def _wait_ready(proc, timeout_s: float = 30.0) -> None:
     assert line.strip() == "ready", f"the recorder did not start: {line!r} {proc.poll()}"
 
 
-# Real-time processes with a bound on the time lost: run after the parallel part, on an idle machine.
+# Real-time processes with a bound on the time lost: run on their own, before the parallel part, on an idle machine.
 @pytest.mark.realtime
 def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_repairs(tmp_path) -> None:
     load = OtherLoad()
