@@ -276,7 +276,7 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-# Processes and a signal timed against their progress: run on their own, before the parallel part, on an idle machine.
+# Processes and a signal timed against their progress: run on their own, before the parallel part.
 @pytest.mark.realtime
 def test_ctrl_c_exits_130_with_one_line(tmp_path) -> None:
     out = tmp_path / "c.json"

@@ -112,7 +112,7 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
             assert rt["estimate_rmse_N"] == 0.0  # the reading and F_E of the same slave sample
 
 
-# Processes and a signal timed against their progress: run on their own, before the parallel part, on an idle machine.
+# Processes and a signal timed against their progress: run on their own, before the parallel part.
 @pytest.mark.realtime
 def test_ctrl_c_stops_a_compare_and_keeps_the_table_of_what_ran(tmp_path: Path) -> None:
     # Four runs of 120 s one after another (--jobs 1), each 2-4 s of wall time (20 s runs took 0.4 s, and

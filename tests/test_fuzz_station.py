@@ -74,7 +74,7 @@ from tests.realtime_judging import OtherLoad
 from tests.stations import Processes, station_args
 from tests.test_fuzz_wire import CATEGORIES, SEEDS, Fuzz, decoder, hostile
 
-#: Real-time processes: these tests run on their own, before the parallel part of the suite, on an idle machine.
+#: Real-time processes: these tests run on their own, before the parallel part of the suite.
 pytestmark = pytest.mark.realtime
 
 PAPER = SCENARIOS / "paper_example.toml"

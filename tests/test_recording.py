@@ -442,6 +442,20 @@ def test_a_file_cut_anywhere_is_read_through_its_complete_chunks_and_salvaged(tm
     assert salvaged.scenario == recording.scenario and salvaged.mode == "offline"
 
 
+def test_a_file_cut_right_after_its_header_salvages_to_a_valid_empty_one(tmp_path, short_recording) -> None:
+    path, _ = short_recording
+    data = path.read_bytes()
+    # The magic, then the header record: opcode, length, content.
+    header_end = len(MAGIC) + 9 + int.from_bytes(data[len(MAGIC) + 1:len(MAGIC) + 9], "little")
+    cut = tmp_path / "header.mcap"
+    cut.write_bytes(data[:header_end])
+    fixed = tmp_path / "fixed.mcap"
+    assert salvage(cut, fixed).messages == 0
+    with fixed.open("rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None and summary.statistics is not None and summary.statistics.message_count == 0
+
+
 def test_salvage_keeps_the_profile_channel_metadata_and_attachments_of_any_mcap_file(tmp_path) -> None:
     # Written by the mcap library, with what our recordings never hold; cut off after the attachment.
     source = tmp_path / "other.mcap"
@@ -531,7 +545,7 @@ def _wait_ready(proc, timeout_s: float = 30.0) -> None:
     assert line.strip() == "ready", f"the recorder did not start: {line!r} {proc.poll()}"
 
 
-# Real-time processes with a bound on the time lost: run on their own, before the parallel part, on an idle machine.
+# Real-time processes with a bound on the time lost: run on their own, before the parallel part.
 @pytest.mark.realtime
 def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_repairs(tmp_path) -> None:
     load = OtherLoad()

@@ -88,7 +88,7 @@ def test_salvage_still_writes_a_valid_file_and_no_temporary_one(tmp_path, cut_re
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.mcap"]
 
 
-# Processes and a signal timed against their progress: run on their own, before the parallel part, on an idle machine.
+# Processes and a signal timed against their progress: run on their own, before the parallel part.
 @pytest.mark.realtime
 def test_ctrl_c_exits_130_and_leaves_no_file(tmp_path, cut_recording) -> None:
     out = tmp_path / "fixed.mcap"

@@ -45,7 +45,7 @@ from runtime.transport import free_loopback_port
 from tests.conftest import SCENARIOS
 from tests.stations import netns_unavailable, two_hosts
 
-#: Real-time processes: these tests run on their own, before the parallel part of the suite, on an idle machine.
+#: Real-time processes: these tests run on their own, before the parallel part of the suite.
 pytestmark = pytest.mark.realtime
 
 PAPER = SCENARIOS / "paper_example.toml"

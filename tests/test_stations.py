@@ -37,7 +37,7 @@ from tests.realtime_judging import (
 )
 from tests.stations import Collector, Processes, collector, station_args
 
-#: Real-time processes: these tests run on their own, before the parallel part of the suite, on an idle machine.
+#: Real-time processes: these tests run on their own, before the parallel part of the suite.
 pytestmark = pytest.mark.realtime
 
 PAPER = SCENARIOS / "paper_example.toml"

@@ -14,7 +14,7 @@ from tests.conftest import SCENARIOS
 from tests.realtime_judging import OtherLoad
 from tests.stations import collector, netns_unavailable, station_args, two_hosts
 
-#: Real-time processes: these tests run on their own, before the parallel part of the suite, on an idle machine.
+#: Real-time processes: these tests run on their own, before the parallel part of the suite.
 pytestmark = pytest.mark.realtime
 
 PAPER = SCENARIOS / "paper_example.toml"

@@ -169,7 +169,7 @@ def _group_gone(pgid: int, within_s: float) -> bool:
     return False
 
 
-# Processes and a signal timed against their progress: run on their own, before the parallel part, on an idle machine.
+# Processes and a signal timed against their progress: run on their own, before the parallel part.
 @pytest.mark.realtime
 def test_ctrl_c_stops_an_offline_sweep_at_once_and_still_writes_the_table(tmp_path: Path) -> None:
     # Three runs of 0.05 s, then three of 300 s (at about 40x real time, several seconds of wall time

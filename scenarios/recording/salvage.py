@@ -157,11 +157,10 @@ def _copy(walk: LinearWalk, out: IO[bytes], src: Path, journals: Sequence[Path])
             file = McapFile(out, f"{record.library}; salvaged by sensorless-teleop",
                             chunk_span_ns=NO_SPAN_LIMIT_NS, chunk_size_bytes=CHUNK_SIZE_BYTES,
                             profile=record.profile)
-            continue
-        if file is None:  # a valid file starts with its header; the walk yields it first
-            raise RecordingError(f"{src}: no MCAP header")
-        if table is None:
             table = ChannelTable(file)
+            continue
+        if file is None or table is None:  # a valid file starts with its header; the walk yields it first
+            raise RecordingError(f"{src}: no MCAP header")
         if isinstance(record, McapMessage):
             channel = channel_ids.get(record.channel_id)
             if channel is not None:
