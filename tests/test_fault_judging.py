@@ -524,6 +524,19 @@ def test_a_restart_that_no_new_process_answers_fails_injected_and_recovery(tmp_p
     assert run.verdict(tmp_path) == {**_passing_kill(case), "injected": False, "recovery": False}
 
 
+def test_a_long_stall_after_a_killed_station_is_back_is_not_the_fault_s(tmp_path: Path) -> None:
+    # The restarted master is back 1 s after its restart and the slave 20 ms later; 1 s after that, well
+    # within the kill's 5 s bound, a stall of the machine holds the slave for 1 s. That is not the kill's
+    # recovery, which was over: it is another stretch, and longer than STALL_S.
+    case = next(c for c in KILLS if c.killed == "master")
+    run = killed_run(case)
+    assert run.restarted_running_ns is not None
+    stall_ns = run.restarted_running_ns + 1_000 * MS
+    run.stall = (stall_ns, stall_ns + 1_000 * MS)
+    assert run.stall[1] < run.events[-1][0] + case.recovery_s * 1e9 and STALL_S < 1.0
+    assert run.verdict(tmp_path) == {**_passing_kill(case), "no other stretch": False}
+
+
 def test_a_runner_fault_without_events_cannot_be_located(tmp_path: Path) -> None:
     # The kill happened, but the runner's events say nothing of it: the fault cannot be placed, and
     # nothing shows that it was injected.

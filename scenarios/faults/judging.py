@@ -8,10 +8,11 @@ A case must pass every criterion that applies to it:
     a station whose input the fault cuts off leaves ``running`` (the slave for ``safe``, the master for
     ``fading``) within ``safety.watchdog_ms`` + :data:`ENTRY_SLACK_MS` of the last input it received;
 ``recovery``
-    every stretch out of ``running`` that starts during the fault ends within the case's bound after
-    the fault ends, with a killed station's restarted process back in ``running`` too; any other
-    stretch (a stall of the machine tripping a watchdog) is shorter than
-    :data:`scenarios.faults.cases.STALL_S`;
+    every stretch out of ``running`` that starts during the fault (within the case's bound after it,
+    and for a kill before the restarted process is back in ``running`` and its peer has had a watchdog
+    and :data:`ENTRY_SLACK_MS` to see it) ends within the case's bound after the fault ends, with a
+    killed station's restarted process back in ``running`` too; any other stretch (a stall of the
+    machine tripping a watchdog) is shorter than :data:`scenarios.faults.cases.STALL_S`;
 ``recording``
     every message of every station stream recorded before the fault is there exactly once (no gap in
     its sequence numbers); for the recorder's own death, at most :data:`FLUSH_LOSS_S` before it is
@@ -150,13 +151,20 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
                             f"{left.state} {entry_ms:.1f} ms after its last input "
                             f"(bound {watchdog_ms:g} + {ENTRY_SLACK_MS:g} ms)"))
     figures["safe_entry_ms"] = max(entries) if entries else None
-    checks.extend(_recovery_checks(case, evidence, start_ns, end_ns, figures))
+    checks.extend(_recovery_checks(case, evidence, start_ns, end_ns, watchdog_ms, figures))
     return checks, figures
 
 
-def _recovery_checks(case: FaultCase, evidence: Evidence, start_ns: int, end_ns: int,
+def _recovery_checks(case: FaultCase, evidence: Evidence, start_ns: int, end_ns: int, watchdog_ms: float,
                      figures: dict[str, Any]) -> list[Check]:
     limit_ns = end_ns + round(case.recovery_s * 1e9)
+    # The killed station's death leaves no state change; its new process's first run ends it.
+    restarted = None if case.killed is None else next(
+        (c.at_ns for c in evidence.transitions[case.killed] if c.at_ns > start_ns and c.new == RUNNING), None)
+    # A stretch is the fault's if it starts while the fault acts, or (a kill) before the restarted
+    # station is back and its peer has had a watchdog's time to see it; one after that is another.
+    fault_until_ns = limit_ns if restarted is None else min(
+        limit_ns, restarted + round((watchdog_ms + ENTRY_SLACK_MS) * 1e6))
     late: list[str] = []
     stalls: list[str] = []
     back_ns = [end_ns]
@@ -164,7 +172,7 @@ def _recovery_checks(case: FaultCase, evidence: Evidence, start_ns: int, end_ns:
         for stretch in evidence.excursions(station):
             if stretch.start_ns >= evidence.master_last_ns:
                 continue  # the run's end: the master stopped first
-            if start_ns - 1_000_000 <= stretch.start_ns <= limit_ns:  # the fault's
+            if start_ns - 1_000_000 <= stretch.start_ns <= fault_until_ns:  # the fault's
                 if stretch.end_ns is None or stretch.end_ns > limit_ns:
                     late.append(f"{station} {stretch.state} from {(stretch.start_ns - start_ns) / 1e9:.2f} s "
                                 f"into the fault, {_ended(stretch.end_ns, end_ns)}")
@@ -175,9 +183,6 @@ def _recovery_checks(case: FaultCase, evidence: Evidence, start_ns: int, end_ns:
             if length_s >= STALL_S:
                 stalls.append(f"{station} {stretch.state} for {length_s:.2f} s")
     if case.killed is not None:
-        # The killed station's death leaves no state change; its new process's first run ends it.
-        restarted = next((c.at_ns for c in evidence.transitions[case.killed]
-                          if c.at_ns > start_ns and c.new == RUNNING), None)
         if restarted is None or restarted > limit_ns:
             late.append(f"the restarted {case.killed} {_ended(restarted, end_ns)}")
         else:
