@@ -9,8 +9,9 @@ merges into its recording, when it stops, every message of its pair that the jou
 receive, sent while it was recording (:mod:`scenarios.recording.journal_merge`), as robot systems merge
 the logs kept on each host.
 
-The tick thread only appends to a buffer in memory; the buffer goes to the file (one write) when the
-station publishes its Status, ten times a second, and when it stops. A killed station loses at most the
+The tick thread only appends to a buffer in memory. The journal's own thread writes the buffer to the
+file (one write) each time the station asks, at its Status, ten times a second, and when it stops: a
+write that the kernel holds up (a busy disk) then delays no tick. A killed station loses at most the
 last 0.1 s of its journal, and a file that ends mid-record is read up to its last whole record.
 
 The format, little-endian: :data:`MAGIC`; a ``u32`` length and that many bytes of JSON, the
@@ -73,7 +74,6 @@ def journal_files(directories: Sequence[Path]) -> list[Path]:
                   for path in directory.glob(f"*{SUFFIX}"))
 
 
-
 @dataclass(frozen=True)
 class JournalHeader:
     """Whose journal a file is, and how its send times become the recorder's.
@@ -91,8 +91,8 @@ class JournalHeader:
     boot_id : str
         The host's boot id: a recorder with the same one reads the send times on its own clock.
     wall_minus_monotonic_ns : int
-        The host's wall clock minus its ``CLOCK_MONOTONIC`` when the journal was opened: a recorder on
-        another host puts the send times on its clock through the two hosts' wall clocks.
+        The host's wall clock minus the send times' clock (its ``CLOCK_MONOTONIC``) when the journal was
+        opened: a recorder on another host puts the send times on its clock through the two wall clocks.
     """
 
     pair: str
@@ -128,7 +128,7 @@ class Journal:
         self.path = directory / f"{station}-{epoch}{SUFFIX}"
         self._clock = clock
         header = JournalHeader(pair, station, epoch, socket.gethostname(), boot_id(),
-                               time.time_ns() - time.monotonic_ns())
+                               time.time_ns() - clock())
         text = json.dumps(asdict(header)).encode()
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         # The emergency stop's acknowledgements are sent from zenoh's threads, beside the tick thread.
@@ -137,6 +137,17 @@ class Journal:
         self._streams: dict[str, int] = {}
         #: Why the journal stopped taking messages (a failed write), or empty.
         self.problem = ""
+        # One write at a time, so that the file keeps the order of the appends.
+        self._write_lock = threading.Lock()
+        self._due = threading.Event()
+        self._closing = False
+        self._writer = threading.Thread(target=self._write_when_due, name=f"journal {station}", daemon=True)
+        self._writer.start()
+
+    @property
+    def writer_id(self) -> int | None:
+        """The writer thread's kernel id, for giving it a scheduling policy."""
+        return self._writer.native_id
 
     def append(self, name: str, seq: int, payload: bytes) -> None:
         """Keep a message the station has just sent (it reaches the file at the next :meth:`flush`).
@@ -161,27 +172,41 @@ class Journal:
             self._buffer += RECORD.pack(index, len(payload), seq, sent_ns)
             self._buffer += payload
 
-    def flush(self) -> None:
-        """Write what was appended since the last call; a failed write ends the journal, not the station.
+    def write_soon(self) -> None:
+        """Have the journal's thread write what was appended; the caller does not wait for the disk."""
+        self._due.set()
 
-        Called from one thread (the station's loop), so that the writes keep the order of the appends.
-        """
-        with self._lock:
-            data, self._buffer = self._buffer, bytearray()
-        if self._fd is None or not data:
-            return
-        try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(self._fd, view):]
-        except OSError as error:
-            self.problem = f"{self.path}: {error.strerror or error}; the journal ends here"
-            self._release()
+    def flush(self) -> None:
+        """Write what was appended on the calling thread; a failed write ends the journal, not the station."""
+        with self._write_lock:
+            with self._lock:
+                data, self._buffer = self._buffer, bytearray()
+            if self._fd is None or not data:
+                return
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(self._fd, view):]
+            except OSError as error:
+                self.problem = f"{self.path}: {error.strerror or error}; the journal ends here"
+                self._release()
 
     def close(self) -> None:
-        """Write what is left and close the file (idempotent)."""
+        """Stop the journal's thread, write what is left and close the file (idempotent)."""
+        self._closing = True
+        self._due.set()
+        self._writer.join()
         self.flush()
         self._release()
+
+    def _write_when_due(self) -> None:
+        """The journal's thread: a write each time it is asked, until the journal closes or a write fails."""
+        while self._fd is not None:
+            self._due.wait()
+            self._due.clear()
+            if self._closing:
+                return
+            self.flush()
 
     def _release(self) -> None:
         """Close the file, once; later appends are dropped by :meth:`flush`."""

@@ -64,6 +64,8 @@ from runtime.transport import (
 
 #: Status messages (and clock pings) per second.
 STATUS_RATE_HZ = 10.0
+#: The tick thread's SCHED_FIFO priority (the journal's writer runs one below it).
+TICK_PRIORITY = 50
 #: How long a thread may hold the GIL while another waits for it.
 GIL_SWITCH_INTERVAL_S = 1e-4
 #: Pings awaiting a pong that are remembered (at 10 Hz, 3 s of lost pongs).
@@ -550,15 +552,15 @@ class Station:
         if len(self._pings_sent) >= PINGS_REMEMBERED:
             self._pings_sent.clear()
         self._pings_sent.add(ping.mono_ns)
-        self._flush_journal()
+        if self.journal is not None:
+            self._note_journal_end()
+            self.journal.write_soon()
 
-    def _flush_journal(self) -> None:
-        """Write the journal's buffer to its file; say once, as a warning, if the journal had to end."""
-        if self.journal is None:
-            return
-        self.journal.flush()
-        if self.journal.problem:
+    def _note_journal_end(self) -> None:
+        """Say once, as a warning, if the journal had to end (a write failed), and let it go."""
+        if self.journal is not None and self.journal.problem:
             self.log(f"warning: {self.journal.problem}", warning=True)
+            self.journal.close()
             self.journal = None
 
     def run(self) -> int:
@@ -576,11 +578,16 @@ class Station:
         signal.signal(signal.SIGTERM, stop)
         fifo = False
         if self.options.sched_fifo:
-            problem = enable_sched_fifo()
+            problem = enable_sched_fifo(TICK_PRIORITY)
             fifo = problem is None
             if problem:
                 self.log(f"warning: SCHED_FIFO {problem}; running with the normal scheduler "
                          "(expect ~100 us of wake-up lateness)", warning=True)
+            elif self.journal is not None and self.journal.writer_id is not None:
+                # Under the tick, over the other processes: a busy host delays no write past the tick's.
+                problem = enable_sched_fifo(TICK_PRIORITY - 1, self.journal.writer_id)
+                if problem:
+                    self.log(f"warning: the journal's writer: SCHED_FIFO {problem}", warning=True)
         # Zenoh's callbacks need the GIL too; with the default 5 ms switch interval a callback that
         # holds it when a deadline comes makes the tick that late.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
@@ -644,9 +651,9 @@ class Station:
         self.stopping = True
         self._estop.close()
         self._close_declarations()
-        self._flush_journal()
         if self.journal is not None:
             self.journal.close()
+            self._note_journal_end()
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)

@@ -25,13 +25,15 @@ HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
 QUANTILE_WINDOW = 60_000
 
 
-def enable_sched_fifo(priority: int = 50) -> str | None:
-    """Put the calling thread under SCHED_FIFO.
+def enable_sched_fifo(priority: int, thread_id: int = 0) -> str | None:
+    """Put a thread under SCHED_FIFO.
 
     Parameters
     ----------
     priority : int
         The real-time priority (1-99).
+    thread_id : int
+        The thread's kernel id (``threading.Thread.native_id``); 0, the calling thread.
 
     Returns
     -------
@@ -41,7 +43,7 @@ def enable_sched_fifo(priority: int = 50) -> str | None:
     if not hasattr(os, "sched_setscheduler"):
         return "this platform has no sched_setscheduler"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
         return "not permitted (needs root or CAP_SYS_NICE, or an rtprio limit)"
     except OSError as error:

@@ -16,6 +16,7 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections import Counter
@@ -101,6 +102,31 @@ def test_a_cut_off_or_damaged_journal_is_read_to_its_last_whole_record(tmp_path:
         read_header(b"MCAP" + data, journal.path)
     with pytest.raises(JournalError, match="damaged"):
         read_header(data[:start - 5], journal.path)
+
+
+def test_the_journal_writes_on_its_own_thread_when_asked(tmp_path: Path, monkeypatch) -> None:
+    # The station asks at its Status, from its tick thread: the write to the disk is not that thread's.
+    journal = Journal(tmp_path, "p", "master", EPOCH)
+    inode = journal.path.stat().st_ino
+    writers: list[str] = []
+    write = os.write
+
+    def noted(fd: int, data: bytes) -> int:
+        if os.fstat(fd).st_ino == inode:
+            writers.append(threading.current_thread().name)
+        return write(fd, data)
+
+    monkeypatch.setattr(journal_module.os, "write", noted)
+    journal.append(MASTER_STATE, 0, encode(state(0)))
+    journal.write_soon()
+    deadline = time.monotonic() + 10
+    while not writers and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert writers == ["journal master"]
+    data = journal.path.read_bytes()
+    assert list(index_records(data, read_header(data, journal.path)[1]).seq) == [0]
+    journal.close()
+    assert not any(thread.name == "journal master" for thread in threading.enumerate())
 
 
 def test_a_failed_write_ends_the_journal_and_not_the_station(tmp_path: Path, monkeypatch) -> None:
