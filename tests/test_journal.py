@@ -171,7 +171,7 @@ def _merged(tmp_path: Path, received_seqs: list[int], start_ns: int, journals: l
     for topic_name, message, _ in batch:
         received.note(topic_name, message)
     received.stop_ns = time.monotonic_ns()
-    report = merge_journals(journals, pair, received, timeline.wall_minus_mono_ns, recorder.decoder, sink)
+    report = merge_journals(journals, pair, received, timeline.wall_minus_mono_ns, sink, recorder.decoder)
     sink.close()
     scan = RecordingScan(path)
     times: dict[int, int] = {}

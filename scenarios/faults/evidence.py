@@ -20,8 +20,6 @@ runner's events and the link emulator's decisions are on too):
 
 from __future__ import annotations
 
-import contextlib
-import json
 import math
 from array import array
 from collections import defaultdict
@@ -40,8 +38,9 @@ from common.messages import (
     Status,
 )
 from common.safety import parse_entry
+from scenarios.recording.journal_merge import recovered_count
 from scenarios.recording.reader import RecordingScan
-from scenarios.recording.schemas import METADATA_JOURNALS, METADATA_RUN
+from scenarios.recording.schemas import METADATA_RUN
 from scenarios.recording.timeline import WALL_MINUS_MONOTONIC
 
 STATIONS = ("master", "slave")
@@ -311,7 +310,7 @@ def gather(path: Path) -> Evidence:
     seen_changes: dict[str, set[str]] = {s: set() for s in STATIONS}
     newest_by_epoch: dict[tuple[str, str], Status] = {}
     last_status_ns: dict[str, int] = {}
-    statuses: list[tuple[int, Status]] = []
+    received_statuses: list[tuple[int, Status]] = []
     wall_minus_mono_ns: int | None = None
     for recorded in scan:
         if wall_minus_mono_ns is None:  # the metadata records come before the first message
@@ -343,10 +342,10 @@ def gather(path: Path) -> Evidence:
             if stream == MASTER_STATE:
                 evidence.master_last_ns = max(evidence.master_last_ns, at)
         elif isinstance(message, Status) and message.station in STATIONS:
-            statuses.append((at, message))
+            received_statuses.append((at, message))
     # In the order received: the messages merged from the stations' journals come at the file's end, and
     # a state change is placed between the Status that first lists it and the one before.
-    for at, message in sorted(statuses, key=lambda item: item[0]):
+    for at, message in sorted(received_statuses, key=lambda item: item[0]):
         station = message.station
         _take_status(evidence, message, at, last_status_ns.get(station), seen_changes[station])
         key = (station, message.epoch)
@@ -354,9 +353,7 @@ def gather(path: Path) -> Evidence:
             newest_by_epoch[key] = message
         evidence.last_status[station], last_status_ns[station] = message, at
     evidence.truncated, evidence.problem = scan.truncated, scan.problem
-    recovered = scan.metadata.get(METADATA_JOURNALS, {}).get("recovered", "{}")
-    with contextlib.suppress(ValueError, TypeError, AttributeError):
-        evidence.recovered_from_journals = sum(int(count) for count in json.loads(recovered).values())
+    evidence.recovered_from_journals = recovered_count(scan.metadata)
     for station in STATIONS:
         evidence.transitions[station].sort(key=lambda t: t.at_ns)
         statuses = [s for (name, _), s in newest_by_epoch.items() if name == station]

@@ -235,7 +235,7 @@ def _salvage_check(evidence: Evidence, run: RealtimeRun, killed_ns: int, salvage
         fixed = gather(salvaged)
     except (RecordingError, McapError, OSError, ValueError) as error:
         return Check("salvage", False, str(error))
-    recovered = sum(result.merged.recovered.values()) if result.merged is not None else 0
+    recovered = result.merged.total if result.merged is not None else 0
     figures["salvage_recovered_from_journals"] = recovered
     gaps = fixed.gaps(fixed.last_ns + 1)
     after_s = (fixed.master_last_ns - killed_ns) / 1e9

@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from common.messages import Message
+from common.messages import Message, stream_type
 from common.wire import WireDecoder
 from runtime.journal import JournalError, boot_id, index_records, read_header
 from scenarios.recording.schemas import METADATA_JOURNALS
@@ -74,11 +74,49 @@ class MergeReport:
     #: Journals that could not be read, or held a message that does not decode, with the reason.
     problems: list[str] = field(default_factory=list)
 
+    @property
+    def total(self) -> int:
+        """How many messages were recovered, over the streams."""
+        return sum(self.recovered.values())
+
     def describe(self) -> str:
         """One line: how many journals were read and how many messages each stream got back."""
         streams = ", ".join(f"{stream} {count}" for stream, count in sorted(self.recovered.items()))
-        return (f"recovered from {len(self.files)} journals: {sum(self.recovered.values())} messages"
+        return (f"recovered from {len(self.files)} journals: {self.total} messages"
                 + (f" ({streams})" if streams else ""))
+
+
+def _stream_decoders(prefix: str) -> Callable[[str], WireDecoder[Message] | str]:
+    """Each key's decoder by its stream's type (made on first use), or why the key has none."""
+    decoders: dict[str, WireDecoder[Message] | str] = {}
+
+    def decoder(key: str) -> WireDecoder[Message] | str:
+        if key not in decoders:
+            kind = stream_type(key[len(prefix):]) if key.startswith(prefix) else None
+            decoders[key] = ("not a stream of the pair" if kind is None
+                             else WireDecoder(kind, require_finite=False))
+        return decoders[key]
+
+    return decoder
+
+
+def recovered_count(metadata: dict[str, dict[str, str]]) -> int:
+    """How many messages a recording got back from the journals, from its metadata records (0 if none).
+
+    Parameters
+    ----------
+    metadata : dict
+        The recording's metadata records by name.
+
+    Returns
+    -------
+    int
+        The sum of the ``journals`` record's counts; 0 without one, or with one that is not ours.
+    """
+    try:
+        return sum(int(count) for count in json.loads(metadata[METADATA_JOURNALS]["recovered"]).values())
+    except (KeyError, ValueError, TypeError, AttributeError):
+        return 0
 
 
 def merge_journals(
@@ -86,8 +124,8 @@ def merge_journals(
     pair: str,
     received: Received,
     recorder_wall_minus_mono_ns: int,
-    decoder: Callable[[str], WireDecoder[Message] | str],
     sink: RecordingWriter,
+    decoder: Callable[[str], WireDecoder[Message] | str] | None = None,
 ) -> MergeReport:
     """Write into ``sink`` every message of ``pair``'s journals that the recorder did not receive.
 
@@ -101,10 +139,11 @@ def merge_journals(
         What it recorded, and when it started and stopped (on its ``CLOCK_MONOTONIC``).
     recorder_wall_minus_mono_ns : int
         The recorder's wall clock minus its ``CLOCK_MONOTONIC``.
-    decoder : callable
-        The recorder's decoder of a key, or why the key is not recorded.
     sink : RecordingWriter
         The recording being written (an open :class:`scenarios.recording.sink.McapSink`).
+    decoder : callable, optional
+        The recorder's decoder of a key, or why the key is not recorded; by default, the decoder of the
+        key's stream (:func:`common.messages.stream_type`).
 
     Returns
     -------
@@ -114,6 +153,7 @@ def merge_journals(
     report = MergeReport()
     here = boot_id()
     prefix = f"teleop/{pair}/"
+    decoder = decoder or _stream_decoders(prefix)
     stop_ns = received.stop_ns if received.stop_ns is not None else np.iinfo(np.int64).max
     for path in paths:
         try:
@@ -132,9 +172,9 @@ def merge_journals(
         at_ns = index.sent_ns + shift_ns
         wanted = (at_ns >= received.start_ns) & (at_ns <= stop_ns)
         for number, stream in enumerate(index.streams):
-            key = prefix + stream
-            have = np.frombuffer(received.seqs.get((key, header.epoch), array("q")), dtype=np.int64)
-            wanted[index.stream == number] &= ~np.isin(index.seq[index.stream == number], have)
+            seqs = received.seqs.get((prefix + stream, header.epoch), array("q"))
+            of_stream = index.stream == number
+            wanted[of_stream] &= ~np.isin(index.seq[of_stream], np.frombuffer(seqs, dtype=np.int64))
         batch: list[tuple[str, Message, int]] = []
         refused: Counter[str] = Counter()
         for row in np.flatnonzero(wanted):

@@ -238,10 +238,9 @@ class Recorder:
         recording = next((sink for sink in self.sinks if isinstance(sink, McapSink)), None)
         if self.received is None or recording is None:
             return
-        if self.received.stop_ns is None:
-            self.received.stop_ns = time.monotonic_ns()
+        self.received.stop_ns = time.monotonic_ns()  # the window: what was sent while it recorded
         self.merged = merge_journals(journal_files(directories), self.pair, self.received,
-                                     wall_minus_mono_ns, self.decoder, recording)
+                                     wall_minus_mono_ns, recording, self.decoder)
 
     def flush_if_due(self) -> None:
         """Close the recording's open chunk if it is due (see :meth:`McapSink.flush_if_due`)."""
@@ -377,8 +376,6 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
                 if deadline is not None and time.monotonic() >= deadline:
                     break
             recorder.stopping = True
-            if recorder.received is not None:
-                recorder.received.stop_ns = time.monotonic_ns()
         # Callbacks may fire while the session closes; what they queued before stopping is recorded.
         recorder.drain()
         recorder.merge_journals(journals, timeline.wall_minus_mono_ns)

@@ -19,8 +19,7 @@ import msgspec
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 from mcap.records import Message as McapMessage
 
-from common.messages import Message, stream_type
-from common.wire import WireDecoder
+from common.messages import Message
 from runtime.journal import journal_files
 from scenarios.recording.journal_merge import MergeReport, Received, merge_journals
 from scenarios.recording.mcap_file import NO_SPAN_LIMIT_NS, McapFile
@@ -234,17 +233,8 @@ def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: R
                              "lacks the pair and the recorder's clocks), so no journal can be matched to it")
     # On the recorder's CLOCK_MONOTONIC; it was killed, so the window has no end.
     received.start_ns = min(started_wall_ns, first_log_ns) - wall_minus_mono_ns
-    decoders: dict[str, WireDecoder[Message] | str] = {}
-    prefix = f"teleop/{pair}/"
-
-    def decoder(key: str) -> WireDecoder[Message] | str:
-        if key not in decoders:
-            kind = stream_type(key[len(prefix):]) if key.startswith(prefix) else None
-            decoders[key] = "unknown_key" if kind is None else WireDecoder(kind, require_finite=False)
-        return decoders[key]
-
     writer = _RecoveredWriter(file, table, wall_minus_mono_ns)
-    return merge_journals(journal_files(journals), pair, received, wall_minus_mono_ns, decoder, writer)
+    return merge_journals(journal_files(journals), pair, received, wall_minus_mono_ns, writer)
 
 
 class _RecoveredWriter:
