@@ -393,8 +393,8 @@ def run_realtime(
         # the recording misses nothing and the stations' first connection attempt succeeds.
         run.ready([
             run.spawn("recorder", "scenarios.recording.recorder",
-                      [*common, "--out", str(recording), "--journals", str(journals), "-l",
-                       _endpoint(record_port),
+                      [*common, "--out", str(recording), "--journals", str(journals),
+                       "-l", _endpoint(record_port),
                        *(() if live_port is None else ("--live", str(live_port)))],
                       wait_ready=True),
             run.spawn("link emulator", "scenarios.link.emulator",
@@ -406,13 +406,13 @@ def run_realtime(
         # samples cover every master tick, and is then stopped.
         extra = station_args or {}
         run.spawn("slave", "slave_station.station",
-                  [*common, "--journal-dir", str(journals), "--quiet", "--link-emulated", "-e",
-                   _endpoint(slave_port), "-e",
-                   _endpoint(record_port), *extra.get("slave", ())], wait_ready=False)
+                  [*common, "--journal-dir", str(journals), "--quiet", "--link-emulated",
+                   "-e", _endpoint(slave_port), "-e", _endpoint(record_port), *extra.get("slave", ())],
+                  wait_ready=False)
         run.spawn("master", "master_station.station",
                   [*common, "--journal-dir", str(journals), "--duration-s", str(scenario.duration_s),
-                   "--quiet", "--link-emulated", "-e",
-                   _endpoint(master_port), "-e", _endpoint(record_port), *extra.get("master", ())],
+                   "--quiet", "--link-emulated",
+                   "-e", _endpoint(master_port), "-e", _endpoint(record_port), *extra.get("master", ())],
                   wait_ready=False)
         started = time.monotonic()
         deadline = started + scenario.duration_s + GRACE_S + max((a.at_s for a in pending), default=0.0)

@@ -69,10 +69,10 @@ def _check_journals(directory: Path, pair: str, sink: Collector) -> None:
         header, start = read_header(data, path)
         assert header.pair == pair
         index = index_records(data, start)
+        ends = index.offset + index.length
         for number, stream in enumerate(index.streams):
             rows = np.flatnonzero(index.stream == number)
             assert index.seq[rows].tolist() == list(range(rows.size)), f"{stream}: a seq missing or repeated"
-            ends = index.offset + index.length
             kept = {int(index.seq[row]): data[int(index.offset[row]):int(ends[row])] for row in rows}
             received = [m for m in sink.get(stream) if m.epoch == header.epoch]
             assert received, stream

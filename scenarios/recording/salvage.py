@@ -222,13 +222,12 @@ def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: R
     Or from the file's earliest log time, if that is earlier: a message as late as one the recording
     holds belongs to its run, whatever the start its writer noted.
     """
-    pair = run.get("pair", "")
     try:
-        wall_minus_mono_ns = int(run[WALL_MINUS_MONOTONIC])
-        started_wall_ns = int(run["started_wall_ns"])
+        pair = run["pair"]
+        wall_minus_mono_ns, started_wall_ns = int(run[WALL_MINUS_MONOTONIC]), int(run["started_wall_ns"])
     except (KeyError, ValueError):
         pair = ""
-    if not pair:
+    if not pair:  # an offline recording has an empty one
         raise RecordingError(f"{src}: not a real-time recording of a pair (its '{METADATA_RUN}' metadata "
                              "lacks the pair and the recorder's clocks), so no journal can be matched to it")
     # On the recorder's CLOCK_MONOTONIC; it was killed, so the window has no end.
