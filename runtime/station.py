@@ -552,16 +552,19 @@ class Station:
         if len(self._pings_sent) >= PINGS_REMEMBERED:
             self._pings_sent.clear()
         self._pings_sent.add(ping.mono_ns)
-        if self.journal is not None:
-            self._note_journal_end()
-            self.journal.write_soon()
+        self._tend_journal()
 
-    def _note_journal_end(self) -> None:
-        """Say once, as a warning, if the journal had to end (a write failed), and let it go."""
-        if self.journal is not None and self.journal.problem:
-            self.log(f"warning: {self.journal.problem}", warning=True)
-            self.journal.close()
-            self.journal = None
+    def _tend_journal(self) -> None:
+        """Have the journal written; if it had to end (a write failed), say so once and let it go."""
+        journal = self.journal
+        if journal is None:
+            return
+        if not journal.problem:
+            journal.write_soon()
+            return
+        self.journal = None
+        self.log(f"warning: {journal.problem}", warning=True)
+        journal.close()
 
     def run(self) -> int:
         """Run the deadline loop until a signal, or --duration-s of operation.
@@ -651,9 +654,11 @@ class Station:
         self.stopping = True
         self._estop.close()
         self._close_declarations()
-        if self.journal is not None:
-            self.journal.close()
-            self._note_journal_end()
+        journal, self.journal = self.journal, None
+        if journal is not None:
+            journal.close()  # the last write, on this thread: the ticks are over
+            if journal.problem:
+                self.log(f"warning: {journal.problem}", warning=True)
         p50, p99, worst = ticker.quantiles_us()
         accepted = sum(s.accepted for s in self.inputs)
         rejected = sum(sum(s.rejected.values()) for s in self.inputs)

@@ -21,6 +21,8 @@ import time
 import uuid
 from collections import Counter
 from pathlib import Path
+from types import SimpleNamespace
+from typing import cast
 
 import pytest
 from mcap.reader import make_reader
@@ -29,6 +31,7 @@ from common.messages import MASTER_STATE, SLAVE_FEEDBACK, MasterState, SlaveFeed
 from common.wire import encode
 from runtime import journal as journal_module
 from runtime.journal import RECORD, Journal, JournalError, index_records, journal_files, read_header
+from runtime.station import Station
 from runtime.transport import free_loopback_port
 from scenarios.recording.journal_merge import Received, merge_journals
 from scenarios.recording.reader import RecordingError, RecordingScan
@@ -129,15 +132,16 @@ def test_the_journal_writes_on_its_own_thread_when_asked(tmp_path: Path, monkeyp
     assert not any(thread.name == "journal master" for thread in threading.enumerate())
 
 
+def _disk_full(fd: int, data: object) -> int:
+    """os.write on a full disk."""
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
 def test_a_failed_write_ends_the_journal_and_not_the_station(tmp_path: Path, monkeypatch) -> None:
     journal = Journal(tmp_path, "p", "master", EPOCH)
     journal.append(MASTER_STATE, 0, encode(state(0)))
     journal.flush()
-
-    def full(fd: int, data: object) -> int:
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-
-    monkeypatch.setattr(journal_module.os, "write", full)
+    monkeypatch.setattr(journal_module.os, "write", _disk_full)
     journal.append(MASTER_STATE, 1, encode(state(1)))
     journal.flush()  # does not raise
     assert "No space left on device" in journal.problem
@@ -147,6 +151,19 @@ def test_a_failed_write_ends_the_journal_and_not_the_station(tmp_path: Path, mon
     monkeypatch.undo()
     data = journal.path.read_bytes()
     assert list(index_records(data, read_header(data, journal.path)[1]).seq) == [0]
+
+
+def test_a_station_whose_journal_ended_says_so_once_and_goes_on(tmp_path: Path, monkeypatch) -> None:
+    logged: list[str] = []
+    journal = Journal(tmp_path, "p", "master", EPOCH)
+    station = SimpleNamespace(journal=journal, log=lambda text, warning=False: logged.append(text))
+    monkeypatch.setattr(journal_module.os, "write", _disk_full)
+    journal.append(MASTER_STATE, 0, encode(state(0)))
+    journal.flush()  # as the journal's thread would, after the station asked at a Status
+    for _ in range(3):  # the next Statuses
+        Station._tend_journal(cast(Station, station))
+    assert station.journal is None and len(logged) == 1 and "No space left on device" in logged[0]
+    assert not any(thread.name == "journal master" for thread in threading.enumerate())
 
 
 def _journal(directory: Path, pair: str, epoch: str, seqs: range) -> Journal:
