@@ -10,9 +10,10 @@ receive, sent while it was recording (:mod:`scenarios.recording.journal_merge`),
 the logs kept on each host.
 
 The tick thread only appends to a buffer in memory. The journal's own thread writes the buffer to the
-file (one write) each time the station asks, at its Status, ten times a second, and when it stops: a
-write that the kernel holds up (a busy disk) then delays no tick. A killed station loses at most the
-last 0.1 s of its journal, and a file that ends mid-record is read up to its last whole record.
+file (one write) every :data:`WRITE_INTERVAL_S`, and the last of it when the journal closes: a write
+that the kernel holds up (a busy disk) delays no tick, and the tick thread wakes no thread either (a
+wake-up across cores costs some 50 µs on this project's VM). A killed station loses at most the last
+0.1 s of its journal, and a file that ends mid-record is read up to its last whole record.
 
 The format, little-endian: :data:`MAGIC`; a ``u32`` length and that many bytes of JSON, the
 :class:`JournalHeader`; then records, each a :data:`RECORD` header (stream index ``u16``, payload length
@@ -45,6 +46,9 @@ _LENGTH = struct.Struct("<I")
 DECLARE = 0xFFFF
 #: The file name's suffix, by which the recorder finds journals in a directory.
 SUFFIX = ".journal"
+#: How often the journal's thread writes what was appended: a killed station's journal lacks at most two
+#: of these (the writer's wake-up and its write fit in the second).
+WRITE_INTERVAL_S = 0.05
 #: Where the kernel says which boot this is: two hosts, or two boots, have different ``CLOCK_MONOTONIC``s.
 BOOT_ID = Path("/proc/sys/kernel/random/boot_id")
 
@@ -139,9 +143,9 @@ class Journal:
         self.problem = ""
         # One write at a time, so that the file keeps the order of the appends.
         self._write_lock = threading.Lock()
-        self._due = threading.Event()
-        self._closing = False
-        self._writer = threading.Thread(target=self._write_when_due, name=f"journal {station}", daemon=True)
+        self._closing = threading.Event()
+        self._writer = threading.Thread(target=self._write_periodically, name=f"journal {station}",
+                                        daemon=True)
         self._writer.start()
 
     @property
@@ -172,10 +176,6 @@ class Journal:
             self._buffer += RECORD.pack(index, len(payload), seq, sent_ns)
             self._buffer += payload
 
-    def write_soon(self) -> None:
-        """Have the journal's thread write what was appended; the caller does not wait for the disk."""
-        self._due.set()
-
     def flush(self) -> None:
         """Write what was appended on the calling thread; a failed write ends the journal, not the station."""
         with self._write_lock:
@@ -193,19 +193,14 @@ class Journal:
 
     def close(self) -> None:
         """Stop the journal's thread, write what is left and close the file (idempotent)."""
-        self._closing = True
-        self._due.set()
+        self._closing.set()
         self._writer.join()
         self.flush()
         self._release()
 
-    def _write_when_due(self) -> None:
-        """The journal's thread: a write each time it is asked, until the journal closes or a write fails."""
-        while self._fd is not None:
-            self._due.wait()
-            self._due.clear()
-            if self._closing:
-                return
+    def _write_periodically(self) -> None:
+        """The journal's thread: a write every WRITE_INTERVAL_S, until the journal closes or a write fails."""
+        while self._fd is not None and not self._closing.wait(WRITE_INTERVAL_S):
             self.flush()
 
     def _release(self) -> None:

@@ -555,12 +555,9 @@ class Station:
         self._tend_journal()
 
     def _tend_journal(self) -> None:
-        """Have the journal written; if it had to end (a write failed), say so once and let it go."""
+        """If the journal had to end (a write failed), say so once and let it go."""
         journal = self.journal
-        if journal is None:
-            return
-        if not journal.problem:
-            journal.write_soon()
+        if journal is None or not journal.problem:
             return
         self.journal = None
         self.log(f"warning: {journal.problem}", warning=True)

@@ -107,8 +107,8 @@ def test_a_cut_off_or_damaged_journal_is_read_to_its_last_whole_record(tmp_path:
         read_header(data[:start - 5], journal.path)
 
 
-def test_the_journal_writes_on_its_own_thread_when_asked(tmp_path: Path, monkeypatch) -> None:
-    # The station asks at its Status, from its tick thread: the write to the disk is not that thread's.
+def test_the_journal_writes_on_its_own_thread(tmp_path: Path, monkeypatch) -> None:
+    # The station appends from its tick thread, which must never wait for the disk.
     journal = Journal(tmp_path, "p", "master", EPOCH)
     inode = journal.path.stat().st_ino
     writers: list[str] = []
@@ -121,7 +121,6 @@ def test_the_journal_writes_on_its_own_thread_when_asked(tmp_path: Path, monkeyp
 
     monkeypatch.setattr(journal_module.os, "write", noted)
     journal.append(MASTER_STATE, 0, encode(state(0)))
-    journal.write_soon()
     deadline = time.monotonic() + 10
     while not writers and time.monotonic() < deadline:
         time.sleep(0.001)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.station import STATUS_RATE_HZ
+from runtime.journal import WRITE_INTERVAL_S
 from scenarios.cli import main
 from scenarios.recording.reader import RecordingScan, read_recording
 from tests.conftest import PAPER, SCENARIOS
@@ -251,10 +251,10 @@ def test_killed_slave_fails_the_run_and_keeps_the_recording(tmp_path) -> None:
     assert len(set(seqs)) == len(seqs), "slave samples recorded twice"
     # A station's zenoh drops a sample for a subscriber whose queue is full (congestion control DROP,
     # by design), as it may for a starved recorder on a busy machine; the recorder then takes it from the
-    # slave's journal. The journal reaches its file at every Status, every 0.1 s of ticks, so a killed
-    # slave's last 0.1 s may lack what the network dropped: complete before that whatever the load, and
-    # to the end on an idle machine.
-    journaled = seqs[-1] - max(1, round(recording.scenario.timing.rate_hz / STATUS_RATE_HZ))
+    # slave's journal. The journal reaches its file every WRITE_INTERVAL_S, so a killed slave's last two
+    # intervals may lack what the network dropped: complete before that whatever the load, and to the end
+    # on an idle machine.
+    journaled = seqs[-1] - max(1, round(2 * WRITE_INTERVAL_S * recording.scenario.timing.rate_hz))
     before = [seq for seq in seqs if seq <= journaled]
     assert before[-1] - before[0] + 1 == len(before), "slave samples missing from the recording"
     missing = seqs[-1] - seqs[0] + 1 - len(seqs)
