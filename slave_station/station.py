@@ -33,12 +33,14 @@ class SlaveStation(Station):
         self.master = self.input_stream(MASTER_STATE, MasterState)
 
     def tick(self) -> int:
-        """One slave tick: publish the feedback and the truth, then track the newest master state."""
+        """One slave tick: track the newest master state, then publish the tick's feedback and truth."""
         feedback, truth = self.protocol.publish()
-        self.send(SLAVE_FEEDBACK, feedback, StreamClass.CONTROL)
-        self.send(SLAVE_TRUTH, truth, StreamClass.BULK)
         master, now = self.master, self.now_ns()
         self.protocol.advance(master.latest, master.silent_for_ns(now), self.estop_engaged)
+        # Built before the step, sent after it, so that the state is used sooner: the master takes the
+        # feedback at its own next deadline, which the step's few tens of microseconds do not reach.
+        self.send(SLAVE_FEEDBACK, feedback, StreamClass.CONTROL)
+        self.send(SLAVE_TRUTH, truth, StreamClass.BULK)
         return now
 
 
