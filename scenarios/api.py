@@ -210,7 +210,9 @@ class RunResult:
         ``slave_velocity_m_per_s``, ``environment_force_N``, ``held_estimate_N``, ``displayed_force_N``,
         ``phase``; each station's state changes in ``stations[name].changes``.
     recording : Path or None
-        The recording, when the run wrote one (``out`` given, or real time).
+        The recording, when the run wrote one (``out`` given, or real time): for a real-time run whose
+        recorder died, the file salvaged with the stations' journals (``salvaged.mcap``), which the summary
+        is of.
     out : Path or None
         The folder of the run's files.
     """
@@ -289,7 +291,7 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
         from scenarios.recording.commands import realtime_run_summary
 
         done = run_realtime(scenario_file, [], scenario, folder, pair=pair)
-        recording, summary = realtime_run_summary(done)
+        recording, summary, _ = realtime_run_summary(done)
         trace, interrupted, path = recording.trace, done.interrupted, recording.path
     else:
         from scenarios.recorded_run import recorded_offline_run

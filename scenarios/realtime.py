@@ -102,6 +102,8 @@ class RealtimeRun:
     recording: Path
     failure: str | None = None
     interrupted: bool = False
+    #: The stations' journals' directory; they are kept there when the recorder did not finish its file.
+    journals: Path | None = None
     children: list[str] = field(default_factory=list)
     #: ``(CLOCK_MONOTONIC ns, what)`` of every action done, in order.
     events: list[tuple[int, str]] = field(default_factory=list)
@@ -384,7 +386,7 @@ def run_realtime(
     recording = out / "recording.mcap"
     journals = out / "logs"
     run = RunProcesses(scenario_file, overrides, scenario, out, pair or pair_from_name(scenario.name))
-    result = RealtimeRun(recording=recording)
+    result = RealtimeRun(recording=recording, journals=journals)
     record_port, master_port, slave_port = free_loopback_port(), free_loopback_port(), free_loopback_port()
     common = run.scenario_args()
     pending = sorted(actions, key=lambda a: a.at_s)

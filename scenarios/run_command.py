@@ -20,7 +20,6 @@ from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
-from runtime.journal import journal_files
 from runtime.pair import PAIR_RULE, pair_from_name, pair_id
 from runtime.transport import free_loopback_port
 from scenarios.prog import PROG
@@ -139,17 +138,12 @@ def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Pat
     if run.failure:
         print(f"{PROG}: run failed: {run.failure}", file=sys.stderr)
     try:
-        recording, summary = realtime_run_summary(run)
+        recording, summary, note = realtime_run_summary(run)
     except RecordingError as error:
         print(f"{PROG}: no usable recording: {error}", file=sys.stderr)
         return EXIT_FAILED
-    if recording.truncated:
-        logs = out / "logs"
-        kept = (f"; the stations' journals are kept in {logs}: 'teleop-scenario salvage {run.recording} "
-                f"{out / 'salvaged.mcap'} --journals {logs}' adds what they hold and it lacks"
-                if journal_files([logs]) else "")
-        print(f"{PROG}: the recording was cut off ({recording.problem}); "
-              f"the summary covers its complete chunks{kept}", file=sys.stderr)
+    if note:
+        print(f"{PROG}: {note}", file=sys.stderr)
     problem = _write_outputs(args, scenario, out, recording.trace, summary, wall_s,
                              f"; process logs in {out / 'logs'}")
     if problem:

@@ -329,7 +329,7 @@ def realtime_run(path: str, overrides: list[str], out: str) -> tuple[dict[str, A
     if run.interrupted:
         raise KeyboardInterrupt
     try:
-        recording, summary = realtime_run_summary(run)
+        recording, summary, _ = realtime_run_summary(run)
     except RecordingError as error:
         return {"error": f"{run.failure or 'no usable recording'}: {error}".splitlines()[0]}, None
     _write_run_summary(summary, Path(out))

@@ -284,19 +284,21 @@ def test_killed_recorder_fails_the_run_and_the_partial_file_is_readable(tmp_path
         ["master", "slave"]
     assert recording.messages_read > 1000
     assert main(["report", str(partial), "--out", str(tmp_path / "report")]) in (0, 1)
-    assert main(["salvage", str(partial), str(tmp_path / "salvaged.mcap")]) == 0
-    salvaged = read_recording(tmp_path / "salvaged.mcap")
-    assert not salvaged.truncated and salvaged.messages_read == recording.messages_read
-    # The run names the salvage that adds the journals; with them, the master's states go on past the
-    # recorder's death, every one of them once.
+    assert main(["salvage", str(partial), str(tmp_path / "chunks.mcap")]) == 0
+    chunks = read_recording(tmp_path / "chunks.mcap")
+    assert not chunks.truncated and chunks.messages_read == recording.messages_read
+    # The run itself salvaged the cut-off file with the journals: the master's states go on past the
+    # recorder's death, every one of them once, and the run's summary counts the salvaged file's samples.
     logs = tmp_path / "logs"
-    assert f"--journals {logs}" in err, err
-    assert main(["salvage", str(partial), str(tmp_path / "complete.mcap"), "--journals", str(logs)]) == 0
-    complete = RecordingScan(tmp_path / "complete.mcap")
-    states = sorted(m.message.seq for m in complete if m.key.endswith("/master/state"))
+    assert f"{tmp_path / 'salvaged.mcap'} holds its complete chunks" in err and str(logs) in err, err
+    complete = read_recording(tmp_path / "salvaged.mcap")
+    assert complete.salvaged and not complete.truncated
+    states = sorted(m.message.seq for m in RecordingScan(complete.path) if m.key.endswith("/master/state"))
     assert states == list(range(states[0], states[-1] + 1))
     assert len(states) > recording.messages_per_key[next(k for k in recording.messages_per_key
                                                          if k.endswith("/master/state"))]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["samples"] == len(complete.trace) > len(recording.trace)
 
 
 def test_a_runner_killed_outright_stops_its_processes_and_the_recording_is_finished(tmp_path) -> None:

@@ -17,6 +17,7 @@ from typing import Any
 from common.scenario_file import ConfigError, revalidate_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from runtime.journal import journal_files
 from scenarios.prog import PROG
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import Recording, RecordingError, read_recording
@@ -47,8 +48,16 @@ def recording_summary(recording: Recording) -> dict[str, Any]:
     return summary
 
 
-def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any]]:
+#: The file, beside a real-time run's cut-off recording, that holds it salvaged with the stations' journals.
+SALVAGED_NAME = "salvaged.mcap"
+
+
+def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any], str]:
     """The summary of a real-time run, from its recording and from what the runner saw.
+
+    A recording cut off (its recorder died) whose run kept the stations' journals is salvaged with them
+    into :data:`SALVAGED_NAME` beside it, and the summary is of that file: the whole run, the messages
+    of the cut-off file's complete chunks and what the stations sent that they lack.
 
     Parameters
     ----------
@@ -57,8 +66,10 @@ def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any]]:
 
     Returns
     -------
-    (Recording, dict)
-        The recording, and its summary with the runner's ``interrupted`` and ``failure``.
+    (Recording, dict, str)
+        The recording the summary is of (the salvaged one, if any), its summary with the runner's
+        ``interrupted`` and ``failure``, and what became of a cut-off recording, for the user ("" when
+        it was complete).
 
     Raises
     ------
@@ -66,10 +77,26 @@ def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any]]:
         When the run left no usable recording.
     """
     recording = read_recording(run.recording)
+    note = ""
+    if recording.truncated:
+        cut = f"the recording was cut off ({recording.problem})"
+        note = f"{cut}; the summary covers its complete chunks"
+        if run.journals is not None and journal_files([run.journals]):
+            salvaged = run.recording.with_name(SALVAGED_NAME)
+            try:
+                done = salvage(run.recording, salvaged, journals=[run.journals])
+                recording = read_recording(salvaged)
+            except RecordingError as error:
+                note += f" (salvaging it with the stations' journals in {run.journals} failed: {error})"
+            else:
+                recovered = done.merged.total if done.merged is not None else 0
+                note = (f"{cut}; {salvaged} holds its complete chunks and the {recovered} messages "
+                        f"the stations' journals in {run.journals} kept and it lacks; the summary is of "
+                        "that file")
     summary = recording_summary(recording)
     summary["interrupted"] = run.interrupted
     summary["failure"] = run.failure
-    return recording, summary
+    return recording, summary, note
 
 
 #: What ``run`` adds to a real-time run's summary from the runner, which its recording cannot know.
