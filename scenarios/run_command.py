@@ -11,6 +11,7 @@ ran until then is still written).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ from scenarios.recorded_run import CREATE, WRITE, RecordingWriteError, recorded_
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
 from scenarios.recording.recorder import DEFAULT_PORT, live_port
+from scenarios.report.drawing import ReportDrawer
 from scenarios.report.plot import write_report
 from scenarios.report.summary import describe, write_summary
 from scenarios.report.trace import Trace
@@ -38,15 +40,17 @@ DEFAULT_MODE = "realtime"
 
 
 def _write_outputs(args: argparse.Namespace, scenario: Scenario, out: Path, trace: Trace,
-                   summary: dict[str, Any], wall_s: float, more: str = "") -> str | None:
-    """Write summary.json and report.png of a run, and say what was written (unless --quiet).
+                   summary: dict[str, Any], wall_s: float, more: str = "",
+                   drawer: ReportDrawer | None = None) -> str | None:
+    """Write summary.json and report.png of a run (by ``drawer`` if given), and say what was written.
 
     Returns None, or why a file could not be written (a directory in its place, a full disk).
     """
     try:
         write_summary(summary, out / "summary.json")
         if not args.no_report:
-            write_report(trace, summary, scenario.controller.period_s, out / "report.png")
+            draw = drawer.draw if drawer is not None else write_report
+            draw(trace, summary, scenario.controller.period_s, out / "report.png")
     except OSError as error:
         return f"{error.filename or out}: cannot write: {error.strerror or error}"
     if not args.quiet:
@@ -91,6 +95,14 @@ def command_run(args: argparse.Namespace) -> int:
     if args.live is not None:
         return bad_input(PROG, "--live: only a real-time run has a live view (--mode realtime); open an "
                                "offline run's recording.mcap in Foxglove instead")
+    # Started first, so that matplotlib is ready on the other core when the run ends.
+    with ReportDrawer() if not args.no_report else contextlib.nullcontext() as drawer:
+        return _command_run_offline(args, scenario, out, pair, drawer)
+
+
+def _command_run_offline(args: argparse.Namespace, scenario: Scenario, out: Path, pair: str,
+                         drawer: ReportDrawer | None) -> int:
+    """``run --mode offline``: the run and its recording, then the summary and the report."""
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
     recording = out / "recording.mcap"
@@ -113,7 +125,7 @@ def command_run(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - start
     progress.finish()
     summary = run.summary
-    problem = _write_outputs(args, scenario, out, run.trace, summary, wall_s)
+    problem = _write_outputs(args, scenario, out, run.trace, summary, wall_s, drawer=drawer)
     if problem:
         return bad_input(PROG, problem)
     if run.interrupted:

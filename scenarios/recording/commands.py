@@ -9,6 +9,7 @@ MCAP file.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -22,7 +23,7 @@ from scenarios.prog import PROG
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import Recording, RecordingError, read_recording
 from scenarios.recording.salvage import salvage
-from scenarios.report.plot import write_report
+from scenarios.report.drawing import ReportDrawer
 from scenarios.report.summary import describe, summarize, write_summary
 
 
@@ -132,6 +133,13 @@ def command_report(args: argparse.Namespace) -> int:
     int
         0 stable, 1 unstable, 2 bad input.
     """
+    # Started first, so that matplotlib is ready on the other core once the recording is read.
+    with ReportDrawer() if not args.no_report else contextlib.nullcontext() as drawer:
+        return _report(args, drawer)
+
+
+def _report(args: argparse.Namespace, drawer: ReportDrawer | None) -> int:
+    """``report``, with the process that draws report.png (None: --no-report)."""
     try:
         recording = read_recording(args.recording)
         # The recording is input like any scenario file: its metadata may have been damaged or written
@@ -163,9 +171,8 @@ def command_report(args: argparse.Namespace) -> int:
     written = [out / "summary.json"]
     try:
         write_summary(summary, out / "summary.json")
-        if not args.no_report:
-            write_report(recording.trace, summary, recording.scenario.controller.period_s,
-                         out / "report.png")
+        if drawer is not None:
+            drawer.draw(recording.trace, summary, recording.scenario.controller.period_s, out / "report.png")
             written.append(out / "report.png")
     except OSError as error:
         return bad_input(PROG, f"{error.filename or out}: cannot write: {error.strerror or error}")

@@ -1,0 +1,130 @@
+"""A run's report drawn by a process of its own, started with the run.
+
+Drawing report.png costs about a second of matplotlib on these machines, half of it importing matplotlib
+and loading its fonts, which do not depend on the run. :class:`ReportDrawer` starts a Python process that
+does that while the run goes on, on another core, and then draws the run's report when it is handed the
+trace. Should that process fail for any reason but the file itself (it could not start, or died), the
+report is drawn in the calling process instead, so that a run never loses its report to the helper.
+
+Run as ``python -m scenarios.report.drawing``, it is that process: it prepares, reads the pickled
+``(trace, summary, period_s, path)`` from its standard input, draws, and exits 0; or exits
+:data:`EXIT_FILE` with ``errno<TAB>strerror`` on standard error when the PNG cannot be written; an empty
+input (the run ended without a report) ends it at once.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from scenarios.report.plot import write_report
+from scenarios.report.trace import Trace
+
+#: The drawing process's exit code when the PNG cannot be written (the file's own error, reported as such).
+EXIT_FILE = 3
+#: How long the report may take once the trace is handed over (a report takes about a second).
+DRAW_TIMEOUT_S = 120.0
+
+
+class ReportDrawer:
+    """A process that prepares matplotlib now and draws one run's report later (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._process: subprocess.Popen[bytes] | None
+        try:
+            self._process = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        except OSError:
+            self._process = None  # the report is then drawn here
+
+    def draw(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
+        """Draw the report, as :func:`scenarios.report.plot.write_report` does.
+
+        Parameters
+        ----------
+        trace : Trace
+            The run's signals.
+        summary : dict
+            Its summary.
+        period_s : float
+            The switching period T, for the zoom.
+        path : Path
+            The PNG to write.
+
+        Raises
+        ------
+        OSError
+            When the PNG cannot be written.
+        """
+        process, self._process = self._process, None
+        if process is not None:
+            try:
+                _, err = process.communicate(pickle.dumps((trace, summary, period_s, path)),
+                                             timeout=DRAW_TIMEOUT_S)
+            except (OSError, subprocess.TimeoutExpired):
+                err = b""  # it died before it read the trace, or hangs: drawn here
+            finally:
+                if process.poll() is None:
+                    process.kill()
+                    process.wait()
+            # Only an exit after the drawing is 0 (an interrupted process exits 1, with its traceback).
+            if process.returncode == 0:
+                return
+            if process.returncode == EXIT_FILE:
+                number, _, reason = err.decode(errors="replace").partition("\t")
+                raise OSError(int(number) if number.isdigit() else 0, reason.strip(), str(path))
+        write_report(trace, summary, period_s, path)
+
+    def close(self) -> None:
+        """End the process at once if it drew no report (a run that failed, or bad input)."""
+        process, self._process = self._process, None
+        if process is not None:
+            process.kill()
+            process.communicate()
+
+    def __enter__(self) -> ReportDrawer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _prepare() -> None:
+    """Import matplotlib and draw a small figure to a buffer, which loads its fonts and its PNG writer."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(2, 2))
+    axes = figure.subplots()
+    axes.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    axes.set_title("x")
+    axes.legend()
+    figure.savefig(io.BytesIO(), format="png", dpi=30)
+
+
+def main() -> int:
+    """Be the drawing process (see the module docstring).
+
+    Returns
+    -------
+    int
+        0 when drawn (or given nothing to draw), :data:`EXIT_FILE` when the PNG cannot be written.
+    """
+    _prepare()
+    data = sys.stdin.buffer.read()
+    if not data:
+        return 0
+    trace, summary, period_s, path = pickle.loads(data)  # from the run that started this process
+    try:
+        write_report(trace, summary, period_s, path)
+    except OSError as error:
+        sys.stderr.write(f"{error.errno or 0}\t{error.strerror or error}")
+        return EXIT_FILE
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""The report drawn by a process of its own (scenarios.report.drawing): the same PNG, errors, fallbacks."""
+
+from __future__ import annotations
+
+import errno
+from pathlib import Path
+
+import pytest
+
+import scenarios.report.drawing as drawing
+from scenarios.batch.fast import run_offline_fast
+from scenarios.cli import main
+from scenarios.report.drawing import ReportDrawer
+from scenarios.report.plot import write_report
+from scenarios.report.summary import summarize
+from tests.conftest import PAPER, paper
+
+
+@pytest.fixture(scope="module")
+def run() -> tuple:
+    scenario = paper("duration_s=1")
+    trace = run_offline_fast(scenario).trace
+    return trace, summarize(trace, scenario, "offline"), scenario.controller.period_s
+
+
+def _not_here(*args: object) -> None:
+    raise AssertionError("drawn in the calling process")
+
+
+def test_the_drawing_process_draws_what_write_report_draws(run, tmp_path, monkeypatch) -> None:
+    write_report(*run, tmp_path / "here.png")
+    monkeypatch.setattr(drawing, "write_report", _not_here)  # the calling process's only
+    with ReportDrawer() as drawer:
+        drawer.draw(*run, tmp_path / "there.png")
+    assert (tmp_path / "there.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+def test_a_drawing_process_that_cannot_run_leaves_the_drawing_to_the_caller(run, tmp_path,
+                                                                           monkeypatch) -> None:
+    write_report(*run, tmp_path / "here.png")
+    monkeypatch.setattr(drawing.sys, "executable", "/bin/false")  # starts, and exits 1 at once
+    with ReportDrawer() as drawer:
+        drawer.draw(*run, tmp_path / "fallback.png")
+    assert (tmp_path / "fallback.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+def test_a_report_that_cannot_be_written_is_the_files_error(run, tmp_path, monkeypatch) -> None:
+    path = tmp_path / "report.png"
+    path.mkdir()  # in the way of the file
+    monkeypatch.setattr(drawing, "write_report", _not_here)
+    with ReportDrawer() as drawer, pytest.raises(OSError) as raised:
+        drawer.draw(*run, path)
+    assert raised.value.errno == errno.EISDIR and raised.value.filename == str(path)
+
+
+def test_run_names_a_report_png_in_the_way(tmp_path, capsys) -> None:
+    (tmp_path / "report.png").mkdir()
+    code = main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--out", str(tmp_path),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{tmp_path / 'report.png'}: cannot write" in err and "Traceback" not in err, err
+
+
+def test_a_drawer_given_no_report_ends_its_process(tmp_path: Path) -> None:
+    drawer = ReportDrawer()
+    process = drawer._process
+    assert process is not None
+    drawer.close()
+    assert process.returncode is not None
