@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, TextIO
+
+if TYPE_CHECKING:
+    from common.config import Scenario
 
 #: Wall time after which a run starts to show progress: short runs stay quiet.
 SHOW_AFTER_S = 2.0
@@ -60,3 +64,26 @@ class Progress:
         if self._shown and self._stream.isatty():
             self._stream.write("\n")
             self._stream.flush()
+
+
+def note_compiling(enabled: bool, scenarios: Sequence[Scenario], stream: TextIO | None = None) -> None:
+    """Say that the batch engine's loops are about to be compiled, when they are (their first use).
+
+    Parameters
+    ----------
+    enabled : bool
+        False for ``--quiet``.
+    scenarios : sequence of Scenario
+        What the command runs offline: only a scenario the batch engine runs compiles its loops.
+    stream : TextIO
+        Where to print (standard error by default).
+    """
+    if not enabled:
+        return
+    # numba: only the commands that run offline import it, and they do anyway.
+    from scenarios.batch.compiled import cached
+    from scenarios.batch.engine import unsupported
+
+    if cached() is False and any(unsupported(scenario) is None for scenario in scenarios):
+        print("compiling the batch engine's loops with numba: once for this installation, about half a "
+              "minute; later runs load them from its cache", file=stream or sys.stderr, flush=True)

@@ -24,7 +24,7 @@ from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from runtime.pair import PAIR_RULE, pair_from_name, pair_id
 from runtime.transport import free_loopback_port
 from scenarios.prog import PROG
-from scenarios.progress import Progress
+from scenarios.progress import Progress, note_compiling
 from scenarios.realtime import run_realtime
 from scenarios.recorded_run import CREATE, WRITE, RecordingWriteError, recorded_offline_run
 from scenarios.recording.commands import realtime_run_summary
@@ -103,6 +103,7 @@ def command_run(args: argparse.Namespace) -> int:
 def _command_run_offline(args: argparse.Namespace, scenario: Scenario, out: Path, pair: str,
                          drawer: ReportDrawer | None) -> int:
     """``run --mode offline``: the run and its recording, then the summary and the report."""
+    note_compiling(not args.quiet, [scenario])
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
     recording = out / "recording.mcap"

@@ -42,7 +42,7 @@ from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.prog import PROG
-from scenarios.progress import Progress
+from scenarios.progress import Progress, note_compiling
 from scenarios.realtime import run_realtime
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
@@ -690,6 +690,9 @@ def command_sweep(args: argparse.Namespace) -> int:
     run_one = run_one_realtime if mode == "realtime" else None
     if run_one is None:
         import scenarios.batch.grid  # noqa: F401 (numba and the engine, imported before the freeze below)
+
+        if args.scheduler is None:  # a cluster's workers compile, or load, their own
+            note_compiling(not args.quiet, [s for s in loaded if isinstance(s, Scenario)])
     # Every object of the modules lives until the process ends: frozen, they are not walked again by
     # the collections of the run (the oldest generation's took 0.1 s of an offline sweep, 0.03 s frozen).
     gc.freeze()

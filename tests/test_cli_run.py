@@ -145,3 +145,15 @@ def test_the_first_line_says_which_mode_runs_and_why(tmp_path, capsys, monkeypat
     assert main(["run", str(PAPER), "--mode", "offline", "--set", "duration_s=0.1", "--out", str(tmp_path),
                  "--no-report", "--quiet"]) == 0
     assert capsys.readouterr().out == ""
+
+
+def test_the_speed_line_keeps_two_digits_below_ten_times_real_time(tmp_path) -> None:
+    from scenarios.report.summary import describe
+
+    assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--quiet", "--no-report",
+                 "--set", "duration_s=1"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    # 1 s simulated: in 2.6 s (a first run that compiles), 0.5 s, and 1 ms of wall time.
+    assert ", 0.38x real time)" in describe(summary, 2.6)
+    assert ", 2x real time)" in describe(summary, 0.5)
+    assert ", 1000x real time)" in describe(summary, 1e-3)

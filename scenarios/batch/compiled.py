@@ -24,6 +24,8 @@ run's own scalar flow.
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 
@@ -663,3 +665,22 @@ def _mode_at(master, x, inputs, operator, law_mode, walls, wall_count, force_sta
         return _saturation(operator[0] * (inputs[0] - x[0]) + operator[1] * x[2], operator[2])
     return _slave_mode(r, law_mode, x, inputs, walls, wall_count, force_state, force_input, force_limit,
                        modes)
+
+
+def cached() -> bool | None:
+    """Whether numba's cache holds the tick loop already, for this interpreter (None: it cannot tell).
+
+    The loops are compiled at their first use in an installation, which takes about half a minute, and
+    loaded from the cache afterwards; a command says so before it waits
+    (:func:`scenarios.progress.note_compiling`).
+
+    Returns
+    -------
+    bool or None
+        Whether the cache's index of :func:`run_ticks` exists; None when this numba keeps it elsewhere.
+    """
+    # numba does not publish where a function's cache index is; its dispatcher and cache objects hold it.
+    cache_file = getattr(getattr(run_ticks, "_cache", None), "_cache_file", None)
+    index = getattr(cache_file, "_index_path", None)
+    return None if not isinstance(index, str) else os.path.exists(index)
+

@@ -177,7 +177,11 @@ def describe(summary: dict[str, Any], wall_s: float) -> str:
     events = safety_line(summary)
     if events:
         verdict += f"; {events}"
-    speed = f", {summary['duration_s'] / wall_s:.0f}x real time" if wall_s > 0 else ""
+    speed = ""
+    if wall_s > 0:
+        ratio = summary["duration_s"] / wall_s
+        # Two digits below 10: a real-time run (0.71x) or a first run that compiles (0.38x) is not "0x".
+        speed = f", {ratio:.0f}x real time" if ratio >= 10 else f", {ratio:.2g}x real time"
     return "\n".join([
         f"{summary['scenario']} ({summary['mode']}, {summary['duration_s']:g} s at {summary['rate_hz']:g} Hz"
         f"{speed}): {verdict}",

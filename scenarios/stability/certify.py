@@ -48,6 +48,7 @@ from runtime.exit_codes import EXIT_FAILED as EXIT_UNSTABLE
 from runtime.exit_codes import EXIT_INCONCLUSIVE, EXIT_INTERRUPTED
 from runtime.exit_codes import EXIT_OK as EXIT_CERTIFIED
 from scenarios.prog import CERTIFY_PROG as PROG
+from scenarios.progress import note_compiling
 from scenarios.report.summary import summarize
 from scenarios.stability.gains import GainSuggestion, suggest_gains
 from scenarios.stability.interval import (
@@ -528,6 +529,8 @@ def _stage_printer() -> Callable[[str], None]:
 
 def _certify_and_report(args: argparse.Namespace, scenario: Scenario) -> int:
     """The analysis, its JSON file and its text report, for :func:`command_certify`."""
+    if not args.no_simulate:
+        note_compiling(not args.quiet, [scenario])
     try:
         doc = certify(
             scenario, source=str(args.file), grid=args.grid, mu=args.mu, theta=args.theta,
