@@ -24,7 +24,10 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import cast
 
+import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from common.messages import MASTER_STATE, SLAVE_FEEDBACK, MasterState, SlaveFeedback, Time, envelope, key
@@ -33,7 +36,7 @@ from runtime import journal as journal_module
 from runtime.journal import RECORD, Journal, JournalError, index_records, journal_files, read_header
 from runtime.station import Station
 from runtime.transport import free_loopback_port
-from scenarios.recording.journal_merge import Received, merge_journals
+from scenarios.recording.journal_merge import Received, SeqRanges, merge_journals
 from scenarios.recording.reader import RecordingError, RecordingScan
 from scenarios.recording.recorder import Recorder
 from scenarios.recording.salvage import salvage
@@ -340,3 +343,23 @@ def test_teleop_record_merges_the_journals_of_its_pair_when_it_stops(tmp_path: P
         seqs = sorted(message.sequence for _, channel, message in make_reader(file).iter_messages()
                       if channel.topic == key(pair, MASTER_STATE))
     assert seqs == list(range(250))
+
+
+@given(st.lists(st.integers(min_value=-5, max_value=60), max_size=200))
+def test_the_received_sequence_numbers_are_the_set_of_those_added(added: list[int]) -> None:
+    ranges = SeqRanges()
+    for seq in added:
+        ranges.add(seq)
+    probe = np.arange(-10, 70)
+    assert ranges.contains(probe).tolist() == [int(seq) in set(added) for seq in probe]
+    # Disjoint and not touching: as few ranges as the set has runs of consecutive numbers.
+    runs = sum(1 for seq in set(added) if seq - 1 not in set(added))
+    assert ranges.ranges == runs
+
+
+def test_a_stream_received_in_order_is_one_range_however_long() -> None:
+    ranges = SeqRanges()
+    for seq in range(1_000_000):
+        ranges.add(seq)
+    assert ranges.ranges == 1
+    assert ranges.contains(np.array([0, 999_999, 1_000_000])).tolist() == [True, True, False]

@@ -1,7 +1,8 @@
 """The stations' journals merged into a recording: the messages that never reached the recorder.
 
 A station given ``--journal-dir`` keeps every message it sends in a journal (:mod:`runtime.journal`). A
-recorder given ``--journals DIR`` notes the (stream, epoch, seq) of every message it records, and when
+recorder given ``--journals DIR`` notes the (stream, epoch, seq) of every message it records (as ranges
+of sequence numbers: a stream received in order costs one range however long it runs), and when
 it stops, before it finishes the file, it writes from the journals of its pair every message that it did
 not receive and that was sent while it was recording (from its start to its stop: a journal of an
 earlier run in the same directory adds nothing, nor does what a station sent before the recorder
@@ -16,8 +17,8 @@ complete record.
 
 from __future__ import annotations
 
+import bisect
 import json
-from array import array
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -35,9 +36,70 @@ from scenarios.recording.schemas import METADATA_JOURNALS
 BATCH = 10_000
 
 
-def _seq_table() -> defaultdict[tuple[str, str], array[int]]:
-    """An empty table of sequence numbers by (key, epoch)."""
-    return defaultdict(lambda: array("q"))
+class SeqRanges:
+    """A set of sequence numbers, kept as sorted, disjoint, inclusive ranges.
+
+    A recorder notes every message it records, millions in a long run: a stream that arrives in order
+    extends its last range, in constant time and memory, and only a gap or a late message adds one.
+    """
+
+    __slots__ = ("_ends", "_starts")
+
+    def __init__(self) -> None:
+        self._starts: list[int] = []
+        self._ends: list[int] = []
+
+    @property
+    def ranges(self) -> int:
+        """How many ranges the set is."""
+        return len(self._starts)
+
+    def add(self, seq: int) -> None:
+        """Add one sequence number.
+
+        Parameters
+        ----------
+        seq : int
+            It may be in the set already, or anywhere before or after the rest.
+        """
+        starts, ends = self._starts, self._ends
+        if ends and seq == ends[-1] + 1:
+            ends[-1] = seq
+            return
+        at = bisect.bisect_right(starts, seq) - 1  # the last range that starts at or before seq
+        if at >= 0 and seq <= ends[at]:
+            return
+        extends_left = at >= 0 and ends[at] + 1 == seq
+        extends_right = at + 1 < len(starts) and starts[at + 1] - 1 == seq
+        if extends_left and extends_right:
+            ends[at] = ends.pop(at + 1)
+            del starts[at + 1]
+        elif extends_left:
+            ends[at] = seq
+        elif extends_right:
+            starts[at + 1] = seq
+        else:
+            starts.insert(at + 1, seq)
+            ends.insert(at + 1, seq)
+
+    def contains(self, seqs: np.ndarray) -> np.ndarray:
+        """Which of some sequence numbers are in the set.
+
+        Parameters
+        ----------
+        seqs : numpy.ndarray
+            Integers, in any order.
+
+        Returns
+        -------
+        numpy.ndarray
+            A boolean mask of ``seqs``' shape.
+        """
+        if not self._starts:
+            return np.zeros(seqs.shape, dtype=np.bool_)
+        starts, ends = np.array(self._starts, dtype=np.int64), np.array(self._ends, dtype=np.int64)
+        at = np.searchsorted(starts, seqs, side="right") - 1
+        return (at >= 0) & (seqs <= ends[np.maximum(at, 0)])
 
 
 @dataclass
@@ -46,11 +108,11 @@ class Received:
 
     start_ns: int
     stop_ns: int | None = None
-    seqs: defaultdict[tuple[str, str], array[int]] = field(default_factory=_seq_table)
+    seqs: defaultdict[tuple[str, str], SeqRanges] = field(default_factory=lambda: defaultdict(SeqRanges))
 
     def note(self, key: str, message: Message) -> None:
         """Note one recorded message."""
-        self.seqs[key, message.epoch].append(message.seq)
+        self.seqs[key, message.epoch].add(message.seq)
 
 
 class RecordingWriter(Protocol):
@@ -172,9 +234,10 @@ def merge_journals(
         at_ns = index.sent_ns + shift_ns
         wanted = (at_ns >= received.start_ns) & (at_ns <= stop_ns)
         for number, stream in enumerate(index.streams):
-            seqs = received.seqs.get((prefix + stream, header.epoch), array("q"))
-            of_stream = index.stream == number
-            wanted[of_stream] &= ~np.isin(index.seq[of_stream], np.frombuffer(seqs, dtype=np.int64))
+            seqs = received.seqs.get((prefix + stream, header.epoch))
+            if seqs is not None:
+                of_stream = index.stream == number
+                wanted[of_stream] &= ~seqs.contains(index.seq[of_stream])
         batch: list[tuple[str, Message, int]] = []
         refused: Counter[str] = Counter()
         for row in np.flatnonzero(wanted):

@@ -212,7 +212,7 @@ def _note(received: Received, topic: str, envelope: msgspec.json.Decoder, data: 
         found = envelope.decode(data)
     except msgspec.DecodeError:
         return
-    received.seqs[topic, found.epoch].append(found.seq)
+    received.seqs[topic, found.epoch].add(found.seq)
 
 
 def _merge(file: McapFile, table: ChannelTable, run: dict[str, str], received: Received, first_log_ns: int,
