@@ -35,6 +35,18 @@ def test_the_drawing_process_draws_what_write_report_draws(run, tmp_path, monkey
     assert (tmp_path / "there.png").read_bytes() == (tmp_path / "here.png").read_bytes()
 
 
+def test_a_folder_named_scenarios_where_it_runs_is_not_what_the_process_imports(run, tmp_path,
+                                                                              monkeypatch) -> None:
+    decoy = tmp_path / "scenarios"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("raise ImportError('the decoy was imported')\n")
+    monkeypatch.chdir(tmp_path)  # a user's folder of scenario files
+    monkeypatch.setattr(drawing, "write_report", _not_here)
+    with ReportDrawer() as drawer:
+        drawer.draw(*run, tmp_path / "report.png")
+    assert (tmp_path / "report.png").read_bytes().startswith(b"\x89PNG")
+
+
 def test_a_drawing_process_that_cannot_run_leaves_the_drawing_to_the_caller(run, tmp_path,
                                                                            monkeypatch) -> None:
     write_report(*run, tmp_path / "here.png")

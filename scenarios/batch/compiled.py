@@ -683,4 +683,3 @@ def cached() -> bool | None:
     cache_file = getattr(getattr(run_ticks, "_cache", None), "_cache_file", None)
     index = getattr(cache_file, "_index_path", None)
     return None if not isinstance(index, str) else os.path.exists(index)
-

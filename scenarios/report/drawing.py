@@ -6,10 +6,10 @@ does that while the run goes on, on another core, and then draws the run's repor
 trace. Should that process fail for any reason but the file itself (it could not start, or died), the
 report is drawn in the calling process instead, so that a run never loses its report to the helper.
 
-Run as ``python -m scenarios.report.drawing``, it is that process: it prepares, reads the pickled
-``(trace, summary, period_s, path)`` from its standard input, draws, and exits 0; or exits
-:data:`EXIT_FILE` with ``errno<TAB>strerror`` on standard error when the PNG cannot be written; an empty
-input (the run ended without a report) ends it at once.
+Run as ``python -m scenarios.report.drawing`` (or through :func:`main`), it is that process: it
+prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws, and exits
+0; or exits :data:`EXIT_FILE` with ``errno<TAB>strerror`` on standard error when the PNG cannot be
+written; an empty input (nothing to draw) ends it at once.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from scenarios.report.trace import Trace
 EXIT_FILE = 3
 #: How long the report may take once the trace is handed over (a report takes about a second).
 DRAW_TIMEOUT_S = 120.0
+#: The directory this package is imported from.
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 class ReportDrawer:
@@ -35,8 +37,12 @@ class ReportDrawer:
 
     def __init__(self) -> None:
         self._process: subprocess.Popen[bytes] | None
+        # This package's own copy, first on the path: under ``-m`` a folder named scenarios in the working
+        # directory (a user's own scenario files) would be imported instead.
+        start = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); from {__name__} import main; "
+                 "sys.exit(main())")
         try:
-            self._process = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
+            self._process = subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE,
                                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         except OSError:
             self._process = None  # the report is then drawn here
