@@ -85,5 +85,6 @@ def note_compiling(enabled: bool, scenarios: Sequence[Scenario], stream: TextIO 
     from scenarios.batch.engine import unsupported
 
     if cached() is False and any(unsupported(scenario) is None for scenario in scenarios):
-        print("compiling the batch engine's loops with numba: once for this installation, about half a "
-              "minute; later runs load them from its cache", file=stream or sys.stderr, flush=True)
+        # A line of work begun, as the commands' progress lines are: it ends with " ...".
+        print("compiling the batch engine's loops with numba, once for this installation (about half a "
+              "minute; later runs load them from its cache) ...", file=stream or sys.stderr, flush=True)
