@@ -36,6 +36,8 @@ from runtime import journal as journal_module
 from runtime.journal import RECORD, Journal, JournalError, index_records, journal_files, read_header
 from runtime.station import Station
 from runtime.transport import free_loopback_port
+from scenarios.realtime import RealtimeRun
+from scenarios.recording.commands import SALVAGED_NAME, realtime_run_summary
 from scenarios.recording.journal_merge import Received, SeqRanges, merge_journals
 from scenarios.recording.reader import RecordingError, RecordingScan
 from scenarios.recording.recorder import Recorder
@@ -264,12 +266,13 @@ def test_a_journal_from_another_host_is_placed_through_the_wall_clocks(tmp_path:
         assert abs(times[seq] - (int(index.sent_ns[seq]) - 50_000_000)) < 1_000_000
 
 
-def test_salvage_adds_what_a_killed_recorder_never_wrote_from_the_journals(tmp_path: Path) -> None:
+def _killed_recorder(tmp_path: Path, cut: Path) -> SimpleNamespace:
+    """A recorder killed mid-chunk into ``cut``, the station's journal of 300 states, an earlier run's."""
     pair, logs = "pair-a", tmp_path / "logs"
     earlier = _journal(logs, pair, "0000aaaa", range(30))  # an earlier run's, before the recorder started
     time.sleep(0.002)
     timeline = ReceiptTimeline()
-    recording = tmp_path / "recording.mcap"
+    recording = tmp_path / "whole.mcap"
     sink = McapSink(recording, paper(), mode="realtime", pair=pair, timeline=timeline, chunk_size_bytes=2_000)
     journal = _journal(logs, pair, EPOCH, range(300))  # what the station sent
     data = journal.path.read_bytes()
@@ -283,10 +286,18 @@ def test_salvage_adds_what_a_killed_recorder_never_wrote_from_the_journals(tmp_p
     sink.close()
     with recording.open("rb") as file:
         chunks = make_reader(file).get_summary().chunk_indexes
-    cut = tmp_path / "cut.mcap"
     cut.write_bytes(recording.read_bytes()[:chunks[len(chunks) // 2].chunk_start_offset + 10])
     copied = {m.message.seq: m.log_time_ns for m in RecordingScan(cut)}
     assert 20 < len(copied) < 171 - 20
+    return SimpleNamespace(logs=logs, earlier=earlier, journal=journal, timeline=timeline, sent_ns=sent_ns,
+                           topic=topic, copied=copied)
+
+
+def test_salvage_adds_what_a_killed_recorder_never_wrote_from_the_journals(tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    killed = _killed_recorder(tmp_path, cut)
+    logs, earlier, journal, timeline = killed.logs, killed.earlier, killed.journal, killed.timeline
+    sent_ns, topic, copied = killed.sent_ns, killed.topic, killed.copied
     fixed = tmp_path / "fixed.mcap"
     result = salvage(cut, fixed, [logs])
     assert result.messages == len(copied)
@@ -304,6 +315,23 @@ def test_salvage_adds_what_a_killed_recorder_never_wrote_from_the_journals(tmp_p
         assert log_time == expected
     assert json.loads(metadata[METADATA_JOURNALS]["recovered"]) == {MASTER_STATE: 300 - len(copied)}
     assert metadata[METADATA_SALVAGE]["messages"] == str(len(copied))
+
+
+def test_a_real_time_run_whose_recorder_died_is_summarised_from_its_salvage(tmp_path: Path) -> None:
+    cut = tmp_path / "recording.mcap"
+    killed = _killed_recorder(tmp_path, cut)
+    recording, summary, note = realtime_run_summary(RealtimeRun(recording=cut, journals=killed.logs))
+    assert recording.path == tmp_path / SALVAGED_NAME and recording.salvaged and not recording.truncated
+    assert sorted(m.message.seq for m in RecordingScan(recording.path)) == list(range(300))
+    assert f"{recording.path} holds its complete chunks and the {300 - len(killed.copied)} messages" in note
+    assert summary["failure"] is None and not summary["interrupted"]
+    # A salvage that cannot be written leaves the summary of the complete chunks, and says why.
+    recording.path.unlink()
+    recording.path.mkdir()
+    recording, _, note = realtime_run_summary(RealtimeRun(recording=cut, journals=killed.logs))
+    assert recording.path == cut and recording.truncated
+    assert "the summary covers its complete chunks (salvaging it with the stations' journals" in note
+    assert "failed" in note
 
 
 def test_salvage_with_journals_needs_a_real_time_recording_of_a_pair(tmp_path: Path) -> None:
