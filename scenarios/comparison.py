@@ -30,7 +30,7 @@ from common.scenario_file import ConfigError, load_scenario
 from runtime.bad_input import bad_input
 from runtime.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 from scenarios.prog import PROG
-from scenarios.progress import Progress, note_compiling
+from scenarios.progress import Progress
 from scenarios.report.trace import Trace
 from scenarios.sweeps import (
     INTERRUPTED,
@@ -414,8 +414,6 @@ def command_compare(args: argparse.Namespace) -> int:
     if problem:
         return bad_input(PROG, problem)
     count = len(methods) * len(masses)
-    if args.mode == "offline":
-        note_compiling(not args.quiet, [scenario])
     progress = Progress(f"compare of {count} {args.mode} runs", enabled=not args.quiet)
     try:
         rows = run_compare(Path(args.file), methods, masses, args.set, out, args.jobs, args.mode, progress)
