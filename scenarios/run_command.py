@@ -11,7 +11,6 @@ ran until then is still written).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import time
 from pathlib import Path
@@ -30,7 +29,7 @@ from scenarios.recorded_run import CREATE, WRITE, RecordingWriteError, recorded_
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
 from scenarios.recording.recorder import DEFAULT_PORT, live_port
-from scenarios.report.drawing import ReportDrawer
+from scenarios.report.drawing import ReportDrawer, report_drawer
 from scenarios.report.plot import write_report
 from scenarios.report.summary import describe, write_summary
 from scenarios.report.trace import Trace
@@ -96,7 +95,7 @@ def command_run(args: argparse.Namespace) -> int:
         return bad_input(PROG, "--live: only a real-time run has a live view (--mode realtime); open an "
                                "offline run's recording.mcap in Foxglove instead")
     # Started first, so that matplotlib is ready on the other core when the run ends.
-    with ReportDrawer() if not args.no_report else contextlib.nullcontext() as drawer:
+    with report_drawer(not args.no_report) as drawer:
         return _command_run_offline(args, scenario, out, pair, drawer)
 
 

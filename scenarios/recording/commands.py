@@ -9,7 +9,6 @@ MCAP file.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
 from pathlib import Path
@@ -23,7 +22,7 @@ from scenarios.prog import PROG
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import Recording, RecordingError, read_recording
 from scenarios.recording.salvage import salvage
-from scenarios.report.drawing import ReportDrawer
+from scenarios.report.drawing import ReportDrawer, report_drawer
 from scenarios.report.summary import describe, summarize, write_summary
 
 
@@ -134,7 +133,7 @@ def command_report(args: argparse.Namespace) -> int:
         0 stable, 1 unstable, 2 bad input.
     """
     # Started first, so that matplotlib is ready on the other core once the recording is read.
-    with ReportDrawer() if not args.no_report else contextlib.nullcontext() as drawer:
+    with report_drawer(not args.no_report) as drawer:
         return _report(args, drawer)
 
 

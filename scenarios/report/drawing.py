@@ -14,6 +14,7 @@ written; an empty input (nothing to draw) ends it at once.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import pickle
 import subprocess
@@ -97,6 +98,22 @@ class ReportDrawer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def report_drawer(enabled: bool) -> contextlib.AbstractContextManager[ReportDrawer | None]:
+    """A started :class:`ReportDrawer` for a ``with`` block, or None when no report is drawn.
+
+    Parameters
+    ----------
+    enabled : bool
+        False for ``--no-report``: no process is started.
+
+    Returns
+    -------
+    context manager
+        Of the drawer, or of None.
+    """
+    return ReportDrawer() if enabled else contextlib.nullcontext()
 
 
 def _prepare() -> None:
