@@ -285,7 +285,8 @@ class MadeUpRun:
         for name, text in self.logs.items():
             (out / "logs" / f"{name}.log").write_text(text)
         recording = self.write(out / "recording.mcap")
-        run = RealtimeRun(recording=recording, failure=self.failure, events=self.events)
+        run = RealtimeRun(recording=recording, failure=self.failure, events=self.events,
+                          journals=out / "logs")
         checks, _ = judge(self.case, paper(), gather(recording), run, out)
         return {c.name: c.passed for c in checks}
 

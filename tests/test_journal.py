@@ -37,11 +37,11 @@ from runtime.journal import RECORD, Journal, JournalError, index_records, journa
 from runtime.station import Station
 from runtime.transport import free_loopback_port
 from scenarios.realtime import RealtimeRun
-from scenarios.recording.commands import SALVAGED_NAME, realtime_run_summary
+from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.journal_merge import Received, SeqRanges, merge_journals
 from scenarios.recording.reader import RecordingError, RecordingScan
 from scenarios.recording.recorder import Recorder
-from scenarios.recording.salvage import salvage
+from scenarios.recording.salvage import SALVAGED_NAME, salvage
 from scenarios.recording.schemas import METADATA_JOURNALS, METADATA_SALVAGE
 from scenarios.recording.sink import McapSink
 from scenarios.recording.timeline import ReceiptTimeline
@@ -163,7 +163,7 @@ def test_a_station_whose_journal_ended_says_so_once_and_goes_on(tmp_path: Path, 
     station = SimpleNamespace(journal=journal, log=lambda text, warning=False: logged.append(text))
     monkeypatch.setattr(journal_module.os, "write", _disk_full)
     journal.append(MASTER_STATE, 0, encode(state(0)))
-    journal.flush()  # as the journal's thread would, after the station asked at a Status
+    journal.flush()  # as the journal's thread does, every WRITE_INTERVAL_S
     for _ in range(3):  # the next Statuses
         Station._tend_journal(cast(Station, station))
     assert station.journal is None and len(logged) == 1 and "No space left on device" in logged[0]

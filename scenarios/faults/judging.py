@@ -36,7 +36,7 @@ from scenarios.faults.cases import STALL_S, FaultCase
 from scenarios.faults.evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import RecordingError
-from scenarios.recording.salvage import salvage
+from scenarios.recording.salvage import SALVAGED_NAME, salvage
 
 #: The safe entry may exceed the watchdog by this much: the tick it is noticed on, the loop's wake-up,
 #: the emulator's release and a short stall of the VM.
@@ -98,8 +98,7 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
     run : RealtimeRun
         What the runner did and saw.
     out : Path
-        The run's directory, for the salvaged file (the stations' logs are read from beside the
-        recording, in ``logs/``).
+        The run's directory, for the salvaged file (with the stations' journals of ``run.journals``).
 
     Returns
     -------
@@ -220,7 +219,7 @@ def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: 
                         f"(bound {FLUSH_LOSS_S * 1e3:.0f} ms); {gaps.missing} missing, {gaps.repeated} "
                         f"repeated before that ({gaps.sender_dropped} never left their sender)"
                         + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
-    checks.append(_salvage_check(evidence, run, killed_ns, out / "salvaged.mcap", figures))
+    checks.append(_salvage_check(evidence, run, killed_ns, out / SALVAGED_NAME, figures))
     return checks
 
 
@@ -229,7 +228,7 @@ def _salvage_check(evidence: Evidence, run: RealtimeRun, killed_ns: int, salvage
     # The runner keeps the stations' journals when the recorder died: the salvaged file, with them,
     # must hold every message the stations sent, the time after the kill included.
     try:
-        result = salvage(run.recording, salvaged, [run.recording.parent / "logs"])
+        result = salvage(run.recording, salvaged, [] if run.journals is None else [run.journals])
         with salvaged.open("rb") as stream:
             count = sum(1 for _ in make_reader(stream).iter_messages())
         fixed = gather(salvaged)

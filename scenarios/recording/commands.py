@@ -21,7 +21,7 @@ from runtime.journal import journal_files
 from scenarios.prog import PROG
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import Recording, RecordingError, read_recording
-from scenarios.recording.salvage import salvage
+from scenarios.recording.salvage import SALVAGED_NAME, salvage
 from scenarios.report.drawing import ReportDrawer, report_drawer
 from scenarios.report.summary import describe, summarize, write_summary
 
@@ -46,10 +46,6 @@ def recording_summary(recording: Recording) -> dict[str, Any]:
     summary = summarize(recording.trace, recording.scenario, recording.mode)
     summary["interrupted"] = bool(summary["stable"] and not summary["completed"])
     return summary
-
-
-#: The file, beside a real-time run's cut-off recording, that holds it salvaged with the stations' journals.
-SALVAGED_NAME = "salvaged.mcap"
 
 
 def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any], str]:

@@ -38,6 +38,10 @@ from scenarios.recording.timeline import WALL_MINUS_MONOTONIC, ReceiptTimeline
 _BATCH = 256
 
 
+#: The file, beside a real-time run's cut-off recording, that holds it salvaged with the stations' journals
+#: (the runner's summary, and the fault suite's kill of the recorder, write it there).
+SALVAGED_NAME = "salvaged.mcap"
+
 @dataclass
 class Salvaged:
     """What a salvage wrote."""
