@@ -3,6 +3,8 @@
 A signal is a function of time that is smooth between its ``breakpoints`` and may jump or kink at them.
 The exact integrator fits each signal with a cubic between consecutive breakpoints, so it needs to know
 where they are and, at a breakpoint, the value approached from the left (:meth:`Signal.left_value`).
+:meth:`Signal.values` and :meth:`Signal.left_values` give the same numbers, bit for bit, at many times at
+once (the batch engine's tables): the same IEEE operations in the same order, elementwise.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from common.config import (
     ConstantForce,
@@ -64,6 +68,25 @@ class Signal:
         """
         return self.value(t_s)
 
+    def values(self, t_s: np.ndarray) -> np.ndarray:
+        """:meth:`value` at each of many times, bit for bit.
+
+        Parameters
+        ----------
+        t_s : numpy.ndarray
+            Times in seconds (one dimension).
+
+        Returns
+        -------
+        numpy.ndarray
+            The signal's values.
+        """
+        return np.fromiter(map(self.value, t_s.tolist()), np.float64, t_s.size)
+
+    def left_values(self, t_s: np.ndarray) -> np.ndarray:
+        """The limits from the left (:meth:`left_value`) at many times, bit for bit; see :meth:`values`."""
+        return self.values(t_s)
+
 
 @dataclass(frozen=True)
 class Constant(Signal):
@@ -73,6 +96,9 @@ class Constant(Signal):
 
     def value(self, t_s: float) -> float:  # noqa: D102 - documented on the base class
         return self.level
+
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        return np.full(t_s.size, self.level)
 
 
 @dataclass(frozen=True)
@@ -94,6 +120,12 @@ class Jump(Signal):
     def left_value(self, t_s: float) -> float:  # noqa: D102
         return self.after if t_s > self.at_s else self.before
 
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        return np.where(t_s >= self.at_s, self.after, self.before)
+
+    def left_values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        return np.where(t_s > self.at_s, self.after, self.before)
+
 
 @dataclass(frozen=True)
 class Ramp(Signal):
@@ -113,6 +145,10 @@ class Ramp(Signal):
         s = min(max((t_s - self.start_s) / self.duration_s, 0.0), 1.0)
         return self.initial + (self.final - self.initial) * s
 
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        s = np.minimum(np.maximum((t_s - self.start_s) / self.duration_s, 0.0), 1.0)
+        return self.initial + (self.final - self.initial) * s
+
 
 @dataclass(frozen=True)
 class Sine(Signal):
@@ -126,6 +162,12 @@ class Sine(Signal):
     def value(self, t_s: float) -> float:  # noqa: D102
         angle = 2.0 * math.pi * self.frequency_hz * t_s + self.phase_rad
         return self.offset + self.amplitude * math.sin(angle)
+
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        angle = 2.0 * math.pi * self.frequency_hz * t_s + self.phase_rad
+        # math.sin, not numpy's: numpy's may be a vectorised one that differs from libm's in the last bit.
+        sine = np.fromiter(map(math.sin, angle.tolist()), np.float64, angle.size)
+        return self.offset + self.amplitude * sine
 
 
 @dataclass(frozen=True)
@@ -150,6 +192,18 @@ class MinimumJerkPath(Signal):
         s = (t_s - t0) / (t1 - t0)
         return x0 + (x1 - x0) * s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        times = np.array(self.breakpoints)
+        heights = np.array([x for _, x in self.points])
+        if times.size == 1:
+            return np.full(t_s.size, heights[0])
+        i = np.clip(np.searchsorted(times, t_s, side="right") - 1, 0, times.size - 2)
+        t0, t1, x0, x1 = times[i], times[i + 1], heights[i], heights[i + 1]
+        with np.errstate(invalid="ignore", divide="ignore"):  # the flat ends, replaced below
+            s = (t_s - t0) / (t1 - t0)
+            inside = x0 + (x1 - x0) * s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+        return np.where(t_s <= times[0], heights[0], np.where(t_s >= times[-1], heights[-1], inside))
+
 
 @dataclass(frozen=True)
 class Total(Signal):
@@ -167,6 +221,13 @@ class Total(Signal):
 
     def left_value(self, t_s: float) -> float:  # noqa: D102
         return sum(p.left_value(t_s) for p in self.parts)
+
+    # Added to 0.0 first, as sum() adds to 0: a lone part's -0.0 becomes 0.0 in both.
+    def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        return sum((p.values(t_s) for p in self.parts), np.zeros(t_s.size))
+
+    def left_values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
+        return sum((p.left_values(t_s) for p in self.parts), np.zeros(t_s.size))
 
 
 def reference_signal(reference: Reference) -> Signal:

@@ -7,6 +7,7 @@ run here on the same scenarios: no figure below was copied from the batch engine
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import msgspec
@@ -15,8 +16,10 @@ import pytest
 
 from common.config import LinkDirection
 from common.messages import Message, envelope
-from scenarios.batch import engine
+from common.signals import Sine
+from scenarios.batch import engine, plan
 from scenarios.batch.engine import run_many, simulate, summary_of, unsupported
+from scenarios.batch.plan import BatchCancelled
 from scenarios.batch.schedule import REASONS, link_schedule
 from scenarios.link.impairment import ImpairedLink
 from scenarios.offline import run_offline
@@ -144,6 +147,26 @@ def bundled() -> list[msgspec.Struct]:
     from tests.conftest import SCENARIOS
 
     return [load_scenario(path, ["duration_s=3.6"]) for path in sorted(SCENARIOS.glob("*.toml"))]
+
+
+def test_a_cancelled_batch_stops_while_it_samples_its_signals(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Ctrl-C during a long run's preparation: the signals' tables (a block of ticks at a time) are where
+    # its time goes before the compiled loop, which looks at the event between its slices.
+    cancel = threading.Event()
+    sampled: list[int] = []
+
+    def values(self: Sine, t_s: np.ndarray) -> np.ndarray:
+        sampled.append(t_s.size)
+        cancel.set()  # as if Ctrl-C came while the first block was sampled
+        return np.zeros(t_s.size)
+
+    monkeypatch.setattr(Sine, "values", values)
+    scenario = paper("duration_s=600")  # its environment is a sine force
+    assert scenario.ticks > 4 * plan.TABLE_BLOCK_TICKS
+    with pytest.raises(BatchCancelled):
+        simulate([scenario], cancel=cancel)
+    # One block's four samplings (its boundaries, two nodes, the left limits), not the 600 s of ticks.
+    assert sampled == [plan.TABLE_BLOCK_TICKS] * 4
 
 
 def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from common.signals import Jump, MinimumJerkPath, Ramp, Sine, Total, environment_time_signal
+from common.signals import (
+    Constant,
+    Jump,
+    MinimumJerkPath,
+    Ramp,
+    Signal,
+    Sine,
+    Total,
+    environment_time_signal,
+)
 from tests.conftest import paper
 
 
@@ -46,3 +59,22 @@ def test_environment_sum_separates_walls_from_time_terms() -> None:
     signal = environment_time_signal(scenario.environment)
     t = np.linspace(0, 1, 7)
     np.testing.assert_allclose([signal.value(x) for x in t], 1.0 + 0.5 * np.sin(2 * np.pi * 2.0 * t))
+
+
+_SIGNALS = [
+    Constant(-0.0), Jump(1.0, -2.5, 0.3), Ramp(0.1, -0.4, 0.2, 0.7), Sine(0.5, 3.7, 0.1, 0.4),
+    MinimumJerkPath(((0.0, 0.0), (0.25, 0.2), (0.6, -0.1), (1.0, -0.1))), MinimumJerkPath(((0.5, 0.3),)),
+    Total((Sine(0.5, 1.0), Jump(0.0, 1.0, 0.5), Constant(-0.0))),
+]
+
+
+@pytest.mark.parametrize("signal", _SIGNALS, ids=lambda s: type(s).__name__)
+@given(st.lists(st.floats(-1.0, 2.0, allow_subnormal=False), min_size=1, max_size=50))
+def test_many_times_at_once_give_each_times_value_bit_for_bit(signal: Signal, times: list[float]) -> None:
+    # The batch engine's tables must be the single-run engine's numbers: every breakpoint, a hair either
+    # side of it, and arbitrary times, compared as bits (so that -0.0 and 0.0 differ too).
+    near = [math.nextafter(b, direction) for b in signal.breakpoints for direction in (-math.inf, math.inf)]
+    t_s = np.array([*times, *signal.breakpoints, *near])
+    for many, one in ((signal.values, signal.value), (signal.left_values, signal.left_value)):
+        expected = np.array([one(t) for t in t_s.tolist()])
+        assert many(t_s).tobytes() == expected.tobytes(), (many(t_s), expected)

@@ -34,6 +34,7 @@ from common.safety import FADING, RUNNING, SAFE, StateChange
 from common.wire import REJECTIONS
 from master_station.core import MASTER_CHANNELS, MasterCore
 from scenarios.batch import plan
+from scenarios.batch.plan import BatchCancelled
 from scenarios.batch.program import NotRecordableError
 from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
 from scenarios.link.impairment import DRAWS
@@ -310,10 +311,6 @@ def simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | 
         return _simulate(scenarios, progress, cancel, keep_interrupted, events)
 
 
-class BatchCancelled(Exception):  # noqa: N818 (a cancellation, not an error)
-    """A batch was stopped by its cancel event."""
-
-
 def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] | None,
               cancel: threading.Event | None, keep_interrupted: bool, events: str) -> list[BatchRun]:
     from scenarios.batch import compiled
@@ -333,8 +330,8 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     slaves = [plan.slave_model(s) for s in scenarios]
     master_models, master_group = _groups(masters)
     slave_models, slave_group = _groups(slaves)
-    references, ref_group = _groups([plan.reference_table(s) for s in scenarios])
-    environments, env_group = _groups([plan.environment_table(s) for s in scenarios])
+    references, ref_group = _groups([plan.reference_table(s, cancel) for s in scenarios])
+    environments, env_group = _groups([plan.environment_table(s, cancel) for s in scenarios])
     scratch = np.zeros((count, DRAWS))
     schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns, scratch) for d in _DIRECTIONS}
                  for s in scenarios]

@@ -13,6 +13,7 @@ slave or a signal build it once.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -233,13 +234,15 @@ def _slave_model(scenario: Scenario) -> SlaveModel:
     )
 
 
-def reference_table(scenario: Scenario) -> SignalTable:
+def reference_table(scenario: Scenario, cancel: threading.Event | None = None) -> SignalTable:
     """The operator's reference over the run's ticks (cached).
 
     Parameters
     ----------
     scenario : Scenario
         The scenario.
+    cancel : threading.Event, optional
+        Once set, the table is abandoned at its next block of ticks (:class:`BatchCancelled`).
 
     Returns
     -------
@@ -248,16 +251,18 @@ def reference_table(scenario: Scenario) -> SignalTable:
     """
     key = _key((scenario.operator.reference, scenario.timing, scenario.ticks))
     return _cached("reference", key, lambda: _table(reference_signal(scenario.operator.reference),
-                                                    scenario.tick_s, scenario.ticks))
+                                                    scenario.tick_s, scenario.ticks, cancel))
 
 
-def environment_table(scenario: Scenario) -> SignalTable:
+def environment_table(scenario: Scenario, cancel: threading.Event | None = None) -> SignalTable:
     """The time part of F_E over the run's ticks (cached).
 
     Parameters
     ----------
     scenario : Scenario
         The scenario.
+    cancel : threading.Event, optional
+        Once set, the table is abandoned at its next block of ticks (:class:`BatchCancelled`).
 
     Returns
     -------
@@ -266,20 +271,34 @@ def environment_table(scenario: Scenario) -> SignalTable:
     """
     key = _key((scenario.environment, scenario.timing, scenario.ticks))
     return _cached("environment", key, lambda: _table(environment_time_signal(scenario.environment),
-                                                      scenario.tick_s, scenario.ticks))
+                                                      scenario.tick_s, scenario.ticks, cancel))
 
 
-def _table(signal: Signal, tick_s: float, ticks: int) -> SignalTable:
+#: Ticks of a signal's table sampled at a time, between looks at the batch's cancel event.
+TABLE_BLOCK_TICKS = 1 << 16
+
+
+class BatchCancelled(Exception):  # noqa: N818 (a cancellation, not an error)
+    """A batch was stopped by its cancel event."""
+
+
+def _table(signal: Signal, tick_s: float, ticks: int, cancel: threading.Event | None) -> SignalTable:
     """Sample a signal as ``MasterCore.step`` and ``IdealDrive.advance`` do, for ticks 0 ... ticks."""
     count = ticks + 1
-    value = np.empty(count)
     features = np.empty((count, 4))
-    at, left = signal.value, signal.left_value
-    for k in range(count):
-        t_a, t_b = k * tick_s, (k + 1) * tick_s
+    for start in range(0, count, TABLE_BLOCK_TICKS):
+        if cancel is not None and cancel.is_set():
+            raise BatchCancelled
+        # k h and (k + 1) h as the cores compute them (an int times a float is the float's product).
+        k_float = np.arange(start, min(start + TABLE_BLOCK_TICKS, count), dtype=np.float64)
+        t_a, t_b = k_float * tick_s, (k_float + 1.0) * tick_s
         span = t_b - t_a
-        value[k] = at(t_a)
-        features[k] = at(t_a), at(t_a + NODES[1] * span), at(t_a + NODES[2] * span), left(t_b)
+        block = features[start:start + k_float.size]
+        block[:, 0] = signal.values(t_a)
+        block[:, 1] = signal.values(t_a + NODES[1] * span)
+        block[:, 2] = signal.values(t_a + NODES[2] * span)
+        block[:, 3] = signal.left_values(t_b)
+    value = features[:, 0].copy()
     special = np.zeros(count, dtype=np.bool_)
     units = 1 << DEFAULT_LEVELS
     for breakpoint in signal.breakpoints:
