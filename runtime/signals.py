@@ -1,8 +1,9 @@
-"""Stopping a process cleanly on SIGINT or SIGTERM."""
+"""Stopping a process cleanly on SIGINT or SIGTERM, and seeing where a stuck one is (SIGUSR2)."""
 
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
@@ -27,6 +28,15 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     return stop
+
+
+def dump_threads_on_sigusr2() -> None:
+    """Have SIGUSR2 print every thread's Python stack to standard error; the process goes on.
+
+    For a process that seems stuck (``kill -USR2 PID``): the stacks say where it waits. The dump is
+    written by the C signal handler, so it comes even when the main thread is blocked in a call.
+    """
+    faulthandler.register(signal.SIGUSR2, all_threads=True)
 
 
 @contextlib.contextmanager

@@ -50,6 +50,7 @@ from runtime.journal import Journal
 from runtime.latest_input import LATENCY_WINDOW, LatestInput, input_figures, input_for
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.phase_lock import PhaseLock
+from runtime.signals import dump_threads_on_sigusr2
 from runtime.ticker import DeadlineTicker, enable_sched_fifo, quantiles
 from runtime.transport import (
     StreamClass,
@@ -707,6 +708,7 @@ def main_for(station_class: type[Station], name: str, description: str, argv: li
         config = zenoh_config(options)  # last: its check of the connect endpoints may ask the resolver
     except ZenohConfigError as error:
         return bad_input(name, str(error))
+    dump_threads_on_sigusr2()
     try:
         session = open_session(config, options.config_file)
     except ConnectionError as error:

@@ -23,9 +23,11 @@ ends of a link must then use it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import random
 import socket
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -367,6 +369,41 @@ def open_session(config: zenoh.Config, config_file: str | None = None) -> zenoh.
         if config_file is not None:
             reason += f" (configuration from {config_file} and the command line)"
         raise ConnectionError(reason) from None
+
+
+#: How long a command waits for zenoh to close its session before it exits without it.
+CLOSE_TIMEOUT_S = 5.0
+
+
+def close_session(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+    """Close a session, waiting at most ``timeout_s`` for zenoh to do it.
+
+    Zenoh's close waits for its links to say goodbye, and has been seen to hang (a peer stalled, a lossy
+    link). A command that has already saved what it holds should not hang with it: given False, it exits
+    at once with :func:`os._exit`, since a session that is still open keeps the interpreter from exiting.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        The session.
+    timeout_s : float
+        The longest wait, in seconds.
+
+    Returns
+    -------
+    bool
+        Whether the session closed within ``timeout_s`` (a close that failed has ended too: True).
+    """
+    closer = threading.Thread(target=_close_quietly, args=(session,), name="zenoh-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    return not closer.is_alive()
+
+
+def _close_quietly(session: zenoh.Session) -> None:
+    """Close the session; an error in the close of a session already done with changes nothing."""
+    with contextlib.suppress(zenoh.ZError):
+        session.close()
 
 
 def declare_publisher(session: zenoh.Session, key: str, stream: StreamClass,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -51,7 +52,16 @@ class Processes:
         return proc
 
     def stop_all(self) -> None:
-        """Kill every process, and echo what each wrote to standard error (pytest shows it on a failure)."""
+        """Kill every process, and echo what each wrote to standard error (pytest shows it on a failure).
+
+        A process still running is first sent SIGUSR2, on which the stations and the recorder print their
+        threads' stacks: where one that should have ended is stuck.
+        """
+        running = [proc for proc in self.procs.values() if proc.poll() is None]
+        for proc in running:
+            proc.send_signal(signal.SIGUSR2)
+        if running:
+            time.sleep(0.2)
         for name, proc in self.procs.items():
             if proc.poll() is None:
                 proc.kill()

@@ -18,11 +18,14 @@ import math
 import select
 import signal
 import struct
+import subprocess
+import sys
+import threading
 import time
 import uuid
 import zlib
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from io import BytesIO
 from pathlib import Path
 from types import SimpleNamespace
@@ -30,6 +33,7 @@ from types import SimpleNamespace
 import jsonschema
 import msgspec
 import pytest
+import zenoh
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -56,7 +60,7 @@ from common.messages import (
     pair_streams,
 )
 from common.wire import MALFORMED, WRONG_VERSION, encode
-from runtime.transport import free_loopback_port
+from runtime.transport import close_session, free_loopback_port
 from scenarios.cli import main
 from scenarios.offline import run_offline
 from scenarios.recording import recorder as recorder_module
@@ -621,6 +625,53 @@ def test_recorder_killed_mid_run_leaves_a_file_that_report_reads_and_salvage_rep
     complete_states = [r.message.seq for r in RecordingScan(stopped_file)
                        if r.key == f"teleop/{pair}/master/state"]
     assert complete_states == list(range(complete_states[0], complete_states[0] + len(complete_states)))
+
+
+# Zenoh's close stands in for one that hangs; the recorder given SIGTERM must still finish its file.
+_HANGING_CLOSE = """
+import sys, threading
+import runtime.transport
+from scenarios.recording import recorder
+runtime.transport._close_quietly = lambda session: threading.Event().wait()
+recorder.CLOSE_TIMEOUT_S = 1.0
+sys.exit(recorder.main(sys.argv[1:]))
+"""
+
+
+def test_a_recorder_whose_session_will_not_close_still_finishes_its_file_and_exits(tmp_path) -> None:
+    out = tmp_path / "hung.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _HANGING_CLOSE, "--pair", f"t-{uuid.uuid4().hex[:8]}", "--out", str(out),
+         "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{free_loopback_port()}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_ready(proc)
+        proc.send_signal(signal.SIGTERM)
+        stdout, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err
+    assert "did not close the session within 1 s; exiting without it" in err, err
+    assert "recorded 0 messages" in stdout
+    assert not read_recording(out).truncated  # the file was finished before the close was tried
+
+
+def test_closing_a_session_waits_at_most_its_timeout() -> None:
+    class Session:
+        def __init__(self, close: Callable[[], None]) -> None:
+            self.close = close
+
+    released = threading.Event()
+    started = time.monotonic()
+    assert not close_session(Session(released.wait), timeout_s=0.2)
+    assert 0.2 <= time.monotonic() - started < 5.0
+    released.set()
+
+    def refuse() -> None:
+        raise zenoh.ZError("already closed")
+
+    assert close_session(Session(lambda: None)) and close_session(Session(refuse))
 
 
 def _sample(key: str, payload: bytes) -> SimpleNamespace:

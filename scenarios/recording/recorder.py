@@ -24,21 +24,26 @@ times what the same work costs in a loop.
 It prints ``ready`` on standard output once subscribed. Chunks are closed at most 100 ms after their
 oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
 last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT (Ctrl-C) or SIGTERM, or after
-``--duration-s``, it closes the session, writes what is still queued, finishes the file and prints how
-many messages it wrote per key. With ``--journals DIR`` it first merges into the file what the
-stations' journals in DIR hold and it did not receive (:mod:`scenarios.recording.journal_merge`), and
-says how many it recovered. It never forks (a child of a process with a zenoh session hangs).
+``--duration-s``, it stops taking samples, writes what is still queued, finishes the file, prints how
+many messages it wrote per key, and only then closes the session: a close that hangs (zenoh's waits for
+its links) costs no recording, and after :data:`runtime.transport.CLOSE_TIMEOUT_S` the recorder says so
+and exits without it. With ``--journals DIR`` it first merges into the file what the stations' journals
+in DIR hold and it did not receive (:mod:`scenarios.recording.journal_merge`), and says how many it
+recovered. SIGUSR2 prints every thread's stack to standard error (a recorder that seems stuck). It never
+forks (a child of a process with a zenoh session hangs).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+import traceback
 from collections import Counter, defaultdict, deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 import zenoh
 
@@ -46,15 +51,17 @@ from common.messages import Message, pair_streams, stream_type
 from common.scenario_file import ConfigError, load_scenario
 from common.wire import WireDecoder
 from runtime.bad_input import bad_input, help_from_docstring
-from runtime.exit_codes import EXIT_OK
+from runtime.exit_codes import EXIT_FAILED, EXIT_OK
 from runtime.journal import journal_files
 from runtime.pair import PAIR_HELP, pair_id
 from runtime.presence import watch_presence
-from runtime.signals import stop_on_signals
+from runtime.signals import dump_threads_on_sigusr2, stop_on_signals
 from runtime.station import MAX_DURATION_S
 from runtime.transport import (
+    CLOSE_TIMEOUT_S,
     ZenohConfigError,
     add_zenoh_arguments,
+    close_session,
     number_in,
     open_session,
     zenoh_config,
@@ -335,6 +342,7 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
         return bad_input(prog, str(error))
     timeline = ReceiptTimeline()
     stop = stop_on_signals()
+    dump_threads_on_sigusr2()
     sinks: list[McapSink | LiveView] = []
     port = args.live if record else args.port
     if port is not None:
@@ -358,33 +366,48 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
             return bad_input(prog, f"--out {out}: cannot create the recording: {error.strerror or error}")
     journals: list[Path] = args.journals if record else []
     recorder = Recorder(sinks, args.pair, Received(time.monotonic_ns()) if journals else None)
+    session = None
     try:
         try:
             session = open_session(config, options.config_file)
         except ConnectionError as error:
             return bad_input(prog, f"cannot open the zenoh session: {error}")
         live = next((s for s in sinks if not isinstance(s, McapSink)), None)
-        with session:
-            watch_presence(session, args.pair, _Presence(prog, args.pair, live))
-            session.declare_subscriber(f"teleop/{args.pair}/**",
-                                       zenoh.handlers.Callback(recorder.on_sample, indirect=INDIRECT))
-            print("ready", flush=True)
-            deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
-            while not stop.wait(FLUSH_POLL_NS / 1e9):
-                recorder.drain()
-                recorder.flush_if_due()
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-            recorder.stopping = True
-        # Callbacks may fire while the session closes; what they queued before stopping is recorded.
+        watch_presence(session, args.pair, _Presence(prog, args.pair, live))
+        session.declare_subscriber(f"teleop/{args.pair}/**",
+                                   zenoh.handlers.Callback(recorder.on_sample, indirect=INDIRECT))
+        print("ready", flush=True)
+        deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
+        while not stop.wait(FLUSH_POLL_NS / 1e9):
+            recorder.drain()
+            recorder.flush_if_due()
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+        recorder.stopping = True
         recorder.drain()
         recorder.merge_journals(journals, timeline.wall_minus_mono_ns)
     finally:
         recorder.stopping = True
+        # The file is finished before the session closes: a close that hangs must not cost the recording.
         for sink in sinks:
             sink.close()
+        if session is not None and not close_session(session, CLOSE_TIMEOUT_S):
+            _exit_without_session(prog, recorder)
     _report(prog, recorder)
     return EXIT_OK
+
+
+def _exit_without_session(prog: str, recorder: Recorder) -> NoReturn:
+    """End the process whose session would not close: its file is finished, its report (or error) due."""
+    failure = sys.exc_info()[1]
+    print(f"{prog}: zenoh did not close the session within {CLOSE_TIMEOUT_S:g} s; exiting without it",
+          file=sys.stderr, flush=True)
+    if failure is None:
+        _report(prog, recorder)
+    else:
+        traceback.print_exception(failure)
+    sys.stderr.flush()
+    os._exit(EXIT_OK if failure is None else EXIT_FAILED)
 
 
 def _report(prog: str, recorder: Recorder) -> None:
