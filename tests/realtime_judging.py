@@ -33,7 +33,7 @@ import math
 import os
 import time
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +43,7 @@ from common.config import Scenario
 from common.messages import MasterState, SlaveFeedback, SlaveTruth, Status
 from common.safety import RUNNING, SHUTDOWN
 from scenarios.recording.reader import RecordingScan, read_recording
+from scenarios.report.trace import Trace
 
 STATIONS = ("master", "slave")
 #: Added to the margins around a stretch out of running, and to the fade's end (the station reads its
@@ -322,41 +323,75 @@ def sine_slope_N_per_s(scenario: Scenario) -> float:
     return abs(environment.amplitude_N) * 2 * math.pi * environment.frequency_hz
 
 
-@dataclass(frozen=True)
-class DisplayedJudged:
-    """A real-time run's displayed-force error where load cannot change it, and what its age allows."""
+def _rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(values)))) if values.size else math.nan
 
-    rmse_N: float  # displayed - F_E over the ticks away from every stretch out of running
+
+@dataclass(frozen=True)
+class AgainstOffline:
+    """A real-time run's errors beside its offline run's at the same ticks, where load cannot change them.
+
+    Each pair is (real time, offline), root mean square over the ticks judged.
+    """
+
+    tracking_m: tuple[float, float]  # x_m - x_s, until the first stretch out of running
+    tracking_ticks: int
+    estimate_N: tuple[float, float]  # the estimate's error, away from every stretch out of running
+    displayed_N: tuple[float, float]  # displayed - F_E, there too, where the master measured the age
+    displayed_ticks: int
     allowance_N: float  # |dF_E/dt| x the feedback's age: as the master measured it, at least 2 ms
-    ticks: int  # how many ticks were judged
     problems: list[str]  # what the stretches out of running did wrong (safe_state_problems)
     report: str
 
 
-def displayed_judged(path: Path) -> DisplayedJudged:
-    """Judge the displayed force of a real-time run of a sine environment (see DisplayedJudged).
+def against_offline(path: Path, offline: Trace) -> AgainstOffline:
+    """Judge a real-time run of a sine environment against the offline run of its scenario.
 
-    The feedback is a loopback latency and a tick old on an idle machine, about 2 ms, and as old as the
-    master measured (input_age_s) when it arrived later: on a busy machine, or one that a test's own
-    processes keep busy, which an idle check of the other processes does not see. So the allowance is
-    that age, at least 2 ms. A stretch out of running (a watchdog tripped by the load) fades the
-    display, which is right, so the error is taken away from them, and the stretches are judged by
-    safe_state_problems.
+    After a hold of the slave (or a fade of the master) the two trajectories part for seconds, so the
+    tracking is compared only until the first stretch out of running. The held estimate is judged at the
+    slave's own tick: load changes it only while the slave holds (its memory is frozen then). The
+    displayed force is the held estimate as old as the feedback it came in: |dF_E/dt| x that age more
+    error at most. The feedback is a loopback latency and a tick old on an idle machine, about 2 ms, and
+    as old as the master measured (input_age_s) when it arrived later: on a busy machine, or one that a
+    test's own processes keep busy, which an idle check of the other processes does not see. So the
+    allowance is that age, at least 2 ms.
+
+    Parameters
+    ----------
+    path : Path
+        The real-time run's recording.
+    offline : Trace
+        The offline run of the same scenario.
+
+    Returns
+    -------
+    AgainstOffline
+        The errors of both and what the stretches out of running did wrong.
     """
     recording = read_recording(path)
-    scenario, trace = recording.scenario, recording.trace
+    scenario, realtime = recording.scenario, recording.trace
     messages = Messages.from_recording(path)
     found = stretches(messages)
-    times_ns = tick_times_ns(messages, trace.tick)
+    times_ns = tick_times_ns(messages, realtime.tick)
+    judged = (realtime.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario)
     age_s = input_age_s(times_ns, messages.statuses["master"], scenario.tick_s)
-    judged = (trace.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario) & np.isfinite(age_s)
-    error = (trace.displayed_force_N - trace.environment_force_N)[judged]
-    slope = sine_slope_N_per_s(scenario)
-    age = float(np.sqrt(np.mean(np.square(age_s[judged])))) if judged.any() else math.nan
+    displayed = judged & np.isfinite(age_s)
+    until = judged & before_first_stretch(times_ns, found, scenario, messages.end_ns())
+    where = {k: i for i, k in enumerate(offline.tick.tolist())}
+
+    def both(mask: np.ndarray, signal: Callable[[Trace], np.ndarray]) -> tuple[float, float]:
+        same = [where[k] for k in realtime.tick[mask].tolist()]
+        return _rms(signal(realtime)[mask]), _rms(signal(offline)[same])
+
+    age = _rms(age_s[displayed])
     origin = messages.origin_ns()
-    return DisplayedJudged(
-        rmse_N=float(np.sqrt(np.mean(np.square(error)))) if error.size else math.nan,
-        allowance_N=slope * max(2e-3, age), ticks=int(judged.sum()),
+    return AgainstOffline(
+        tracking_m=both(until, lambda t: t.master_position_m - t.slave_position_m),
+        tracking_ticks=int(until.sum()),
+        estimate_N=both(judged, lambda t: t.estimate_error_N),
+        displayed_N=both(displayed, lambda t: t.displayed_force_N - t.environment_force_N),
+        displayed_ticks=int(displayed.sum()), allowance_N=sine_slope_N_per_s(scenario) * max(2e-3, age),
         problems=safe_state_problems(messages, found, scenario),
-        report=f"judged {judged.sum()} of {scenario.ticks} ticks; rms age {age * 1e3:.2f} ms; out of "
-               f"running: {[s.describe(origin) for s in found]}")
+        report=f"judged {judged.sum()} of {scenario.ticks} ticks, the tracking at {until.sum()}, the "
+               f"displayed force at {displayed.sum()}; rms age {age * 1e3:.2f} ms; out of running: "
+               f"{[s.describe(origin) for s in found]}")

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 
 from scenarios.cli import main
+from scenarios.offline import run_offline
 from scenarios.recording.reader import read_recording
 from tests.conftest import PAPER, SCENARIOS, cli_process, wait_while_running
-from tests.realtime_judging import displayed_judged
+from tests.realtime_judging import against_offline
 
 COMPARE = SCENARIOS / "compare_methods.toml"
 
@@ -93,23 +94,19 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
                  *arguments]) == 0
     for offline, realtime in zip(_rows(tmp_path / "off"), _rows(tmp_path / "rt"), strict=True):
         assert realtime["mode"] == "realtime" and realtime["stable"] == "True" and realtime["error"] == ""
-        assert (tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap").stat().st_size > 0
-        off = {key: float(offline[key]) for key in ("tracking_rmse_m", "estimate_rmse_N", "displayed_rmse_N")}
-        rt = {key: float(realtime[key]) for key in off}
-        # As for run: the slave tracks a sample one loopback latency plus up to a tick older, which at
-        # the master's peak speed of about 1 m/s adds about a millimetre; each estimate is judged against
-        # F_E at the slave's own tick, so it keeps its error; the master displays it as old as the
-        # feedback is, which costs |dF_E/dt| x that age: 3.1 N/s x 2 ms = 0.006 N on an idle machine. A
-        # busy one may trip a watchdog, whose fade is right and is judged apart, away from the error
-        # (tests/realtime_judging.py).
-        assert rt["tracking_rmse_m"] == pytest.approx(off["tracking_rmse_m"], rel=0.10, abs=1e-3)
-        assert rt["estimate_rmse_N"] <= off["estimate_rmse_N"] + 0.006
-        displayed = displayed_judged(tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap")
-        assert not displayed.problems, displayed.problems
-        assert displayed.ticks > 1000, displayed.report  # a second of the 3 s run, at least
-        assert displayed.rmse_N <= off["displayed_rmse_N"] + displayed.allowance_N, displayed.report
+        assert offline["method"] == realtime["method"] and offline["error"] == ""
+        path = tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap"
+        # As for run (tests/realtime_judging.py): the errors beside the offline run's at the same ticks,
+        # away from any watchdog trip that load caused, whose fade must be right.
+        judged = against_offline(path, run_offline(read_recording(path).scenario).trace)
+        assert not judged.problems, judged.problems
+        assert judged.displayed_ticks > 1000, judged.report  # a second of the 3 s run, at least
+        assert judged.tracking_m[0] == pytest.approx(judged.tracking_m[1], rel=0.10), judged.report
+        assert judged.estimate_N[0] <= judged.estimate_N[1] + 0.006, (judged.estimate_N, judged.report)
+        assert judged.displayed_N[0] <= judged.displayed_N[1] + judged.allowance_N, \
+            (judged.displayed_N, judged.allowance_N, judged.report)
         if realtime["method"] == "force_sensor":
-            assert rt["estimate_rmse_N"] == 0.0  # the reading and F_E of the same slave sample
+            assert float(realtime["estimate_rmse_N"]) == 0.0  # the reading and F_E of the same slave sample
 
 
 # Processes and a signal timed against their progress: run on their own, before the parallel part.

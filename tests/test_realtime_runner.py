@@ -19,17 +19,7 @@ from runtime.journal import WRITE_INTERVAL_S
 from scenarios.cli import main
 from scenarios.recording.reader import RecordingScan, read_recording
 from tests.conftest import PAPER, SCENARIOS
-from tests.realtime_judging import (
-    Messages,
-    OtherLoad,
-    before_first_stretch,
-    input_age_s,
-    outside_stretches,
-    safe_state_problems,
-    sine_slope_N_per_s,
-    stretches,
-    tick_times_ns,
-)
+from tests.realtime_judging import Messages, OtherLoad, against_offline, safe_state_problems, stretches
 
 pytestmark = pytest.mark.realtime
 
@@ -50,59 +40,29 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     assert realtime["master_restarts"] == 0
     assert realtime["link"]["master_to_slave"]["dropped"] == 0
     recording = read_recording(tmp_path / "rt" / "recording.mcap")
-    scenario, rt = recording.scenario, recording.trace
     # The recorder merged both stations' journals, which then went: the recording holds all they held.
     assert sorted(name.split("-")[0] for name in json.loads(recording.metadata["journals"]["files"])) == \
         ["master", "slave"]
     assert not list((tmp_path / "rt" / "logs").glob("*.journal"))
     offline = read_recording(tmp_path / "off" / "recording.mcap").trace
-
     # Load may trip a watchdog (a station starved of input for 50 ms): each such stretch must be the
     # safe state done right, and the errors are compared only away from them (tests/realtime_judging.py).
-    messages = Messages.from_recording(recording.path)
-    found = stretches(messages)
-    problems = safe_state_problems(messages, found, scenario)
-    assert not problems, problems
-    times_ns = tick_times_ns(messages, rt.tick)
-    judged = (rt.tick < scenario.ticks) & outside_stretches(times_ns, found, scenario)
-    # The master's input, the feedback, is as old as the master measured its latency to be, plus a tick.
-    age_s = input_age_s(times_ns, messages.statuses["master"], scenario.tick_s)
-    displayed_judged = judged & np.isfinite(age_s)
-    where = {k: i for i, k in enumerate(offline.tick.tolist())}
-
-    def pair(mask: np.ndarray, signal) -> tuple[np.ndarray, np.ndarray]:
-        return signal(rt)[mask], signal(offline)[[where[k] for k in rt.tick[mask].tolist()]]
-
-    origin = messages.origin_ns()
-    report = (f"judged {judged.sum()} of {scenario.ticks} ticks, the displayed force at "
-              f"{displayed_judged.sum()}; out of running: {[s.describe(origin) for s in found]}")
-    if displayed_judged.sum() < 500:  # half a second, 50 periods
-        pytest.skip(f"the machine was too busy to judge the run (its safe states were right): {report}")
+    judged = against_offline(recording.path, offline)
+    assert not judged.problems, judged.problems
+    if judged.displayed_ticks < 500:  # half a second, 50 periods
+        pytest.skip(f"the machine was too busy to judge the run (its safe states were right): "
+                    f"{judged.report}")
+    print(f"other processes used {load.share():.0%} of the machine; tracking {judged.tracking_m}, estimate "
+          f"{judged.estimate_N}, displayed {judged.displayed_N} (allowance {judged.allowance_N:.4f} N); "
+          f"{judged.report}")
     # In real time the slave tracks a master sample about one loopback latency plus up to a tick older
     # than offline. The slave moves on a time scale of seconds (m_S / (K1 T_2^2 / 2 T) ~ 4 s), so
-    # tracking hardly changes: 10 %. A hold of the slave (or a fade of the master) leaves the two runs
-    # apart for seconds after it, so tracking is compared until the first stretch out of running.
-    until = judged & before_first_stretch(times_ns, found, scenario, messages.end_ns())
-    tracking = [_rms(e) for e in pair(until, lambda t: t.master_position_m - t.slave_position_m)]
-    assert tracking[0] == pytest.approx(tracking[1], rel=0.10), (tracking, until.sum(), report)
-    # The held estimate is judged at the slave's own tick: load changes it only while the slave holds
-    # (its memory is frozen then). 0.006 N is the allowance of an idle machine's latency, as below.
-    estimate = [_rms(e) for e in pair(judged, lambda t: t.estimate_error_N)]
-    assert estimate[0] <= estimate[1] + 0.006, (estimate, report)
-    # The displayed force is the held estimate as old as the feedback it came in: |dF_E/dt| x age more
-    # error at most. On an idle machine the age is a loopback latency (~1 ms) and a tick: 3.1 N/s x 2 ms
-    # = 0.006 N. When the feedback came later (a busy machine, or one whose host holds it back, which no
-    # process in it shows) it is what the master measured: the p99 latency of each Status window plus a
-    # tick and its loop's lateness (as displayed_judged takes it).
-    slope = sine_slope_N_per_s(scenario)
-    share = load.share()
-    allowance = slope * max(2e-3, _rms(age_s[displayed_judged]))
-    displayed = [_rms(e) for e in pair(displayed_judged,
-                                       lambda t: t.displayed_force_N - t.environment_force_N)]
-    print(f"other processes used {share:.0%} of the machine; tracking {tracking} over {until.sum()} ticks, "
-          f"estimate {estimate}, displayed {displayed} (allowance {allowance:.4f} N, rms measured age "
-          f"{_rms(age_s[displayed_judged]) * 1e3:.2f} ms); {report}")
-    assert displayed[0] <= displayed[1] + allowance, (displayed, allowance, f"{share:.0%} busy", report)
+    # tracking hardly changes: 10 %.
+    assert judged.tracking_m[0] == pytest.approx(judged.tracking_m[1], rel=0.10), judged.report
+    # 0.006 N: the allowance of an idle machine's latency, as for the displayed force (3.1 N/s x 2 ms).
+    assert judged.estimate_N[0] <= judged.estimate_N[1] + 0.006, (judged.estimate_N, judged.report)
+    assert judged.displayed_N[0] <= judged.displayed_N[1] + judged.allowance_N, \
+        (judged.displayed_N, judged.allowance_N, judged.report)
 
 
 def test_the_bundled_outage_holds_the_slave_as_long_offline_as_in_real_time(tmp_path) -> None:
