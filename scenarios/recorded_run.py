@@ -11,11 +11,14 @@ import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from common.config import Scenario
 from scenarios.report.summary import summarize
 from scenarios.report.trace import Trace
+
+if TYPE_CHECKING:
+    from scenarios.offline import OfflineRun
 
 #: What failed: the file could not be created, a write failed during the run, or the footer failed.
 CREATE, WRITE, FINISH = "create", "write", "finish"
@@ -52,7 +55,8 @@ class RecordedRun:
 
 
 def recorded_offline_run(scenario: Scenario, recording: Path | None, pair: str,
-                         progress: Callable[[float], None] | None = None) -> RecordedRun:
+                         progress: Callable[[float], None] | None = None,
+                         simulated: Callable[[Trace, dict[str, Any]], None] | None = None) -> RecordedRun:
     """Run a scenario offline (the batch engine where it applies), recording its messages.
 
     Parameters
@@ -65,6 +69,10 @@ def recorded_offline_run(scenario: Scenario, recording: Path | None, pair: str,
         The pair id of the recording's topics.
     progress : callable, optional
         Called with the fraction of the run done.
+    simulated : callable, optional
+        ``simulated(trace, summary)`` once the batch engine has simulated the run, before its recording is
+        written (its report can be drawn meanwhile). Unless Ctrl-C cut the writing short, the run returned
+        has these very objects.
 
     Returns
     -------
@@ -87,8 +95,15 @@ def recorded_offline_run(scenario: Scenario, recording: Path | None, pair: str,
             sinks.append(McapSink(recording, scenario, mode="offline", pair=pair, timeline=VirtualTimeline()))
         except OSError as error:
             raise RecordingWriteError(recording, CREATE, error) from None
+    early: list[tuple[OfflineRun, dict[str, Any]]] = []
+
+    def summarise_early(whole: OfflineRun) -> None:
+        early.append((whole, _summary(whole, scenario)))
+        if simulated is not None:
+            simulated(whole.trace, early[0][1])
+
     try:
-        run = run_offline_fast(scenario, sinks=sinks, pair=pair, progress=progress)
+        run = run_offline_fast(scenario, sinks=sinks, pair=pair, progress=progress, simulated=summarise_early)
     except BaseException as error:
         # Whatever ended the run early, what reached the file stays readable; a full disk may refuse the
         # footer too, and then the complete chunks are what is left.
@@ -103,6 +118,12 @@ def recorded_offline_run(scenario: Scenario, recording: Path | None, pair: str,
             sink.close()
         except OSError as error:
             raise RecordingWriteError(recording, FINISH, error) from None
+    summary = early[0][1] if early and early[0][0] is run else _summary(run, scenario)
+    return RecordedRun(trace=run.trace, summary=summary, interrupted=run.interrupted, recording=recording)
+
+
+def _summary(run: OfflineRun, scenario: Scenario) -> dict[str, Any]:
+    """The summary of an offline run, with whether it was interrupted."""
     summary = summarize(run.trace, scenario, "offline")
     summary["interrupted"] = run.interrupted
-    return RecordedRun(trace=run.trace, summary=summary, interrupted=run.interrupted, recording=recording)
+    return summary

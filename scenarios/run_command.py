@@ -106,8 +106,14 @@ def _command_run_offline(args: argparse.Namespace, scenario: Scenario, out: Path
     progress = Progress(f"{scenario.name} (offline)", enabled=not args.quiet)
     start = time.perf_counter()
     recording = out / "recording.mcap"
+
+    def start_report(trace: Trace, summary: dict[str, Any]) -> None:
+        # Drawn by the drawer's process while this one writes the recording.
+        if drawer is not None:
+            drawer.start(trace, summary, scenario.controller.period_s, out / "report.png")
+
     try:
-        run = recorded_offline_run(scenario, recording, pair, progress)
+        run = recorded_offline_run(scenario, recording, pair, progress, simulated=start_report)
     except RecordingWriteError as error:
         progress.finish()
         if error.stage == CREATE:

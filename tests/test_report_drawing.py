@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import errno
+import json
+import time
 from pathlib import Path
 
 import pytest
 
+import scenarios.batch.fast
 import scenarios.report.drawing as drawing
 from scenarios.batch.fast import run_offline_fast
 from scenarios.cli import main
+from scenarios.recording.reader import read_recording
 from scenarios.report.drawing import ReportDrawer
 from scenarios.report.plot import write_report
 from scenarios.report.summary import summarize
@@ -79,3 +83,52 @@ def test_a_drawer_given_no_report_ends_its_process(tmp_path: Path) -> None:
     assert process is not None
     drawer.close()
     assert process.returncode is not None
+
+
+def test_a_started_report_is_drawn_while_the_caller_goes_on(run, tmp_path, monkeypatch) -> None:
+    write_report(*run, tmp_path / "here.png")
+    monkeypatch.setattr(drawing, "write_report", _not_here)
+    path = tmp_path / "there.png"
+    trace, summary, period_s = run
+    with ReportDrawer() as drawer:
+        drawer.start(trace, summary, period_s, path)
+        deadline = time.monotonic() + 60
+        while not path.exists() and time.monotonic() < deadline:  # drawn before draw() is called
+            time.sleep(0.05)
+        assert path.exists()
+        drawer.draw(trace, summary, period_s, path)  # only waits for it
+    assert path.read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+def test_a_report_started_for_a_run_later_cut_short_gives_way_to_the_cut_runs(run, tmp_path) -> None:
+    trace, summary, period_s = run
+    scenario = paper("duration_s=0.4")
+    cut = run_offline_fast(scenario).trace
+    cut_summary = summarize(cut, scenario, "offline")
+    write_report(cut, cut_summary, period_s, tmp_path / "cut.png")
+    path = tmp_path / "report.png"
+    with ReportDrawer() as drawer:
+        drawer.start(trace, summary, period_s, path)
+        drawer.draw(cut, cut_summary, period_s, path)
+    assert path.read_bytes() == (tmp_path / "cut.png").read_bytes()
+
+
+def test_ctrl_c_while_an_offline_run_is_recorded_leaves_a_report_of_what_was_recorded(tmp_path,
+                                                                                     monkeypatch) -> None:
+    # The report is started as soon as the run is simulated, while its messages go to the file; Ctrl-C
+    # then cuts the file short, and the report (and summary) must be of the run the file holds.
+    real_write, calls = scenarios.batch.fast._write, []
+
+    def write_then_ctrl_c(sinks: object, batch: list) -> None:
+        calls.append(len(batch))
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real_write(sinks, batch)
+
+    monkeypatch.setattr(scenarios.batch.fast, "_write", write_then_ctrl_c)
+    assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--quiet"]) == 130
+    recording = read_recording(tmp_path / "recording.mcap")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["interrupted"] and 0 < recording.trace.tick.size < paper().ticks
+    write_report(recording.trace, summary, paper().controller.period_s, tmp_path / "expected.png")
+    assert (tmp_path / "report.png").read_bytes() == (tmp_path / "expected.png").read_bytes()

@@ -41,6 +41,7 @@ def run_offline_fast(
     sinks: Sequence[MessageSink] = (),
     pair: str = "offline",
     progress: Callable[[float], None] | None = None,
+    simulated: Callable[[OfflineRun], None] | None = None,
 ) -> OfflineRun:
     """Run a scenario in virtual time, as :func:`scenarios.offline.run_offline` does, in the batch engine.
 
@@ -54,6 +55,10 @@ def run_offline_fast(
         The pair id in the message keys.
     progress : callable, optional
         Called with the fraction of the run done.
+    simulated : callable, optional
+        Called with the run once it is simulated, before its messages go to the sinks (so that its report
+        can be drawn meanwhile); the run returned is that very object unless Ctrl-C stopped the sending.
+        Not called when the scenario runs in the single-run engine, which sends as it simulates.
 
     Returns
     -------
@@ -63,6 +68,9 @@ def run_offline_fast(
     if unsupported(scenario) is not None:
         return run_offline(scenario, sinks, pair, progress)
     [run] = simulate([scenario], progress, keep_interrupted=True)
+    whole = OfflineRun(trace=trace_of(run), interrupted=run.interrupted)
+    if simulated is not None:
+        simulated(whole)
     if sinks:
         try:
             send_messages(run, sinks, pair)
@@ -71,7 +79,7 @@ def run_offline_fast(
             for key, message, log_time_ns in itertools.islice(messages(run, pair), stopped.sent):
                 builder.write(key, message, log_time_ns)
             return OfflineRun(trace=builder.trace(), interrupted=True)
-    return OfflineRun(trace=trace_of(run), interrupted=run.interrupted)
+    return whole
 
 
 def send_messages(run: BatchRun, sinks: Sequence[MessageSink], pair: str = "offline") -> None:

@@ -3,7 +3,8 @@
 Drawing report.png costs about a second of matplotlib on these machines, half of it importing matplotlib
 and loading its fonts, which do not depend on the run. :class:`ReportDrawer` starts a Python process that
 does that while the run goes on, on another core, and then draws the run's report when it is handed the
-trace. Should that process fail for any reason but the file itself (it could not start, or died), the
+trace: by :meth:`ReportDrawer.start` as soon as an offline run is simulated, so that it is drawn while the
+run's recording is written, or by :meth:`ReportDrawer.draw`, which waits for it. Should that process fail for any reason but the file itself (it could not start, or died), the
 report is drawn in the calling process instead, so that a run never loses its report to the helper.
 
 Run as ``python -m scenarios.report.drawing`` (or through :func:`main`), it is that process: it
@@ -19,6 +20,7 @@ import io
 import pickle
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,8 @@ class ReportDrawer:
 
     def __init__(self) -> None:
         self._process: subprocess.Popen[bytes] | None
+        #: What start() handed over: trace, summary, period, path, and the thread writing them.
+        self._started: tuple[Trace, dict[str, Any], float, Path, threading.Thread] | None = None
         # This package's own copy, first on the path: under ``-m`` a folder named scenarios in the working
         # directory (a user's own scenario files) would be imported instead.
         start = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); from {__name__} import main; "
@@ -48,8 +52,8 @@ class ReportDrawer:
         except OSError:
             self._process = None  # the report is then drawn here
 
-    def draw(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
-        """Draw the report, as :func:`scenarios.report.plot.write_report` does.
+    def start(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
+        """Hand the report over to be drawn while the caller goes on; :meth:`draw` of the same ends it.
 
         Parameters
         ----------
@@ -61,17 +65,44 @@ class ReportDrawer:
             The switching period T, for the zoom.
         path : Path
             The PNG to write.
+        """
+        process = self._process
+        if process is None or self._started is not None:
+            return
+        data = pickle.dumps((trace, summary, period_s, path))
+        # On a thread: the pipe takes 64 kB until the process, still importing matplotlib, reads.
+        writer = threading.Thread(target=_hand_over, args=(process, data), name="report-hand-over",
+                                  daemon=True)
+        writer.start()
+        self._started = (trace, summary, period_s, path, writer)
+
+    def draw(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
+        """Draw the report, as :func:`scenarios.report.plot.write_report` does.
+
+        The report :meth:`start` began with these very objects is waited for; one begun with others (a run
+        cut short after it started) is abandoned, and this one drawn.
+
+        Parameters
+        ----------
+        trace, summary, period_s, path
+            As for :meth:`start`.
 
         Raises
         ------
         OSError
             When the PNG cannot be written.
         """
+        started = self._started
+        if started is not None and not (started[0] is trace and started[1] is summary and started[3] == path):
+            self.close()
+        self.start(trace, summary, period_s, path)
         process, self._process = self._process, None
-        if process is not None:
+        started, self._started = self._started, None
+        if process is not None and started is not None:
+            started[4].join(DRAW_TIMEOUT_S)
+            process.stdin = None  # written and closed by the hand-over
             try:
-                _, err = process.communicate(pickle.dumps((trace, summary, period_s, path)),
-                                             timeout=DRAW_TIMEOUT_S)
+                _, err = process.communicate(timeout=DRAW_TIMEOUT_S)
             except (OSError, subprocess.TimeoutExpired):
                 err = b""  # it died before it read the trace, or hangs: drawn here
             finally:
@@ -89,8 +120,12 @@ class ReportDrawer:
     def close(self) -> None:
         """End the process at once if it drew no report (a run that failed, or bad input)."""
         process, self._process = self._process, None
+        started, self._started = self._started, None
         if process is not None:
             process.kill()
+            if started is not None:
+                started[4].join()  # the pipe to the killed process breaks, which ends the hand-over
+                process.stdin = None
             process.communicate()
 
     def __enter__(self) -> ReportDrawer:
@@ -98,6 +133,15 @@ class ReportDrawer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _hand_over(process: subprocess.Popen[bytes], data: bytes) -> None:
+    """Write the pickled report to the drawing process and close its input (a dead one: it is drawn here)."""
+    assert process.stdin is not None
+    with contextlib.suppress(OSError):
+        process.stdin.write(data)
+    with contextlib.suppress(OSError):
+        process.stdin.close()
 
 
 def report_drawer(enabled: bool) -> contextlib.AbstractContextManager[ReportDrawer | None]:
