@@ -4,8 +4,9 @@ Drawing report.png costs about a second of matplotlib on these machines, half of
 and loading its fonts, which do not depend on the run. :class:`ReportDrawer` starts a Python process that
 does that while the run goes on, on another core, and then draws the run's report when it is handed the
 trace: by :meth:`ReportDrawer.start` as soon as an offline run is simulated, so that it is drawn while the
-run's recording is written, or by :meth:`ReportDrawer.draw`, which waits for it. Should that process fail for any reason but the file itself (it could not start, or died), the
-report is drawn in the calling process instead, so that a run never loses its report to the helper.
+run's recording is written, or by :meth:`ReportDrawer.draw`, which waits for it. Should that process fail
+for any reason but the file itself (it could not start, or died), the report is drawn in the calling
+process instead, so that a run never loses its report to the helper.
 
 Run as ``python -m scenarios.report.drawing`` (or through :func:`main`), it is that process: it
 prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws, and exits
