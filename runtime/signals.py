@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import io
 import os
 import signal
 import sys
@@ -34,9 +35,11 @@ def dump_threads_on_sigusr2() -> None:
     """Have SIGUSR2 print every thread's Python stack to standard error; the process goes on.
 
     For a process that seems stuck (``kill -USR2 PID``): the stacks say where it waits. The dump is
-    written by the C signal handler, so it comes even when the main thread is blocked in a call.
+    written by the C signal handler, so it comes even when the main thread is blocked in a call. A
+    standard error without a file descriptor (a caller capturing it in memory) gets no dump.
     """
-    faulthandler.register(signal.SIGUSR2, all_threads=True)
+    with contextlib.suppress(io.UnsupportedOperation, ValueError, AttributeError):
+        faulthandler.register(signal.SIGUSR2, all_threads=True)
 
 
 @contextlib.contextmanager
