@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import threading
+import weakref
 from typing import Any
 
 import msgspec
@@ -167,6 +168,19 @@ def test_a_cancelled_batch_stops_while_it_samples_its_signals(monkeypatch: pytes
         simulate([scenario], cancel=cancel)
     # One block's four samplings (its boundaries, two nodes, the left limits), not the 600 s of ticks.
     assert sampled == [plan.TABLE_BLOCK_TICKS] * 4
+
+
+def test_each_batch_is_let_go_once_its_runs_are_taken(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A sweep's memory is a few batches, not all of them: some 160 bytes a run-tick each.
+    scenarios = [paper("duration_s=0.2", f"seed={seed}") for seed in range(4)]
+    monkeypatch.setattr(engine, "BATCH_RUN_TICKS", scenarios[0].ticks + 1)  # a run a batch
+    taken: list[weakref.ref] = []
+
+    def result(_: int, run: Any) -> int:
+        taken.append(weakref.ref(run))
+        return sum(ref() is not None for ref in taken[:-1])  # the earlier batches' runs still held
+
+    assert run_many(scenarios, result=result, threads=1) == [0, 0, 0, 0]
 
 
 def test_an_unsupported_run_runs_alone(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -685,13 +685,17 @@ def _run_many(scenarios: Sequence[Scenario], result: Callable[[int, BatchRun], A
         # Python (the summary, its file), which would otherwise hold the interpreter lock on a batch's
         # thread while the other threads' compiled loops wait for the lock between their calls.
         for future in as_completed(futures):
-            members, runs = futures[future], future.result()
+            # Popped, and the runs let go once taken: a future keeps its result, and a batch's arrays
+            # (some 160 bytes a run-tick) would otherwise all stay until the last batch is done.
+            members, runs = futures.pop(future), future.result()
+            future = None
             if runs is None:
                 for i in members:
                     results[i] = alone(i, scenarios[i])
             else:
                 for i, run in zip(members, runs, strict=True):
                     results[i] = result(i, run)
+            runs = run = None
             finished(len(members))
     except KeyboardInterrupt:
         cancel.set()
