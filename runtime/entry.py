@@ -20,7 +20,7 @@ from types import FrameType, ModuleType
 from runtime.exit_codes import EXIT_INTERRUPTED
 
 
-def run_command(module: str, prog: str) -> int:
+def run_command(module: str, prog: str, prestart: str | None = None) -> int:
     """Import a command's module and run its ``main``, turning a stray Ctrl-C into exit status 130.
 
     Parameters
@@ -29,6 +29,9 @@ def run_command(module: str, prog: str) -> int:
         The module holding ``main() -> int``.
     prog : str
         The command's name, for the message.
+    prestart : str, optional
+        A light module whose ``prestart(argv)`` is called with the command's arguments before ``module``
+        is imported (to start what the command will need while it imports).
 
     Returns
     -------
@@ -36,6 +39,8 @@ def run_command(module: str, prog: str) -> int:
         What ``main`` returned, or :data:`EXIT_INTERRUPTED`.
     """
     try:
+        if prestart is not None:
+            _import_holding_sigint(prestart).prestart(sys.argv[1:])
         return _import_holding_sigint(module).main()
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
@@ -63,8 +68,9 @@ def _import_holding_sigint(module: str) -> ModuleType:
 
 
 def teleop_scenario() -> int:
-    """``teleop-scenario`` (:mod:`scenarios.cli`)."""
-    return run_command("scenarios.cli", "teleop-scenario")
+    """``teleop-scenario`` (:mod:`scenarios.cli`), which may start its report's process first."""
+    # Before the command's imports: a report's drawing process then prepares meanwhile, on another core.
+    return run_command("scenarios.cli", "teleop-scenario", prestart="scenarios.report.prestart")
 
 
 def teleop_master() -> int:

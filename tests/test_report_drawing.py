@@ -14,10 +14,11 @@ import scenarios.report.drawing as drawing
 from scenarios.batch.fast import run_offline_fast
 from scenarios.cli import main
 from scenarios.recording.reader import read_recording
+from scenarios.report import prestart
 from scenarios.report.drawing import ReportDrawer
 from scenarios.report.plot import write_report
 from scenarios.report.summary import summarize
-from tests.conftest import PAPER, paper
+from tests.conftest import PAPER, cli_process, paper
 
 
 @pytest.fixture(scope="module")
@@ -130,5 +131,48 @@ def test_ctrl_c_while_an_offline_run_is_recorded_leaves_a_report_of_what_was_rec
     recording = read_recording(tmp_path / "recording.mcap")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["interrupted"] and 0 < recording.trace.tick.size < paper().ticks
+    write_report(recording.trace, summary, paper().controller.period_s, tmp_path / "expected.png")
+    assert (tmp_path / "report.png").read_bytes() == (tmp_path / "expected.png").read_bytes()
+
+
+@pytest.mark.parametrize(("argv", "draws"), [
+    (["run", "s.toml", "--mode", "offline"], True), (["run", "--mode=offline", "s.toml"], True),
+    (["report", "r.mcap"], True), (["run", "s.toml"], False),
+    (["run", "s.toml", "--mode", "realtime"], False),
+    (["run", "s.toml", "--mode", "offline", "--no-report"], False), (["report", "--help"], False),
+    (["sweep", "s.toml", "--set", "K2=1,2"], False), ([], False),
+])
+def test_the_commands_that_draw_a_report_soon_are_told_from_their_arguments(argv: list[str],
+                                                                            draws: bool) -> None:
+    assert prestart.draws_a_report(argv) is draws
+
+
+def test_the_drawer_takes_the_process_started_before_the_imports(run, tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(drawing, "write_report", _not_here)
+    prestart.prestart(["run", str(PAPER), "--mode", "offline"])
+    early = prestart._started
+    assert early is not None
+    with ReportDrawer() as drawer:
+        assert drawer._process is early and prestart.take() is None  # taken once
+        drawer.draw(*run, tmp_path / "report.png")
+    assert early.returncode == 0 and (tmp_path / "report.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_a_process_started_for_a_report_that_is_not_drawn_ends(tmp_path) -> None:
+    prestart.prestart(["report", "r.mcap"])
+    early = prestart._started
+    assert early is not None
+    with drawing.report_drawer(False) as drawer:  # --no-report after all
+        assert drawer is None
+    assert early.returncode is not None and prestart.take() is None
+
+
+def test_teleop_scenario_draws_the_report_of_an_offline_run_with_the_process_it_started_first(tmp_path):
+    with cli_process("run", str(PAPER), "--mode", "offline", "--set", "duration_s=1", "--out", str(tmp_path),
+                     "--quiet", console_script=True) as command:
+        _, err = command.communicate(timeout=120)
+    assert command.returncode == 0, err
+    recording = read_recording(tmp_path / "recording.mcap")
+    summary = json.loads((tmp_path / "summary.json").read_text())
     write_report(recording.trace, summary, paper().controller.period_s, tmp_path / "expected.png")
     assert (tmp_path / "report.png").read_bytes() == (tmp_path / "expected.png").read_bytes()

@@ -2,7 +2,8 @@
 
 Drawing report.png costs about a second of matplotlib on these machines, half of it importing matplotlib
 and loading its fonts, which do not depend on the run. :class:`ReportDrawer` starts a Python process that
-does that while the run goes on, on another core, and then draws the run's report when it is handed the
+does that while the run goes on, on another core (``teleop-scenario`` starts it before its own imports,
+:mod:`scenarios.report.prestart`), and then draws the run's report when it is handed the
 trace: by :meth:`ReportDrawer.start` as soon as an offline run is simulated, so that it is drawn while the
 run's recording is written, or by :meth:`ReportDrawer.draw`, which waits for it. Should that process fail
 for any reason but the file itself (it could not start, or died), the report is drawn in the calling
@@ -25,6 +26,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from scenarios.report import prestart
 from scenarios.report.plot import write_report
 from scenarios.report.trace import Trace
 
@@ -32,26 +34,16 @@ from scenarios.report.trace import Trace
 EXIT_FILE = 3
 #: How long the report may take once the trace is handed over (a report takes about a second).
 DRAW_TIMEOUT_S = 120.0
-#: The directory this package is imported from.
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 class ReportDrawer:
     """A process that prepares matplotlib now and draws one run's report later (see the module docstring)."""
 
     def __init__(self) -> None:
-        self._process: subprocess.Popen[bytes] | None
+        # The one teleop-scenario started before its imports, else a new one; None: drawn here.
+        self._process = prestart.take() or prestart.spawn()
         #: What start() handed over: trace, summary, period, path, and the thread writing them.
         self._started: tuple[Trace, dict[str, Any], float, Path, threading.Thread] | None = None
-        # This package's own copy, first on the path: under ``-m`` a folder named scenarios in the working
-        # directory (a user's own scenario files) would be imported instead.
-        start = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); from {__name__} import main; "
-                 "sys.exit(main())")
-        try:
-            self._process = subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE,
-                                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        except OSError:
-            self._process = None  # the report is then drawn here
 
     def start(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
         """Hand the report over to be drawn while the caller goes on; :meth:`draw` of the same ends it.
@@ -158,7 +150,13 @@ def report_drawer(enabled: bool) -> contextlib.AbstractContextManager[ReportDraw
     context manager
         Of the drawer, or of None.
     """
-    return ReportDrawer() if enabled else contextlib.nullcontext()
+    if not enabled:
+        unused = prestart.take()  # started for a command that turned out to draw nothing
+        if unused is not None:
+            unused.kill()
+            unused.communicate()
+        return contextlib.nullcontext()
+    return ReportDrawer()
 
 
 def _prepare() -> None:
