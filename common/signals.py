@@ -146,7 +146,11 @@ class Ramp(Signal):
         return self.initial + (self.final - self.initial) * s
 
     def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
-        s = np.minimum(np.maximum((t_s - self.start_s) / self.duration_s, 0.0), 1.0)
+        # As max() and min() choose (the first argument unless the second is strictly beyond it), which
+        # keeps a -0.0 that numpy's maximum would make 0.0.
+        s = (t_s - self.start_s) / self.duration_s
+        s = np.where(s < 0.0, 0.0, s)
+        s = np.where(s > 1.0, 1.0, s)
         return self.initial + (self.final - self.initial) * s
 
 
@@ -216,18 +220,31 @@ class Total(Signal):
         """Where the signal may jump or kink."""
         return tuple(sorted({b for p in self.parts for b in p.breakpoints}))
 
+    # Left to right from 0.0, in every form: sum() compensates its rounding from Python 3.12 on, which
+    # numpy's elementwise additions do not.
     def value(self, t_s: float) -> float:  # noqa: D102
-        return sum(p.value(t_s) for p in self.parts)
+        total = 0.0
+        for part in self.parts:
+            total += part.value(t_s)
+        return total
 
     def left_value(self, t_s: float) -> float:  # noqa: D102
-        return sum(p.left_value(t_s) for p in self.parts)
+        total = 0.0
+        for part in self.parts:
+            total += part.left_value(t_s)
+        return total
 
-    # Added to 0.0 first, as sum() adds to 0: a lone part's -0.0 becomes 0.0 in both.
     def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
-        return sum((p.values(t_s) for p in self.parts), np.zeros(t_s.size))
+        total = np.zeros(t_s.size)
+        for part in self.parts:
+            total += part.values(t_s)
+        return total
 
     def left_values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
-        return sum((p.left_values(t_s) for p in self.parts), np.zeros(t_s.size))
+        total = np.zeros(t_s.size)
+        for part in self.parts:
+            total += part.left_values(t_s)
+        return total
 
 
 def reference_signal(reference: Reference) -> Signal:

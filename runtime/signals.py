@@ -36,9 +36,10 @@ def dump_threads_on_sigusr2() -> None:
 
     For a process that seems stuck (``kill -USR2 PID``): the stacks say where it waits. The dump is
     written by the C signal handler, so it comes even when the main thread is blocked in a call. A
-    standard error without a file descriptor (a caller capturing it in memory) gets no dump.
+    standard error without a file descriptor (closed, or a caller capturing it in memory) gets no dump.
     """
-    with contextlib.suppress(io.UnsupportedOperation, ValueError, AttributeError):
+    # faulthandler raises RuntimeError for a closed standard error (None), the others for one in memory.
+    with contextlib.suppress(io.UnsupportedOperation, ValueError, AttributeError, RuntimeError):
         faulthandler.register(signal.SIGUSR2, all_threads=True)
 
 

@@ -324,6 +324,7 @@ def sine_slope_N_per_s(scenario: Scenario) -> float:
 
 
 def _rms(values: np.ndarray) -> float:
+    """The root mean square (NaN of nothing)."""
     return float(np.sqrt(np.mean(np.square(values)))) if values.size else math.nan
 
 

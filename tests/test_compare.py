@@ -15,10 +15,12 @@ import pytest
 from scenarios.cli import main
 from scenarios.offline import run_offline
 from scenarios.recording.reader import read_recording
+from scenarios.report.summary import summarize
 from tests.conftest import PAPER, SCENARIOS, cli_process, wait_while_running
 from tests.realtime_judging import against_offline
 
 COMPARE = SCENARIOS / "compare_methods.toml"
+METRICS = ("tracking_rmse_m", "estimate_rmse_N", "displayed_rmse_N")
 
 
 def _rows(out: Path) -> list[dict[str, str]]:
@@ -96,12 +98,21 @@ def test_a_realtime_compare_agrees_with_the_offline_one(tmp_path: Path) -> None:
         assert realtime["mode"] == "realtime" and realtime["stable"] == "True" and realtime["error"] == ""
         assert offline["method"] == realtime["method"] and offline["error"] == ""
         path = tmp_path / "rt" / f"{realtime['method']}_1kg" / "recording.mcap"
+        recording = read_recording(path)
+        alone = run_offline(recording.scenario).trace
+        # The table's figures are its runs' own: the offline run of the scenario, and the recording.
+        for row, trace, mode in ((offline, alone, "offline"), (realtime, recording.trace, "realtime")):
+            expected = summarize(trace, recording.scenario, mode)
+            for key in METRICS:
+                assert float(row[key]) == pytest.approx(expected[key], rel=1e-9, abs=1e-15), (mode, key)
         # As for run (tests/realtime_judging.py): the errors beside the offline run's at the same ticks,
         # away from any watchdog trip that load caused, whose fade must be right.
-        judged = against_offline(path, run_offline(read_recording(path).scenario).trace)
+        judged = against_offline(path, alone)
         assert not judged.problems, judged.problems
-        assert judged.displayed_ticks > 1000, judged.report  # a second of the 3 s run, at least
-        assert judged.tracking_m[0] == pytest.approx(judged.tracking_m[1], rel=0.10), judged.report
+        assert judged.displayed_ticks > 1000 and judged.tracking_ticks > 1000, judged.report  # 1 s at least
+        # The slave tracks a sample one loopback latency plus up to a tick older than offline, which at the
+        # master's peak speed of about 1 m/s adds about a millimetre.
+        assert judged.tracking_m[0] == pytest.approx(judged.tracking_m[1], rel=0.10, abs=1e-3), judged.report
         assert judged.estimate_N[0] <= judged.estimate_N[1] + 0.006, (judged.estimate_N, judged.report)
         assert judged.displayed_N[0] <= judged.displayed_N[1] + judged.allowance_N, \
             (judged.displayed_N, judged.allowance_N, judged.report)

@@ -24,10 +24,6 @@ from tests.realtime_judging import Messages, OtherLoad, against_offline, safe_st
 pytestmark = pytest.mark.realtime
 
 
-def _rms(values: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(values))))
-
-
 def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     load = OtherLoad()
     duration = ["--set", "duration_s=5"]
@@ -49,7 +45,7 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     # safe state done right, and the errors are compared only away from them (tests/realtime_judging.py).
     judged = against_offline(recording.path, offline)
     assert not judged.problems, judged.problems
-    if judged.displayed_ticks < 500:  # half a second, 50 periods
+    if min(judged.displayed_ticks, judged.tracking_ticks) < 500:  # half a second, 50 periods
         pytest.skip(f"the machine was too busy to judge the run (its safe states were right): "
                     f"{judged.report}")
     print(f"other processes used {load.share():.0%} of the machine; tracking {judged.tracking_m}, estimate "

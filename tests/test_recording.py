@@ -657,6 +657,34 @@ def test_a_recorder_whose_session_will_not_close_still_finishes_its_file_and_exi
     assert not read_recording(out).truncated  # the file was finished before the close was tried
 
 
+_FAILING_FINISH = """
+import errno, sys
+from scenarios.recording import recorder, sink
+closed = sink.McapSink.close
+def close(self):
+    closed(self)
+    raise OSError(errno.ENOSPC, "No space left on device")
+sink.McapSink.close = close
+sys.exit(recorder.main(sys.argv[1:]))
+"""
+
+
+def test_a_recorder_whose_file_cannot_be_finished_still_closes_its_session_and_exits(tmp_path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _FAILING_FINISH, "--pair", f"t-{uuid.uuid4().hex[:8]}", "--out",
+         str(tmp_path / "full.mcap"), "--config", str(PAPER), "-l", f"tcp/127.0.0.1:{free_loopback_port()}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_ready(proc)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)  # an open session would keep the process from exiting
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 1 and "No space left on device" in err, err
+    assert "did not close the session" not in err, err
+
+
 def test_closing_a_session_waits_at_most_its_timeout() -> None:
     class Session:
         def __init__(self, close: Callable[[], None]) -> None:
@@ -710,7 +738,7 @@ def test_the_recorder_queues_samples_then_records_the_valid_ones_in_arrival_orde
     after_ns = time.monotonic_ns()
     assert sink.messages_written == 0  # the callback only queues
     assert recorder.drain() == len(samples) and recorder.drain() == 0
-    recorder.stopping = True
+    recorder.stop()
     recorder.on_sample(_sample(state_key, encode(msgspec.structs.replace(STATE, seq=4))))
     assert recorder.drain() == 0  # nothing is queued once stopping
     sink.close()

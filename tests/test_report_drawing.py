@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import errno
 import json
+import subprocess
+import sys
 import time
+import types
 from pathlib import Path
 
 import pytest
 
+import runtime.entry as entry
 import scenarios.batch.fast
 import scenarios.report.drawing as drawing
 from scenarios.batch.fast import run_offline_fast
@@ -176,3 +180,59 @@ def test_teleop_scenario_draws_the_report_of_an_offline_run_with_the_process_it_
     summary = json.loads((tmp_path / "summary.json").read_text())
     write_report(recording.trace, summary, paper().controller.period_s, tmp_path / "expected.png")
     assert (tmp_path / "report.png").read_bytes() == (tmp_path / "expected.png").read_bytes()
+
+
+def test_a_drawer_abandoned_after_it_started_a_report_leaves_none(run, tmp_path) -> None:
+    path = tmp_path / "report.png"
+    path.write_bytes(b"an earlier run's report")
+    with ReportDrawer() as drawer:
+        drawer.start(*run, path)
+        time.sleep(0.5)
+    # The run failed after it started the report (a recording that could not be written): no report of
+    # it, whole or half-drawn, nor the earlier one under its name.
+    assert not path.exists() and not drawing.partial_path(path).exists()
+
+
+# The hand-over thread must end quietly too (the warning is how pytest reports an exception in a thread).
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_drawing_process_that_never_reads_is_given_up_and_the_report_drawn_here(run, tmp_path,
+                                                                                 monkeypatch) -> None:
+    write_report(*run, tmp_path / "here.png")
+    monkeypatch.setattr(drawing.prestart, "spawn", lambda: subprocess.Popen(
+        ["sleep", "60"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    monkeypatch.setattr(drawing, "DRAW_TIMEOUT_S", 0.5)
+    started = time.monotonic()
+    with ReportDrawer() as drawer:
+        stuck = drawer._process
+        drawer.start(*run, tmp_path / "report.png")  # more than the pipe holds: the hand-over blocks
+        drawer.draw(*run, tmp_path / "report.png")
+    assert time.monotonic() - started < 20.0
+    assert stuck.returncode is not None  # killed, not left behind
+    assert (tmp_path / "report.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+
+
+def test_teleop_scenario_calls_its_prestart_with_its_arguments_before_it_imports_the_command(
+        monkeypatch) -> None:
+    happened: list[object] = []
+    first, command = types.ModuleType("first"), types.ModuleType("command")
+    first.prestart = lambda argv: happened.append(("prestart", list(argv), "command" in sys.modules))
+    command.main = lambda: happened.append("main") or 0
+    monkeypatch.setitem(sys.modules, "first", first)
+    monkeypatch.setattr(sys, "argv", ["teleop-scenario", "run", "x.toml", "--mode", "offline"])
+    real_import = entry.importlib.import_module
+
+    def import_module(name: str) -> types.ModuleType:
+        if name == "command":
+            sys.modules["command"] = command
+            return command
+        return real_import(name)
+
+    monkeypatch.setattr(entry.importlib, "import_module", import_module)
+    monkeypatch.delitem(sys.modules, "command", raising=False)
+    assert entry.run_command("command", "teleop-scenario", prestart="first") == 0
+    assert happened == [("prestart", ["run", "x.toml", "--mode", "offline"], False), "main"]
+    # And teleop-scenario's own is the drawing's.
+    seen: list[tuple] = []
+    monkeypatch.setattr(entry, "run_command", lambda *a, **k: seen.append((a, k)) or 0)
+    assert entry.teleop_scenario() == 0
+    assert seen == [(("scenarios.cli", "teleop-scenario"), {"prestart": "scenarios.report.prestart"})]

@@ -64,7 +64,8 @@ def test_environment_sum_separates_walls_from_time_terms() -> None:
 _SIGNALS = [
     Constant(-0.0), Jump(1.0, -2.5, 0.3), Ramp(0.1, -0.4, 0.2, 0.7), Sine(0.5, 3.7, 0.1, 0.4),
     MinimumJerkPath(((0.0, 0.0), (0.25, 0.2), (0.6, -0.1), (1.0, -0.1))), MinimumJerkPath(((0.5, 0.3),)),
-    Total((Sine(0.5, 1.0), Jump(0.0, 1.0, 0.5), Constant(-0.0))),
+    Total((Sine(0.5, 1.0), Jump(0.0, 1.0, 0.5), Constant(-0.0))), Ramp(-0.0, 1.0, 0.0, 1.0),
+    Total((Constant(0.1), Constant(0.2), Constant(0.3))),  # additions that round
 ]
 
 
@@ -74,7 +75,7 @@ def test_many_times_at_once_give_each_times_value_bit_for_bit(signal: Signal, ti
     # The batch engine's tables must be the single-run engine's numbers: every breakpoint, a hair either
     # side of it, and arbitrary times, compared as bits (so that -0.0 and 0.0 differ too).
     near = [math.nextafter(b, direction) for b in signal.breakpoints for direction in (-math.inf, math.inf)]
-    t_s = np.array([*times, *signal.breakpoints, *near])
+    t_s = np.array([*times, -0.0, *signal.breakpoints, *near])
     for many, one in ((signal.values, signal.value), (signal.left_values, signal.left_value)):
         expected = np.array([one(t) for t in t_s.tolist()])
         assert many(t_s).tobytes() == expected.tobytes(), (many(t_s), expected)

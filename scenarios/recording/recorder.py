@@ -25,12 +25,13 @@ It prints ``ready`` on standard output once subscribed. Chunks are closed at mos
 oldest message arrived (the time it waited in the queue counts), so a killed recorder loses at most the
 last 100 ms (``teleop-scenario salvage`` repairs the file). On SIGINT (Ctrl-C) or SIGTERM, or after
 ``--duration-s``, it stops taking samples, writes what is still queued, finishes the file, prints how
-many messages it wrote per key, and only then closes the session: a close that hangs (zenoh's waits for
-its links) costs no recording, and after :data:`runtime.transport.CLOSE_TIMEOUT_S` the recorder says so
-and exits without it. With ``--journals DIR`` it first merges into the file what the stations' journals
-in DIR hold and it did not receive (:mod:`scenarios.recording.journal_merge`), and says how many it
-recovered. SIGUSR2 prints every thread's stack to standard error (a recorder that seems stuck). It never
-forks (a child of a process with a zenoh session hangs).
+many messages it wrote per key, and only then closes the session (whatever finishing the file raised): a
+close that hangs (zenoh's waits for its links) costs no recording, and after
+:data:`runtime.transport.CLOSE_TIMEOUT_S` the recorder says so and exits without it. With ``--journals
+DIR`` it first merges into the file what the stations' journals in DIR hold and it did not receive
+(:mod:`scenarios.recording.journal_merge`), and says how many it recovered. SIGUSR2 prints every thread's
+stack to standard error (a recorder that seems stuck). It never forks (a child of a process with a zenoh
+session hangs).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 import time
 import traceback
 from collections import Counter, defaultdict, deque
@@ -138,6 +140,8 @@ class Recorder:
         self.stopping = False
         # A deque, because zenoh's threads append while the main thread pops (both atomic in CPython).
         self._queue: deque[tuple[str, bytes, int]] = deque()
+        # Held by a callback from its look at `stopping` to its append, and by stop().
+        self._taking = threading.Lock()
         self._decoders: dict[str, WireDecoder[Message] | str] = {}
         #: The pair's own streams, for which the recording declares channels up front.
         self._declared = set(pair_streams())
@@ -184,13 +188,19 @@ class Recorder:
             What arrived.
         """
         arrival_ns = time.monotonic_ns()  # first: the log time is the arrival, not the end of decoding
-        if self.stopping:
-            return
-        if len(self._queue) >= MAX_QUEUED:
-            # The writer has stalled for seconds, or a peer floods: lose samples, not the process.
-            self.overflowed += 1
-            return
-        self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), arrival_ns))
+        with self._taking:
+            if self.stopping:
+                return
+            if len(self._queue) >= MAX_QUEUED:
+                # The writer has stalled for seconds, or a peer floods: lose samples, not the process.
+                self.overflowed += 1
+                return
+            self._queue.append((str(sample.key_expr), sample.payload.to_bytes(), arrival_ns))
+
+    def stop(self) -> None:
+        """Take no more samples: once this returns, no callback queues one that the next drain misses."""
+        with self._taking:
+            self.stopping = True
 
     def drain(self) -> int:
         """Decode every sample queued so far and write the valid ones to the sink, in arrival order.
@@ -367,6 +377,7 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
     journals: list[Path] = args.journals if record else []
     recorder = Recorder(sinks, args.pair, Received(time.monotonic_ns()) if journals else None)
     session = None
+    stopped = False  # a clean stop, whose counts are printed
     try:
         try:
             session = open_session(config, options.config_file)
@@ -383,29 +394,33 @@ def serve(prog: str, argv: list[str], record: bool) -> int:
             recorder.flush_if_due()
             if deadline is not None and time.monotonic() >= deadline:
                 break
-        recorder.stopping = True
+        recorder.stop()
         recorder.drain()
         recorder.merge_journals(journals, timeline.wall_minus_mono_ns)
+        stopped = True
     finally:
-        recorder.stopping = True
-        # The file is finished before the session closes: a close that hangs must not cost the recording.
-        for sink in sinks:
-            sink.close()
-        if session is not None and not close_session(session, CLOSE_TIMEOUT_S):
-            _exit_without_session(prog, recorder)
-    _report(prog, recorder)
+        recorder.stop()
+        # The file is finished, and the counts printed, before the session closes: a close that hangs
+        # must not cost the recording. The session is closed whatever the sinks' closing raised.
+        try:
+            for sink in sinks:
+                sink.close()
+            if stopped:
+                _report(prog, recorder)
+        finally:
+            if session is not None and not close_session(session, CLOSE_TIMEOUT_S):
+                _exit_without_session(prog)
     return EXIT_OK
 
 
-def _exit_without_session(prog: str, recorder: Recorder) -> NoReturn:
-    """End the process whose session would not close: its file is finished, its report (or error) due."""
+def _exit_without_session(prog: str) -> NoReturn:
+    """End the process whose session would not close: its file is finished; an error under way is printed."""
     failure = sys.exc_info()[1]
     print(f"{prog}: zenoh did not close the session within {CLOSE_TIMEOUT_S:g} s; exiting without it",
           file=sys.stderr, flush=True)
-    if failure is None:
-        _report(prog, recorder)
-    else:
+    if failure is not None:
         traceback.print_exception(failure)
+    sys.stdout.flush()
     sys.stderr.flush()
     os._exit(EXIT_OK if failure is None else EXIT_FAILED)
 

@@ -10,21 +10,24 @@ for any reason but the file itself (it could not start, or died), the report is 
 process instead, so that a run never loses its report to the helper.
 
 Run as ``python -m scenarios.report.drawing`` (or through :func:`main`), it is that process: it
-prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws, and exits
-0; or exits :data:`EXIT_FILE` with ``errno<TAB>strerror`` on standard error when the PNG cannot be
-written; an empty input (nothing to draw) ends it at once.
+prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws (to
+:func:`partial_path`, renamed to ``path`` once whole), and exits 0; or exits :data:`EXIT_FILE` with
+``errno<TAB>strerror`` on standard error when the PNG cannot be written; an empty input (nothing to draw)
+ends it at once.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import os
 import pickle
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from scenarios.report import prestart
 from scenarios.report.plot import write_report
@@ -32,7 +35,7 @@ from scenarios.report.trace import Trace
 
 #: The drawing process's exit code when the PNG cannot be written (the file's own error, reported as such).
 EXIT_FILE = 3
-#: How long the report may take once the trace is handed over (a report takes about a second).
+#: How long draw() waits for the report once it is handed over (a report takes about a second).
 DRAW_TIMEOUT_S = 120.0
 
 
@@ -63,17 +66,19 @@ class ReportDrawer:
         if process is None or self._started is not None:
             return
         data = pickle.dumps((trace, summary, period_s, path))
-        # On a thread: the pipe takes 64 kB until the process, still importing matplotlib, reads.
-        writer = threading.Thread(target=_hand_over, args=(process, data), name="report-hand-over",
-                                  daemon=True)
+        # On a thread: the pipe takes 64 kB until the process, still importing matplotlib, reads. The
+        # input is the thread's from now on (communicate() must not flush or close it meanwhile).
+        stdin, process.stdin = process.stdin, None
+        writer = threading.Thread(target=_hand_over, args=(stdin, data), name="report-hand-over", daemon=True)
         writer.start()
         self._started = (trace, summary, period_s, path, writer)
 
     def draw(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
         """Draw the report, as :func:`scenarios.report.plot.write_report` does.
 
-        The report :meth:`start` began with these very objects is waited for; one begun with others (a run
-        cut short after it started) is abandoned, and this one drawn.
+        The report :meth:`start` began with these very objects is waited for, at most
+        :data:`DRAW_TIMEOUT_S` in all; one begun with others (a run cut short after it started) is
+        abandoned, and this one drawn.
 
         Parameters
         ----------
@@ -89,19 +94,19 @@ class ReportDrawer:
         if started is not None and not (started[0] is trace and started[1] is summary and started[3] == path):
             self.close()
         self.start(trace, summary, period_s, path)
-        process, self._process = self._process, None
-        started, self._started = self._started, None
+        process, started = self._process, self._started
         if process is not None and started is not None:
-            started[4].join(DRAW_TIMEOUT_S)
-            process.stdin = None  # written and closed by the hand-over
+            deadline = time.monotonic() + DRAW_TIMEOUT_S
+            err = b""
             try:
-                _, err = process.communicate(timeout=DRAW_TIMEOUT_S)
+                started[4].join(DRAW_TIMEOUT_S)
+                _, err = process.communicate(timeout=max(0.0, deadline - time.monotonic()))
             except (OSError, subprocess.TimeoutExpired):
-                err = b""  # it died before it read the trace, or hangs: drawn here
+                pass  # it died before it read the trace, or hangs: drawn here
             finally:
-                if process.poll() is None:
-                    process.kill()
-                    process.wait()
+                if process.poll() is None:  # it hangs, or Ctrl-C came while it drew
+                    self.close()
+                self._process = self._started = None
             # Only an exit after the drawing is 0 (an interrupted process exits 1, with its traceback).
             if process.returncode == 0:
                 return
@@ -111,15 +116,23 @@ class ReportDrawer:
         write_report(trace, summary, period_s, path)
 
     def close(self) -> None:
-        """End the process at once if it drew no report (a run that failed, or bad input)."""
+        """End the process at once if it drew no report (a run that failed, or bad input).
+
+        A report it had begun is abandoned with it: its file is removed, whole or not, so that a failed
+        run leaves no report, nor an earlier run's under its name.
+        """
         process, self._process = self._process, None
         started, self._started = self._started, None
-        if process is not None:
-            process.kill()
-            if started is not None:
-                started[4].join()  # the pipe to the killed process breaks, which ends the hand-over
-                process.stdin = None
-            process.communicate()
+        if process is None:
+            return
+        process.kill()
+        if started is not None:
+            started[4].join()  # the pipe to the killed process breaks, which ends the hand-over
+        process.communicate()
+        if started is not None:
+            for stale in (started[3], partial_path(started[3])):
+                with contextlib.suppress(OSError):
+                    stale.unlink()
 
     def __enter__(self) -> ReportDrawer:
         return self
@@ -128,13 +141,30 @@ class ReportDrawer:
         self.close()
 
 
-def _hand_over(process: subprocess.Popen[bytes], data: bytes) -> None:
-    """Write the pickled report to the drawing process and close its input (a dead one: it is drawn here)."""
-    assert process.stdin is not None
+def _hand_over(stdin: IO[bytes] | None, data: bytes) -> None:
+    """Write the pickled report to the drawing process's input and close it (a dead one: drawn here)."""
+    if stdin is None:
+        return
     with contextlib.suppress(OSError):
-        process.stdin.write(data)
+        stdin.write(data)
     with contextlib.suppress(OSError):
-        process.stdin.close()
+        stdin.close()
+
+
+def partial_path(path: Path) -> Path:
+    """Where the drawing process writes a report before it renames it to ``path`` (``report.partial.png``).
+
+    Parameters
+    ----------
+    path : Path
+        The report.
+
+    Returns
+    -------
+    Path
+        The file beside it, with the same suffix (matplotlib takes the format from it).
+    """
+    return path.with_name(f"{path.stem}.partial{path.suffix}")
 
 
 def report_drawer(enabled: bool) -> contextlib.AbstractContextManager[ReportDrawer | None]:
@@ -184,9 +214,14 @@ def main() -> int:
     if not data:
         return 0
     trace, summary, period_s, path = pickle.loads(data)  # from the run that started this process
+    # Drawn beside it, then renamed: a process killed while it draws leaves no half-written report.
+    partial = partial_path(path)
     try:
-        write_report(trace, summary, period_s, path)
+        write_report(trace, summary, period_s, partial)
+        os.replace(partial, path)
     except OSError as error:
+        with contextlib.suppress(OSError):
+            partial.unlink()
         sys.stderr.write(f"{error.errno or 0}\t{error.strerror or error}")
         return EXIT_FILE
     return 0
