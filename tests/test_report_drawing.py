@@ -17,6 +17,7 @@ import scenarios.batch.fast
 import scenarios.report.drawing as drawing
 from scenarios.batch.fast import run_offline_fast
 from scenarios.cli import main
+from scenarios.recorded_run import recorded_offline_run
 from scenarios.recording.reader import read_recording
 from scenarios.report import prestart
 from scenarios.report.drawing import ReportDrawer
@@ -236,3 +237,17 @@ def test_teleop_scenario_calls_its_prestart_with_its_arguments_before_it_imports
     monkeypatch.setattr(entry, "run_command", lambda *a, **k: seen.append((a, k)) or 0)
     assert entry.teleop_scenario() == 0
     assert seen == [(("scenarios.cli", "teleop-scenario"), {"prestart": "scenarios.report.prestart"})]
+
+
+def test_ctrl_c_while_a_simulated_run_is_handed_to_its_report_is_an_interrupted_run(tmp_path) -> None:
+    scenario = paper("duration_s=0.5")
+
+    def ctrl_c(trace: object, summary: object) -> None:
+        raise KeyboardInterrupt
+
+    recorded = recorded_offline_run(scenario, tmp_path / "recording.mcap", "p", simulated=ctrl_c)
+    # Nothing had been sent: the run is what reached the file, which is whole and empty.
+    assert recorded.interrupted and recorded.trace.tick.size == 0 and recorded.summary["interrupted"]
+    assert not read_recording(tmp_path / "recording.mcap").truncated
+    alone = recorded_offline_run(scenario, None, "p", simulated=ctrl_c)
+    assert alone.interrupted and alone.trace.tick.size == scenario.ticks + 1  # no file: all it simulated

@@ -69,16 +69,21 @@ def run_offline_fast(
         return run_offline(scenario, sinks, pair, progress)
     [run] = simulate([scenario], progress, keep_interrupted=True)
     whole = OfflineRun(trace=trace_of(run), interrupted=run.interrupted)
-    if simulated is not None:
-        simulated(whole)
-    if sinks:
-        try:
+    try:
+        if simulated is not None:
+            try:
+                simulated(whole)
+            except KeyboardInterrupt:
+                raise SendInterrupted(0) from None  # before anything was sent
+        if sinks:
             send_messages(run, sinks, pair)
-        except SendInterrupted as stopped:
-            builder = TraceBuilder()
-            for key, message, log_time_ns in itertools.islice(messages(run, pair), stopped.sent):
-                builder.write(key, message, log_time_ns)
-            return OfflineRun(trace=builder.trace(), interrupted=True)
+    except SendInterrupted as stopped:
+        if not sinks:
+            return OfflineRun(trace=whole.trace, interrupted=True)
+        builder = TraceBuilder()
+        for key, message, log_time_ns in itertools.islice(messages(run, pair), stopped.sent):
+            builder.write(key, message, log_time_ns)
+        return OfflineRun(trace=builder.trace(), interrupted=True)
     return whole
 
 
