@@ -251,3 +251,19 @@ def test_ctrl_c_while_a_simulated_run_is_handed_to_its_report_is_an_interrupted_
     assert not read_recording(tmp_path / "recording.mcap").truncated
     alone = recorded_offline_run(scenario, None, "p", simulated=ctrl_c)
     assert alone.interrupted and alone.trace.tick.size == scenario.ticks + 1  # no file: all it simulated
+
+
+def test_a_drawing_process_that_dies_while_it_draws_leaves_no_partial_file(run, tmp_path,
+                                                                          monkeypatch) -> None:
+    path = tmp_path / "report.png"
+    write_report(*run, tmp_path / "here.png")
+    # A process that writes some of the partial file, then dies (as one killed mid-draw would).
+    dies = (f"import sys; sys.stdin.buffer.read(); "
+            f"open({str(drawing.partial_path(path))!r}, 'wb').write(b'half'); sys.exit(1)")
+    monkeypatch.setattr(drawing.prestart, "spawn", lambda: subprocess.Popen(
+        [sys.executable, "-c", dies], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE))
+    with ReportDrawer() as drawer:
+        drawer.draw(*run, path)  # drawn here instead
+    assert path.read_bytes() == (tmp_path / "here.png").read_bytes()
+    assert not drawing.partial_path(path).exists()

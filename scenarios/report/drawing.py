@@ -113,6 +113,8 @@ class ReportDrawer:
             if process.returncode == EXIT_FILE:
                 number, _, reason = err.decode(errors="replace").partition("\t")
                 raise OSError(int(number) if number.isdigit() else 0, reason.strip(), str(path))
+            with contextlib.suppress(OSError):  # what a process that died while it drew left
+                partial_path(path).unlink()
         write_report(trace, summary, period_s, path)
 
     def close(self) -> None:
