@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from common.config import (
     WaypointsReference,
     environment_terms,
 )
+
+#: A float, or an array of floats: what Total adds.
+T = TypeVar("T", float, np.ndarray)
 
 
 class Signal:
@@ -220,31 +224,24 @@ class Total(Signal):
         """Where the signal may jump or kink."""
         return tuple(sorted({b for p in self.parts for b in p.breakpoints}))
 
-    # Left to right from 0.0, in every form: sum() compensates its rounding from Python 3.12 on, which
-    # numpy's elementwise additions do not.
     def value(self, t_s: float) -> float:  # noqa: D102
-        total = 0.0
-        for part in self.parts:
-            total += part.value(t_s)
-        return total
+        return _added(0.0, (p.value(t_s) for p in self.parts))
 
     def left_value(self, t_s: float) -> float:  # noqa: D102
-        total = 0.0
-        for part in self.parts:
-            total += part.left_value(t_s)
-        return total
+        return _added(0.0, (p.left_value(t_s) for p in self.parts))
 
     def values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
-        total = np.zeros(t_s.size)
-        for part in self.parts:
-            total += part.values(t_s)
-        return total
+        return _added(np.zeros(t_s.size), (p.values(t_s) for p in self.parts))
 
     def left_values(self, t_s: np.ndarray) -> np.ndarray:  # noqa: D102
-        total = np.zeros(t_s.size)
-        for part in self.parts:
-            total += part.left_values(t_s)
-        return total
+        return _added(np.zeros(t_s.size), (p.left_values(t_s) for p in self.parts))
+
+
+def _added(total: T, terms: Iterable[T]) -> T:
+    """``total`` plus the terms, left to right: not sum(), which compensates its rounding from Python 3.12."""
+    for term in terms:
+        total = total + term  # type: ignore[operator]
+    return total
 
 
 def reference_signal(reference: Reference) -> Signal:

@@ -47,8 +47,9 @@ from scenarios.realtime import run_realtime
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
 from scenarios.recording.sink import McapSink
-from scenarios.report.summary import PARTIAL_SUFFIX, summarize, write_summary
+from scenarios.report.summary import summarize, write_summary
 from scenarios.report.trace import Trace
+from scenarios.whole_file import partial_path
 
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
@@ -505,7 +506,7 @@ def _so_far(results: list[dict[str, Any] | None], dirs: list[Path]) -> list[dict
     for i, result in enumerate(results):
         if result is None:
             results[i] = _finished_summary(dirs[i]) or {"error": INTERRUPTED}
-            (dirs[i] / f"summary.json{PARTIAL_SUFFIX}").unlink(missing_ok=True)
+            partial_path(dirs[i] / "summary.json").unlink(missing_ok=True)
     return [result or {} for result in results]
 
 

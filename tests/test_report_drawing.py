@@ -23,6 +23,7 @@ from scenarios.report import prestart
 from scenarios.report.drawing import ReportDrawer
 from scenarios.report.plot import write_report
 from scenarios.report.summary import summarize
+from scenarios.whole_file import partial_path
 from tests.conftest import PAPER, cli_process, paper
 
 
@@ -73,6 +74,19 @@ def test_a_report_that_cannot_be_written_is_the_files_error(run, tmp_path, monke
     with ReportDrawer() as drawer, pytest.raises(OSError) as raised:
         drawer.draw(*run, path)
     assert raised.value.errno == errno.EISDIR and raised.value.filename == str(path)
+    assert not partial_path(path).exists()  # drawn beside it, and removed when it could not be renamed
+
+
+def test_a_report_drawn_here_is_written_in_one_step_too(run, tmp_path) -> None:
+    path = tmp_path / "report.png"
+    path.mkdir()
+    with pytest.raises(OSError) as raised:
+        write_report(*run, path)
+    assert raised.value.errno == errno.EISDIR and raised.value.filename == str(path)
+    assert not partial_path(path).exists()
+    path.rmdir()
+    write_report(*run, path)
+    assert path.read_bytes().startswith(b"\x89PNG") and not partial_path(path).exists()
 
 
 def test_run_names_a_report_png_in_the_way(tmp_path, capsys) -> None:
@@ -172,7 +186,7 @@ def test_a_process_started_for_a_report_that_is_not_drawn_ends(tmp_path) -> None
     assert early.returncode is not None and prestart.take() is None
 
 
-def test_teleop_scenario_draws_the_report_of_an_offline_run_with_the_process_it_started_first(tmp_path):
+def test_teleop_scenario_run_offline_through_the_console_script_draws_its_recordings_report(tmp_path):
     with cli_process("run", str(PAPER), "--mode", "offline", "--set", "duration_s=1", "--out", str(tmp_path),
                      "--quiet", console_script=True) as command:
         _, err = command.communicate(timeout=120)
@@ -191,7 +205,7 @@ def test_a_drawer_abandoned_after_it_started_a_report_leaves_none(run, tmp_path)
         time.sleep(0.5)
     # The run failed after it started the report (a recording that could not be written): no report of
     # it, whole or half-drawn, nor the earlier one under its name.
-    assert not path.exists() and not drawing.partial_path(path).exists()
+    assert not path.exists() and not partial_path(path).exists()
 
 
 # The hand-over thread must end quietly too (the warning is how pytest reports an exception in a thread).
@@ -259,11 +273,11 @@ def test_a_drawing_process_that_dies_while_it_draws_leaves_no_partial_file(run, 
     write_report(*run, tmp_path / "here.png")
     # A process that writes some of the partial file, then dies (as one killed mid-draw would).
     dies = (f"import sys; sys.stdin.buffer.read(); "
-            f"open({str(drawing.partial_path(path))!r}, 'wb').write(b'half'); sys.exit(1)")
+            f"open({str(partial_path(path))!r}, 'wb').write(b'half'); sys.exit(1)")
     monkeypatch.setattr(drawing.prestart, "spawn", lambda: subprocess.Popen(
         [sys.executable, "-c", dies], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE))
     with ReportDrawer() as drawer:
         drawer.draw(*run, path)  # drawn here instead
     assert path.read_bytes() == (tmp_path / "here.png").read_bytes()
-    assert not drawing.partial_path(path).exists()
+    assert not partial_path(path).exists()

@@ -71,17 +71,15 @@ def run_offline_fast(
     whole = OfflineRun(trace=trace_of(run), interrupted=run.interrupted)
     try:
         if simulated is not None:
-            try:
-                simulated(whole)
-            except KeyboardInterrupt:
-                raise SendInterrupted(0) from None  # before anything was sent
+            simulated(whole)
         if sinks:
             send_messages(run, sinks, pair)
-    except SendInterrupted as stopped:
+    except KeyboardInterrupt as stopped:  # in the hook, nothing had been sent
         if not sinks:
             return OfflineRun(trace=whole.trace, interrupted=True)
+        sent = stopped.sent if isinstance(stopped, SendInterrupted) else 0
         builder = TraceBuilder()
-        for key, message, log_time_ns in itertools.islice(messages(run, pair), stopped.sent):
+        for key, message, log_time_ns in itertools.islice(messages(run, pair), sent):
             builder.write(key, message, log_time_ns)
         return OfflineRun(trace=builder.trace(), interrupted=True)
     return whole

@@ -33,6 +33,7 @@ from scenarios.recording.schemas import (
 )
 from scenarios.recording.sink import CHUNK_SIZE_BYTES, ChannelTable
 from scenarios.recording.timeline import WALL_MINUS_MONOTONIC, ReceiptTimeline
+from scenarios.whole_file import partial_path
 
 #: Messages handed to the writer at a time.
 _BATCH = 256
@@ -103,7 +104,7 @@ def salvage(src: Path | str, dst: Path | str, journals: Sequence[Path] = ()) -> 
         raise RecordingError(f"{dst}: cannot write: it is a directory; give the file to write")
     if dst.exists() and src.exists() and os.path.samefile(src, dst):
         raise RecordingError(f"{dst}: the output must not be the recording being salvaged")
-    partial = dst.with_name(dst.name + ".partial")
+    partial = partial_path(dst)
     # Checked here, as the errors of open() would name the temporary file rather than the user's.
     if partial.is_dir():
         raise RecordingError(f"{dst}: cannot write: {partial}, where it is written first, is a directory")

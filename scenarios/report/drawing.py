@@ -10,8 +10,8 @@ for any reason but the file itself (it could not start, or died), the report is 
 process instead, so that a run never loses its report to the helper.
 
 Run as ``python -m scenarios.report.drawing`` (or through :func:`main`), it is that process: it
-prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws (to
-:func:`partial_path`, renamed to ``path`` once whole), and exits 0; or exits :data:`EXIT_FILE` with
+prepares, reads the pickled ``(trace, summary, period_s, path)`` from its standard input, draws (in one
+step: :func:`scenarios.whole_file.write_whole`), and exits 0; or exits :data:`EXIT_FILE` with
 ``errno<TAB>strerror`` on standard error when the PNG cannot be written; an empty input (nothing to draw)
 ends it at once.
 """
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import pickle
 import subprocess
 import sys
@@ -32,6 +31,7 @@ from typing import IO, Any
 from scenarios.report import prestart
 from scenarios.report.plot import write_report
 from scenarios.report.trace import Trace
+from scenarios.whole_file import partial_path
 
 #: The drawing process's exit code when the PNG cannot be written (the file's own error, reported as such).
 EXIT_FILE = 3
@@ -153,22 +153,6 @@ def _hand_over(stdin: IO[bytes] | None, data: bytes) -> None:
         stdin.close()
 
 
-def partial_path(path: Path) -> Path:
-    """Where the drawing process writes a report before it renames it to ``path`` (``report.partial.png``).
-
-    Parameters
-    ----------
-    path : Path
-        The report.
-
-    Returns
-    -------
-    Path
-        The file beside it, with the same suffix (matplotlib takes the format from it).
-    """
-    return path.with_name(f"{path.stem}.partial{path.suffix}")
-
-
 def report_drawer(enabled: bool) -> contextlib.AbstractContextManager[ReportDrawer | None]:
     """A started :class:`ReportDrawer` for a ``with`` block, or None when no report is drawn.
 
@@ -216,14 +200,9 @@ def main() -> int:
     if not data:
         return 0
     trace, summary, period_s, path = pickle.loads(data)  # from the run that started this process
-    # Drawn beside it, then renamed: a process killed while it draws leaves no half-written report.
-    partial = partial_path(path)
     try:
-        write_report(trace, summary, period_s, partial)
-        os.replace(partial, path)
+        write_report(trace, summary, period_s, path)
     except OSError as error:
-        with contextlib.suppress(OSError):
-            partial.unlink()
         sys.stderr.write(f"{error.errno or 0}\t{error.strerror or error}")
         return EXIT_FILE
     return 0

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from scenarios.report.trace import Trace
+from scenarios.whole_file import write_whole
 
 if TYPE_CHECKING:  # matplotlib is imported only when a report is drawn
     from matplotlib.figure import Figure
@@ -172,6 +173,13 @@ def write_report(trace: Trace, summary: dict[str, Any], period_s: float, path: P
     period_s : float
         The switching period T, for the zoom.
     path : Path
-        The PNG to write.
+        The PNG to write. It is written beside it first and renamed into place, so that a process ended
+        while drawing leaves no half-written report.
+
+    Raises
+    ------
+    OSError
+        When it cannot be written; ``filename`` is ``path`` (not the partial file).
     """
-    report_figure(trace, summary, period_s).savefig(path, dpi=90)
+    figure = report_figure(trace, summary, period_s)
+    write_whole(path, lambda partial: figure.savefig(partial, dpi=90, format="png"))

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +14,7 @@ from common.safety import ESTOP, FADING, SAFE
 from common.wire import REJECTIONS
 from scenarios.report.metrics import error_statistics, first_unstable_index, latency_quantiles_ms
 from scenarios.report.trace import DIRECTIONS, StationRecord, Trace
+from scenarios.whole_file import write_whole
 
 
 def summarize(trace: Trace, scenario: Scenario, mode: str) -> dict[str, Any]:
@@ -204,10 +203,6 @@ def _plain(value: Any) -> Any:
 _ENCODER = msgspec.json.Encoder(enc_hook=_plain)
 
 
-#: What :func:`write_summary` writes first, next to the summary, before renaming it into place.
-PARTIAL_SUFFIX = ".partial"
-
-
 def write_summary(summary: dict[str, Any], path: Path) -> None:
     """Write the summary as JSON, with non-finite numbers as null, in one step.
 
@@ -226,11 +221,5 @@ def write_summary(summary: dict[str, Any], path: Path) -> None:
     OSError
         When it cannot be written; ``filename`` is ``path`` (not the partial file).
     """
-    partial = path.with_name(path.name + PARTIAL_SUFFIX)
-    try:
-        partial.write_bytes(msgspec.json.format(_ENCODER.encode(summary), indent=2) + b"\n")
-        os.replace(partial, path)
-    except OSError as error:
-        with contextlib.suppress(OSError):
-            partial.unlink(missing_ok=True)
-        raise OSError(error.errno, error.strerror, str(path)) from error
+    document = msgspec.json.format(_ENCODER.encode(summary), indent=2) + b"\n"
+    write_whole(path, lambda partial: partial.write_bytes(document))
