@@ -18,6 +18,7 @@ scenarios/paper_example.toml --mode offline --out /tmp/alt --quiet``.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -26,12 +27,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Each tree writes its bytecode, as Python does by default: a new worktree under PYTHONDONTWRITEBYTECODE
+#: would compile every module at every run (about 0.1 s) and lose each pair by that.
+COMMAND_ENV = {name: value for name, value in os.environ.items() if name != "PYTHONDONTWRITEBYTECODE"}
 
 
 def timed(command: list[str], cwd: Path) -> float:
     """Run a command in a directory and return its wall time (s); a failure stops the benchmark."""
     start = time.perf_counter()
-    done = subprocess.run(command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    done = subprocess.run(command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          env=COMMAND_ENV)
     wall = time.perf_counter() - start
     if done.returncode not in (0, 1):  # 1: ran, but unstable (a run's own verdict)
         raise SystemExit(f"{' '.join(command)} failed in {cwd} (exit {done.returncode}):\n{done.stderr}")
