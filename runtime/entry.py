@@ -12,6 +12,7 @@ constants only).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import signal
 import sys
@@ -20,7 +21,7 @@ from types import FrameType, ModuleType
 from runtime.exit_codes import EXIT_INTERRUPTED
 
 
-def run_command(module: str, prog: str, prestart: str | None = None) -> int:
+def run_command(module: str, prog: str, prestart: str | None = None, quick_exit: bool = False) -> int:
     """Import a command's module and run its ``main``, turning a stray Ctrl-C into exit status 130.
 
     Parameters
@@ -32,6 +33,8 @@ def run_command(module: str, prog: str, prestart: str | None = None) -> int:
     prestart : str, optional
         A light module whose ``prestart(argv)`` is called with the command's arguments before ``module``
         is imported (to start what the command will need while it imports).
+    quick_exit : bool
+        Exit through :func:`exit_status` (for a command that closes everything it opens).
 
     Returns
     -------
@@ -41,10 +44,37 @@ def run_command(module: str, prog: str, prestart: str | None = None) -> int:
     try:
         if prestart is not None:
             _import_holding_sigint(prestart).prestart(sys.argv[1:])
-        return _import_holding_sigint(module).main()
+        status = _import_holding_sigint(module).main()
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        status = EXIT_INTERRUPTED
+    return exit_status(status) if quick_exit else status
+
+
+def exit_status(status: int) -> int:
+    """The status a command exits with, once the garbage collector is frozen so that the exit is quick.
+
+    At exit the interpreter walks every object the collector tracks, to free the cycles among them.
+    After numba has loaded compiled code its typing and target registries are a few hundred thousand
+    such objects, and the walk took 0.22 to 0.39 s on these machines, a fifth of an offline run's wall
+    time (0.04 s frozen). Frozen, the modules and what they hold are not freed at all: the operating
+    system frees the process. The ``atexit`` handlers still run and the standard streams are still
+    flushed, but a finalizer of an object a module holds does not run, nor is a file left open
+    flushed: only a command that closes what it opens (its recording, its summary, its sessions) may
+    exit through this.
+
+    Parameters
+    ----------
+    status : int
+        What the command returned.
+
+    Returns
+    -------
+    int
+        The same status.
+    """
+    gc.freeze()
+    return status
 
 
 def _import_holding_sigint(module: str) -> ModuleType:
@@ -70,7 +100,8 @@ def _import_holding_sigint(module: str) -> ModuleType:
 def teleop_scenario() -> int:
     """``teleop-scenario`` (:mod:`scenarios.cli`), which may start its report's process first."""
     # Before the command's imports: a report's drawing process then prepares meanwhile, on another core.
-    return run_command("scenarios.cli", "teleop-scenario", prestart="scenarios.report.prestart")
+    return run_command("scenarios.cli", "teleop-scenario", prestart="scenarios.report.prestart",
+                       quick_exit=True)
 
 
 def teleop_master() -> int:

@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from runtime.entry import exit_status
 from runtime.exit_codes import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
 from runtime.signals import interrupt_once
 from scenarios.comparison import add_compare_parser
@@ -79,4 +80,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(exit_status(main()))

@@ -727,10 +727,6 @@ def command_sweep(args: argparse.Namespace) -> int:
               + (f" and {out / 'sweep.png'}" if _draws_maps(axes) else ""))
         for row in failed:
             print(f"  failed: {', '.join(f'{k}={row[k]}' for k in swept)}: {row['error']}")
-    # The command ends the process, whose exit would walk every object still alive for garbage cycles,
-    # numba's typing and target tables made during the run among them: 0.25-0.3 s of a 2 s command (the
-    # sweep's own garbage is gone by now). Frozen, they are left alone.
-    gc.freeze()
     return EXIT_FAILED if failed or unstable else EXIT_OK
 
 

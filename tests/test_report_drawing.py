@@ -250,7 +250,8 @@ def test_teleop_scenario_calls_its_prestart_with_its_arguments_before_it_imports
     seen: list[tuple] = []
     monkeypatch.setattr(entry, "run_command", lambda *a, **k: seen.append((a, k)) or 0)
     assert entry.teleop_scenario() == 0
-    assert seen == [(("scenarios.cli", "teleop-scenario"), {"prestart": "scenarios.report.prestart"})]
+    assert seen == [(("scenarios.cli", "teleop-scenario"),
+                     {"prestart": "scenarios.report.prestart", "quick_exit": True})]
 
 
 def test_ctrl_c_while_a_simulated_run_is_handed_to_its_report_is_an_interrupted_run(tmp_path) -> None:

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from runtime.entry import exit_status
 from scenarios.report import prestart
 from scenarios.report.plot import write_report
 from scenarios.report.trace import Trace
@@ -209,4 +210,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(exit_status(main()))

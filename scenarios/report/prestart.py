@@ -38,7 +38,7 @@ def spawn() -> subprocess.Popen[bytes] | None:
     # This package's own copy, first on the path: under ``-m`` a folder named scenarios in the working
     # directory (a user's own scenario files) would be imported instead.
     start = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); from {DRAWING_MODULE} import main; "
-             "sys.exit(main())")
+             "from runtime.entry import exit_status; sys.exit(exit_status(main()))")
     try:
         return subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
