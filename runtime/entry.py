@@ -8,6 +8,9 @@ inside a C extension's own import, a KeyboardInterrupt came out as numpy's Impor
 and an interrupt that reaches this level ends the command with one line and exit status 130, like every
 command's own handling of Ctrl-C. This module imports nothing heavy itself (:mod:`runtime.exit_codes` is
 constants only).
+
+A command that starts another of this package's modules in a process of its own starts it with
+:func:`module_command`.
 """
 
 from __future__ import annotations
@@ -16,9 +19,13 @@ import gc
 import importlib
 import signal
 import sys
+from pathlib import Path
 from types import FrameType, ModuleType
 
 from runtime.exit_codes import EXIT_INTERRUPTED
+
+#: The directory this package's top-level packages are imported from.
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_command(module: str, prog: str, prestart: str | None = None, quick_exit: bool = False) -> int:
@@ -75,6 +82,31 @@ def exit_status(status: int) -> int:
     """
     gc.freeze()
     return status
+
+
+def module_command(module: str, *args: str) -> list[str]:
+    """The command line that runs a module of this package in a new Python process, as ``python -m`` does.
+
+    ``python -m`` puts the working directory first on the module path, so that a folder there named as
+    one of this package's (a user's own ``scenarios/`` of scenario files) would be imported in its
+    place. This command puts :data:`PACKAGE_ROOT` there instead, as a console script does with its own
+    folder, and then runs the module as ``__main__``.
+
+    Parameters
+    ----------
+    module : str
+        The module, dotted (``slave_station.station``).
+    *args : str
+        Its arguments.
+
+    Returns
+    -------
+    list of str
+        The interpreter this one runs in, and its arguments.
+    """
+    start = (f"import runpy, sys; sys.path[0] = {str(PACKAGE_ROOT)!r}; "
+             f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)")
+    return [sys.executable, "-c", start, *args]
 
 
 def _import_holding_sigint(module: str) -> ModuleType:

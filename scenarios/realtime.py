@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from common.config import Scenario
+from runtime.entry import module_command
 from runtime.journal import journal_files
 from runtime.pair import pair_from_name
 from runtime.transport import free_loopback_port
@@ -174,7 +175,7 @@ class RunProcesses:
         stem = name.replace(" ", "_")  # a file name without spaces: logs/link_emulator.log
         log_path = self.out / "logs" / (f"{stem}.log" if not runs else f"{stem}.restart{runs}.log")
         log = log_path.open("w")
-        command = [sys.executable, "-m", module, *args] if module else [sys.executable, "-c", *args]
+        command = module_command(module, *args) if module else [sys.executable, "-c", *args]
         proc = subprocess.Popen(command, stdout=subprocess.PIPE if wait_ready else subprocess.DEVNULL,
                                 stderr=log, stdin=subprocess.DEVNULL, text=True,
                                 preexec_fn=_stop_with_the_runner)

@@ -7,6 +7,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+from runtime.entry import module_command
+from scenarios.report import prestart
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -30,3 +33,35 @@ def test_a_quick_exit_keeps_the_status_runs_the_exit_handlers_and_flushes_the_st
     assert done.returncode == 7
     assert (done.stdout, done.stderr) == ("to stdout", "to stderr")
     assert handled.read_text() == "ran"
+
+
+def _shadowing_folder(tmp_path: Path) -> Path:
+    """A working directory whose own ``scenarios`` package would stop any process that imported it."""
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "scenarios" / "__init__.py").write_text("raise SystemExit('the working folder\'s')")
+    return tmp_path
+
+
+def test_a_module_started_from_a_folder_holding_a_scenarios_folder_is_this_package_s(tmp_path: Path) -> None:
+    # A user's folder of scenario files named scenarios/, where `python -m` would import it instead.
+    cwd = _shadowing_folder(tmp_path)
+    assert subprocess.run([sys.executable, "-m", "scenarios.link.emulator", "--help"], cwd=cwd,
+                          capture_output=True, text=True, timeout=60).returncode != 0
+    done = subprocess.run(module_command("scenarios.link.emulator", "--help"), cwd=cwd, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage: teleop-link-emulator")
+
+
+def test_the_drawing_process_started_from_such_a_folder_is_this_package_s(tmp_path: Path,
+                                                                          monkeypatch) -> None:
+    monkeypatch.chdir(_shadowing_folder(tmp_path))
+    process = prestart.spawn()
+    assert process is not None
+    try:
+        _, err = process.communicate(b"", timeout=60)  # nothing to draw: it prepares, and ends
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 0, err.decode()

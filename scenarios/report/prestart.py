@@ -15,13 +15,11 @@ starts its own, as without this module. This module imports nothing heavy.
 from __future__ import annotations
 
 import subprocess
-import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-#: The directory this package is imported from.
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
-#: The module whose ``main`` the process runs.
+from runtime.entry import module_command
+
+#: The module the process runs.
 DRAWING_MODULE = "scenarios.report.drawing"
 
 _started: subprocess.Popen[bytes] | None = None
@@ -35,12 +33,8 @@ def spawn() -> subprocess.Popen[bytes] | None:
     subprocess.Popen or None
         The process, its input and standard error piped; None when it cannot be started.
     """
-    # This package's own copy, first on the path: under ``-m`` a folder named scenarios in the working
-    # directory (a user's own scenario files) would be imported instead.
-    start = (f"import sys; sys.path.insert(0, {str(PACKAGE_ROOT)!r}); from {DRAWING_MODULE} import main; "
-             "from runtime.entry import exit_status; sys.exit(exit_status(main()))")
     try:
-        return subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE,
+        return subprocess.Popen(module_command(DRAWING_MODULE), stdin=subprocess.PIPE,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     except OSError:
         return None
