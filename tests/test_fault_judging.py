@@ -287,7 +287,7 @@ class MadeUpRun:
         recording = self.write(out / "recording.mcap")
         run = RealtimeRun(recording=recording, failure=self.failure, events=self.events,
                           journals=out / "logs")
-        checks, _ = judge(self.case, paper(), gather(recording), run, out)
+        checks, _ = judge(self.case, paper(), gather(recording), run)
         return {c.name: c.passed for c in checks}
 
 
@@ -542,7 +542,7 @@ def test_a_runner_fault_without_events_cannot_be_located(tmp_path: Path) -> None
     # The kill happened, but the runner's events say nothing of it: the fault cannot be placed, and
     # nothing shows that it was injected.
     recording = killed_run(KILLS[0]).write(tmp_path / "recording.mcap")
-    checks, _ = judge(KILLS[0], paper(), gather(recording), RealtimeRun(recording=recording), tmp_path)
+    checks, _ = judge(KILLS[0], paper(), gather(recording), RealtimeRun(recording=recording))
     assert {c.name: c.passed for c in checks} == {"stable": True, "injected": False, "fault located": False}
 
 

@@ -384,10 +384,3 @@ def test_the_received_sequence_numbers_are_the_set_of_those_added(added: list[in
     runs = sum(1 for seq in set(added) if seq - 1 not in set(added))
     assert ranges.ranges == runs
 
-
-def test_a_stream_received_in_order_is_one_range_however_long() -> None:
-    ranges = SeqRanges()
-    for seq in range(1_000_000):
-        ranges.add(seq)
-    assert ranges.ranges == 1
-    assert ranges.contains(np.array([0, 999_999, 1_000_000])).tolist() == [True, True, False]

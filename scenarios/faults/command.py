@@ -63,7 +63,7 @@ def run_case(case: FaultCase, scenario_file: Path, overrides: Sequence[str], out
         evidence = gather(run.recording)
     except RecordingError as error:
         return CaseResult(case, [Check("recording", False, str(error))], {}, out, run.failure)
-    checks, figures = judge(case, scenario, evidence, run, out)
+    checks, figures = judge(case, scenario, evidence, run)
     return CaseResult(case, checks, figures, out, run.failure)
 
 

@@ -36,7 +36,7 @@ from scenarios.faults.cases import STALL_S, FaultCase
 from scenarios.faults.evidence import RUNNING, STATIONS, Evidence, gather
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import RecordingError
-from scenarios.recording.salvage import SALVAGED_NAME, salvage
+from scenarios.recording.salvage import salvage, salvaged_path
 
 #: The safe entry may exceed the watchdog by this much: the tick it is noticed on, the loop's wake-up,
 #: the emulator's release and a short stall of the VM.
@@ -83,8 +83,8 @@ def _fault_span_ns(case: FaultCase, evidence: Evidence, run: RealtimeRun) -> tup
     return run.events[0][0], run.events[-1][0]
 
 
-def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: RealtimeRun,
-          out: Path) -> tuple[list[Check], dict[str, Any]]:
+def judge(case: FaultCase, scenario: Scenario, evidence: Evidence,
+          run: RealtimeRun) -> tuple[list[Check], dict[str, Any]]:
     """The checks of one case (see the module docstring) and its figures.
 
     Parameters
@@ -96,9 +96,7 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
     evidence : Evidence
         What its recording shows.
     run : RealtimeRun
-        What the runner did and saw.
-    out : Path
-        The run's directory, for the salvaged file (with the stations' journals of ``run.journals``).
+        What the runner did and saw; a recording it salvages goes beside ``run.recording``.
 
     Returns
     -------
@@ -122,7 +120,7 @@ def judge(case: FaultCase, scenario: Scenario, evidence: Evidence, run: Realtime
         return checks, figures
     start_ns, end_ns = span
     if case.kills_recorder:
-        checks.extend(_recorder_checks(evidence, run, start_ns, out, figures))
+        checks.extend(_recorder_checks(evidence, run, start_ns, figures))
         return checks, figures
     gaps = evidence.gaps(start_ns)
     figures["lost_before_fault"], figures["sender_dropped"] = gaps.missing, gaps.sender_dropped
@@ -201,7 +199,7 @@ def _ended(at_ns: int | None, end_ns: int) -> str:
         f"back in running {(at_ns - end_ns) / 1e9:.2f} s after the fault"
 
 
-def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: Path,
+def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int,
                      figures: dict[str, Any]) -> list[Check]:
     # The runner names the failed process on the first line; the lines after it are that process's log.
     named = run.failure is not None and "recorder" in run.failure.splitlines()[0]
@@ -219,7 +217,7 @@ def _recorder_checks(evidence: Evidence, run: RealtimeRun, killed_ns: int, out: 
                         f"(bound {FLUSH_LOSS_S * 1e3:.0f} ms); {gaps.missing} missing, {gaps.repeated} "
                         f"repeated before that ({gaps.sender_dropped} never left their sender)"
                         + (": " + "; ".join(gaps.where[:3]) if gaps.where else "")))
-    checks.append(_salvage_check(evidence, run, killed_ns, out / SALVAGED_NAME, figures))
+    checks.append(_salvage_check(evidence, run, killed_ns, salvaged_path(run.recording), figures))
     return checks
 
 

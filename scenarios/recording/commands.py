@@ -21,7 +21,7 @@ from runtime.journal import journal_files
 from scenarios.prog import PROG
 from scenarios.realtime import RealtimeRun
 from scenarios.recording.reader import Recording, RecordingError, read_recording
-from scenarios.recording.salvage import SALVAGED_NAME, salvage
+from scenarios.recording.salvage import salvage, salvaged_path
 from scenarios.report.drawing import ReportDrawer, report_drawer
 from scenarios.report.summary import describe, summarize, write_summary
 
@@ -52,8 +52,9 @@ def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any], s
     """The summary of a real-time run, from its recording and from what the runner saw.
 
     A recording cut off (its recorder died) whose run kept the stations' journals is salvaged with them
-    into :data:`SALVAGED_NAME` beside it, and the summary is of that file: the whole run, the messages
-    of the cut-off file's complete chunks and what the stations sent that they lack.
+    beside it (:func:`scenarios.recording.salvage.salvaged_path`), and the summary is of that file: the
+    whole run, the messages of the cut-off file's complete chunks and what the stations sent that they
+    lack.
 
     Parameters
     ----------
@@ -78,7 +79,7 @@ def realtime_run_summary(run: RealtimeRun) -> tuple[Recording, dict[str, Any], s
         cut = f"the recording was cut off ({recording.problem})"
         note = f"{cut}; the summary covers its complete chunks"
         if run.journals is not None and journal_files([run.journals]):
-            salvaged = run.recording.with_name(SALVAGED_NAME)
+            salvaged = salvaged_path(run.recording)
             try:
                 done = salvage(run.recording, salvaged, journals=[run.journals])
                 recording = read_recording(salvaged)

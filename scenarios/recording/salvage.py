@@ -43,6 +43,22 @@ _BATCH = 256
 #: (the runner's summary, and the fault suite's kill of the recorder, write it there).
 SALVAGED_NAME = "salvaged.mcap"
 
+
+def salvaged_path(recording: Path) -> Path:
+    """Where a real-time run's cut-off recording is salvaged: :data:`SALVAGED_NAME` beside it.
+
+    Parameters
+    ----------
+    recording : Path
+        The run's recording.
+
+    Returns
+    -------
+    Path
+        The salvaged file's path.
+    """
+    return recording.with_name(SALVAGED_NAME)
+
 @dataclass
 class Salvaged:
     """What a salvage wrote."""
