@@ -28,7 +28,8 @@ from math import comb, factorial
 from operator import itemgetter
 
 import numpy as np
-from scipy.linalg import expm
+
+from common.matrix_exponential import expm
 
 #: Interpolation nodes in normalised time on [0, 1]: Chebyshev-Lobatto points of degree 3, whose ends
 #: coincide with the ends of the piece so that a jump right after it does not leak into the fit.
@@ -111,12 +112,30 @@ def augmented_map(a: np.ndarray, b: np.ndarray, duration_s: float) -> np.ndarray
         ``x(duration) = Phi x(0) + sum_i G_i c_i`` for inputs ``w(u) = sum_i c_i u^i`` in normalised time;
         the column of c_i of channel j is :func:`coefficient_column`.
     """
-    n, p = b.shape
-    e = expm(augmented_generator(a, b, duration_s))
-    blocks = [e[:n, :n]]
-    for i in range(4):
-        blocks.append(e[:n, n + i * p : n + (i + 1) * p] * CHAIN_FACTORIALS[i])
-    return np.hstack(blocks)
+    return augmented_maps([(a, b)], [duration_s])[0][0]
+
+
+def augmented_maps(systems: Sequence[tuple[np.ndarray, np.ndarray]],
+                   durations_s: Sequence[float]) -> np.ndarray:
+    """:func:`augmented_map` of every system over every duration, their exponentials taken together.
+
+    Parameters
+    ----------
+    systems : sequence of (A, B)
+        The systems, of the same shapes: A (n, n), B (n, p).
+    durations_s : sequence of float
+        The lengths of the intervals.
+
+    Returns
+    -------
+    ndarray, shape (systems, durations, n, n + 4 p)
+        The maps.
+    """
+    n, p = systems[0][1].shape
+    generators = [augmented_generator(a, b, d) for a, b in systems for d in durations_s]
+    e = expm(np.stack(generators))[:, :n, :]
+    blocks = [e[:, :, :n]] + [e[:, :, n + i * p : n + (i + 1) * p] * CHAIN_FACTORIALS[i] for i in range(4)]
+    return np.concatenate(blocks, axis=2).reshape(len(systems), len(durations_s), n, n + 4 * p)
 
 
 def coefficient_column(state_size: int, input_size: int, channel: int, power: int) -> int:
@@ -238,9 +257,8 @@ class ModalFlow:
         self.channels = tuple(channels)
         self.levels = levels
         self.units = 1 << levels
-        self.maps = [
-            [augmented_map(a, b, tick_s / (1 << j)) for j in range(levels + 1)] for a, b in systems
-        ]
+        self.maps = [list(per_level)
+                     for per_level in augmented_maps(systems, [tick_s / (1 << j) for j in range(levels + 1)])]
         self._compact = [self._compact_map(per_level[0]) for per_level in self.maps]
         self._dot = _unrolled_dot(self.state_size, self.state_size + sum(self.channels))
         offsets = [sum(self.channels[:i]) for i in range(self.input_size)]

@@ -8,6 +8,7 @@ until then is still written).
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -15,19 +16,33 @@ from collections.abc import Sequence
 from runtime.entry import exit_status
 from runtime.exit_codes import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
 from runtime.signals import interrupt_once
-from scenarios.comparison import add_compare_parser
-from scenarios.faults.command import add_faults_parser
-from scenarios.identification import add_identify_parser
 from scenarios.prog import PROG
-from scenarios.recording.commands import add_recording_parsers
-from scenarios.recording.layout import add_layout_parser
-from scenarios.run_command import add_run_parser
-from scenarios.stability.certify import add_certify_parser
-from scenarios.sweeps import add_sweep_parser
+
+#: Each command's module and the function there that adds its parser, in the order of ``--help``. A
+#: command imports only its own module: the others' (the stability analysis with scipy's linear algebra,
+#: the fault suite, the comparison) cost a run or a sweep a few tenths of a second for nothing.
+COMMANDS = {
+    "run": ("scenarios.run_command", "add_run_parser"),
+    "certify": ("scenarios.stability.certify", "add_certify_parser"),
+    "report": ("scenarios.recording.commands", "add_recording_parsers"),
+    "salvage": ("scenarios.recording.commands", "add_recording_parsers"),
+    "sweep": ("scenarios.sweeps", "add_sweep_parser"),
+    "compare": ("scenarios.comparison", "add_compare_parser"),
+    "faults": ("scenarios.faults.command", "add_faults_parser"),
+    "layout": ("scenarios.recording.layout", "add_layout_parser"),
+    "identify": ("scenarios.identification", "add_identify_parser"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The command-line parser of ``teleop-scenario``.
+
+    Parameters
+    ----------
+    command : str, optional
+        The command that will be parsed: only its parser is added (with those its module adds beside
+        it). Default, or a name that is not a command: every command's, for ``--help`` and the message
+        that names them.
 
     Returns
     -------
@@ -40,14 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 stable, 1 unstable or a station failed, 2 bad input, 130 interrupted.",
     )
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="COMMAND")
-    add_run_parser(verbs)
-    add_certify_parser(verbs)
-    add_recording_parsers(verbs)
-    add_sweep_parser(verbs)
-    add_compare_parser(verbs)
-    add_faults_parser(verbs)
-    add_layout_parser(verbs)
-    add_identify_parser(verbs)
+    adders = [COMMANDS[command]] if command in COMMANDS else COMMANDS.values()
+    for module, adder in dict.fromkeys(adders):
+        getattr(importlib.import_module(module), adder)(verbs)
     return parser
 
 
@@ -64,7 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         The exit code.
     """
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         with interrupt_once(PROG):
             return args.handler(args)

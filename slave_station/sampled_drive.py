@@ -33,11 +33,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from common.config import Scenario
 from common.control_law import ESTIMATION
 from common.exact_flow import DEFAULT_LEVELS, NODES, TickPieces
+from common.matrix_exponential import expm
 from common.phase_fit import PhaseFit
 from common.plant import LinearControl
 from slave_station.drive import ForceLaw
