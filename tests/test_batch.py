@@ -295,3 +295,32 @@ def test_the_compiled_pcg64_draws_numpys_uniforms(seed: int, direction: str) -> 
     some = np.full((3000, DRAWS), -1.0)
     pcg64_uniforms(np.uint64(state >> 64), np.uint64(state & (2**64 - 1)), maps, np.array([1, 9]), some)
     assert np.array_equal(some[:, [1, 9]], expected[:, [1, 9]]) and np.all(np.delete(some, [1, 9], 1) == -1.0)
+
+
+def test_a_process_without_scipys_linear_algebra_batches_bit_for_bit() -> None:
+    # The engine loads numba's registries with scipy.linalg hidden where nothing imported it (a run or
+    # a sweep from the command line): numba then works as it does without scipy, and the runs must be
+    # the very runs of a process where scipy.linalg is loaded (this one: the tests import it).
+    import subprocess
+    import sys
+
+    from common.scenario_file import load_scenario
+    from tests.conftest import SCENARIOS
+
+    names = ["paper_example", "loss_10pct", "wall_contact_with_delay", "friction"]
+    script = (
+        "import sys, msgspec\n"
+        "from common.scenario_file import load_scenario\n"
+        "from scenarios.batch.engine import run_many\n"
+        f"runs = [load_scenario({str(SCENARIOS)!r} + f'/{{n}}.toml', ['duration_s=1']) for n in {names!r}]\n"
+        "summaries = run_many(runs, threads=2)\n"
+        "print('scipy.linalg' in sys.modules)\n"
+        "print(msgspec.json.encode(summaries).decode())\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                          cwd=SCENARIOS.parent)
+    assert done.returncode == 0, done.stderr
+    imported, summaries = done.stdout.splitlines()
+    assert imported == "False"
+    expected = [alone(load_scenario(SCENARIOS / f"{name}.toml", ["duration_s=1"])) for name in names]
+    assert msgspec.json.decode(summaries) == msgspec.json.decode(msgspec.json.encode(expected))

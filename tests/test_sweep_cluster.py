@@ -54,18 +54,21 @@ def test_a_sweep_on_a_cluster_gives_the_local_sweep_csv(tmp_path: Path,
 
 def test_a_killed_workers_batch_is_run_again(tmp_path: Path, cluster: tuple[str, distributed.Client]) -> None:
     address, client = cluster
-    # Long runs, so that a worker is killed while it is in a batch.
-    grid = ["--set", "duration_s=200,201", "--set", "controller.K2=0.5,2"]
+    # Long runs, so that a worker is killed while it is in a batch (loading its compiled loops or
+    # running them: either way the batch is lost with it).
+    grid = ["--set", "duration_s=400,401", "--set", "controller.K2=0.5,2"]
     local = tmp_path / "local"
     assert main(["sweep", str(PAPER), *grid, "--out", str(local), "--quiet"]) == 0
     with cli_process("sweep", str(PAPER), *grid, "--scheduler", address, "--out", str(tmp_path / "remote"),
                      "--quiet") as proc:
-        def busy() -> list[str]:
-            return [worker for worker, keys in client.processing().items() if keys]
+        busy: list[str] = []
 
-        wait_while_running(proc, lambda: bool(busy()), 120, "a worker taking a batch")
-        time.sleep(0.5)  # into the batch: past loading the compiled loops
-        victim = busy()[0]
+        def taken() -> bool:
+            busy[:] = [worker for worker, keys in client.processing().items() if keys]
+            return bool(busy)
+
+        wait_while_running(proc, taken, 120, "a worker taking a batch")
+        victim = busy[0]  # at once: a batch of these runs lasts a fraction of a second
         pid = client.run(os.getpid, workers=[victim])[victim]
         os.kill(pid, signal.SIGKILL)
         _, err = proc.communicate(timeout=300)

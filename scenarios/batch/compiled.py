@@ -25,9 +25,11 @@ run's own scalar flow.
 from __future__ import annotations
 
 import os
+import sys
 
 import numba
 import numpy as np
+from numba.core.registry import cpu_target
 
 #: Safety states as the loops keep them (:mod:`common.safety`): the stations start running offline.
 RUNNING, FADING, SAFE = 1, 2, 3
@@ -46,6 +48,30 @@ DONE, DIVIDED_BY_ZERO = -1, -2
 # ticks). Under numpy's a division by zero gives inf or NaN, as the same IEEE division does elsewhere:
 # the only divisor the data decides is a law's recorded DIV, which _replay reports instead of raising.
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def _load_registries() -> None:
+    """Load numba's registries of implementations, with scipy's linear algebra hidden from them.
+
+    numba loads them at its first compilation or cache load in a process, and one of them (numpy's
+    functions) imports ``scipy.linalg`` to learn whether BLAS is there: a quarter of a second on these
+    machines, for a process that needs no other part of it (an offline run, a sweep). Hidden, numba
+    loads as it does where scipy is absent, which it supports: its inner product falls back to a loop,
+    and ``np.dot`` and ``@`` import scipy's BLAS when they are compiled. The loops here use neither. A
+    process that has imported ``scipy.linalg`` already loses nothing to it, and nothing is hidden.
+    """
+    hidden = "scipy.linalg" not in sys.modules
+    if hidden:
+        sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # an import of it fails
+    try:
+        cpu_target.typing_context.refresh()
+        cpu_target.target_context.refresh()
+    finally:
+        if hidden:
+            del sys.modules["scipy.linalg"]
+
+
+_load_registries()
 
 
 @numba.njit(**_JIT)
