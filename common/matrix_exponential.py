@@ -4,8 +4,9 @@ The exact maps of :mod:`common.exact_flow` and of the sampled drive are exponent
 (a few tens of rows at most), computed when a loop is built. ``scipy.linalg.expm`` computes them by
 the same method, but importing ``scipy.linalg`` costs about a quarter of a second (its array-API layer
 walks numpy's namespace and loads numpy's testing modules): half of a station's start-up. This module
-needs numpy alone, and takes a stack of matrices at once (a loop's maps for every mode and every
-fraction of the tick), which costs less than one call of scipy's per matrix.
+needs numpy alone. It takes a stack of matrices at once (a loop's maps for every mode and every fraction
+of the tick), at about scipy's cost: the paper example's two cores are built in 10 ms against 8 ms with
+scipy's, a 256-run sweep's 64 slave models in 0.104 s against 0.112 s.
 
 The method (A. H. Al-Mohy and N. J. Higham, "A new scaling and squaring algorithm for the matrix
 exponential", SIAM J. Matrix Anal. Appl. 31(3), 2009, Algorithm 3.1): the Padé approximant
@@ -55,7 +56,8 @@ def expm(a: np.ndarray) -> np.ndarray:
     Raises
     ------
     ValueError
-        When ``a`` is not a square matrix or a stack of them, or holds a value that is not finite.
+        When ``a`` is not a square matrix or a stack of them, holds a value that is not finite, or is so
+        large that its exponential, or the powers that scale it, overflow (far beyond any loop's).
     """
     a = np.array(a, dtype=float)
     if a.ndim < 2 or a.shape[-1] != a.shape[-2]:
@@ -74,6 +76,8 @@ def expm(a: np.ndarray) -> np.ndarray:
         stack[lower] = stack[lower].transpose(0, 2, 1)
         result[full] = _scaled_and_squared(stack[full])
         result[lower] = result[lower].transpose(0, 2, 1)
+    if not np.isfinite(result).all():
+        raise ValueError("expm of a matrix this large overflows")
     return result.reshape(a.shape)
 
 
@@ -85,6 +89,8 @@ def _scaled_and_squared(a: np.ndarray) -> np.ndarray:
     a8 = a4 @ a4
     d6, d8, d10 = _norms(a6) ** (1 / 6), _norms(a8) ** 0.125, _norms(a4 @ a6) ** 0.1
     eta = np.minimum(np.maximum(d6, d8), np.maximum(d8, d10))
+    if not np.isfinite(eta).all():
+        raise ValueError("expm cannot scale a matrix this large: its powers overflow")
     with np.errstate(divide="ignore"):  # a nilpotent matrix's eta is 0: no scaling
         squarings = np.maximum(0, np.ceil(np.log2(eta / THETA_13))).astype(int)
     squarings += _ell(a * _column(2.0**-squarings))
@@ -146,6 +152,8 @@ def _ell(a: np.ndarray) -> np.ndarray:
         power = power @ power
         exponent >>= 1
     error = ERROR_COEFFICIENT_13 * _norms(result) / _norms(a)
+    if not np.isfinite(error).all():
+        raise ValueError("expm cannot scale a matrix this large: its powers overflow")
     with np.errstate(divide="ignore"):
         needed = np.ceil(np.log2(error / UNIT_ROUNDOFF) / 26)
     return np.where(error > 0, np.maximum(needed, 0), 0).astype(int)

@@ -104,7 +104,8 @@ def module_command(module: str, *args: str) -> list[str]:
     list of str
         The interpreter this one runs in, and its arguments.
     """
-    start = (f"import runpy, sys; sys.path[0] = {str(PACKAGE_ROOT)!r}; "
+    # sys.path[0] is the working directory, unless Python runs with a safe path (-P), which leaves it out.
+    start = (f"import runpy, sys; sys.path[:0 if sys.flags.safe_path else 1] = [{str(PACKAGE_ROOT)!r}]; "
              f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)")
     return [sys.executable, "-c", start, *args]
 

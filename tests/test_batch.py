@@ -299,8 +299,8 @@ def test_the_compiled_pcg64_draws_numpys_uniforms(seed: int, direction: str) -> 
 
 def test_a_process_without_scipys_linear_algebra_batches_bit_for_bit() -> None:
     # The engine loads numba's registries with scipy.linalg hidden where nothing imported it (a run or
-    # a sweep from the command line): numba then works as it does without scipy, and the runs must be
-    # the very runs of a process where scipy.linalg is loaded (this one: the tests import it).
+    # a sweep from the command line), which the first line printed tells; the runs are still the very
+    # runs of a process where scipy.linalg is loaded (this one: the tests import it).
     import subprocess
     import sys
 

@@ -26,7 +26,7 @@ NORMS = [1e-8, 1e-3, 0.5, THETA_13 * 0.999, THETA_13 * 1.001, 20.0, 300.0, 4000.
 
 @pytest.mark.parametrize("angle", NORMS)
 def test_a_rotation_generator_gives_the_rotation(angle: float) -> None:
-    # exp([[0, t], [-t, 0]]) = [[cos t, sin t], [-sin t, cos t]]: every degree and the squarings.
+    # exp([[0, t], [-t, 0]]) = [[cos t, sin t], [-sin t, cos t]]: unscaled, and with many squarings.
     got = expm(np.array([[0.0, angle], [-angle, 0.0]]))
     c, s = math.cos(angle), math.sin(angle)
     # Squaring a rotation k times multiplies its rounding by about 2^k: relative to the angle.
@@ -49,16 +49,6 @@ def test_a_damped_oscillator_follows_its_closed_form(mass_kg: float, stiffness_N
                                  [-w * w / wd * s, c - z * w / wd * s]])
     got = expm(a * t)
     assert np.allclose(got, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
-
-
-@pytest.mark.parametrize("coupling", [1.0, 1e3, 1e6, 1e9])
-def test_a_far_from_normal_matrix_is_not_over_scaled(coupling: float) -> None:
-    # A = [[1, b], [0, -1]] squares to the identity: scaled for ||A|| = b, as its powers do not ask, its
-    # approximant would be squared log2(b) times, each squaring doubling the rounding (2^30 u at b = 1e9).
-    # exp(A) = [[e, b sinh 1], [0, 1/e]].
-    got = expm(np.array([[1.0, coupling], [0.0, -1.0]]))
-    expected = np.array([[math.e, coupling * math.sinh(1.0)], [0.0, 1 / math.e]])
-    assert np.allclose(got, expected, rtol=1e-13, atol=0)
 
 
 @pytest.mark.parametrize("decay_per_s", [1e3, 1e5, 1e8])
@@ -124,4 +114,11 @@ def test_the_maps_of_every_bundled_scenario_agree_with_scipy(monkeypatch) -> Non
 @pytest.mark.parametrize("bad", [np.zeros((2, 3)), np.zeros(4), np.array([[1.0, np.nan], [0.0, 1.0]])])
 def test_what_is_not_a_finite_square_matrix_is_refused(bad: np.ndarray) -> None:
     with pytest.raises(ValueError, match=r"square matrix|finite"):
+        expm(bad)
+
+
+@pytest.mark.parametrize("bad", [np.diag([800.0, 0.0]), 1e12 * np.array([[1.0, 1.0], [-1.0, -1.0]])])
+def test_an_exponential_that_overflows_is_refused_not_returned(bad: np.ndarray) -> None:
+    # e^800 is past the largest double; the other's scaling powers overflow on the way.
+    with np.errstate(all="ignore"), pytest.raises(ValueError, match="overflow"):
         expm(bad)

@@ -59,6 +59,9 @@ def _load_registries() -> None:
     loads as it does where scipy is absent, which it supports: its inner product falls back to a loop,
     and ``np.dot`` and ``@`` import scipy's BLAS when they are compiled. The loops here use neither. A
     process that has imported ``scipy.linalg`` already loses nothing to it, and nothing is hidden.
+
+    The hiding is the whole process's: another thread importing scipy's linear algebra meanwhile would
+    fail, so this module is imported before a command starts its threads (:func:`engine.run_many`).
     """
     hidden = "scipy.linalg" not in sys.modules
     if hidden:

@@ -647,6 +647,10 @@ def run_many(
     list
         One result per scenario, in order (``into`` when given).
     """
+    # Imported here, before the threads: its import hides scipy.linalg from the whole process for a moment
+    # (compiled._load_registries), which no other thread may be importing then.
+    from scenarios.batch import compiled  # noqa: F401
+
     with single_threaded_blas():  # the models' exponentials, as in simulate
         return _run_many(scenarios, result, alone, threads, progress, into, events)
 

@@ -59,6 +59,7 @@ def salvaged_path(recording: Path) -> Path:
     """
     return recording.with_name(SALVAGED_NAME)
 
+
 @dataclass
 class Salvaged:
     """What a salvage wrote."""
