@@ -121,14 +121,14 @@ def _set_known_diagonals(result: np.ndarray, which: np.ndarray, diagonal: np.nda
     if not which.any():
         return
     d, t = diagonal[which] * factor, superdiagonal[which] * factor
-    n = d.shape[1]
-    result[np.flatnonzero(which)[:, None], np.arange(n), np.arange(n)] = np.exp(d)
+    rows, n = np.flatnonzero(which)[:, None], d.shape[1]
+    result[rows, np.arange(n), np.arange(n)] = np.exp(d)
     # exp of [[l1, t], [0, l2]] has t (e^l2 - e^l1) / (l2 - l1) above its diagonal, written here without
     # cancellation or overflow: t e^hi (1 - e^-gap) / gap, hi the larger of l1, l2, and t e^hi at gap 0.
     high, gap = np.maximum(d[:, :-1], d[:, 1:]), np.abs(d[:, 1:] - d[:, :-1])
     with np.errstate(invalid="ignore", divide="ignore"):
         divided = np.where(gap > 0, -np.expm1(-gap) / gap, 1.0)
-    result[np.flatnonzero(which)[:, None], np.arange(n - 1), np.arange(1, n)] = t * np.exp(high) * divided
+    result[rows, np.arange(n - 1), np.arange(1, n)] = t * np.exp(high) * divided
 
 
 def _norms(a: np.ndarray) -> np.ndarray:

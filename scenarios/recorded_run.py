@@ -95,12 +95,13 @@ def recorded_offline_run(scenario: Scenario, recording: Path | None, pair: str,
             sinks.append(McapSink(recording, scenario, mode="offline", pair=pair, timeline=VirtualTimeline()))
         except OSError as error:
             raise RecordingWriteError(recording, CREATE, error) from None
-    early: list[tuple[OfflineRun, dict[str, Any]]] = []
+    early: list[tuple[OfflineRun, dict[str, Any]]] = []  # the simulated run and its summary
 
     def summarise_early(whole: OfflineRun) -> None:
-        early.append((whole, _summary(whole, scenario)))
+        summary = _summary(whole, scenario)
+        early.append((whole, summary))
         if simulated is not None:
-            simulated(whole.trace, early[0][1])
+            simulated(whole.trace, summary)
 
     try:
         run = run_offline_fast(scenario, sinks=sinks, pair=pair, progress=progress, simulated=summarise_early)

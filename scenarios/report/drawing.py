@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 from runtime.entry import exit_status
 from scenarios.report import prestart
@@ -40,14 +40,23 @@ EXIT_FILE = 3
 DRAW_TIMEOUT_S = 120.0
 
 
+class _HandedOver(NamedTuple):
+    """A report handed to the drawing process: what it is of, where it goes, and the thread writing it."""
+
+    trace: Trace
+    summary: dict[str, Any]
+    path: Path
+    writer: threading.Thread
+
+
 class ReportDrawer:
     """A process that prepares matplotlib now and draws one run's report later (see the module docstring)."""
 
     def __init__(self) -> None:
         # The one teleop-scenario started before its imports, else a new one; None: drawn here.
         self._process = prestart.take() or prestart.spawn()
-        #: What start() handed over: trace, summary, period, path, and the thread writing them.
-        self._started: tuple[Trace, dict[str, Any], float, Path, threading.Thread] | None = None
+        #: What start() handed over.
+        self._started: _HandedOver | None = None
 
     def start(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
         """Hand the report over to be drawn while the caller goes on; :meth:`draw` of the same ends it.
@@ -72,7 +81,7 @@ class ReportDrawer:
         stdin, process.stdin = process.stdin, None
         writer = threading.Thread(target=_hand_over, args=(stdin, data), name="report-hand-over", daemon=True)
         writer.start()
-        self._started = (trace, summary, period_s, path, writer)
+        self._started = _HandedOver(trace, summary, path, writer)
 
     def draw(self, trace: Trace, summary: dict[str, Any], period_s: float, path: Path) -> None:
         """Draw the report, as :func:`scenarios.report.plot.write_report` does.
@@ -92,7 +101,8 @@ class ReportDrawer:
             When the PNG cannot be written.
         """
         started = self._started
-        if started is not None and not (started[0] is trace and started[1] is summary and started[3] == path):
+        if started is not None and not (started.trace is trace and started.summary is summary
+                                        and started.path == path):
             self.close()
         self.start(trace, summary, period_s, path)
         process, started = self._process, self._started
@@ -100,7 +110,7 @@ class ReportDrawer:
             deadline = time.monotonic() + DRAW_TIMEOUT_S
             err = b""
             try:
-                started[4].join(DRAW_TIMEOUT_S)
+                started.writer.join(DRAW_TIMEOUT_S)
                 _, err = process.communicate(timeout=max(0.0, deadline - time.monotonic()))
             except (OSError, subprocess.TimeoutExpired):
                 pass  # it died before it read the trace, or hangs: drawn here
@@ -130,10 +140,10 @@ class ReportDrawer:
             return
         process.kill()
         if started is not None:
-            started[4].join()  # the pipe to the killed process breaks, which ends the hand-over
+            started.writer.join()  # the pipe to the killed process breaks, which ends the hand-over
         process.communicate()
         if started is not None:
-            for stale in (started[3], partial_path(started[3])):
+            for stale in (started.path, partial_path(started.path)):
                 with contextlib.suppress(OSError):
                     stale.unlink()
 
