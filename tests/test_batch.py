@@ -122,6 +122,20 @@ def test_batch_equals_single_over_a_mixed_sweep() -> None:
                for s in batched for station in ("master", "slave"))
 
 
+def test_runs_of_one_link_and_seed_share_its_decisions_and_are_judged_by_their_own_settings() -> None:
+    link = "link.master_to_slave={delay_ms = 4.0, jitter_ms = 3.0}"
+    runs = [paper("duration_s=1.2", link, "seed=3", f"safety.stale_ms={stale_ms}", f"plant.slave_mass_kg={m}")
+            for stale_ms in (5.0, 40.0) for m in (0.5, 2.0)]
+    batched = simulate(runs)
+    summaries = [summary_of(run) for run in batched]
+    for scenario, got in zip(runs, summaries, strict=True):
+        assert close(alone(scenario), got) == [], scenario
+    # Copies 4 +- 3 ms old: a 5 ms bound refuses some, a 40 ms one none.
+    stale = [s["safety"]["slave"]["rejected"]["stale"] for s in summaries]
+    assert stale[0] > 0 and stale[1] > 0 and stale[2] == stale[3] == 0
+    assert len({id(run.schedules["master_to_slave"]) for run in batched}) == 1
+
+
 def test_diverging_runs_diverge_at_the_same_tick_and_leave_the_others_alone() -> None:
     diverging = [paper("duration_s=2", "plant.slave_mass_kg=0.1", "plant.master_mass_kg=0.1",
                        "controller.feedback=continuous", f"controller.K2={k2}") for k2 in (8.0, 12.0)]
@@ -297,10 +311,10 @@ def test_the_compiled_pcg64_draws_numpys_uniforms(seed: int, direction: str) -> 
     assert np.array_equal(some[:, [1, 9]], expected[:, [1, 9]]) and np.all(np.delete(some, [1, 9], 1) == -1.0)
 
 
-def test_a_process_without_scipys_linear_algebra_batches_bit_for_bit() -> None:
-    # The engine loads numba's registries with scipy.linalg hidden where nothing imported it (a run or
-    # a sweep from the command line), which the first line printed tells; the runs are still the very
-    # runs of a process where scipy.linalg is loaded (this one: the tests import it).
+def test_a_process_without_scipys_linear_algebra_or_numbas_registries_batches_bit_for_bit() -> None:
+    # Where nothing imported scipy.linalg (a run or a sweep from the command line), the engine loads its
+    # cached loops with it hidden, and without numba's registries of implementations, which the first
+    # line printed tells; the runs are still the very runs of a process where both are loaded (this one).
     import subprocess
     import sys
 
@@ -308,19 +322,21 @@ def test_a_process_without_scipys_linear_algebra_batches_bit_for_bit() -> None:
     from tests.conftest import SCENARIOS
 
     names = ["paper_example", "loss_10pct", "wall_contact_with_delay", "friction"]
+    runs = [load_scenario(SCENARIOS / f"{name}.toml", ["duration_s=1"]) for name in names]
+    run_many(runs, threads=2)  # the loops are in numba's cache, so the process below loads them
     script = (
         "import sys, msgspec\n"
         "from common.scenario_file import load_scenario\n"
         "from scenarios.batch.engine import run_many\n"
         f"runs = [load_scenario({str(SCENARIOS)!r} + f'/{{n}}.toml', ['duration_s=1']) for n in {names!r}]\n"
         "summaries = run_many(runs, threads=2)\n"
-        "print('scipy.linalg' in sys.modules)\n"
+        "print('scipy.linalg' in sys.modules, 'numba.np.random.generator_methods' in sys.modules)\n"
         "print(msgspec.json.encode(summaries).decode())\n"
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
                           cwd=SCENARIOS.parent)
     assert done.returncode == 0, done.stderr
     imported, summaries = done.stdout.splitlines()
-    assert imported == "False"
-    expected = [alone(load_scenario(SCENARIOS / f"{name}.toml", ["duration_s=1"])) for name in names]
+    assert imported == "False False"
+    expected = [alone(scenario) for scenario in runs]
     assert msgspec.json.decode(summaries) == msgspec.json.decode(msgspec.json.encode(expected))

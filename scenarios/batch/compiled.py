@@ -29,7 +29,7 @@ import sys
 
 import numba
 import numpy as np
-from numba.core.registry import cpu_target
+from numba.core.runtime import rtsys
 
 #: Safety states as the loops keep them (:mod:`common.safety`): the stations start running offline.
 RUNNING, FADING, SAFE = 1, 2, 3
@@ -50,15 +50,15 @@ DONE, DIVIDED_BY_ZERO = -1, -2
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-def _load_registries() -> None:
-    """Load numba's registries of implementations, with scipy's linear algebra hidden from them.
+def _import_arraymath() -> None:
+    """Import ``numba.np.arraymath`` with scipy's linear algebra hidden from it.
 
-    numba loads them at its first compilation or cache load in a process, and one of them (numpy's
-    functions) imports ``scipy.linalg`` to learn whether BLAS is there: a quarter of a second on these
-    machines, for a process that needs no other part of it (an offline run, a sweep). Hidden, numba
-    loads as it does where scipy is absent, which it supports: its inner product falls back to a loop,
-    and ``np.dot`` and ``@`` import scipy's BLAS when they are compiled. The loops here use neither. A
-    process that has imported ``scipy.linalg`` already loses nothing to it, and nothing is hidden.
+    The environment of a cached loop imports that module, and its import asks whether BLAS is there by
+    importing ``scipy.linalg``: a quarter of a second on these machines, for a process that needs no other
+    part of it (an offline run, a sweep). Hidden, numba behaves as it does where scipy is absent, which it
+    supports: its inner product falls back to a loop, and ``np.dot`` and ``@`` import scipy's BLAS when
+    they are compiled. The loops here use neither. A process that has imported ``scipy.linalg`` already
+    loses nothing to it, and nothing is hidden.
 
     The hiding is the whole process's: another thread importing scipy's linear algebra meanwhile would
     fail, so this module is imported before a command starts its threads (:func:`engine.run_many`).
@@ -67,14 +67,37 @@ def _load_registries() -> None:
     if hidden:
         sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # an import of it fails
     try:
-        cpu_target.typing_context.refresh()
-        cpu_target.target_context.refresh()
+        import numba.np.arraymath  # noqa: F401
     finally:
         if hidden:
             del sys.modules["scipy.linalg"]
 
 
-_load_registries()
+def _load_without_registries(loop: numba.core.dispatcher.Dispatcher) -> None:
+    """Make ``loop`` load its cached machine code without first loading numba's registries.
+
+    Before every load from its cache numba loads its registries of implementations (a fifth of a second
+    on these machines: every module of numba's that implements numpy, random numbers or typed
+    containers). They are what compiling needs; loading machine code needs only numba's runtime, which
+    is initialised here instead. A load that misses compiles as before, and numba's compiler loads the
+    registries itself. Where this numba keeps its cache otherwise, nothing changes.
+    """
+    cache = getattr(loop, "_cache", None)
+    load = getattr(cache, "_load_overload", None)
+    guard = getattr(cache, "_guard_against_spurious_io_errors", None)
+    if load is None or guard is None:
+        return
+
+    def load_overload(signature: object, target_context: object) -> object:
+        rtsys.initialize(target_context)
+        with guard():
+            return load(signature, target_context)
+        return None  # the guard swallowed an error of the cache's file system: compile instead
+
+    cache.load_overload = load_overload
+
+
+_import_arraymath()
 
 
 @numba.njit(**_JIT)
@@ -712,3 +735,7 @@ def cached() -> bool | None:
     cache_file = getattr(getattr(run_ticks, "_cache", None), "_cache_file", None)
     index = getattr(cache_file, "_index_path", None)
     return None if not isinstance(index, str) else os.path.exists(index)
+
+
+for _loop in (link_copies, pcg64_uniforms, judge_stream, stream_record, judgement_counts, run_ticks, locate):
+    _load_without_registries(_loop)

@@ -36,7 +36,7 @@ from master_station.core import MASTER_CHANNELS, MasterCore
 from scenarios.batch import plan
 from scenarios.batch.plan import BatchCancelled
 from scenarios.batch.program import NotRecordableError
-from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, judge, link_schedule
+from scenarios.batch.schedule import JUDGEMENTS, LinkSchedule, StreamJudgement, decided_streams
 from scenarios.link.impairment import DRAWS
 from scenarios.report.summary import summarize
 from scenarios.report.trace import LinkRecord, StationRecord, Trace, assemble_trace
@@ -333,10 +333,7 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
     references, ref_group = _groups([plan.reference_table(s, cancel) for s in scenarios])
     environments, env_group = _groups([plan.environment_table(s, cancel) for s in scenarios])
     scratch = np.zeros((count, DRAWS))
-    schedules = [{d: link_schedule(d, getattr(s.link, d), s.seed, now_ns, scratch) for d in _DIRECTIONS}
-                 for s in scenarios]
-    judgements = [{d: judge(per[d], s, now_ns) for d in _DIRECTIONS} for s, per in zip(scenarios, schedules,
-                                                                                        strict=True)]
+    schedules, judgements = decided_streams(scenarios, _DIRECTIONS, now_ns, scratch)
     runs, (n, registers) = len(scenarios), slaves[0].shape
     law_modes = max(m.modes.shape[0] for m in slaves)
     drive_modes = max(m.maps.shape[0] for m in slaves)
@@ -648,7 +645,7 @@ def run_many(
         One result per scenario, in order (``into`` when given).
     """
     # Imported here, before the threads: its import hides scipy.linalg from the whole process for a moment
-    # (compiled._load_registries), which no other thread may be importing then.
+    # (compiled._import_arraymath), which no other thread may be importing then.
     from scenarios.batch import compiled  # noqa: F401
 
     with single_threaded_blas():  # the models' exponentials, as in simulate

@@ -16,6 +16,7 @@ station at the first tick boundary at or after its due time, in due-time then de
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import msgspec
@@ -210,8 +211,58 @@ def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> Str
     """
     from scenarios.batch.compiled import judge_stream
 
-    reference = input_for(scenario, ClockSync())
     latest, silent, boundary, judged, age = judge_stream(
-        schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, reference._stale_ns,
-        reference._silence_ns, reference._max_seq_jump)
+        schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, *_judging(scenario))
     return StreamJudgement(latest, silent, boundary, judged, age)
+
+
+def _judging(scenario: Scenario) -> tuple[int, int, int]:
+    """What a station judges a stream's copies by: the stale age, the silence and the largest seq jump."""
+    reference = input_for(scenario, ClockSync())
+    return reference._stale_ns, reference._silence_ns, reference._max_seq_jump
+
+
+def decided_streams(scenarios: Sequence[Scenario], directions: Sequence[str], now_ns: np.ndarray,
+                    scratch: np.ndarray | None = None
+                    ) -> tuple[list[dict[str, LinkSchedule]], list[dict[str, StreamJudgement]]]:
+    """Each run's streams decided (:func:`link_schedule`) and judged (:func:`judge`), shared where equal.
+
+    A stream's schedule depends only on its direction, settings and seed, and its judgement only on the
+    schedule and the safety settings: runs of a sweep over masses and gains share them, and get the same
+    arrays, which nothing writes to. (Read-only arrays would be a second type to every compiled function
+    that reads them.)
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The runs, all with the tick boundaries ``now_ns``.
+    directions : sequence of str
+        The streams of each run.
+    now_ns : ndarray of int64
+        The tick boundaries: message n of each stream is sent at ``now_ns[n]``.
+    scratch : ndarray, optional
+        As for :func:`link_schedule`.
+
+    Returns
+    -------
+    (list of dict, list of dict)
+        Per run, its schedules and its judgements by direction.
+    """
+    decided: dict[tuple[str, bytes, int], LinkSchedule] = {}
+    judged: dict[tuple[tuple[str, bytes, int], tuple[int, int, int]], StreamJudgement] = {}
+    schedules, judgements = [], []
+    for scenario in scenarios:
+        per_schedule, per_judgement = {}, {}
+        for direction in directions:
+            settings = getattr(scenario.link, direction)
+            key = (direction, msgspec.json.encode(settings), scenario.seed)
+            if key not in decided:
+                decided[key] = link_schedule(direction, settings, scenario.seed, now_ns, scratch)
+            view = (key, _judging(scenario))
+            if view not in judged:
+                judged[view] = judge(decided[key], scenario, now_ns)
+            per_schedule[direction], per_judgement[direction] = decided[key], judged[view]
+        schedules.append(per_schedule)
+        judgements.append(per_judgement)
+    return schedules, judgements
+
