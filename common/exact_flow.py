@@ -23,6 +23,7 @@ chunk a hair past zero velocity, and sticks only with its velocity set to exactl
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from math import comb, factorial
 from operator import itemgetter
@@ -206,12 +207,14 @@ def feature_builder(channels: Sequence[tuple[str, int]]) -> Callable[..., tuple[
     return namespace["build"]
 
 
+@functools.cache
 def _unrolled_dot(rows: int, columns: int) -> Callable[[Sequence[Sequence[float]], Sequence[float]], tuple]:
     """Build ``dot(matrix_rows, vector)`` written out term by term for fixed sizes.
 
     A tick multiplies a few-by-ten matrix by a vector. On the target machines numpy's call overhead for
     that (about 2 microseconds) is several times the arithmetic, and a generic Python loop is slower
-    still; a straight-line expression over local names costs about 35 ns a term.
+    still; a straight-line expression over local names costs about 35 ns a term. Built once per size
+    (compiling it costs half a millisecond, which a sweep's many cores would pay each).
     """
     names = [f"v{j}" for j in range(columns)]
     lines = [f"def dot(m, v):\n    {', '.join(names)}, = v"]
