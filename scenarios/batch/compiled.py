@@ -412,7 +412,7 @@ def run_ticks(k_from, k_to, resume, n_last,
               prog_outputs, prog_sizes, safety_ns, bound,
               master_group, master_ready, master_levels, slave_group, slave_ready, slave_levels, master_kinds,
               slave_kinds, fit, levels,
-              fb_latest, fb_silent, ms_latest, ms_silent,
+              fb_group, fb_latest, fb_silent, ms_group, ms_latest, ms_silent,
               xm, xs, registers, xm_next, xs_next, fader, fade_start, m_state, s_state, hold_m, active,
               end_tick, need_master, need_slave, applied, step_mode, sample,
               tr_master, tr_slave, tr_display, tr_phase, tr_valid, tr_m_state):
@@ -429,7 +429,9 @@ def run_ticks(k_from, k_to, resume, n_last,
 
     Per run r: ``operator[r]`` = (direct, filtered, limit) of F_H; ``safety_ns[r]`` = (watchdog, fade);
     ``fader[r]`` = (last force, fade start force, fading flag); ``tr_master[k, r]`` = (x_M, v_M, F_H,
-    applied, x_ref) and ``tr_slave[k, r]`` = (x_S, v_S, F_E, F_bar, live estimate) at boundary k. The
+    applied, x_ref) and ``tr_slave[k, r]`` = (x_S, v_S, F_E, F_bar, live estimate) at boundary k;
+    ``fb_latest[k, fb_group[r]]`` and ``fb_silent[...]`` = the feedback run r's master holds at tick k
+    and how long ago it accepted it (``ms_...`` likewise for the slave's master state). The
     per-tick arrays are indexed tick first, so that a tick's work for all the runs stays in a few pages
     (run first, a tick touched a page per run and array: the loop went at a tenth of the speed).
     """
@@ -487,7 +489,7 @@ def run_ticks(k_from, k_to, resume, n_last,
                 tr_phase[k, r] = law_mode[r, p]
                 tr_valid[k, r] = s_state[r] == RUNNING
                 # -- the master takes its newest feedback and decides its force (MasterProtocol) ------
-                j, silent = fb_latest[k, r], fb_silent[k, r]
+                j, silent = fb_latest[k, fb_group[r]], fb_silent[k, fb_group[r]]
                 watchdog, fade = safety_ns[r, 0], safety_ns[r, 1]
                 if j >= 0 and tr_valid[j, r] and silent < watchdog:
                     m_state[r] = RUNNING
@@ -519,7 +521,7 @@ def run_ticks(k_from, k_to, resume, n_last,
                     end_tick[r] = k
                     continue
                 # -- the slave takes its newest master state and decides (SlaveProtocol.advance) ------
-                i, silent = ms_latest[k, r], ms_silent[k, r]
+                i, silent = ms_latest[k, ms_group[r]], ms_silent[k, ms_group[r]]
                 if i >= 0 and silent < watchdog:
                     s_state[r] = RUNNING
                 elif i >= 0 and s_state[r] != SAFE:

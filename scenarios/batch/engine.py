@@ -367,10 +367,8 @@ def _simulate(scenarios: Sequence[Scenario], progress: Callable[[float], None] |
         slave_group=slave_group, slave_ready=np.zeros(len(slave_models), dtype=np.bool_),
         slave_levels=np.zeros((len(slave_models), 0, 0, 0, 0)),
         master_kinds=_KINDS[0], slave_kinds=_KINDS[1], fit=FIT, levels=DEFAULT_LEVELS,
-        fb_latest=_tick_major([j["slave_to_master"].latest for j in judgements]),
-        fb_silent=_tick_major([j["slave_to_master"].silent_ns for j in judgements]),
-        ms_latest=_tick_major([j["master_to_slave"].latest for j in judgements]),
-        ms_silent=_tick_major([j["master_to_slave"].silent_ns for j in judgements]),
+        **_held_inputs(judgements, "slave_to_master", "fb"),
+        **_held_inputs(judgements, "master_to_slave", "ms"),
     )
     state = dict(
         xm=np.zeros((runs, 3)), xs=np.zeros((runs, n)), registers=np.zeros((runs, registers)),
@@ -433,9 +431,17 @@ def _run_major(tick_major: np.ndarray) -> np.ndarray:
     return out
 
 
-def _tick_major(per_run: list[np.ndarray]) -> np.ndarray:
-    """Per-run arrays over the ticks as one array indexed (tick, run), as the compiled loop reads them."""
-    return np.ascontiguousarray(np.array(per_run).T)
+def _held_inputs(judgements: list[dict[str, StreamJudgement]], direction: str, prefix: str
+                 ) -> dict[str, np.ndarray]:
+    """What each distinct judgement of a stream held at each tick, indexed (tick, judgement), and each run's.
+
+    Runs of one link and seed share their judgements (:func:`scenarios.batch.schedule.decided_streams`),
+    so a sweep's batch holds a few, not one per run.
+    """
+    distinct, group = _groups([per_run[direction] for per_run in judgements])
+    return {f"{prefix}_group": group,
+            f"{prefix}_latest": np.stack([j.latest for j in distinct], axis=1),
+            f"{prefix}_silent": np.stack([j.silent_ns for j in distinct], axis=1)}
 
 
 def _programs(slaves: Sequence[plan.SlaveModel]) -> dict[str, np.ndarray]:
