@@ -25,15 +25,13 @@ import csv
 import gc
 import itertools
 import json
-import multiprocessing
 import os
 import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from common.config import Scenario
 from common.scenario_file import ConfigError, load_scenario, load_scenarios
@@ -43,13 +41,12 @@ from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.prog import PROG
 from scenarios.progress import Progress, note_compiling
-from scenarios.realtime import run_realtime
-from scenarios.recording.commands import realtime_run_summary
-from scenarios.recording.reader import RecordingError
-from scenarios.recording.sink import McapSink
 from scenarios.report.summary import summarize, write_summary
 from scenarios.report.trace import Trace
 from scenarios.whole_file import partial_path
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 #: Summary keys written to sweep.csv (besides the swept values and the error).
 COLUMNS = (
@@ -271,6 +268,7 @@ def offline_run(path: str, overrides: list[str], out: str, record: bool = False
     # Imported in the worker only: the parent of an offline sweep, and a real-time one, need neither the
     # simulator nor the linear algebra, which take a while to import.
     from scenarios.offline import run_offline
+    from scenarios.recording.sink import McapSink
     from scenarios.stability.blas import single_threaded_blas
 
     try:
@@ -322,6 +320,11 @@ def realtime_run(path: str, overrides: list[str], out: str) -> tuple[dict[str, A
     KeyboardInterrupt
         When Ctrl-C stopped the run.
     """
+    # Imported here: an offline sweep, the usual one, needs neither the stations' transport nor MCAP.
+    from scenarios.realtime import run_realtime
+    from scenarios.recording.commands import realtime_run_summary
+    from scenarios.recording.reader import RecordingError
+
     try:
         scenario = load_scenario(path, overrides)
     except ConfigError as error:
@@ -396,6 +399,9 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
 def _run_in_pool(path: Path, runs: list[list[str]], dirs: list[Path], jobs: int, run_one: RunOne,
                  results: list[dict[str, Any] | None], progress: Callable[[float], None] | None) -> None:
     """The offline runs on ``jobs`` spawned workers, each result stored into ``results`` as it comes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=context,
                                initializer=_ignore_sigint)

@@ -25,8 +25,6 @@ from common.scenario_file import ConfigError, load_scenarios
 from runtime.pair import pair_from_name
 from scenarios.batch import SchedulerError
 from scenarios.batch.engine import BatchRun, batches, run_many, summary_of
-from scenarios.batch.fast import run_offline_fast, send_messages
-from scenarios.recording.sink import McapSink
 from scenarios.report.summary import summarize, write_summary
 
 #: How long to wait for a scheduler to answer a connection, and then for the Dask client to connect.
@@ -83,8 +81,18 @@ def _failed(error: Exception) -> dict[str, Any]:
     return {"error": f"{type(error).__name__}: {error}"}
 
 
+def _summary_of_one(scenario: Scenario) -> dict[str, Any]:
+    """The summary of a run that runs alone (the batch engine's, or the single-run engine's where it must)."""
+    from scenarios.batch.fast import run_offline_fast
+
+    return summarize(run_offline_fast(scenario).trace, scenario, "offline")
+
+
 def _record_to(path: Path, run: BatchRun | None, scenario: Scenario) -> Any:
     """Write a run's recording (a batched run's messages, or a single run done here); its summary."""
+    from scenarios.batch.fast import run_offline_fast, send_messages
+    from scenarios.recording.sink import McapSink
+
     # The pair of run's recordings, so that a layout made on one opens every run of the sweep.
     pair = pair_from_name(scenario.name)
     sink = McapSink(path, scenario, mode="offline", pair=pair)
@@ -156,8 +164,7 @@ def run_grid(
             if record:
                 summary = _record_to(folder / "recording.mcap", run, scenario)
             elif run is None:
-                done = run_offline_fast(scenario)
-                summary = summarize(done.trace, scenario, "offline")
+                summary = _summary_of_one(scenario)
             else:
                 summary = summary_of(run)
             write_summary(summary, folder / "summary.json")
@@ -193,8 +200,7 @@ def remote_batch(documents: list[bytes], record: bool) -> list[tuple[dict[str, A
     def keep(j: int, run: BatchRun | None, scenario: Scenario) -> None:
         try:
             if not record:
-                summary = summary_of(run) if run is not None else summarize(
-                    run_offline_fast(scenario).trace, scenario, "offline")
+                summary = summary_of(run) if run is not None else _summary_of_one(scenario)
                 found[j] = (summary, None)
                 return
             with tempfile.TemporaryDirectory() as folder:
