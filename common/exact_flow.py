@@ -213,8 +213,8 @@ def _unrolled_dot(rows: int, columns: int) -> Callable[[Sequence[Sequence[float]
 
     A tick multiplies a few-by-ten matrix by a vector. On the target machines numpy's call overhead for
     that (about 2 microseconds) is several times the arithmetic, and a generic Python loop is slower
-    still; a straight-line expression over local names costs about 35 ns a term. Built once per size
-    (compiling it costs half a millisecond, which a sweep's many cores would pay each).
+    still; a straight-line expression over local names costs about 35 ns a term. Built once per size:
+    compiling it costs half a millisecond, which every flow built, two a run, would pay otherwise.
     """
     names = [f"v{j}" for j in range(columns)]
     lines = [f"def dot(m, v):\n    {', '.join(names)}, = v"]

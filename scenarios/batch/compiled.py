@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
+from typing import Any
 
 import numba
 import numpy as np
@@ -73,20 +75,25 @@ def _import_arraymath() -> None:
             del sys.modules["scipy.linalg"]
 
 
-def _load_without_registries(loop: numba.core.dispatcher.Dispatcher) -> None:
-    """Make ``loop`` load its cached machine code without first loading numba's registries.
+def _loop(function: Callable[..., Any]) -> numba.core.dispatcher.Dispatcher:
+    """Compile ``function`` as a batch loop (:data:`_JIT`) that loads its cached code without the registries.
 
     Before every load from its cache numba loads its registries of implementations (a fifth of a second
     on these machines: every module of numba's that implements numpy, random numbers or typed
-    containers). They are what compiling needs; loading machine code needs only numba's runtime, which
-    is initialised here instead. A load that misses compiles as before, and numba's compiler loads the
-    registries itself. Where this numba keeps its cache otherwise, nothing changes.
+    containers). They are what compiling needs. Loading machine code needs numba's runtime, initialised
+    here instead, and the symbols its code calls: numba's C helpers, registered with its target
+    context, and those of the modules the cached code refers to, which unpickling its environment
+    imports. That holds for loops like these, of plain arrays and scalars, without typed containers,
+    ``parallel=True`` or extensions; a loop that called a symbol none of those register would end the
+    process in LLVM instead of raising. A load that misses compiles, and numba's compiler loads the
+    registries itself. Where this numba keeps its cache otherwise, the loop loads as numba does.
     """
+    loop = numba.njit(**_JIT)(function)
     cache = getattr(loop, "_cache", None)
     load = getattr(cache, "_load_overload", None)
     guard = getattr(cache, "_guard_against_spurious_io_errors", None)
     if load is None or guard is None:
-        return
+        return loop
 
     def load_overload(signature: object, target_context: object) -> object:
         rtsys.initialize(target_context)
@@ -95,12 +102,13 @@ def _load_without_registries(loop: numba.core.dispatcher.Dispatcher) -> None:
         return None  # the guard swallowed an error of the cache's file system: compile instead
 
     cache.load_overload = load_overload
+    return loop
 
 
 _import_arraymath()
 
 
-@numba.njit(**_JIT)
+@_loop
 def link_copies(phase, sent_ns, plain, outage, delay_ns, jitter_ns, keep_order, loss, ge_on, ge_p,
                 ge_r, ge_loss_good, ge_loss_bad, duplicate, reorder, reorder_gap, uniforms, offsets,
                 copy_base, draw_loss, draw_move, draw_ge_loss, draw_reorder):
@@ -205,7 +213,7 @@ def _uniform(high, low):
     return np.float64(word >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@numba.njit(**_JIT)
+@_loop
 def pcg64_uniforms(state_high, state_low, maps, read, out):
     """Uniforms ``read`` of messages 0 ... len(out) - 1 into ``out[n, j]``, as numpy's PCG64 draws them.
 
@@ -222,7 +230,7 @@ def pcg64_uniforms(state_high, state_low, maps, read, out):
         high, low = _affine(high, low, maps[last])
 
 
-@numba.njit(**_JIT)
+@_loop
 def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns, max_seq_jump):
     """Deliver a stream's kept copies at the tick boundaries and judge them in delivery order.
 
@@ -285,7 +293,7 @@ def judge_stream(message, dropped, due_ns, sent_ns, now_ns, stale_ns, silence_ns
     return latest, silent, boundary, judged, age_ns
 
 
-@numba.njit(**_JIT)
+@_loop
 def stream_record(message, dropped, due_ns, now_ns, end_tick):
     """One stream's copies sent by tick ``end_tick``, as the trace counts them.
 
@@ -312,7 +320,7 @@ def stream_record(message, dropped, due_ns, now_ns, end_tick):
     return sent_ns[:sent], latency_ns[:delivered], lost, flying
 
 
-@numba.njit(**_JIT)
+@_loop
 def judgement_counts(boundary, judged, end_tick, judgements):
     """How many copies of a stream the station was handed by tick ``end_tick`` with each judgement code."""
     counts = np.zeros(judgements, np.int64)
@@ -404,7 +412,7 @@ def _slave_mode(r, mode, x, inputs, walls, wall_count, force_state, force_input,
     return modes[r, mode, contacts, saturation]
 
 
-@numba.njit(**_JIT)
+@_loop
 def run_ticks(k_from, k_to, resume, n_last,
               now_ns, dt, master_maps, operator, ref_group, ref_value, ref_features, ref_special,
               slave_maps, modes, state_dependent, force_state, force_input, force_limit, walls, wall_count,
@@ -617,7 +625,7 @@ def run_ticks(k_from, k_to, resume, n_last,
     return DONE
 
 
-@numba.njit(**_JIT)
+@_loop
 def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode, walls, wall_count,
            force_state, force_input, force_limit, modes, r):
     """``ModalFlow.advance`` over one whole-tick piece, its mode changes resolved to ``tick / 2**levels``.
@@ -737,7 +745,3 @@ def cached() -> bool | None:
     cache_file = getattr(getattr(run_ticks, "_cache", None), "_cache_file", None)
     index = getattr(cache_file, "_index_path", None)
     return None if not isinstance(index, str) else os.path.exists(index)
-
-
-for _loop in (link_copies, pcg64_uniforms, judge_stream, stream_record, judgement_counts, run_ticks, locate):
-    _load_without_registries(_loop)

@@ -192,15 +192,16 @@ def _pcg64(seed: int, direction: str) -> tuple[int, np.ndarray]:
     return state["state"], np.array(maps, dtype=np.uint64)
 
 
-def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> StreamJudgement:
+def judge(schedule: LinkSchedule, judging: tuple[int, int, int], now_ns: np.ndarray) -> StreamJudgement:
     """Deliver a stream's copies at the tick boundaries ``now_ns`` and judge them as the station does.
 
     Parameters
     ----------
     schedule : LinkSchedule
         The stream's decisions; message n was sent at ``now_ns[n]``.
-    scenario : Scenario
-        The scenario (the safety settings the station judges with).
+    judging : (int, int, int)
+        What the station judges by, as :func:`runtime.latest_input.input_for` sets it from the
+        scenario's safety settings: the stale age and the silence (ns), and the largest sequence jump.
     now_ns : ndarray of int64
         The tick boundaries of the run.
 
@@ -212,7 +213,7 @@ def judge(schedule: LinkSchedule, scenario: Scenario, now_ns: np.ndarray) -> Str
     from scenarios.batch.compiled import judge_stream
 
     latest, silent, boundary, judged, age = judge_stream(
-        schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, *_judging(scenario))
+        schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, *judging)
     return StreamJudgement(latest, silent, boundary, judged, age)
 
 
@@ -245,8 +246,10 @@ def decided_streams(scenarios: Sequence[Scenario], directions: Sequence[str], no
 
     Returns
     -------
-    (list of dict, list of dict)
-        Per run, its schedules and its judgements by direction.
+    schedules : list of dict
+        Per run, its streams' schedules by direction.
+    judgements : list of dict
+        Per run, its streams' judgements by direction.
     """
     decided: dict[tuple[str, bytes, int], LinkSchedule] = {}
     judged: dict[tuple[tuple[str, bytes, int], tuple[int, int, int]], StreamJudgement] = {}
@@ -258,11 +261,11 @@ def decided_streams(scenarios: Sequence[Scenario], directions: Sequence[str], no
             key = (direction, msgspec.json.encode(settings), scenario.seed)
             if key not in decided:
                 decided[key] = link_schedule(direction, settings, scenario.seed, now_ns, scratch)
-            view = (key, _judging(scenario))
+            judging = _judging(scenario)
+            view = (key, judging)
             if view not in judged:
-                judged[view] = judge(decided[key], scenario, now_ns)
+                judged[view] = judge(decided[key], judging, now_ns)
             per_schedule[direction], per_judgement[direction] = decided[key], judged[view]
         schedules.append(per_schedule)
         judgements.append(per_judgement)
     return schedules, judgements
-
