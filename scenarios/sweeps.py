@@ -696,7 +696,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     progress = Progress(f"sweep of {len(runs)} {mode} runs", enabled=not args.quiet)
     run_one = run_one_realtime if mode == "realtime" else None
     if run_one is None:
-        import scenarios.batch.grid  # noqa: F401 (numba and the engine, imported before the freeze below)
+        import scenarios.batch.grid  # noqa: F401 (the engine, imported before the freeze below)
 
         if args.scheduler is None:  # a cluster's workers compile, or load, their own
             note_compiling(not args.quiet, [s for s in loaded if isinstance(s, Scenario)])

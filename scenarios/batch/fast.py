@@ -74,9 +74,10 @@ def run_offline_fast(
             simulated(whole)
         if sinks:
             send_messages(run, sinks, pair)
-    except KeyboardInterrupt as stopped:  # in the hook, nothing had been sent
+    except KeyboardInterrupt as stopped:
         if not sinks:
             return OfflineRun(trace=whole.trace, interrupted=True)
+        # A plain KeyboardInterrupt came from the hook, before anything was sent.
         sent = stopped.sent if isinstance(stopped, SendInterrupted) else 0
         builder = TraceBuilder()
         for key, message, log_time_ns in itertools.islice(messages(run, pair), sent):

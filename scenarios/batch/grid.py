@@ -81,8 +81,10 @@ def _failed(error: Exception) -> dict[str, Any]:
     return {"error": f"{type(error).__name__}: {error}"}
 
 
-def _summary_of_one(scenario: Scenario) -> dict[str, Any]:
-    """The summary of a run that runs alone (the batch engine's, or the single-run engine's where it must)."""
+def _summary(run: BatchRun | None, scenario: Scenario) -> dict[str, Any]:
+    """A run's summary: a batched run's, or that of the scenario run here alone (``run`` None)."""
+    if run is not None:
+        return summary_of(run)
     from scenarios.batch.fast import run_offline_fast
 
     return summarize(run_offline_fast(scenario).trace, scenario, "offline")
@@ -163,10 +165,8 @@ def run_grid(
             folder = _run_dir(out, i)
             if record:
                 summary = _record_to(folder / "recording.mcap", run, scenario)
-            elif run is None:
-                summary = _summary_of_one(scenario)
             else:
-                summary = summary_of(run)
+                summary = _summary(run, scenario)
             write_summary(summary, folder / "summary.json")
         except Exception as error:  # a failing run becomes a row, whatever it raised
             summary = _failed(error)
@@ -200,8 +200,7 @@ def remote_batch(documents: list[bytes], record: bool) -> list[tuple[dict[str, A
     def keep(j: int, run: BatchRun | None, scenario: Scenario) -> None:
         try:
             if not record:
-                summary = summary_of(run) if run is not None else _summary_of_one(scenario)
-                found[j] = (summary, None)
+                found[j] = (_summary(run, scenario), None)
                 return
             with tempfile.TemporaryDirectory() as folder:
                 file = Path(folder) / "recording.mcap"
