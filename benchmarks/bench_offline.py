@@ -2,6 +2,9 @@
 
 Prints, for this machine and this run:
 - the cost of one slave-core tick and one master-core tick, in microseconds (median of repeats);
+- the cost of a tick that locates a mode change inside it (the paper example's master entering and
+  leaving its operator's saturation; the force-limited slave of ``compare_force_limited.toml``), which a
+  real-time tick must fit in its period, against the period;
 - the wall time of the paper example offline (10 s at 1 kHz) and its ratio to real time;
 - the offline sweep throughput: a grid of ``--sweep-runs`` runs of the paper example over K2 and the
   slave's mass through ``teleop-scenario sweep``'s own code on every core, in simulated seconds per
@@ -29,6 +32,9 @@ from scenarios.sweeps import default_jobs, run_sweep
 from slave_station.core import SlaveCore
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example.toml"
+FORCE_LIMITED = PAPER.with_name("compare_force_limited.toml")
+#: A tick this many times the median tick is one that located a mode change.
+EVENT_FACTOR = 10
 
 
 def per_tick_us(step: callable, ticks: int) -> float:
@@ -36,6 +42,22 @@ def per_tick_us(step: callable, ticks: int) -> float:
     for _ in range(ticks):
         step()
     return (time.perf_counter() - start) / ticks * 1e6
+
+
+def event_ticks_us(scenario_path: Path, station: str, ticks: int = 3000) -> np.ndarray:
+    """The cost (us) of each tick that locates a mode change, in a closed loop of both cores."""
+    scenario = load_scenario(scenario_path)
+    master, slave = MasterCore(scenario), SlaveCore(scenario)
+    costs = []
+    for _ in range(min(ticks, scenario.ticks)):
+        x_m, v_m, _ = master.state
+        start = time.perf_counter()
+        master.step(slave.display_force_N)
+        between = time.perf_counter()
+        slave.step(x_m, v_m)
+        costs.append(between - start if station == "master" else time.perf_counter() - between)
+    costs_us = np.array(costs) * 1e6
+    return costs_us[costs_us > EVENT_FACTOR * np.median(costs_us)]
 
 
 def main() -> None:
@@ -61,6 +83,11 @@ def main() -> None:
         master = MasterCore(scenario)
         master_us.append(per_tick_us(lambda m=master: m.step(0.3), args.ticks))
 
+    period_us = 1e6 / scenario.timing.rate_hz
+    events = {label: event_ticks_us(path, station) for label, path, station in (
+        ("master core, a tick locating a saturation (paper example)", PAPER, "master"),
+        ("slave core, a tick locating a force limit (force-limited)", FORCE_LIMITED, "slave"))}
+
     walls = []
     for _ in range(args.repeats):
         start = time.perf_counter()
@@ -73,6 +100,10 @@ def main() -> None:
           f"   ({statistics.median(slave_us) / baseline:.1f}x baseline)")
     print(f"master core, one tick (paper example)       {statistics.median(master_us):8.2f} us"
           f"   ({statistics.median(master_us) / baseline:.1f}x baseline)")
+    for label, costs in events.items():
+        if costs.size:
+            print(f"{label}: {costs.size} such ticks, median {np.median(costs):.0f} us, max "
+                  f"{costs.max():.0f} us ({costs.max() / period_us:.2f} of the {period_us:g} us period)")
     print(f"offline paper example, {scenario.duration_s:g} s at {scenario.timing.rate_hz:g} Hz: "
           f"{wall:.3f} s wall, {scenario.duration_s / wall:.0f}x real time "
           f"({wall / scenario.ticks * 1e6:.1f} us per tick, both stations and messages)")

@@ -12,6 +12,9 @@ All maps are computed once, when the flow is built, for the tick and for its bin
 Mode changes inside a tick (contact begins, a saturation engages) are located by bisection over those
 binary fractions: the tick is covered by the largest chunks that end in the mode they started in, so the
 switching instant is resolved to ``tick / 2**levels`` (15 ns at 1 kHz with the default 16 levels). A
+chunk found to end in another mode bounds the chunks after it until the switch is located, so that one
+switch costs one bisection (at most ``2 (levels + 1)`` chunk trials, some 0.4 ms of a real-time tick)
+rather than a search from the largest chunk after each step (``levels**2 / 2``, over a millisecond). A
 mode that is entered and left again within one finest chunk is not seen.
 
 Breakpoints of the inputs (a step, the end of a ramp) split the tick into segments, each fitted with its
@@ -432,21 +435,30 @@ class ModalFlow:
         for length, features in segments:
             coeffs = self.coefficients(features)
             done = 0
+            # The end of the last chunk found to end in another mode: a switch lies before it, so a chunk
+            # from `done` that reaches it would end in another mode too and need not be tried.
+            changed = length + 1
+            # The coefficients by channel, for the input values at each chunk's end in plain floats: the
+            # same products and sums as numpy's elementwise ones, at a fraction of their call overhead.
+            columns = list(zip(*coeffs.tolist(), strict=True))
             mode = mode_of(state, coeffs[0].tolist())
             while done < length:
-                size = 1 << ((length - done).bit_length() - 1)
+                size = 1 << (max(1, min(length - done, changed - done - 1)).bit_length() - 1)
                 while True:
                     chunk = coeffs if size == length else recentre(coeffs, done / length, size / length)
                     trial = self.propagate(mode, levels - size.bit_length() + 1, state, chunk)
                     s = (done + size) / length
-                    inputs = (coeffs[0] + s * (coeffs[1] + s * (coeffs[2] + s * coeffs[3]))).tolist()
+                    inputs = [c0 + s * (c1 + s * (c2 + s * c3)) for c0, c1, c2, c3 in columns]
                     end_mode = mode_of(trial, inputs)
                     if end_mode == mode or size == 1:
                         break
+                    changed = done + size
                     size >>= 1
-                if end_mode != mode and settle is not None:
-                    trial = list(settle(mode, trial, inputs))
-                    end_mode = mode_of(trial, inputs)
+                if end_mode != mode:
+                    changed = length + 1
+                    if settle is not None:
+                        trial = list(settle(mode, trial, inputs))
+                        end_mode = mode_of(trial, inputs)
                 state, done, mode = trial, done + size, end_mode
         return tuple(state)
 

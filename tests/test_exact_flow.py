@@ -51,11 +51,12 @@ def test_affine_input_matches_its_cubic_form() -> None:
                                rtol=1e-13)
 
 
-def _bounce_flow(mass_kg: float, stiffness: float, wall_m: float, tick_s: float) -> ModalFlow:
+def _bounce_flow(mass_kg: float, stiffness: float, wall_m: float, tick_s: float,
+                 kind: type[ModalFlow] = ModalFlow) -> ModalFlow:
     free = (np.array([[0.0, 1.0], [0.0, 0.0]]), np.zeros((2, 1)))
     contact = (np.array([[0.0, 1.0], [-stiffness / mass_kg, 0.0]]),
                np.array([[0.0], [stiffness * wall_m / mass_kg]]))
-    return ModalFlow([free, contact], (CONSTANT,), tick_s)
+    return kind([free, contact], (CONSTANT,), tick_s)
 
 
 def test_contact_inside_a_tick_is_located() -> None:
@@ -83,6 +84,29 @@ def test_contact_inside_a_tick_is_located() -> None:
         # Each switching instant is resolved to one unit of tick / 2**levels; at 1 m/s that is the error.
         assert state[0] == pytest.approx(expected[0], abs=4 * v0 * resolution_s)
         assert state[1] == pytest.approx(expected[1], abs=4 * omega * v0 * resolution_s)
+
+
+def test_a_switch_is_located_by_one_bisection() -> None:
+    # A chunk found to end in another mode bounds the search: locating the contact takes one trial per
+    # level, and the rest of the tick one chunk per set bit of its length, so at most 2 (levels + 1)
+    # trials, where restarting each chunk from the largest took about levels**2 / 2. The real-time tick
+    # that locates a switch must fit in the period, so its cost is part of the behaviour.
+    mass_kg, stiffness, tick_s, v0 = 0.1, 1e3, 1e-3, 1.0
+    trials = []
+
+    class Counting(ModalFlow):
+        def propagate(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            trials.append(args[1])
+            return super().propagate(*args, **kwargs)
+
+    for wall_m in (0.00037, 0.000999, 0.0000011, 0.000123456):
+        flow = _bounce_flow(mass_kg, stiffness, wall_m, tick_s, Counting)
+        trials.clear()
+        state = flow.advance((0.0, v0), [(flow.units, (1.0,))],
+                             lambda s, w, wall_m=wall_m: 1 if s[0] > wall_m else 0)
+        assert len(trials) <= 2 * (flow.levels + 1), wall_m
+        # The contact was found: the tick ends in the wall, short of where the free mass would be.
+        assert wall_m < state[0] < v0 * tick_s
 
 
 def test_breakpoint_inside_a_tick() -> None:

@@ -630,7 +630,8 @@ def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode
            force_state, force_input, force_limit, modes, r):
     """``ModalFlow.advance`` over one whole-tick piece, its mode changes resolved to ``tick / 2**levels``.
 
-    The tick is covered by the largest chunks that end in the mode they started in. ``maps[q, j]`` is
+    The tick is covered by the largest chunks that end in the mode they started in, each bounded by the
+    last chunk found to end in another mode (:mod:`common.exact_flow`). ``maps[q, j]`` is
     mode q's map over ``tick / 2**j`` in coefficient form, ``kinds`` the channels' kinds (4 cubic, 2
     affine, 1 constant) and ``features`` their values as :meth:`ModalFlow.step` takes them. The mode
     function is the master's (``operator`` = direct, filtered, limit) when ``master``, else run r's
@@ -666,9 +667,12 @@ def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode
     mode = _mode_at(master, x, inputs, operator, law_mode, walls, wall_count, force_state, force_input,
                     force_limit, modes, r)
     done = 0
+    # As advance's: the end of the last chunk found to end in another mode bounds the next chunk.
+    changed = length + 1
     while done < length:
+        reach = max(1, min(length - done, changed - done - 1))
         size = 1
-        while size * 2 <= length - done:
+        while size * 2 <= reach:
             size *= 2
         while True:
             if size == length:
@@ -703,7 +707,10 @@ def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode
                                 force_input, force_limit, modes, r)
             if end_mode == mode or size == 1:
                 break
+            changed = done + size
             size >>= 1
+        if end_mode != mode:
+            changed = length + 1
         x[:] = trial
         done += size
         mode = end_mode
