@@ -7,7 +7,10 @@
    echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
    measured in the same run with the same QoS (half the round trip).
 
-3. With ``--load N``, all of it beside N CPU-bound processes (started first, stopped at the end), so
+3. The cost of the phase lock's aim, which one tick in :data:`runtime.phase_lock.UPDATE_TICKS` pays on
+   top of its work, against the period (in this process, on a window of synthetic leads).
+
+4. With ``--load N``, all of it beside N CPU-bound processes (started first, stopped at the end), so
    that a user can see what a busy host costs; each run also says how often the slave's watchdog
    tripped (the slave's safe entries other than the run's end, from its Status transitions).
 
@@ -32,6 +35,7 @@ import numpy as np
 import zenoh
 
 from common.messages import MASTER_STATUS, SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
+from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
 from runtime.transport import free_loopback_port as free_port
 from tests.stations import Processes, collector, station_args
@@ -46,6 +50,7 @@ FINAL = re.compile(
 PONG = """
 import sys, time, zenoh
 from common.messages import MasterState
+from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
 c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]')
@@ -175,8 +180,25 @@ def main() -> None:
         measure(args.seconds)
 
 
+def lock_aim_us(ticks: int = 20_000) -> np.ndarray:
+    """The cost (us) of each of the phase lock's aims over ``ticks`` ticks of jittered arrivals."""
+    period_ns = 1_000_000
+    lock, rng, costs = PhaseLock(period_ns), np.random.default_rng(0), []
+    for k in range(ticks):
+        deadline = 10**9 + k * period_ns
+        lock.arrived(deadline - 60_000 + int(rng.normal(0, 20_000)), deadline)
+        start = time.perf_counter_ns()
+        lock.shift_ns()
+        if (k + 1) % UPDATE_TICKS == 0:
+            costs.append(time.perf_counter_ns() - start)
+    return np.array(costs) / 1e3
+
+
 def measure(seconds: float) -> None:
     """Print every figure of the module docstring, each run of the stations ``seconds`` long."""
+    aims = lock_aim_us()
+    print(f"the phase lock's aim (one tick in {UPDATE_TICKS}): median {np.median(aims):.0f} us, max "
+          f"{aims.max():.0f} us, of a 1000 us period")
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")

@@ -65,19 +65,21 @@ class PhaseLock:
         # while the lock slews.
         self._leads.append(deadline_ns - arrival_ns - self.shifted_ns)
 
-    def _centred(self) -> list[int]:
+    def _centred(self) -> np.ndarray:
         """The window's leads on the current deadlines, sorted, each within half a period of their centre.
 
         An arrival's lead is only known modulo the period (which deadline it was meant for). The centre
         is the leads' circular mean; an input that came just after the previous deadline is then late,
-        not nearly a period early.
+        not nearly a period early. Rounded to whole nanoseconds (half to even) and sorted by numpy: the
+        real-time tick that aims the lock pays some 20 us for it, where Python's ``round`` and ``sorted``
+        of the window's 500 numpy floats took half a millisecond and made that tick miss its deadline.
         """
         period = self.period_ns
         leads = np.array(self._leads, dtype=np.float64) + self.shifted_ns
         angle = np.angle(np.mean(np.exp(2j * np.pi * leads / period)))
         centre = angle / (2 * np.pi) * period
         leads = centre + (leads - centre + period / 2) % period - period / 2
-        return sorted(round(lead) for lead in leads)
+        return np.sort(np.rint(leads)).astype(np.int64)
 
     def shift_ns(self) -> int:
         """How far to move the deadlines after this tick (positive: later); call once a tick.
@@ -91,10 +93,10 @@ class PhaseLock:
         if self._ticks % UPDATE_TICKS == 0 and len(self._leads) >= MIN_LEADS:
             ordered = self._centred()
             last = len(ordered) - 1
-            late = ordered[int(LATE_SHARE * last)]
+            late = int(ordered[int(LATE_SHARE * last)])
             # Arrivals whose middle 80 % spread over half a period or more have no phase to lock to (a
             # peer starting up, a busy host): aiming at them would chase the spread round the period.
-            if ordered[int(0.9 * last)] - ordered[int(0.1 * last)] < self.period_ns // 2:
+            if int(ordered[int(0.9 * last)] - ordered[int(0.1 * last)]) < self.period_ns // 2:
                 self._pending_ns = GUARD_NS - late
             else:
                 self._pending_ns = 0
