@@ -7,10 +7,14 @@
    echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
    measured in the same run with the same QoS (half the round trip).
 
-3. The cost of the phase lock's aim, which one tick in :data:`runtime.phase_lock.UPDATE_TICKS` pays on
+3. The floor the machine sets: two bare deadline loops at once (the stations' own ticker, a 50 µs busy
+   tick, no zenoh and no other thread), under SCHED_FIFO, for ``--seconds``; their misses are what this
+   host's scheduling costs a loop that does nothing else, against which the stations' are judged.
+
+4. The cost of the phase lock's aim, which one tick in :data:`runtime.phase_lock.UPDATE_TICKS` pays on
    top of its work, against the period (in this process, on a window of synthetic leads).
 
-4. With ``--load N``, all of it beside N CPU-bound processes (started first, stopped at the end), so
+5. With ``--load N``, all of it beside N CPU-bound processes (started first, stopped at the end), so
    that a user can see what a busy host costs; each run also says how often the slave's watchdog
    tripped (the slave's safe entries other than the run's end, from its Status transitions).
 
@@ -61,6 +65,33 @@ with zenoh.open(c) as s:
     print("ready", flush=True)
     sys.stdin.read()
 """
+
+
+BARE = """
+import sys, time
+from runtime.ticker import DeadlineTicker, enable_sched_fifo
+fifo = enable_sched_fifo(50) is None
+ticker, ticks = DeadlineTicker(1000.0), int(float(sys.argv[1]) * 1000)
+for _ in range(ticks):
+    ticker.wait()
+    start = time.monotonic_ns()
+    while time.monotonic_ns() - start < 50_000:
+        pass
+    ticker.done()
+print(ticker.misses, ticks, fifo)
+"""
+
+
+def bare_loop_misses(seconds: float, loops: int = 2) -> list[tuple[int, int, bool]]:
+    """(misses, ticks, under SCHED_FIFO) of ``loops`` bare deadline loops run at once."""
+    procs = [subprocess.Popen([sys.executable, "-c", BARE, str(seconds)], stdout=subprocess.PIPE, text=True)
+             for _ in range(loops)]
+    results = []
+    for proc in procs:
+        out, _ = proc.communicate(timeout=seconds + 60)
+        misses, ticks, fifo = out.split()
+        results.append((int(misses), int(ticks), fifo == "True"))
+    return results
 
 
 def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
@@ -199,6 +230,10 @@ def measure(seconds: float) -> None:
     aims = lock_aim_us()
     print(f"the phase lock's aim (one tick in {UPDATE_TICKS}): median {np.median(aims):.0f} us, max "
           f"{aims.max():.0f} us, of a 1000 us period")
+    bare = bare_loop_misses(seconds)
+    fifo_note = "" if all(fifo for _, _, fifo in bare) else " (NOT under SCHED_FIFO)"
+    loops = ", ".join(f"{m} misses in {t} ticks ({m / t * 1e4:.1f} per 10,000)" for m, t, _ in bare)
+    print(f"bare deadline loops, two at once{fifo_note}: {loops}")
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
