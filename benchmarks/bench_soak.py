@@ -9,7 +9,9 @@ Runs a scenario (the paper example by default) as ``teleop-scenario run --mode r
   a least-squares slope over every sample between, for all of VmRSS and for its anonymous part
   (RssAnon: the heap; one-off jumps such as zstd enlarging its workspace show in the first-to-last
   figure far more than in the slope);
-- each station's ticks and deadline misses (from its last Status of the run), per 10,000 ticks;
+- each station's ticks and deadline misses (from its last Status of the run), per 10,000 ticks, and
+  the floor the host set for them: the misses of two bare deadline loops (:mod:`benchmarks.floor`),
+  ``--floor-s`` (default 60) before the run and as long after it;
 - per link direction, the control messages sent, delivered and dropped by the emulator (dropped ones
   only by the scenario's own impairment: the paper example has none, so any drop is a loss);
 - the recording's completeness: for every station stream and epoch, the sequence numbers from the
@@ -17,8 +19,8 @@ Runs a scenario (the paper example by default) as ``teleop-scenario run --mode r
   the file) or repeated, and how many the recorder took from the stations' journals because it had not
   received them.
 
-Run: ``.venv/bin/python -m benchmarks.bench_soak [--minutes 10] [--scenario FILE] [--out DIR]``. The
-figures depend on the machine's load: run it with nothing else running.
+Run: ``.venv/bin/python -m benchmarks.bench_soak [--minutes 10] [--scenario FILE] [--out DIR]
+[--floor-s S]``. The figures depend on the machine's load: run it with nothing else running.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.floor import bare_loop_misses, describe_floor
 from common.scenario_file import load_scenario
 from scenarios.faults.evidence import STATIONS, gather
 from scenarios.realtime import run_realtime
@@ -104,17 +107,24 @@ def main() -> None:
     parser.add_argument("--warmup-s", type=float, default=10.0,
                         help="when the first memory sample is taken (default 10 s)")
     parser.add_argument("--out", type=Path, default=Path("runs/soak"), help="output directory (runs/soak)")
+    parser.add_argument("--floor-s", type=float, default=60.0,
+                        help="how long the bare loops run before and after the soak (default 60 s; 0: not)")
     args = parser.parse_args()
+    if args.floor_s < 0:
+        parser.error(f"--floor-s must be 0 or more, not {args.floor_s:g}")
     duration_s = args.minutes * 60.0
     overrides = [f"duration_s={duration_s:g}"]
     scenario = load_scenario(args.scenario, overrides)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"soak: {scenario.name} in real time for {args.minutes:g} min, into {args.out}", flush=True)
+    floors = [describe_floor(bare_loop_misses(args.floor_s))] if args.floor_s else []
     sampler = MemorySampler(args.out, duration_s, args.warmup_s)
     started = time.monotonic()
     run = run_realtime(args.scenario, overrides, scenario, args.out, progress=sampler)
     wall_s = time.monotonic() - started
     print(f"ran {wall_s:.0f} s; {'failed: ' + run.failure if run.failure else 'no process failed'}")
+    if args.floor_s:
+        floors.append(describe_floor(bare_loop_misses(args.floor_s)))
     evidence = gather(run.recording)
     summary = recording_summary(read_recording(run.recording))
 
@@ -137,6 +147,8 @@ def main() -> None:
         print(f"  {station:7} {status.ticks} ticks, {status.deadline_misses} deadline misses "
               f"({per_10k:.1f} per 10k), lateness p99 {status.lateness_p99_us:.0f} us (last second), "
               f"{sum(count for _, count in status.rejected.items())} rejected")
+    for when, floor in zip(("before", "after"), floors, strict=False):
+        print(f"  the host's floor {when} the run: {floor}")
 
     print("\nlink (control streams, the emulator's decisions)")
     for direction, figures in summary["link"].items():

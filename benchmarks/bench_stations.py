@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from benchmarks.floor import bare_loop_misses, describe_floor
 from common.messages import MASTER_STATUS, SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
 from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
@@ -54,6 +55,7 @@ FINAL = re.compile(
 PONG = """
 import sys, time, zenoh
 from common.messages import MasterState
+from benchmarks.floor import bare_loop_misses, describe_floor
 from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
 c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
@@ -65,33 +67,6 @@ with zenoh.open(c) as s:
     print("ready", flush=True)
     sys.stdin.read()
 """
-
-
-BARE = """
-import sys, time
-from runtime.ticker import DeadlineTicker, enable_sched_fifo
-fifo = enable_sched_fifo(50) is None
-ticker, ticks = DeadlineTicker(1000.0), int(float(sys.argv[1]) * 1000)
-for _ in range(ticks):
-    ticker.wait()
-    start = time.monotonic_ns()
-    while time.monotonic_ns() - start < 50_000:
-        pass
-    ticker.done()
-print(ticker.misses, ticks, fifo)
-"""
-
-
-def bare_loop_misses(seconds: float, loops: int = 2) -> list[tuple[int, int, bool]]:
-    """(misses, ticks, under SCHED_FIFO) of ``loops`` bare deadline loops run at once."""
-    procs = [subprocess.Popen([sys.executable, "-c", BARE, str(seconds)], stdout=subprocess.PIPE, text=True)
-             for _ in range(loops)]
-    results = []
-    for proc in procs:
-        out, _ = proc.communicate(timeout=seconds + 60)
-        misses, ticks, fifo = out.split()
-        results.append((int(misses), int(ticks), fifo == "True"))
-    return results
 
 
 def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
@@ -230,10 +205,7 @@ def measure(seconds: float) -> None:
     aims = lock_aim_us()
     print(f"the phase lock's aim (one tick in {UPDATE_TICKS}): median {np.median(aims):.0f} us, max "
           f"{aims.max():.0f} us, of a 1000 us period")
-    bare = bare_loop_misses(seconds)
-    fifo_note = "" if all(fifo for _, _, fifo in bare) else " (NOT under SCHED_FIFO)"
-    loops = ", ".join(f"{m} misses in {t} ticks ({m / t * 1e4:.1f} per 10,000)" for m, t, _ in bare)
-    print(f"bare deadline loops, two at once{fifo_note}: {loops}")
+    print(describe_floor(bare_loop_misses(seconds)))
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
