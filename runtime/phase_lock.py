@@ -71,8 +71,8 @@ class PhaseLock:
         An arrival's lead is only known modulo the period (which deadline it was meant for). The centre
         is the leads' circular mean; an input that came just after the previous deadline is then late,
         not nearly a period early. Rounded to whole nanoseconds (half to even) and sorted by numpy: the
-        real-time tick that aims the lock pays some 20 us for it, where Python's ``round`` and ``sorted``
-        of the window's 500 numpy floats took half a millisecond and made that tick miss its deadline.
+        tick that aims the lock must still fit in its period, and Python's ``round`` and ``sorted`` of
+        the window's 500 numpy floats cost half a millisecond or more, numpy some 50 us.
         """
         period = self.period_ns
         leads = np.array(self._leads, dtype=np.float64) + self.shifted_ns
