@@ -7,9 +7,10 @@
    echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
    measured in the same run with the same QoS (half the round trip).
 
-3. The floor the machine sets: two bare deadline loops at once (the stations' own ticker, a 50 µs busy
-   tick, no zenoh and no other thread), under SCHED_FIFO, for ``--seconds``; their misses are what this
-   host's scheduling costs a loop that does nothing else, against which the stations' are judged.
+3. The floor the machine sets, right before each run of the stations: two bare deadline loops at once
+   (:mod:`benchmarks.floor`: the stations' own ticker, a 50 µs busy tick, no zenoh and no other thread),
+   under SCHED_FIFO, for ``--seconds``; their misses are what this host's scheduling costs a loop that
+   does nothing else, against which the stations' are judged.
 
 4. The cost of the phase lock's aim, which one tick in :data:`runtime.phase_lock.UPDATE_TICKS` pays on
    top of its work, against the period (in this process, on a window of synthetic leads).
@@ -55,8 +56,6 @@ FINAL = re.compile(
 PONG = """
 import sys, time, zenoh
 from common.messages import MasterState
-from benchmarks.floor import bare_loop_misses, describe_floor
-from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
 c = zenoh.Config(); c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]')
@@ -205,14 +204,15 @@ def measure(seconds: float) -> None:
     aims = lock_aim_us()
     print(f"the phase lock's aim (one tick in {UPDATE_TICKS}): median {np.median(aims):.0f} us, max "
           f"{aims.max():.0f} us, of a 1000 us period")
-    print(describe_floor(bare_loop_misses(seconds)))
     raw = raw_ping_pong_us()
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
     half = np.percentile(raw, 50)
     for fifo, lock in ((True, True), (True, False), (False, True)):
-        result = run_pair(seconds, fifo, lock)
         label = ("SCHED_FIFO" if fifo else "normal") + (", phase lock" if lock else "")
+        # Right before the run it judges: the host's scheduling changes within minutes.
+        print(f"{label:16s} the host's floor: {describe_floor(bare_loop_misses(seconds))}")
+        result = run_pair(seconds, fifo, lock)
         for role in ("master", "slave"):
             ticks, p50, p99, worst, misses = result[role]
             print(f"{label:16s} {role:6s}: {ticks} ticks, lateness p50 {p50} us, p99 {p99} us, "
