@@ -52,6 +52,8 @@ SLAVE_END_S = 5.0
 FINAL = re.compile(
     r"stopped after (\d+) ticks .*?p50 (\d+) us, p99 (\d+) us, max (\d+) us; (\d+) deadline misses"
 )
+#: The station's count of its misses by cause (runtime.ticker.DeadlineTicker.miss_causes).
+CAUSES = re.compile(r"misses by cause: ([^;]*)")
 
 PONG = """
 import sys, time, zenoh
@@ -130,6 +132,8 @@ def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
                     raise RuntimeError(f"{role} failed ({code}): {err}")
                 ticks, p50, p99, worst, misses = map(int, match.groups())
                 result[role] = (ticks, p50, p99, worst, misses)
+                causes = CAUSES.search(err)
+                result[f"{role}_causes"] = causes.group(1) if causes else "not reported"
             time.sleep(0.3)
             feedback = sink.get(SLAVE_FEEDBACK)
             statuses = sink.get(SLAVE_STATUS)
@@ -216,7 +220,8 @@ def measure(seconds: float) -> None:
         for role in ("master", "slave"):
             ticks, p50, p99, worst, misses = result[role]
             print(f"{label:16s} {role:6s}: {ticks} ticks, lateness p50 {p50} us, p99 {p99} us, "
-                  f"max {worst} us, {misses} deadline misses ({misses / ticks * 1e4:.1f} per 10,000)")
+                  f"max {worst} us, {misses} deadline misses ({misses / ticks * 1e4:.1f} per 10,000; "
+                  f"by cause: {result[role + '_causes']})")
         use = result["use_us"]
         print(f"{label:16s} master->slave one-way: arrival p50 {result['arrival_p50_us']:.0f} us "
               f"({result['arrival_p50_us'] / half:.2f}x raw); publish-to-use (the slave's Status, "
