@@ -53,6 +53,8 @@ STOP_TIMEOUT_S = 10.0
 #: How long the recorder may take: it merges the stations' journals before it finishes the file, about
 #: 2.5 s for 10 minutes of a 1 kHz pair on this project's VM.
 RECORDER_STOP_TIMEOUT_S = 300.0
+#: How long a process that did not stop is given to print its threads' stacks (SIGUSR2) before SIGKILL.
+DUMP_WAIT_S = 1.0
 POLL_S = 0.05
 #: How long the slave and the recorder keep going after the master exits (which it does 0.1 s after
 #: its last message, runtime.station.LINGER_S): by then the slave has answered the last master tick.
@@ -321,7 +323,7 @@ class RunProcesses:
         return None
 
     def stop(self, child: _Child) -> None:
-        """Stop one process: SIGTERM, then SIGKILL after :data:`STOP_TIMEOUT_S`."""
+        """Stop one process: SIGTERM; after :data:`STOP_TIMEOUT_S`, SIGUSR2 for its stacks, then SIGKILL."""
         self._stop_together([child])
 
     def _stop_together(self, children: Sequence[_Child]) -> None:
@@ -334,6 +336,11 @@ class RunProcesses:
             try:
                 child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                # Where it is stuck, into its log (the stations and the recorder print every thread's
+                # stack on SIGUSR2), so that a process that had to be killed can be understood after.
+                child.proc.send_signal(signal.SIGUSR2)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    child.proc.wait(timeout=DUMP_WAIT_S)
                 child.proc.kill()
                 child.proc.wait()
             child.log.close()
