@@ -163,8 +163,8 @@ class LatestInput(Generic[M]):
         return now_ns - self.arrived_ns
 
 
-def input_for(scenario: Scenario, clock: ClockSync) -> LatestInput[Any]:
-    """The holder of one control stream, with the scenario's safety settings.
+def input_limits(scenario: Scenario) -> tuple[int, int, int]:
+    """What a station judges a control stream by, from the scenario's safety settings.
 
     A live stream was accepted less than a watchdog period ago, and both of its ends were then at most
     ``stale_ms`` old: a genuine sender at the scenario's rate cannot be further ahead than that, doubled
@@ -174,6 +174,28 @@ def input_for(scenario: Scenario, clock: ClockSync) -> LatestInput[Any]:
     ----------
     scenario : Scenario
         The validated scenario (``safety.stale_ms``, ``safety.watchdog_ms``, ``timing.rate_hz``).
+
+    Returns
+    -------
+    stale_ns : int
+        The oldest (and most future) acceptable age of a message.
+    silence_ns : int
+        How long after the last accepted message the stream starts over: the watchdog period.
+    max_seq_jump : int
+        The largest sequence step accepted while the stream is live.
+    """
+    stale_ns, watchdog_ns = round(scenario.safety.stale_ms * 1e6), round(scenario.safety.watchdog_ms * 1e6)
+    window_s = (stale_ns + watchdog_ns) / 1e9
+    return stale_ns, watchdog_ns, 2 * math.ceil(scenario.timing.rate_hz * window_s) + SEQ_JUMP_SLACK
+
+
+def input_for(scenario: Scenario, clock: ClockSync) -> LatestInput[Any]:
+    """The holder of one control stream, judging by :func:`input_limits`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
     clock : ClockSync
         The offset to the sender's clock.
 
@@ -182,10 +204,8 @@ def input_for(scenario: Scenario, clock: ClockSync) -> LatestInput[Any]:
     LatestInput
         The holder.
     """
-    stale_ns, watchdog_ns = round(scenario.safety.stale_ms * 1e6), round(scenario.safety.watchdog_ms * 1e6)
-    window_s = (stale_ns + watchdog_ns) / 1e9
-    max_seq_jump = 2 * math.ceil(scenario.timing.rate_hz * window_s) + SEQ_JUMP_SLACK
-    return LatestInput(stale_ns, watchdog_ns, clock, max_seq_jump)
+    stale_ns, silence_ns, max_seq_jump = input_limits(scenario)
+    return LatestInput(stale_ns, silence_ns, clock, max_seq_jump)
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,7 @@ from numpy.random import PCG64, SeedSequence
 
 from common.config import LinkDirection, Scenario
 from common.wire import DUPLICATE, FROM_FUTURE, OUT_OF_ORDER, SEQ_JUMP, STALE
-from runtime.clock_sync import ClockSync
-from runtime.latest_input import input_for
+from runtime.latest_input import input_limits
 from scenarios.link.impairment import (
     _COPY_BASE,
     _GE_LOSS,
@@ -200,8 +199,8 @@ def judge(schedule: LinkSchedule, judging: tuple[int, int, int], now_ns: np.ndar
     schedule : LinkSchedule
         The stream's decisions; message n was sent at ``now_ns[n]``.
     judging : (int, int, int)
-        What the station judges by, as :func:`runtime.latest_input.input_for` sets it from the
-        scenario's safety settings: the stale age and the silence (ns), and the largest sequence jump.
+        What the station judges by (:func:`runtime.latest_input.input_limits`): the stale age and the
+        silence (ns), and the largest sequence jump.
     now_ns : ndarray of int64
         The tick boundaries of the run.
 
@@ -215,12 +214,6 @@ def judge(schedule: LinkSchedule, judging: tuple[int, int, int], now_ns: np.ndar
     latest, silent, boundary, judged, age = judge_stream(
         schedule.message, schedule.dropped, schedule.due_ns, now_ns, now_ns, *judging)
     return StreamJudgement(latest, silent, boundary, judged, age)
-
-
-def _judging(scenario: Scenario) -> tuple[int, int, int]:
-    """What a station judges a stream's copies by: the stale age, the silence and the largest seq jump."""
-    reference = input_for(scenario, ClockSync())
-    return reference._stale_ns, reference._silence_ns, reference._max_seq_jump
 
 
 def decided_streams(scenarios: Sequence[Scenario], directions: Sequence[str], now_ns: np.ndarray,
@@ -256,12 +249,12 @@ def decided_streams(scenarios: Sequence[Scenario], directions: Sequence[str], no
     schedules, judgements = [], []
     for scenario in scenarios:
         per_schedule, per_judgement = {}, {}
+        judging = input_limits(scenario)
         for direction in directions:
             settings = getattr(scenario.link, direction)
             key = (direction, msgspec.json.encode(settings), scenario.seed)
             if key not in decided:
                 decided[key] = link_schedule(direction, settings, scenario.seed, now_ns, scratch)
-            judging = _judging(scenario)
             view = (key, judging)
             if view not in judged:
                 judged[view] = judge(decided[key], judging, now_ns)
