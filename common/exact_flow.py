@@ -435,15 +435,16 @@ class ModalFlow:
         for length, features in segments:
             coeffs = self.coefficients(features)
             done = 0
-            # The end of the last chunk found to end in another mode: a switch lies before it, so a chunk
-            # from `done` that reaches it would end in another mode too and need not be tried.
-            changed = length + 1
+            # The furthest a chunk may reach: short of the end of the last chunk found to end in another
+            # mode (a switch lies before it, so a chunk that reaches it would too), until the switch is
+            # located.
+            bound = length
             # The coefficients by channel, for the input values at each chunk's end in plain floats: the
             # same products and sums as numpy's elementwise ones, at a fraction of their call overhead.
             columns = list(zip(*coeffs.tolist(), strict=True))
             mode = mode_of(state, coeffs[0].tolist())
             while done < length:
-                size = 1 << (max(1, min(length - done, changed - done - 1)).bit_length() - 1)
+                size = 1 << (max(1, bound - done).bit_length() - 1)
                 while True:
                     chunk = coeffs if size == length else recentre(coeffs, done / length, size / length)
                     trial = self.propagate(mode, levels - size.bit_length() + 1, state, chunk)
@@ -452,10 +453,10 @@ class ModalFlow:
                     end_mode = mode_of(trial, inputs)
                     if end_mode == mode or size == 1:
                         break
-                    changed = done + size
+                    bound = done + size - 1
                     size >>= 1
                 if end_mode != mode:
-                    changed = length + 1
+                    bound = length
                     if settle is not None:
                         trial = list(settle(mode, trial, inputs))
                         end_mode = mode_of(trial, inputs)

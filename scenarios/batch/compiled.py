@@ -667,10 +667,10 @@ def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode
     mode = _mode_at(master, x, inputs, operator, law_mode, walls, wall_count, force_state, force_input,
                     force_limit, modes, r)
     done = 0
-    # As advance's: the end of the last chunk found to end in another mode bounds the next chunk.
-    changed = length + 1
+    # As advance's: the furthest a chunk may reach, short of the last chunk found to end in another mode.
+    bound = length
     while done < length:
-        reach = max(1, min(length - done, changed - done - 1))
+        reach = max(1, bound - done)
         size = 1
         while size * 2 <= reach:
             size *= 2
@@ -707,10 +707,10 @@ def locate(maps, kinds, fit, levels, state, features, master, operator, law_mode
                                 force_input, force_limit, modes, r)
             if end_mode == mode or size == 1:
                 break
-            changed = done + size
+            bound = done + size - 1
             size >>= 1
         if end_mode != mode:
-            changed = length + 1
+            bound = length
         x[:] = trial
         done += size
         mode = end_mode
