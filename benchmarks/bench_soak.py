@@ -107,6 +107,8 @@ def main() -> None:
     parser.add_argument("--warmup-s", type=float, default=10.0,
                         help="when the first memory sample is taken (default 10 s)")
     parser.add_argument("--out", type=Path, default=Path("runs/soak"), help="output directory (runs/soak)")
+    parser.add_argument("--phase-lock", action="store_true",
+                        help="lock the slave's ticks to the master's arrivals (run --phase-lock)")
     parser.add_argument("--floor-s", type=float, default=60.0,
                         help="how long the bare loops run before and after the soak (default 60 s; 0: not)")
     args = parser.parse_args()
@@ -120,7 +122,8 @@ def main() -> None:
     floors = [describe_floor(bare_loop_misses(args.floor_s))] if args.floor_s else []
     sampler = MemorySampler(args.out, duration_s, args.warmup_s)
     started = time.monotonic()
-    run = run_realtime(args.scenario, overrides, scenario, args.out, progress=sampler)
+    run = run_realtime(args.scenario, overrides, scenario, args.out, progress=sampler,
+                       phase_lock=args.phase_lock)
     wall_s = time.monotonic() - started
     print(f"ran {wall_s:.0f} s; {'failed: ' + run.failure if run.failure else 'no process failed'}")
     if args.floor_s:

@@ -249,6 +249,7 @@ class Status(Message, kw_only=True):
     station: _text("master or slave")
     state: _text("waiting, running, safe (slave), fading (master) or estop")
     sched_fifo: _flag("the loop runs under SCHED_FIFO")
+    phase_locked: _flag("the ticks are locked to the input's arrivals (the slave's --phase-lock)") = False
     ticks: _int("ticks run since the start", ge=0)
     deadline_misses: _int("ticks whose work ended after the next deadline, since the start", ge=0)
     lateness_p50_us: _float("median wake-up lateness in the last status period (µs)")

@@ -256,6 +256,8 @@ class Station:
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
+        #: Whether the run's ticks are locked to the input's arrivals (the Status says so).
+        self._phase_locked = False
         #: The newest input a tick has seen, and the status period's use latencies and loop delays (ns).
         self._used: Message | None = None
         self._use_ns: list[int] = []
@@ -540,8 +542,9 @@ class Station:
         (use_p50, use_p99), (loop_p50, loop_p99) = self._taken_ms(self._use_ns), self._taken_ms(self._loop_ns)
         status = self.publish(
             f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
-            sched_fifo=fifo, ticks=ticker.tick, deadline_misses=ticker.misses, lateness_p50_us=p50,
-            lateness_p99_us=p99, lateness_max_us=worst, lateness_histogram=list(ticker.histogram),
+            sched_fifo=fifo, phase_locked=self._phase_locked, ticks=ticker.tick,
+            deadline_misses=ticker.misses, lateness_p50_us=p50, lateness_p99_us=p99, lateness_max_us=worst,
+            lateness_histogram=list(ticker.histogram),
             accepted=inputs.accepted, rejected=inputs.rejected, latency_p50_ms=inputs.latency_p50_ms,
             latency_p99_ms=inputs.latency_p99_ms, use_latency_p50_ms=use_p50, use_latency_p99_ms=use_p99,
             loop_delay_p50_ms=loop_p50, loop_delay_p99_ms=loop_p99,
@@ -609,6 +612,7 @@ class Station:
         source = self.inputs[0] if self.inputs else None
         locked = self.options.phase_lock and self.locks_phase and source is not None
         lock = PhaseLock(ticker.period_ns) if locked else None
+        self._phase_locked = locked
 
         def arrived() -> bool:
             return source is not None and source.latest is not self._used

@@ -241,7 +241,7 @@ def _scenario_file(scenario: Scenario, folder: Path) -> Path:
 
 
 def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None,
-        report: bool = False) -> RunResult:
+        report: bool = False, phase_lock: bool = False) -> RunResult:
     """Run a scenario, as ``teleop-scenario run`` does.
 
     Parameters
@@ -258,6 +258,8 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
         temporary folder by default.
     report : bool
         Also draw ``report.png`` (needs ``out``).
+    phase_lock : bool
+        Real time only: lock the slave's ticks to the master's arrivals (``run --phase-lock``).
 
     Returns
     -------
@@ -267,7 +269,7 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
     Raises
     ------
     ValueError
-        For an unknown mode, or ``report`` without ``out``.
+        For an unknown mode, ``report`` without ``out``, or ``phase_lock`` offline.
     RecordingError
         When a real-time run left no usable recording.
     OSError
@@ -280,6 +282,8 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
         raise ValueError(f"mode {mode!r}: the modes are 'offline' and 'realtime'")
     if report and out is None:
         raise ValueError("report=True draws report.png into out: give out")
+    if phase_lock and mode != "realtime":
+        raise ValueError("phase_lock=True locks the slave's clock of a real-time run: give mode='realtime'")
     from runtime.pair import pair_from_name
 
     pair = pair_from_name(scenario.name)
@@ -290,7 +294,7 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
         from scenarios.realtime import run_realtime
         from scenarios.recording.commands import realtime_run_summary
 
-        done = run_realtime(scenario_file, [], scenario, folder, pair=pair)
+        done = run_realtime(scenario_file, [], scenario, folder, pair=pair, phase_lock=phase_lock)
         recording, summary, _ = realtime_run_summary(done)
         trace, interrupted, path = recording.trace, done.interrupted, recording.path
     else:

@@ -361,6 +361,7 @@ def run_realtime(
     station_args: Mapping[str, Sequence[str]] | None = None,
     pair: str | None = None,
     live_port: int | None = None,
+    phase_lock: bool = False,
 ) -> RealtimeRun:
     """Run a scenario on real processes and record it to ``out/recording.mcap``.
 
@@ -385,6 +386,8 @@ def run_realtime(
         every run of a scenario has the same topics.
     live_port : int, optional
         Have the recorder serve the live view (:mod:`scenarios.recording.live`) on this port.
+    phase_lock : bool
+        Lock the slave's ticks to the master's arrivals (``teleop-slave --phase-lock``).
 
     Returns
     -------
@@ -417,7 +420,8 @@ def run_realtime(
         extra = station_args or {}
         run.spawn("slave", "slave_station.station",
                   [*common, "--journal-dir", str(journals), "--quiet", "--link-emulated",
-                   "-e", _endpoint(slave_port), "-e", _endpoint(record_port), *extra.get("slave", ())],
+                   "-e", _endpoint(slave_port), "-e", _endpoint(record_port),
+                   *(("--phase-lock",) if phase_lock else ()), *extra.get("slave", ())],
                   wait_ready=False)
         run.spawn("master", "master_station.station",
                   [*common, "--journal-dir", str(journals), "--duration-s", str(scenario.duration_s),

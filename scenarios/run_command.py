@@ -94,6 +94,9 @@ def command_run(args: argparse.Namespace) -> int:
     if args.live is not None:
         return bad_input(PROG, "--live: only a real-time run has a live view (--mode realtime); open an "
                                "offline run's recording.mcap in Foxglove instead")
+    if args.phase_lock:
+        return bad_input(PROG, "--phase-lock: only a real-time run has a slave clock to lock (--mode "
+                               "realtime); offline, both stations tick on one virtual clock")
     # Started first, so that matplotlib is ready on the other core when the run ends.
     with report_drawer(not args.no_report) as drawer:
         return _command_run_offline(args, scenario, out, pair, drawer)
@@ -150,7 +153,8 @@ def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Pat
                   "connection, Foxglove WebSocket)", file=sys.stderr)
     progress = Progress(f"{scenario.name} (realtime)", enabled=not args.quiet)
     start = time.perf_counter()
-    run = run_realtime(Path(args.file), args.set, scenario, out, progress, pair=pair, live_port=live_port)
+    run = run_realtime(Path(args.file), args.set, scenario, out, progress, pair=pair, live_port=live_port,
+                       phase_lock=args.phase_lock)
     wall_s = time.perf_counter() - start
     progress.finish()
     if run.failure:
@@ -201,6 +205,10 @@ def add_run_parser(verbs: argparse._SubParsersAction) -> None:
     run.add_argument("--live", type=live_port, nargs="?", const=DEFAULT_PORT, metavar="PORT",
                      help="real time only: serve the live view (Foxglove WebSocket) on 127.0.0.1:PORT while "
                           f"the run goes on (default {DEFAULT_PORT}; 0: any free port). Give it after FILE")
+    run.add_argument("--phase-lock", action="store_true",
+                     help="real time only: lock the slave's ticks to the master's arrivals (teleop-slave "
+                          "--phase-lock): a tick less of loop delay, more deadline misses where the "
+                          "stations, the link emulator and the recorder share few cores")
     run.add_argument("--quiet", action="store_true", help="print nothing but errors")
     run.add_argument("--no-report", action="store_true", help="skip report.png (faster for scripted runs)")
     run.set_defaults(handler=command_run)

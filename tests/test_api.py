@@ -82,6 +82,9 @@ def test_a_run_gives_the_commands_summary_and_its_trace(tmp_path: Path) -> None:
     assert (alone.recording, alone.out) == (None, None)
     assert alone.summary == result.summary
     assert result.summary.stable and math.isclose(result.summary.duration_s, 1.0)
+    # The phase lock is the slave's clock of a real-time run: offline it is refused, as on the command line.
+    with pytest.raises(ValueError, match="phase_lock"):
+        api.run(scenario, phase_lock=True)
 
 
 def test_salvage_rewrites_a_cut_off_recording_and_refuses_journals_it_cannot_match(tmp_path: Path) -> None:

@@ -157,3 +157,11 @@ def test_the_speed_line_keeps_two_digits_below_ten_times_real_time(tmp_path) -> 
     assert ", 0.38x real time)" in describe(summary, 2.6)
     assert ", 2x real time)" in describe(summary, 0.5)
     assert ", 1000x real time)" in describe(summary, 1e-3)
+
+
+def test_the_phase_lock_is_refused_offline(tmp_path, capsys) -> None:
+    # Offline both stations tick on one virtual clock: there is no slave clock to lock, and a run that
+    # ignored the option would pass off an unlocked result as a locked one.
+    assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path), "--phase-lock"]) == 2
+    assert "--phase-lock: only a real-time run has a slave clock to lock" in capsys.readouterr().err
+    assert not (tmp_path / "summary.json").exists()

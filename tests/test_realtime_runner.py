@@ -24,13 +24,14 @@ from tests.realtime_judging import Messages, OtherLoad, against_offline, safe_st
 pytestmark = pytest.mark.realtime
 
 
-def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
+@pytest.mark.parametrize("locked", [False, True], ids=["free", "phase_locked"])
+def test_realtime_paper_example_agrees_with_offline(tmp_path, locked: bool) -> None:
     load = OtherLoad()
     duration = ["--set", "duration_s=5"]
     assert main(["run", str(PAPER), "--mode", "offline", "--out", str(tmp_path / "off"), "--quiet",
                  "--no-report", *duration]) == 0
     assert main(["run", str(PAPER), "--mode", "realtime", "--out", str(tmp_path / "rt"), "--quiet",
-                 "--no-report", *duration]) == 0
+                 "--no-report", *duration, *(["--phase-lock"] if locked else [])]) == 0
     realtime = json.loads((tmp_path / "rt" / "summary.json").read_text())
     assert realtime["stable"] and realtime["completed"] and realtime["mode"] == "realtime"
     assert realtime["master_restarts"] == 0
@@ -40,6 +41,10 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path) -> None:
     assert sorted(name.split("-")[0] for name in json.loads(recording.metadata["journals"]["files"])) == \
         ["master", "slave"]
     assert not list((tmp_path / "rt" / "logs").glob("*.journal"))
+    statuses = Messages.from_recording(recording.path).statuses
+    # The lock is the slave's alone; the master keeps its own deadlines whatever the slave does.
+    assert {station: {s.phase_locked for s in statuses[station]} for station in statuses} == \
+        {"master": {False}, "slave": {locked}}
     offline = read_recording(tmp_path / "off" / "recording.mcap").trace
     # Load may trip a watchdog (a station starved of input for 50 ms): each such stretch must be the
     # safe state done right, and the errors are compared only away from them (tests/realtime_judging.py).
