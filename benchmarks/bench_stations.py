@@ -3,9 +3,9 @@
 1. Loop lateness (p50, p99, max) and deadline misses of both stations over ``--seconds`` (default 60)
    while both run on loopback, once with SCHED_FIFO and once without.
 2. One-way latency from master to slave: from the master's publish to the slave's arrival callback
-   (the slave's own clock-synchronised measure) and to the tick that uses the sample (the feedback's
-   echo of the master sample it used), against a raw zenoh-python ping-pong between two processes,
-   measured in the same run with the same QoS (half the round trip).
+   and to the tick that uses the sample (the slave's own measures, taken on its estimate of the master's
+   clock, less that estimate's error: both stations read one clock here), against a raw zenoh-python
+   ping-pong between two processes, measured in the same run with the same QoS (half the round trip).
 
 3. The floor the machine sets, right before each run of the stations: two bare deadline loops at once
    (:mod:`benchmarks.floor`: the stations' own ticker, a 50 µs busy tick, no zenoh and no other thread),
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import re
 import signal
@@ -40,7 +41,7 @@ import numpy as np
 import zenoh
 
 from benchmarks.floor import bare_loop_misses, describe_floor
-from common.messages import MASTER_STATUS, SLAVE_FEEDBACK, SLAVE_STATUS, MasterState
+from common.messages import MASTER_STATUS, SLAVE_FEEDBACK, SLAVE_STATUS, MasterState, Status
 from runtime.phase_lock import UPDATE_TICKS, PhaseLock
 from runtime.transport import StreamClass, declare_publisher
 from runtime.transport import free_loopback_port as free_port
@@ -104,6 +105,12 @@ def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
         pong.wait()
 
 
+def _on_one_clock_ms(status: Status, field: str, shifted: bool) -> float:
+    """A Status figure (ms), less the station's error on its peer's clock when it was taken on it."""
+    value = getattr(status, field)
+    return value - status.clock_offset_ns / 1e6 if shifted else value
+
+
 def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
     pair = f"bench-{int(time.time())}-{fifo}-{lock}"
     slave_port, master_port, sink_port = free_port(), free_port(), free_port()
@@ -147,12 +154,22 @@ def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
     result["use_us"] = np.array(list(first_use.values())) / 1e3
     trips = {entry for s in statuses for entry in s.transitions if "-> safe: no master state" in entry}
     result["watchdog_trips"] = len(trips)
-    arrival = [s.latency_p50_ms for s in statuses if s.latency_p50_ms == s.latency_p50_ms]
+    # The slave takes its latencies on its estimate of the master's clock. Both read one host's monotonic
+    # clock here, so the estimate's error (the estimated offset itself, the true one being 0) is taken
+    # out of each Status's figures: the latencies are those of the one clock.
+    synced = [s for s in statuses if s.round_trip_ns > 0]
+    offsets = [s.clock_offset_ns / 1e6 for s in synced]
+    result["offset_us"] = float(np.median(offsets)) * 1e3 if offsets else float("nan")
+    arrival = [s.latency_p50_ms - s.clock_offset_ns / 1e6 for s in synced if math.isfinite(s.latency_p50_ms)]
     result["arrival_p50_us"] = float(np.median(arrival)) * 1e3 if arrival else float("nan")
-    # Each Status gives its period's p50 and p99 (100 ticks): their medians, and the worst p99.
-    for name, source, field in (("use", statuses, "use_latency"), ("loop", master_statuses, "loop_delay")):
-        p50s = [getattr(s, f"{field}_p50_ms") for s in source if getattr(s, f"{field}_p50_ms") > 0]
-        p99s = [getattr(s, f"{field}_p99_ms") for s in source if getattr(s, f"{field}_p99_ms") > 0]
+    # Each Status gives its period's p50 and p99 (100 ticks): their medians, and the worst p99. The loop
+    # delay is the master's, on its own clock.
+    for name, source, field, shifted in (("use", synced, "use_latency", True),
+                                         ("loop", master_statuses, "loop_delay", False)):
+        p50s = [_on_one_clock_ms(s, f"{field}_p50_ms", shifted) for s in source
+                if getattr(s, f"{field}_p50_ms") > 0]
+        p99s = [_on_one_clock_ms(s, f"{field}_p99_ms", shifted) for s in source
+                if getattr(s, f"{field}_p99_ms") > 0]
         result[f"{name}_p50_us"] = float(np.median(p50s)) * 1e3 if p50s else float("nan")
         result[f"{name}_p99_us"] = float(np.median(p99s)) * 1e3 if p99s else float("nan")
         result[f"{name}_worst_p99_us"] = float(np.max(p99s)) * 1e3 if p99s else float("nan")
@@ -180,13 +197,15 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="operating time per run (default 60)")
     parser.add_argument("--load", type=int, default=0, metavar="N",
                         help="CPU-bound processes running beside everything (default 0)")
+    parser.add_argument("--only", choices=tuple(CONFIGURATIONS), action="append", default=[],
+                        help="run only this configuration (repeatable; default: all three)")
     args = parser.parse_args()
     if args.load < 0:
         parser.error(f"--load must be 0 or more, not {args.load}")
     with cpu_load(args.load):
         if args.load:
             print(f"beside {args.load} CPU-bound process(es) on {os.cpu_count()} cores")
-        measure(args.seconds)
+        measure(args.seconds, [CONFIGURATIONS[name] for name in args.only] or list(CONFIGURATIONS.values()))
 
 
 def lock_aim_us(ticks: int = 20_000) -> np.ndarray:
@@ -203,7 +222,11 @@ def lock_aim_us(ticks: int = 20_000) -> np.ndarray:
     return np.array(costs) / 1e3
 
 
-def measure(seconds: float) -> None:
+#: The runs of the stations, by name: (SCHED_FIFO, the slave phase-locked).
+CONFIGURATIONS = {"fifo-locked": (True, True), "fifo": (True, False), "normal-locked": (False, True)}
+
+
+def measure(seconds: float, configurations: list[tuple[bool, bool]]) -> None:
     """Print every figure of the module docstring, each run of the stations ``seconds`` long."""
     aims = lock_aim_us()
     print(f"the phase lock's aim (one tick in {UPDATE_TICKS}): median {np.median(aims):.0f} us, max "
@@ -212,7 +235,7 @@ def measure(seconds: float) -> None:
     print(f"raw zenoh ping-pong, half round trip: p50 {np.percentile(raw, 50):.0f} us, "
           f"p99 {np.percentile(raw, 99):.0f} us ({raw.size} exchanges)")
     half = np.percentile(raw, 50)
-    for fifo, lock in ((True, True), (True, False), (False, True)):
+    for fifo, lock in configurations:
         label = ("SCHED_FIFO" if fifo else "normal") + (", phase lock" if lock else "")
         # Right before the run it judges: the host's scheduling changes within minutes.
         print(f"{label:16s} the host's floor: {describe_floor(bare_loop_misses(seconds))}")
@@ -231,7 +254,9 @@ def measure(seconds: float) -> None:
               f"to use), p99 {result['use_p99_us']:.0f} us (worst period "
               f"{result['use_worst_p99_us']:.0f} us); loop delay (the master's Status) p50 "
               f"{result['loop_p50_us']:.0f} us, p99 {result['loop_p99_us']:.0f} us; publish to the feedback "
-              f"that echoes it p50 {np.percentile(use, 50):.0f} us; slave watchdog trips: "
+              f"that echoes it p50 {np.percentile(use, 50):.0f} us; the slave's estimate of the master's "
+              f"clock off by {result['offset_us']:+.0f} us (taken out of the figures above); slave "
+              f"watchdog trips: "
               f"{result['watchdog_trips']}"
               + ("; the master's last state never reached the slave, which was stopped with SIGINT"
                  if result["slave_signalled"] else ""))

@@ -251,6 +251,9 @@ class Status(Message, kw_only=True):
     sched_fifo: _flag("the loop runs under SCHED_FIFO")
     phase_locked: _flag("the ticks are locked to the input's arrivals (the slave's --phase-lock)") = False
     ticks: _int("ticks run since the start", ge=0)
+    ticks_on_arrival: _int("of them, ticks that started as their input arrived, on the thread that "
+                           "received it (a phase-locked slave; the others waited for their deadline)",
+                           ge=0) = 0
     deadline_misses: _int("ticks whose work ended after the next deadline, since the start", ge=0)
     lateness_p50_us: _float("median wake-up lateness in the last status period (µs)")
     lateness_p99_us: _float("99th percentile of it (µs)")

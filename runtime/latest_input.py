@@ -17,9 +17,8 @@ comes.
 from __future__ import annotations
 
 import math
-import threading
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -59,8 +58,8 @@ class LatestInput(Generic[M]):
         self._max_seq_jump = max_seq_jump
         self.latest: M | None = None
         self.arrived_ns: int | None = None
-        #: Set at every accepted message: a tick waiting for its input sleeps on it.
-        self.arrival = threading.Event()
+        #: Called on the receiving thread after every accepted message (a locked loop starts its tick).
+        self.on_accept: Callable[[], None] | None = None
         self._latencies_ns: list[int] = []
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
@@ -90,8 +89,9 @@ class LatestInput(Generic[M]):
         if self.latest is not None and message.epoch != self.latest.epoch:
             self.epoch_changes += 1
         self.latest, self.arrived_ns = message, now_ns
-        self.arrival.set()
         self.accepted += 1
+        if self.on_accept is not None:
+            self.on_accept()
         return None
 
     def reject(self, reason: str) -> None:

@@ -4,11 +4,12 @@ A station that takes a periodic input at its own deadlines uses each message, on
 after it arrives when the two stations tick at unrelated phases. :class:`PhaseLock` measures, for every
 new input, its *lead*: how long before the deadline that uses it it arrived. Every
 :data:`UPDATE_TICKS` ticks it aims the deadlines so that the :data:`LATE_SHARE` quantile of the recent
-leads is :data:`GUARD_NS`: nearly every input then arrives just before its deadline, within the spin that
-precedes it, where the tick starts as soon as the input is there (:meth:`runtime.ticker.DeadlineTicker.wait`).
-The deadlines move by at most :data:`MAX_SLEW_NS` a tick, so the loop stays on its fixed period but for
-that slew (the exact integrator's tick is virtual time and does not change). With no new input, the
-lock holds its phase and the loop keeps its deadlines.
+leads is :data:`GUARD_NS`: nearly every input then arrives just before its deadline. The locked station
+starts each tick as its input arrives, on the thread that received it (:class:`runtime.station.Station`),
+so the deadline is the latest start, kept for the ticks whose input does not come in time. The
+deadlines move by at most :data:`MAX_SLEW_NS` a tick, so the loop stays on its fixed period but for that
+slew (the exact integrator's tick is virtual time and does not change). With no new input, the lock
+holds its phase and the loop keeps its deadlines.
 
 Arrivals whose middle 80 % spread over half a period or more (a peer starting up, a busy host) have no
 phase to lock to: the lock then holds. The leads are measured on the station's own monotonic clock,

@@ -15,6 +15,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -256,8 +257,10 @@ class Station:
         self.transitions: deque[str] = deque(maxlen=TRANSITIONS_KEPT)
         self.stopping = False
         self.inputs: list[LatestInput[Any]] = []
-        #: Whether the run's ticks are locked to the input's arrivals (the Status says so).
+        #: Whether the run's ticks are locked to the input's arrivals, and how many ticks started as their
+        #: input arrived (the Status says both).
         self._phase_locked = False
+        self._ticks_on_arrival = 0
         #: The newest input a tick has seen, and the status period's use latencies and loop delays (ns).
         self._used: Message | None = None
         self._use_ns: list[int] = []
@@ -543,6 +546,7 @@ class Station:
         status = self.publish(
             f"{self.name}/status", Status, StreamClass.BULK, station=self.name, state=self.state,
             sched_fifo=fifo, phase_locked=self._phase_locked, ticks=ticker.tick,
+            ticks_on_arrival=self._ticks_on_arrival,
             deadline_misses=ticker.misses, lateness_p50_us=p50, lateness_p99_us=p99, lateness_max_us=worst,
             lateness_histogram=list(ticker.histogram),
             accepted=inputs.accepted, rejected=inputs.rejected, latency_p50_ms=inputs.latency_p50_ms,
@@ -614,42 +618,88 @@ class Station:
         lock = PhaseLock(ticker.period_ns) if locked else None
         self._phase_locked = locked
 
-        def arrived() -> bool:
-            return source is not None and source.latest is not self._used
+        # Locked, a tick starts on zenoh's thread as soon as its input is there (no wake-up of this
+        # thread between the two); this thread runs the ticks whose input has not come by the deadline.
+        # Whichever runs a tick holds the tick lock.
+        tick_lock, taken = threading.Lock(), threading.Event()
+        over = False
+        promoted: set[int] = set()
+        # What a tick on zenoh's thread raised, raised again on this one (zenoh's would only log it).
+        failure: BaseException | None = None
 
+        def one_tick(lateness_ns: int) -> bool:
+            """Run the current tick; true when the run is over."""
+            nonlocal operating_ticks
+            # One read of each: zenoh's thread may hand over a newer input meanwhile.
+            latest, arrival_ns = (source.latest, source.arrived_ns) if source else (None, None)
+            fresh = latest is not None and latest is not self._used
+            # A tick the loop owes after a stall, run late, sees its input as late by the stall:
+            # counted, it would move the deadlines later at every stall.
+            if lock and fresh and arrival_ns is not None and lateness_ns < ticker.period_ns // 2:
+                # The arrival on the ticker's clock: the station's own carries its test offset.
+                lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
+            decided = self.tick()
+            if fresh:
+                self._used = latest
+                self._note_use(latest, decided)
+            self.report_changes(decided)
+            if ticker.tick % status_every == 0:
+                self._status(ticker, fifo)
+            if lock is not None:
+                ticker.shift(lock.shift_ns())  # before done(): it judges the tick by the next deadline
+            ticker.done()
+            if self.protocol.operating:
+                operating_ticks += 1
+                if limit_ticks and operating_ticks >= limit_ticks:
+                    self.finish()
+                    return True
+                return False
+            # The peer's last message ended the run: a station that spent ticks out of running (a
+            # watchdog trip) has fewer operating ticks than its peer, and would otherwise hold on.
+            return self.protocol.finished
+
+        def on_input() -> None:
+            """On zenoh's thread, an input accepted: run the tick it is for, unless a tick runs."""
+            nonlocal over, failure
+            if over or self.stopping or not tick_lock.acquire(blocking=False):
+                return
+            try:
+                if fifo and threading.get_native_id() not in promoted:
+                    # A tick must not wait for the other processes: the thread that runs it, whichever of
+                    # zenoh's it is, gets the tick thread's priority (for good: it only ever waits on I/O).
+                    promoted.add(threading.get_native_id())
+                    problem = enable_sched_fifo(TICK_PRIORITY)
+                    if problem:
+                        self.log(f"warning: zenoh's receiving thread: SCHED_FIFO {problem}", warning=True)
+                # Its tick is the next one to come, within a period: a burst of inputs after a stall
+                # must not run the loop ahead of its deadlines.
+                if over or ticker.deadline_ns - time.monotonic_ns() > ticker.period_ns:
+                    return
+                self._ticks_on_arrival += 1
+                over = one_tick(ticker.start())
+            except BaseException as error:
+                failure, over = error, True
+            finally:
+                tick_lock.release()
+            taken.set()
+
+        if lock and source is not None:
+            source.on_accept = on_input
         try:
-            while not self.stopping:
-                lateness_ns = ticker.wait(arrived, source.arrival) if lock and source else ticker.wait()
-                # One read of each: zenoh's thread may hand over a newer input meanwhile.
-                latest, arrival_ns = (source.latest, source.arrived_ns) if source else (None, None)
-                fresh = latest is not None and latest is not self._used
-                # A tick the loop owes after a stall, run late, sees its input as late by the stall:
-                # counted, it would move the deadlines later at every stall.
-                if lock and fresh and arrival_ns is not None and lateness_ns < ticker.period_ns // 2:
-                    # The arrival on the ticker's clock: the station's own carries its test offset.
-                    lock.arrived(arrival_ns - self._offset_ns, ticker.deadline_ns)
-                decided = self.tick()
-                if fresh:
-                    self._used = latest
-                    self._note_use(latest, decided)
-                self.report_changes(decided)
-                if ticker.tick % status_every == 0:
-                    self._status(ticker, fifo)
-                if lock is not None:
-                    ticker.shift(lock.shift_ns())  # before done(): it judges the tick by the next deadline
-                ticker.done()
-                if self.protocol.operating:
-                    operating_ticks += 1
-                    if limit_ticks and operating_ticks >= limit_ticks:
-                        self.finish()
-                        break
-                elif self.protocol.finished:
-                    # The peer's last message ended the run: a station that spent ticks out of running
-                    # (a watchdog trip) has fewer operating ticks than its peer, and would otherwise hold
-                    # on.
-                    break
+            while not self.stopping and not over:
+                if lock is None:
+                    over = one_tick(ticker.wait())
+                elif ticker.sleep_unless_taken(taken):
+                    with tick_lock:
+                        # Unless zenoh's thread ran the tick while this one took the lock.
+                        if not over and ticker.deadline_ns <= time.monotonic_ns():
+                            over = one_tick(ticker.start())
         finally:
+            with tick_lock:
+                over = True
             ticker.close()
+        if failure is not None:
+            raise failure
         self._status(ticker, fifo)
         # Give zenoh a moment to send what was just published before the session closes.
         time.sleep(LINGER_S)
@@ -671,7 +721,8 @@ class Station:
               + ", ".join(f"{cause} {count}" for cause, count in ticker.miss_causes.items())
               + f"; {ticker.collections.count} garbage collections, the longest "
                 f"{ticker.collections.longest_ns / 1e3:.0f} us"
-              + (f"; the phase lock moved the deadlines by {lock.shifted_ns / 1e3:+.0f} us" if lock else ""),
+              + (f"; the phase lock moved the deadlines by {lock.shifted_ns / 1e3:+.0f} us, and "
+                 f"{self._ticks_on_arrival} ticks started as their input arrived" if lock else ""),
               file=sys.stderr, flush=True)
         return EXIT_OK
 

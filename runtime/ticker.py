@@ -3,8 +3,8 @@
 Deadlines are ``start + k * period``, never "now + period", so lateness does not accumulate into drift.
 Each wait sleeps until ``spin_us`` before the deadline and spins the rest: a sleeping thread wakes
 ~90 us late on these machines, a spinning one within a few us, and spinning only the last part keeps the
-cost to a fraction of a core. A tick may start early, within the spin, once its input has come
-(:meth:`DeadlineTicker.wait`'s ``ready``), and a phase lock may slew the deadlines
+cost to a fraction of a core. A tick may instead be started early by another thread, as its input
+arrives (:meth:`DeadlineTicker.sleep_unless_taken`), and a phase lock may slew the deadlines
 (:meth:`DeadlineTicker.shift`). A tick that overruns (its work ends after the next deadline) is a
 deadline miss; the loop then runs the ticks it owes back to back, so the simulated plant keeps pace with
 the wall clock through stalls.
@@ -17,7 +17,6 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 
 #: Upper edges (us) of the lateness histogram published in Status; a last bucket holds the rest.
 HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
@@ -95,17 +94,8 @@ class DeadlineTicker:
         """
         self._start_ns += ns
 
-    def wait(self, ready: Callable[[], bool] | None = None, woken: threading.Event | None = None) -> int:
-        """Wait for the current tick's deadline, or, within the spin before it, until ``ready()``.
-
-        Parameters
-        ----------
-        ready : callable, optional
-            Polled while spinning: the tick starts as soon as it returns true (its input has come), the
-            deadline being the latest start. Its lateness is then 0.
-        woken : threading.Event, optional
-            Set when the input comes: until the spin, the loop sleeps on it rather than for a fixed
-            time, and starts the tick when it is set and ``ready()``.
+    def wait(self) -> int:
+        """Wait for the current tick's deadline: sleep until the spin before it, then spin.
 
         Returns
         -------
@@ -115,22 +105,49 @@ class DeadlineTicker:
         self.collections.watch()
         deadline = self._start_ns + self.tick * self.period_ns
         remaining = deadline - time.monotonic_ns()
-        if woken is not None and ready is not None:
-            while remaining > self._spin_ns and not ready():
-                woken.wait((remaining - self._spin_ns) / 1e9)
-                woken.clear()
-                remaining = deadline - time.monotonic_ns()
-        elif remaining > self._spin_ns:
+        if remaining > self._spin_ns:
             time.sleep((remaining - self._spin_ns) / 1e9)
-        if ready is None:
-            while time.monotonic_ns() < deadline:
-                pass
-        else:
-            # sleep(0) hands the interpreter lock over at every turn: the input is decoded on zenoh's
-            # callback thread, which would otherwise wait for the switch interval to stamp its arrival.
-            while time.monotonic_ns() < deadline and not ready():
-                time.sleep(0)
-        lateness = max(0, time.monotonic_ns() - deadline)
+        while time.monotonic_ns() < deadline:
+            pass
+        return self.start()
+
+    def sleep_unless_taken(self, taken: threading.Event) -> bool:
+        """Sleep until the current tick's deadline, unless another thread runs the tick first.
+
+        For a loop whose ticks an input's arrival may start on the thread that receives it: that thread
+        sets ``taken`` once it has run a tick, and this one, woken, learns that its deadline has moved.
+
+        Parameters
+        ----------
+        taken : threading.Event
+            Set by the other thread after each tick it ran.
+
+        Returns
+        -------
+        bool
+            True at the deadline, the tick still to run; false when the other thread ran it meanwhile.
+        """
+        self.collections.watch()
+        tick, deadline = self.tick, self._start_ns + self.tick * self.period_ns
+        remaining = deadline - time.monotonic_ns()
+        while remaining > 0:
+            taken.wait(remaining / 1e9)
+            taken.clear()
+            if self.tick != tick:
+                return False
+            remaining = deadline - time.monotonic_ns()
+        return True
+
+    def start(self) -> int:
+        """Start the current tick now, and keep how late that is on its deadline.
+
+        Returns
+        -------
+        int
+            How late (ns) the tick starts; 0 if it starts before its deadline.
+        """
+        self.collections.watch()
+        lateness = max(0, time.monotonic_ns() - (self._start_ns + self.tick * self.period_ns))
         self._lateness_ns = lateness
         self.collections.since()
         self._recent.append(lateness)

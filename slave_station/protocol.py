@@ -30,6 +30,8 @@ input.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 from common.config import Scenario
 from common.messages import (
     SLAVE_FEEDBACK,
@@ -42,6 +44,27 @@ from common.messages import (
 )
 from common.safety import ESTOP, RUNNING, SAFE, SHUTDOWN, WAITING, SafetyState
 from slave_station.core import SlaveCore
+
+
+class Boundary(NamedTuple):
+    """The slave's values at a tick boundary, as its feedback and ground truth report them."""
+
+    #: The two messages' envelopes, stamped at the boundary: a state change the tick then decides is
+    #: stamped later than the messages that precede it.
+    feedback_stamp: dict[str, Any]
+    truth_stamp: dict[str, Any]
+    position_m: float
+    velocity_m_per_s: float
+    held_estimate_N: float
+    phase: int
+    cycle: int
+    display_force_N: float
+    environment_force_N: float
+    instantaneous_estimate_N: float
+    #: The master state the last tick tracked (None before the first).
+    used: MasterState | None
+    #: Whether the slave tracks the master (its feedback is then valid).
+    running: bool
 
 
 class SlaveProtocol:
@@ -97,21 +120,51 @@ class SlaveProtocol:
             The feedback for the master (the held estimate, the force to display, the master state it
             used), and the ground truth for the recording.
         """
+        return self.messages(self.boundary())
+
+    def boundary(self) -> Boundary:
+        """What the current tick boundary's messages report, taken before the tick runs.
+
+        A station that must use its input as soon as it can takes this (a few values and the messages'
+        envelopes), runs the tick, and builds the messages (:meth:`messages`) after it.
+
+        Returns
+        -------
+        Boundary
+            The values at the boundary.
+        """
         core = self.core
         x_s, v_s = core.state
-        held, phase = core.held_estimate_N, core.phase
-        used = self._used
+        return Boundary(self._stamp(SLAVE_FEEDBACK), self._stamp(SLAVE_TRUTH), x_s, v_s, core.held_estimate_N,
+                        core.phase, core.cycle, core.display_force_N, core.environment_force_N,
+                        core.instantaneous_estimate_N, self._used, self.safety.state == RUNNING)
+
+    def messages(self, at: Boundary) -> tuple[SlaveFeedback, SlaveTruth]:
+        """The messages of a tick boundary, from what :meth:`boundary` took there.
+
+        Parameters
+        ----------
+        at : Boundary
+            The boundary's values.
+
+        Returns
+        -------
+        (SlaveFeedback, SlaveTruth)
+            As :meth:`publish`.
+        """
+        used = at.used
         feedback = SlaveFeedback(
-            **self._stamp(SLAVE_FEEDBACK), held_estimate_N=held, display_force_N=core.display_force_N,
-            phase=phase, cycle=core.cycle, slave_position_m=x_s,
-            master_seq=used.seq if used else -1, master_mono=used.mono if used else ZERO_TIME,
-            valid=self.safety.state == RUNNING,
+            **at.feedback_stamp, held_estimate_N=at.held_estimate_N,
+            display_force_N=at.display_force_N, phase=at.phase, cycle=at.cycle,
+            slave_position_m=at.position_m, master_seq=used.seq if used else -1,
+            master_mono=used.mono if used else ZERO_TIME, valid=at.running,
         )
         truth = SlaveTruth(
-            **self._stamp(SLAVE_TRUTH), environment_force_N=core.environment_force_N, slave_position_m=x_s,
-            slave_velocity_m_per_s=v_s, instantaneous_estimate_N=core.instantaneous_estimate_N,
-            held_estimate_N=held, phase=phase, estimate_error_N=held - core.environment_force_N,
-            tracking_error_m=(used.position_m if used else 0.0) - x_s,
+            **at.truth_stamp, environment_force_N=at.environment_force_N,
+            slave_position_m=at.position_m, slave_velocity_m_per_s=at.velocity_m_per_s,
+            instantaneous_estimate_N=at.instantaneous_estimate_N, held_estimate_N=at.held_estimate_N,
+            phase=at.phase, estimate_error_N=at.held_estimate_N - at.environment_force_N,
+            tracking_error_m=(used.position_m if used else 0.0) - at.position_m,
         )
         return feedback, truth
 

@@ -34,11 +34,13 @@ class SlaveStation(Station):
 
     def tick(self) -> int:
         """One slave tick: track the newest master state, then publish the tick's feedback and truth."""
-        feedback, truth = self.protocol.publish()
+        # The boundary's values are taken before the step and its messages built after it, so that the
+        # state is used sooner: the master takes the feedback at its own next deadline, which the step's
+        # few tens of microseconds do not reach.
+        boundary = self.protocol.boundary()
         master, now = self.master, self.now_ns()
         self.protocol.advance(master.latest, master.silent_for_ns(now), self.estop_engaged)
-        # Built before the step, sent after it, so that the state is used sooner: the master takes the
-        # feedback at its own next deadline, which the step's few tens of microseconds do not reach.
+        feedback, truth = self.protocol.messages(boundary)
         self.send(SLAVE_FEEDBACK, feedback, StreamClass.CONTROL)
         self.send(SLAVE_TRUTH, truth, StreamClass.BULK)
         return now

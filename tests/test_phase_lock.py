@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
 from runtime.phase_lock import GUARD_NS, LATE_SHARE, MAX_SLEW_NS, PhaseLock
+from runtime.ticker import DeadlineTicker
 
 PERIOD_NS = 1_000_000
 
@@ -61,21 +65,37 @@ def test_arrivals_with_no_phase_do_not_move_the_deadlines() -> None:
     assert lock.shifted_ns == 0
 
 
-def test_a_tick_waiting_on_its_input_starts_when_it_comes_not_at_the_deadline() -> None:
-    import threading
-    import time
-
-    from runtime.ticker import DeadlineTicker
-
-    ticker = DeadlineTicker(2.0, spin_us=0.0)  # a deadline every 500 ms
+def test_a_tick_another_thread_runs_ends_the_wait_for_its_deadline_at_once() -> None:
+    # A locked slave's tick starts on zenoh's thread as its input arrives; the tick thread, asleep until
+    # that tick's deadline, must learn at once that its next deadline is a period later, not sleep
+    # through it. A busy machine can delay the wake-up, not turn it into the deadline's.
+    ticker = DeadlineTicker(2.0)  # a deadline every 500 ms
     ticker.done()  # the first deadline is the start itself: wait for the next
-    came, arrival = threading.Event(), threading.Event()
-    threading.Timer(0.05, lambda: (came.set(), arrival.set())).start()
+    taken = threading.Event()
+
+    def run_the_tick() -> None:
+        ticker.start()
+        ticker.done()
+        taken.set()
+
+    threading.Timer(0.05, run_the_tick).start()
     started = time.monotonic()
     try:
-        assert ticker.wait(came.is_set, arrival) == 0
-        # Woken by the input 50 ms in, not by the deadline at 500 ms: a busy machine can delay the
-        # wake-up, not turn it into the deadline's.
+        assert not ticker.sleep_unless_taken(taken)
         assert time.monotonic() - started < 0.4
+        assert ticker.tick == 2
+    finally:
+        ticker.close()
+
+
+def test_a_tick_nobody_else_runs_waits_for_its_deadline() -> None:
+    ticker = DeadlineTicker(20.0)  # a deadline every 50 ms
+    ticker.done()
+    taken = threading.Event()
+    threading.Timer(0.01, taken.set).start()  # a wake-up with no tick run: the wait goes on
+    try:
+        assert ticker.sleep_unless_taken(taken)
+        assert time.monotonic_ns() >= ticker.deadline_ns
+        assert ticker.start() >= 0 and ticker.tick == 1
     finally:
         ticker.close()

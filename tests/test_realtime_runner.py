@@ -45,6 +45,12 @@ def test_realtime_paper_example_agrees_with_offline(tmp_path, locked: bool) -> N
     # The lock is the slave's alone; the master keeps its own deadlines whatever the slave does.
     assert {station: {s.phase_locked for s in statuses[station]} for station in statuses} == \
         {"master": {False}, "slave": {locked}}
+    # Locked, the slave's ticks start as their state arrives, on the thread that received it (whatever the
+    # load, some states come while no tick runs); free, and on the master, every tick waits its deadline.
+    on_arrival = {station: statuses[station][-1].ticks_on_arrival for station in statuses}
+    assert on_arrival["master"] == 0 and (on_arrival["slave"] > 0) == locked, on_arrival
+    print(f"ticks started on their input's arrival: {on_arrival['slave']} of the slave's "
+          f"{statuses['slave'][-1].ticks}")
     offline = read_recording(tmp_path / "off" / "recording.mcap").trace
     # Load may trip a watchdog (a station starved of input for 50 ms): each such stretch must be the
     # safe state done right, and the errors are compared only away from them (tests/realtime_judging.py).

@@ -260,3 +260,22 @@ def test_a_slave_that_held_during_the_run_stops_at_the_masters_last_state(
     assert ticks["k"] == last + 1
     assert [entry.split(" ", 1)[1] for entry in station.transitions][-1] == \
         "running -> safe: shutdown: the master finished the run"
+
+
+def test_the_slave_s_messages_built_after_its_step_report_the_boundary_before_it() -> None:
+    # The station takes the boundary's values, steps with the new master state, and only then builds
+    # the feedback and truth of that boundary: what they report must be the boundary's, not the step's.
+    stamps = Stamps()
+    before, after = SlaveProtocol(paper(), stamps), SlaveProtocol(paper(), stamps)
+    for k in range(40):  # into the second period, the slave moving towards the master at 1 cm
+        stamps.now_ns = k * TICK_NS
+        state = master_state(k, position_m=0.01, velocity_m_per_s=0.0)
+        expected = before.publish()
+        before.advance(state, 0)
+        boundary = after.boundary()
+        after.advance(state, 0)
+        built = after.messages(boundary)
+        for sent, reference in zip(built, expected, strict=True):
+            assert msgspec.structs.asdict(sent) | {"seq": 0} == msgspec.structs.asdict(reference) | {"seq": 0}
+    # The step moved the slave: the boundary's position is not the one after it.
+    assert after.core.state[0] != built[0].slave_position_m
