@@ -123,10 +123,11 @@ def station_parser(name: str, description: str) -> argparse.ArgumentParser:
                              f"steps), -{MAX_CLOCK_SHIFT_MS:.0f} to {MAX_CLOCK_SHIFT_MS:.0f} "
                              "(default 0: off)")
     parser.add_argument("--phase-lock", action="store_true",
-                        help="slave: lock the ticks to the master's arrivals: the deadlines come to fall "
-                             "just after the states arrive, and a tick starts as soon as its state has come "
-                             "(less latency; more deadline misses on a host whose cores the other processes "
-                             "share; the master ignores it)")
+                        help="slave: lock the ticks to the master's arrivals: a tick runs as its state "
+                             "arrives, on zenoh's receiving thread, and the deadlines come to fall just "
+                             "after the arrivals, for the ticks whose state is late (less latency; more "
+                             "deadline misses on a host whose cores the other processes share; the master "
+                             "ignores it)")
     parser.add_argument("--journal-dir", type=Path, default=None, metavar="DIR",
                         help="keep every message sent in DIR/<station>-<epoch>.journal, for a recorder "
                              "given --journals DIR to merge what it did not receive (default: no journal)")
