@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 import threading
+import time
+import typing
 
 import msgspec
 import pytest
@@ -279,3 +281,73 @@ def test_the_slave_s_messages_built_after_its_step_report_the_boundary_before_it
             assert msgspec.structs.asdict(sent) | {"seq": 0} == msgspec.structs.asdict(reference) | {"seq": 0}
     # The step moved the slave: the boundary's position is not the one after it.
     assert after.core.state[0] != built[0].slave_position_m
+
+
+def _locked_slave_fed_by_a_thread(monkeypatch: pytest.MonkeyPatch, fail_at: int | None = None
+                                  ) -> tuple[SlaveStation, list[str], typing.Callable[[], int]]:
+    """A phase-locked slave on a stand-in session, and a thread that delivers a master state every 1 ms.
+
+    Returns the station, the name of the thread that ran each tick, and its run (which starts the
+    thread, and stops it and the station whatever happens).
+    """
+    scenario = paper("duration_s=0.2")
+    session = StandInSession()
+    # As the runner starts it: no --duration-s, the master's last state ends the run.
+    station = SlaveStation(StationOptions(pair="t", quiet=True, sched_fifo=False, phase_lock=True),
+                           scenario, session)  # type: ignore[arg-type]
+    threads: list[str] = []
+    tick = SlaveStation.tick
+
+    def recording_tick(self: SlaveStation) -> int:
+        threads.append(threading.current_thread().name)
+        if fail_at is not None and len(threads) >= fail_at and threading.current_thread().name == "zenoh":
+            raise RuntimeError("a tick failed on zenoh's thread")
+        return tick(self)
+
+    monkeypatch.setattr(SlaveStation, "tick", recording_tick)
+    done = threading.Event()
+
+    def deliver() -> None:
+        for k in range(scenario.ticks + 1):
+            if done.is_set():
+                return
+            state = master_state(k)
+            if k == scenario.ticks:  # the master's last state ends the slave's run
+                state = msgspec.structs.replace(state, tick=scenario.ticks)
+            session.deliver(key("t", MASTER_STATE), msgspec.msgpack.encode(state))
+            time.sleep(TICK_NS / 1e9)
+
+    def run() -> int:
+        sender = threading.Thread(target=deliver, name="zenoh", daemon=True)
+        timer = threading.Timer(10.0, lambda: setattr(station, "stopping", True))
+        sender.start()
+        timer.start()
+        try:
+            return station.run()
+        finally:
+            done.set()
+            timer.cancel()
+            sender.join()
+
+    return station, threads, run
+
+
+def test_a_locked_slave_runs_its_ticks_on_the_thread_that_delivers_its_states(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    station, threads, run = _locked_slave_fed_by_a_thread(monkeypatch)
+    assert run() == 0
+    # Each state that comes while no tick runs, within a period of its tick's deadline, is used by a
+    # tick on the thread that delivered it; the tick thread runs the others, at their deadlines. A busy
+    # machine changes the share, not that both run ticks and that the run ends at the master's last state.
+    on_arrival = threads.count("zenoh")
+    assert on_arrival == station._ticks_on_arrival > 0
+    assert set(threads) <= {"zenoh", threading.current_thread().name}
+    assert station.protocol.finished
+
+
+def test_a_tick_that_fails_on_zenohs_thread_fails_the_station(monkeypatch: pytest.MonkeyPatch) -> None:
+    # zenoh would only log an exception of its callback; the station must not go on as if nothing happened.
+    _, threads, run = _locked_slave_fed_by_a_thread(monkeypatch, fail_at=20)
+    with pytest.raises(RuntimeError, match="a tick failed on zenoh's thread"):
+        run()
+    assert len(threads) < 200
