@@ -35,7 +35,7 @@ import numpy as np
 from benchmarks.floor import bare_loop_misses, describe_floor
 from common.scenario_file import load_scenario
 from scenarios.faults.evidence import STATIONS, gather
-from scenarios.realtime import run_realtime
+from scenarios.realtime import PHASE_LOCKED, run_realtime
 from scenarios.recording.commands import recording_summary
 from scenarios.recording.reader import read_recording
 
@@ -123,7 +123,7 @@ def main() -> None:
     sampler = MemorySampler(args.out, duration_s, args.warmup_s)
     started = time.monotonic()
     run = run_realtime(args.scenario, overrides, scenario, args.out, progress=sampler,
-                       phase_lock=args.phase_lock)
+                       station_args=PHASE_LOCKED if args.phase_lock else None)
     wall_s = time.monotonic() - started
     print(f"ran {wall_s:.0f} s; {'failed: ' + run.failure if run.failure else 'no process failed'}")
     if args.floor_s:

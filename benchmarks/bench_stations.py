@@ -55,6 +55,8 @@ FINAL = re.compile(
 )
 #: The station's count of its misses by cause (runtime.ticker.DeadlineTicker.miss_causes).
 CAUSES = re.compile(r"misses by cause: ([^;]*)")
+#: The runs of the stations, by name: (SCHED_FIFO, the slave phase-locked).
+CONFIGURATIONS = {"fifo-locked": (True, True), "fifo": (True, False), "normal-locked": (False, True)}
 
 PONG = """
 import sys, time, zenoh
@@ -105,10 +107,9 @@ def raw_ping_pong_us(count: int = 5000, rate_hz: float = 1000.0) -> np.ndarray:
         pong.wait()
 
 
-def _on_one_clock_ms(status: Status, field: str, shifted: bool) -> float:
-    """A Status figure (ms), less the station's error on its peer's clock when it was taken on it."""
-    value = getattr(status, field)
-    return value - status.clock_offset_ns / 1e6 if shifted else value
+def _on_one_clock_ms(status: Status, field: str) -> float:
+    """A Status figure (ms) taken on the peer's clock, less the station's error on that clock."""
+    return getattr(status, field) - status.clock_offset_ns / 1e6
 
 
 def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
@@ -160,16 +161,14 @@ def run_pair(seconds: float, fifo: bool, lock: bool = True) -> dict:
     synced = [s for s in statuses if s.round_trip_ns > 0]
     offsets = [s.clock_offset_ns / 1e6 for s in synced]
     result["offset_us"] = float(np.median(offsets)) * 1e3 if offsets else float("nan")
-    arrival = [s.latency_p50_ms - s.clock_offset_ns / 1e6 for s in synced if math.isfinite(s.latency_p50_ms)]
+    arrival = [_on_one_clock_ms(s, "latency_p50_ms") for s in synced if math.isfinite(s.latency_p50_ms)]
     result["arrival_p50_us"] = float(np.median(arrival)) * 1e3 if arrival else float("nan")
     # Each Status gives its period's p50 and p99 (100 ticks): their medians, and the worst p99. The loop
     # delay is the master's, on its own clock.
-    for name, source, field, shifted in (("use", synced, "use_latency", True),
-                                         ("loop", master_statuses, "loop_delay", False)):
-        p50s = [_on_one_clock_ms(s, f"{field}_p50_ms", shifted) for s in source
-                if getattr(s, f"{field}_p50_ms") > 0]
-        p99s = [_on_one_clock_ms(s, f"{field}_p99_ms", shifted) for s in source
-                if getattr(s, f"{field}_p99_ms") > 0]
+    for name, source, field, read in (("use", synced, "use_latency", _on_one_clock_ms),
+                                      ("loop", master_statuses, "loop_delay", getattr)):
+        p50s = [read(s, f"{field}_p50_ms") for s in source if getattr(s, f"{field}_p50_ms") > 0]
+        p99s = [read(s, f"{field}_p99_ms") for s in source if getattr(s, f"{field}_p99_ms") > 0]
         result[f"{name}_p50_us"] = float(np.median(p50s)) * 1e3 if p50s else float("nan")
         result[f"{name}_p99_us"] = float(np.median(p99s)) * 1e3 if p99s else float("nan")
         result[f"{name}_worst_p99_us"] = float(np.max(p99s)) * 1e3 if p99s else float("nan")
@@ -220,10 +219,6 @@ def lock_aim_us(ticks: int = 20_000) -> np.ndarray:
         if (k + 1) % UPDATE_TICKS == 0:
             costs.append(time.perf_counter_ns() - start)
     return np.array(costs) / 1e3
-
-
-#: The runs of the stations, by name: (SCHED_FIFO, the slave phase-locked).
-CONFIGURATIONS = {"fifo-locked": (True, True), "fifo": (True, False), "normal-locked": (False, True)}
 
 
 def measure(seconds: float, configurations: list[tuple[bool, bool]]) -> None:

@@ -102,8 +102,7 @@ class DeadlineTicker:
         int
             How late (ns) the tick starts; 0 or more.
         """
-        self.collections.watch()
-        deadline = self._start_ns + self.tick * self.period_ns
+        deadline = self.deadline_ns
         remaining = deadline - time.monotonic_ns()
         if remaining > self._spin_ns:
             time.sleep((remaining - self._spin_ns) / 1e9)
@@ -127,8 +126,7 @@ class DeadlineTicker:
         bool
             True at the deadline, the tick still to run; false when the other thread ran it meanwhile.
         """
-        self.collections.watch()
-        tick, deadline = self.tick, self._start_ns + self.tick * self.period_ns
+        tick, deadline = self.tick, self.deadline_ns
         remaining = deadline - time.monotonic_ns()
         while remaining > 0:
             taken.wait(remaining / 1e9)
@@ -146,8 +144,8 @@ class DeadlineTicker:
         int
             How late (ns) the tick starts; 0 if it starts before its deadline.
         """
-        self.collections.watch()
-        lateness = max(0, time.monotonic_ns() - (self._start_ns + self.tick * self.period_ns))
+        self.collections.watch()  # once: then a no-op until close()
+        lateness = max(0, time.monotonic_ns() - self.deadline_ns)
         self._lateness_ns = lateness
         self.collections.since()
         self._recent.append(lateness)

@@ -291,10 +291,11 @@ def run(scenario: Scenario, mode: str = "offline", out: str | Path | None = None
     folder = _folder(out, "run") if out is not None or mode == "realtime" else None
     scenario_file = None if folder is None else _scenario_file(scenario, folder)
     if mode == "realtime":
-        from scenarios.realtime import run_realtime
+        from scenarios.realtime import PHASE_LOCKED, run_realtime
         from scenarios.recording.commands import realtime_run_summary
 
-        done = run_realtime(scenario_file, [], scenario, folder, pair=pair, phase_lock=phase_lock)
+        done = run_realtime(scenario_file, [], scenario, folder, pair=pair,
+                            station_args=PHASE_LOCKED if phase_lock else None)
         recording, summary, _ = realtime_run_summary(done)
         trace, interrupted, path = recording.trace, done.interrupted, recording.path
     else:

@@ -56,6 +56,8 @@ RECORDER_STOP_TIMEOUT_S = 300.0
 #: How long a process that did not stop is given to print its threads' stacks (SIGUSR2) before SIGKILL.
 DUMP_WAIT_S = 1.0
 POLL_S = 0.05
+#: The station arguments of a run whose slave is locked to the master's arrivals (``run --phase-lock``).
+PHASE_LOCKED: Mapping[str, Sequence[str]] = {"slave": ("--phase-lock",)}
 #: How long the slave and the recorder keep going after the master exits (which it does 0.1 s after
 #: its last message, runtime.station.LINGER_S): by then the slave has answered the last master tick.
 SETTLE_S = 0.05
@@ -361,7 +363,6 @@ def run_realtime(
     station_args: Mapping[str, Sequence[str]] | None = None,
     pair: str | None = None,
     live_port: int | None = None,
-    phase_lock: bool = False,
 ) -> RealtimeRun:
     """Run a scenario on real processes and record it to ``out/recording.mcap``.
 
@@ -380,14 +381,13 @@ def run_realtime(
     actions : sequence of TimedAction
         Done in order of ``at_s`` while the run goes on (the fault suite's faults).
     station_args : mapping, optional
-        More arguments for ``"master"`` or ``"slave"`` (e.g. ``--clock-step-ms``).
+        More arguments for ``"master"`` or ``"slave"`` (e.g. ``--clock-step-ms``, or
+        :data:`PHASE_LOCKED`).
     pair : str, optional
         The pair (default: made from the scenario's name, :func:`runtime.pair.pair_from_name`), so that
         every run of a scenario has the same topics.
     live_port : int, optional
         Have the recorder serve the live view (:mod:`scenarios.recording.live`) on this port.
-    phase_lock : bool
-        Lock the slave's ticks to the master's arrivals (``teleop-slave --phase-lock``).
 
     Returns
     -------
@@ -420,8 +420,7 @@ def run_realtime(
         extra = station_args or {}
         run.spawn("slave", "slave_station.station",
                   [*common, "--journal-dir", str(journals), "--quiet", "--link-emulated",
-                   "-e", _endpoint(slave_port), "-e", _endpoint(record_port),
-                   *(("--phase-lock",) if phase_lock else ()), *extra.get("slave", ())],
+                   "-e", _endpoint(slave_port), "-e", _endpoint(record_port), *extra.get("slave", ())],
                   wait_ready=False)
         run.spawn("master", "master_station.station",
                   [*common, "--journal-dir", str(journals), "--duration-s", str(scenario.duration_s),

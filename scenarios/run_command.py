@@ -24,7 +24,7 @@ from runtime.pair import PAIR_RULE, pair_from_name, pair_id
 from runtime.transport import free_loopback_port
 from scenarios.prog import PROG
 from scenarios.progress import Progress, note_compiling
-from scenarios.realtime import run_realtime
+from scenarios.realtime import PHASE_LOCKED, run_realtime
 from scenarios.recorded_run import CREATE, WRITE, RecordingWriteError, recorded_offline_run
 from scenarios.recording.commands import realtime_run_summary
 from scenarios.recording.reader import RecordingError
@@ -154,7 +154,7 @@ def _command_run_realtime(args: argparse.Namespace, scenario: Scenario, out: Pat
     progress = Progress(f"{scenario.name} (realtime)", enabled=not args.quiet)
     start = time.perf_counter()
     run = run_realtime(Path(args.file), args.set, scenario, out, progress, pair=pair, live_port=live_port,
-                       phase_lock=args.phase_lock)
+                       station_args=PHASE_LOCKED if args.phase_lock else None)
     wall_s = time.perf_counter() - start
     progress.finish()
     if run.failure:

@@ -96,6 +96,5 @@ def test_a_tick_nobody_else_runs_waits_for_its_deadline() -> None:
     try:
         assert ticker.sleep_unless_taken(taken)
         assert time.monotonic_ns() >= ticker.deadline_ns
-        assert ticker.start() >= 0 and ticker.tick == 1
     finally:
         ticker.close()

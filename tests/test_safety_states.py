@@ -15,7 +15,17 @@ import typing
 import msgspec
 import pytest
 
-from common.messages import MASTER_STATE, SLAVE_FEEDBACK, MasterState, SlaveFeedback, Time, envelope, key
+from common.messages import (
+    MASTER_STATE,
+    SLAVE_FEEDBACK,
+    SLAVE_STATUS,
+    MasterState,
+    SlaveFeedback,
+    Status,
+    Time,
+    envelope,
+    key,
+)
 from common.safety import ESTOP, FADING, RUNNING, SAFE, WAITING
 from master_station.protocol import MasterProtocol
 from runtime.station import StationOptions
@@ -284,11 +294,11 @@ def test_the_slave_s_messages_built_after_its_step_report_the_boundary_before_it
 
 
 def _locked_slave_fed_by_a_thread(monkeypatch: pytest.MonkeyPatch, fail_at: int | None = None
-                                  ) -> tuple[SlaveStation, list[str], typing.Callable[[], int]]:
+                                  ) -> tuple[StandInSession, list[str], typing.Callable[[], int]]:
     """A phase-locked slave on a stand-in session, and a thread that delivers a master state every 1 ms.
 
-    Returns the station, the name of the thread that ran each tick, and its run (which starts the
-    thread, and stops it and the station whatever happens).
+    Returns the session, the name of the thread that ran each tick, and the slave's run (which starts
+    the thread, and stops it and the station whatever happens).
     """
     scenario = paper("duration_s=0.2")
     session = StandInSession()
@@ -329,20 +339,23 @@ def _locked_slave_fed_by_a_thread(monkeypatch: pytest.MonkeyPatch, fail_at: int 
             timer.cancel()
             sender.join()
 
-    return station, threads, run
+    return session, threads, run
 
 
 def test_a_locked_slave_runs_its_ticks_on_the_thread_that_delivers_its_states(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    station, threads, run = _locked_slave_fed_by_a_thread(monkeypatch)
+    session, threads, run = _locked_slave_fed_by_a_thread(monkeypatch)
     assert run() == 0
     # Each state that comes while no tick runs, within a period of its tick's deadline, is used by a
     # tick on the thread that delivered it; the tick thread runs the others, at their deadlines. A busy
-    # machine changes the share, not that both run ticks and that the run ends at the master's last state.
-    on_arrival = threads.count("zenoh")
-    assert on_arrival == station._ticks_on_arrival > 0
+    # machine changes the share, not that ticks run on arrival, that the last Status counts them, and
+    # that the run ends at the master's last state.
+    last = msgspec.msgpack.decode(next(payload for stream, payload in reversed(session.sent)
+                                       if stream == key("t", SLAVE_STATUS)), type=Status)
+    assert last.phase_locked and last.ticks_on_arrival == threads.count("zenoh") > 0
+    assert last.ticks == len(threads)
     assert set(threads) <= {"zenoh", threading.current_thread().name}
-    assert station.protocol.finished
+    assert last.transitions[-1].split(" ", 1)[1] == "running -> safe: shutdown: the master finished the run"
 
 
 def test_a_tick_that_fails_on_zenohs_thread_fails_the_station(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -350,4 +363,5 @@ def test_a_tick_that_fails_on_zenohs_thread_fails_the_station(monkeypatch: pytes
     _, threads, run = _locked_slave_fed_by_a_thread(monkeypatch, fail_at=20)
     with pytest.raises(RuntimeError, match="a tick failed on zenoh's thread"):
         run()
-    assert len(threads) < 200
+    # The failed tick was the last: no thread ran another after it.
+    assert len(threads) >= 20 and threads[-1] == "zenoh"
